@@ -1,0 +1,1 @@
+"""Benchmark modules; each registers its rows with :func:`testbed.bench.register`."""
