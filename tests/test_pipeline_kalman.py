@@ -1,0 +1,130 @@
+"""Batched CV Kalman filter: filterpy as the reference, NEES consistency, out-of-order handling."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from filterpy.common import Q_discrete_white_noise
+from filterpy.kalman import KalmanFilter
+from scipy.stats import chi2
+
+from pipeline.errors import InputError, OutOfOrderError
+from pipeline.kalman import H_POSITION, H_STATE, ConstantVelocity, KalmanBank
+from pipeline.mucm import convert, to_polar
+
+
+def _filterpy(x0, P0, sigma_a):
+    kf = KalmanFilter(dim_x=6, dim_z=3)
+    kf.x = x0.copy()
+    kf.P = P0.copy()
+    kf.H = H_POSITION.copy()
+    return kf
+
+
+def _fp_predict(kf, dt, sigma_a):
+    F = np.eye(6)
+    F[:3, 3:] = dt * np.eye(3)
+    Q = Q_discrete_white_noise(dim=2, dt=dt, var=sigma_a**2, block_size=3, order_by_dim=False)
+    kf.predict(F=F, Q=Q)
+
+
+def test_bank_matches_filterpy_on_the_same_inputs():
+    rng = np.random.default_rng(0)
+    n, sigma_a = 12, 1.5
+    bank = KalmanBank(ConstantVelocity(sigma_a))
+    x0 = rng.normal(0, 10, (n, 6))
+    A = rng.normal(0, 1, (n, 6, 6))
+    P0 = A @ np.swapaxes(A, 1, 2) + np.eye(6)
+    bank.add(x0, P0, np.zeros(n))
+    ref = [_filterpy(x0[k], P0[k], sigma_a) for k in range(n)]
+    t_ref = np.zeros(n)
+    for step in range(20):
+        idx = np.sort(rng.choice(n, size=rng.integers(1, n + 1), replace=False))
+        t = step * 0.1 + rng.uniform(0, 0.05, idx.size)
+        use_state = step % 3 == 0
+        H = H_STATE if use_state else H_POSITION
+        m = H.shape[0]
+        z = rng.normal(0, 10, (idx.size, m))
+        B = rng.normal(0, 1, (idx.size, m, m))
+        R = B @ np.swapaxes(B, 1, 2) + 0.1 * np.eye(m)
+        bank.update(idx, t, z, R, H)
+        for r, k in enumerate(idx):
+            _fp_predict(ref[k], t[r] - t_ref[k], sigma_a)
+            ref[k].update(z[r], R=R[r], H=H)
+            t_ref[k] = t[r]
+    np.testing.assert_allclose(bank.x, np.array([kf.x.ravel() for kf in ref]), rtol=1e-9,
+                               atol=1e-9)
+    np.testing.assert_allclose(bank.P, np.array([kf.P for kf in ref]), rtol=1e-9, atol=1e-9)
+
+
+def test_nees_is_consistent_on_constant_velocity_targets():
+    """M runs of a CV target seen by a camera/range sensor (MUCM-converted, 10 Hz) and by GNSS
+    beacons (1 Hz). The truth follows the filter's own model (piecewise-constant white
+    acceleration, σ_a), so the run-averaged NEES at each step is χ²(6M)/M distributed; its mean
+    over steps must lie in the two-sided 95 % interval of χ²(6M)/M, and at least 90 % of the
+    single steps (each a 95 % interval) too."""
+    rng = np.random.default_rng(7)
+    M, steps, dt, sa = 200, 60, 0.1, 1.0
+    s_r, s_t, s_p = 1.0, np.deg2rad(0.3), np.deg2rad(0.3)
+    gnss = np.diag([3.0**2, 3.0**2, 5.0**2])
+    model = ConstantVelocity(sa)
+    pos = rng.uniform(-80, 80, (M, 3)) + np.array([0, 0, 40.0])
+    vel = rng.normal(0, 5.0, (M, 3))
+    truth = np.hstack([pos, vel])
+    r, th, ph = to_polar(pos)
+    nr, nt, np_ = r + rng.normal(0, s_r, M), th + rng.normal(0, s_t, M), ph + rng.normal(0, s_p, M)
+    z, R = convert(nr, nt, np_, s_r, s_t, s_p)
+    bank = KalmanBank(model)
+    P0 = np.zeros((M, 6, 6))
+    P0[:, :3, :3] = R
+    P0[:, 3:, 3:] = 25.0 * np.eye(3)
+    bank.add(np.hstack([z, np.zeros((M, 3))]), P0, np.zeros(M))
+    G = np.vstack([dt**2 / 2 * np.eye(3), dt * np.eye(3)])  # Q = σ_a² G Gᵀ (filterpy's Q)
+    anees = []
+    idx = np.arange(M)
+    for k in range(1, steps + 1):
+        t = k * dt
+        truth = truth @ model.transition(np.array([dt]))[0].T + rng.normal(0, sa, (M, 3)) @ G.T
+        r, th, ph = to_polar(truth[:, :3])
+        nr = r + rng.normal(0, s_r, M)
+        nt, np_ = th + rng.normal(0, s_t, M), ph + rng.normal(0, s_p, M)
+        z, R = convert(nr, nt, np_, s_r, s_t, s_p)
+        bank.update(idx, t, z, R)
+        if k % 10 == 0:
+            zg = truth[:, :3] + rng.multivariate_normal(np.zeros(3), gnss, M)
+            bank.update(idx, t, zg, np.broadcast_to(gnss, (M, 3, 3)).copy())
+        e = bank.x - truth
+        anees.append(np.einsum("ni,nij,nj->n", e, np.linalg.inv(bank.P), e).mean())
+    anees = np.array(anees[10:])
+    lo, hi = chi2.ppf([0.025, 0.975], 6 * M) / M
+    assert lo < anees.mean() < hi, (anees.mean(), lo, hi)
+    assert np.mean((anees > lo) & (anees < hi)) >= 0.9
+
+
+def test_out_of_order_is_counted_or_raised():
+    bank = KalmanBank()
+    bank.add(np.zeros((2, 6)), np.broadcast_to(np.eye(6), (2, 6, 6)), np.array([1.0, 1.0]))
+    z, R = np.zeros((2, 3)), np.broadcast_to(np.eye(3), (2, 3, 3))
+    ok = bank.update(np.array([0, 1]), np.array([0.5, 1.5]), z, R)
+    assert ok.tolist() == [False, True] and bank.rejected == 1
+    assert bank.t.tolist() == [1.0, 1.5]
+    strict = KalmanBank(strict=True)
+    strict.add(np.zeros((1, 6)), np.eye(6)[None], np.array([2.0]))
+    with pytest.raises(OutOfOrderError):
+        strict.update(np.array([0]), np.array([1.0]), z[:1], R[:1])
+
+
+def test_bad_input_raises():
+    bank = KalmanBank()
+    bank.add(np.zeros((1, 6)), np.eye(6)[None], np.array([0.0]))
+    with pytest.raises(InputError):
+        bank.update(np.array([0]), np.array([1.0]), np.full((1, 3), np.nan), np.eye(3)[None])
+    with pytest.raises(InputError):
+        bank.update(np.array([0]), np.array([1.0]), np.zeros((1, 3)), -np.eye(3)[None])
+    with pytest.raises(InputError):
+        bank.update(np.array([0, 0]), np.array([1.0, 1.0]), np.zeros((2, 3)),
+                    np.broadcast_to(np.eye(3), (2, 3, 3)))
+    with pytest.raises(InputError):
+        bank.add(np.zeros((1, 5)), np.eye(6)[None], np.array([0.0]))
+    with pytest.raises(InputError):
+        ConstantVelocity(-1.0)
