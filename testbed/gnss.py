@@ -85,18 +85,26 @@ class GnssErrorModel:
 #: horizontal: assumption, twice the 0.05 m/s a u-blox M8 datasheet quotes.
 STANDALONE = GnssErrorModel()
 
-#: RTK fixed solution. Source: DJI M300 RTK specs, RTK positioning accuracy (fixed) 1 cm + 1 ppm
-#: horizontal, 1.5 cm + 1 ppm vertical. Split into a slowly varying part and a white part of the
-#: same order (assumption); velocity σ 0.03/0.05 m/s is an assumption.
-RTK = GnssErrorModel(
-    horizontal_bias_sigma_m=0.007,
-    vertical_bias_sigma_m=0.01,
-    bias_time_constant_s=300.0,
-    horizontal_white_sigma_m=0.007,
-    vertical_white_sigma_m=0.011,
-    horizontal_velocity_sigma_m_s=0.03,
-    vertical_velocity_sigma_m_s=0.05,
-)
+@dataclasses.dataclass(frozen=True)
+class RtkErrorModel(GnssErrorModel):
+    """RTK fixed solution (its own defaults, so a TOML table overrides them field by field).
+
+    Source: DJI M300 RTK specs, RTK positioning accuracy (fixed) 1 cm + 1 ppm horizontal,
+    1.5 cm + 1 ppm vertical. Split into a slowly varying part and a white part of the same order
+    (assumption); velocity σ 0.03/0.05 m/s is an assumption.
+    """
+
+    horizontal_bias_sigma_m: float = 0.007
+    vertical_bias_sigma_m: float = 0.01
+    bias_time_constant_s: float = 300.0
+    horizontal_white_sigma_m: float = 0.007
+    vertical_white_sigma_m: float = 0.011
+    horizontal_velocity_sigma_m_s: float = 0.03
+    vertical_velocity_sigma_m_s: float = 0.05
+
+
+#: RTK preset (see :class:`RtkErrorModel`).
+RTK = RtkErrorModel()
 
 
 class GaussMarkovProcess:
