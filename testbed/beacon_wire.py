@@ -24,8 +24,10 @@ offset  bytes  field           encoding (resolution; range)
 34      2      course          uint16, 0.01 deg clockwise from true north (F3411 direction);
                                [0, 36000); ±0.005°
 36      2      vertical_speed  int16, 0.01 m/s, up positive (F3411: 0.5 m/s); ±327.67 m/s
-38      1      airframe        uint8 code: 1 quadrotor, 2 hexacopter (F3411 UA type 2 covers
-                               both as "helicopter or multirotor"; we need the finer split)
+38      1      airframe        uint8 code: 1 quadrotor, 2 hexacopter, 3 octocopter, 4 other
+                               multirotor (the kinds of ``testbed.airframe.KINDS``; F3411 UA
+                               type 2 covers all as "helicopter or multirotor", we need the
+                               finer split); other codes are rejected
 39      3      colour          3 × uint8 sRGB of the airframe's dominant colour
 42      4      checksum        uint32 CRC-32 (zlib.crc32, IEEE 802.3) of bytes 0–41
 ======  =====  ==============  =============================================================
@@ -55,7 +57,7 @@ _LAYOUT = struct.Struct("!BBH4sIQiiiHHhB3sI")
 PACKET_SIZE = _LAYOUT.size  # 46 bytes
 _BODY = struct.Struct("!BBH4sIQiiiHHhB3s")
 
-AIRFRAME_CODES: dict[str, int] = {"quadrotor": 1, "hexacopter": 2}
+AIRFRAME_CODES: dict[str, int] = {"quadrotor": 1, "hexacopter": 2, "octocopter": 3, "multirotor": 4}
 _AIRFRAME_NAMES = {v: k for k, v in AIRFRAME_CODES.items()}
 
 LAT_SCALE = 1e7  # counts per degree

@@ -21,6 +21,7 @@ from testbed.beacon import (
     neighbourhood_relative_speed,
 )
 from testbed.beacon_wire import (
+    AIRFRAME_CODES,
     PACKET_SIZE,
     Beacon,
     BeaconFormatError,
@@ -45,7 +46,7 @@ grid_beacons = st.builds(
     speed_m_s=st.integers(0, 2**16 - 1).map(lambda k: k / 100),
     course_rad=st.integers(0, 35_999).map(lambda k: math.radians(k / 100)),
     vertical_speed_m_s=st.integers(-(2**15), 2**15 - 1).map(lambda k: k / 100),
-    airframe=st.sampled_from(["quadrotor", "hexacopter"]),
+    airframe=st.sampled_from(sorted(AIRFRAME_CODES)),
     colour=st.tuples(*[st.integers(0, 255)] * 3),
 )
 
@@ -135,7 +136,7 @@ def test_truncated_or_extended_packets_raise_length(b, delta):
 
 
 @pytest.mark.parametrize("offset, value, field", [
-    (0, 2, "version"), (1, 1, "flags"), (1, 4, "flags"), (38, 0, "airframe"), (38, 9, "airframe"),
+    (0, 2, "version"), (1, 1, "flags"), (1, 4, "flags"), (38, 0, "airframe"), (38, 5, "airframe"),
 ])
 def test_header_and_enum_errors_name_the_field(offset, value, field):
     p = bytearray(encode(_sample()))
@@ -223,6 +224,12 @@ def test_scheduler_rate_follows_the_interval():
     gaps = np.diff([t for t, _ in sent])
     assert [s for _, s in sent] == list(range(len(sent)))
     assert np.all((gaps >= 0.4 - 1e-9) & (gaps < 0.4 + dt + 1e-9))  # next physics step after due
+
+
+def test_airframe_codes_cover_every_airframe_kind():
+    from testbed.airframe import KINDS
+
+    assert set(AIRFRAME_CODES) == set(KINDS)
 
 
 def test_colour_conversion():
