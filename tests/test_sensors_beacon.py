@@ -161,7 +161,7 @@ def test_out_of_range_fields_name_the_field(fmt, offset, value, field):
 @pytest.mark.parametrize("change, field", [
     ({"d_id": "10.0.0.256"}, "d_id"), ({"seq": -1}, "seq"), ({"lat_deg": 91.0}, "latitude"),
     ({"speed_m_s": -0.1}, "speed"), ({"t": float("nan")}, "timestamp"),
-    ({"airframe": "octocopter"}, "airframe"), ({"colour": (0, 0, 256)}, "colour"),
+    ({"airframe": "fixed_wing"}, "airframe"), ({"colour": (0, 0, 256)}, "colour"),
     ({"course_rad": float("inf")}, "course"),
 ])
 def test_encode_rejects_bad_fields(change, field):
