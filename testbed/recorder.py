@@ -43,8 +43,9 @@ def default_blueprint() -> rrb.Blueprint:
             ),
             column_shares=[3, 2],
         ),
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
         rrb.TimePanel(state="collapsed"),
-        collapse_panels=False,
     )
 
 
@@ -79,6 +80,7 @@ class Recorder:
         self.rec.set_log_time_enabled(False)
         self.rec.set_log_tick_enabled(False)
         self.rec.save(self._tmp, default_blueprint=blueprint or default_blueprint())
+        self.rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)  # ENU
         self._paths: dict[str, list[np.ndarray]] = {}
         self._closed = False
 
