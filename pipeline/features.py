@@ -1,0 +1,261 @@
+r"""Feature extractors (paper Remark 1: any distinguishable feature) and the per-feature D.
+
+The paper's D is the cosine of two feature vectors. Used literally it fails (DESIGN.md): the
+cosine of scalars is ±1, of position vectors ignores range, and values ≤ 0 break the harmonic
+mean. Decided here — each feature is made a vector whose cosine is a similarity in (0, 1]:
+
+* **Continuous features** (relative position [m], relative velocity [m/s]): ``kernel="gaussian"``
+  (default) maps a value ``a`` to the feature vector φ(a) of the Gaussian kernel (unit norm, in
+  its reproducing-kernel Hilbert space), so the cosine is, in closed form,
+  ``D(a, b) = ⟨φ(a), φ(b)⟩ = exp(−|a − b|² / (2 ℓ²))`` with ``ℓ² = ℓ0² + σ_a² + σ_b²`` (σ² the
+  mean per-axis variance of each measurement, ℓ0 a floor for unmodelled error). It depends on the
+  distance (range included), is 1 for identical values and > 0 always.
+  ``kernel="cosine"`` is the paper-like alternative: the plain cosine of the homogeneous vectors
+  ``[a, L]`` and ``[b, L]`` (L = ℓ0; the extra coordinate makes the cosine see range and keeps
+  zero vectors defined), mapped into (0, 1] as ``max(cos, δ)``.
+* **Categorical features** (wing type, body colour): a label with confidence c among C classes
+  is the probability vector ``c·e_label + (1 − c)/C·1``; vectors are non-negative so the cosine
+  is in [0, 1]; D = ``max(cos, δ)``. Same label at c = 1 gives 1, different labels give 0 → δ.
+* A missing value (feature not observed for that P-ID) gives D = 1 for all its pairs: no evidence
+  either way (it adds the same term to every cost of that row).
+
+δ = :data:`D_FLOOR` = 1e-3 (the largest cost one feature can add is w'/δ = 1000·w').
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Sequence
+from typing import Protocol
+
+import numpy as np
+
+from .errors import InputError
+
+D_FLOOR = 1e-3
+KERNELS = ("gaussian", "cosine")
+
+
+@dataclasses.dataclass
+class VDBatch:
+    """VD P-IDs of one epoch as arrays (K_v rows), relative to the observer.
+
+    ``position`` (K, 3) [m], ``position_var`` (K,) mean per-axis variance [m²],
+    ``velocity`` (K, 3) [m/s] (NaN rows: not measured), ``velocity_var`` (K,),
+    ``wing``/``colour`` label lists with confidences (K,), ``pids`` the records (for extras).
+    """
+
+    position: np.ndarray
+    position_var: np.ndarray
+    velocity: np.ndarray
+    velocity_var: np.ndarray
+    wing: list
+    wing_conf: np.ndarray
+    colour: list
+    colour_conf: np.ndarray
+    pids: Sequence = ()
+
+    def __len__(self) -> int:
+        return self.position.shape[0]
+
+
+@dataclasses.dataclass
+class ADBatch:
+    """AD P-IDs (beacons) as arrays (K_a rows), relative to the observer at the epoch time.
+
+    Same fields as :class:`VDBatch` (``airframe`` plays ``wing``; beacon labels have confidence
+    1) plus ``d_ids``.
+    """
+
+    position: np.ndarray
+    position_var: np.ndarray
+    velocity: np.ndarray
+    velocity_var: np.ndarray
+    wing: list
+    colour: list
+    d_ids: list
+    pids: Sequence = ()
+
+    def __len__(self) -> int:
+        return self.position.shape[0]
+
+
+def gaussian_cosine(a, var_a, b, var_b, l0: float) -> np.ndarray:
+    """``D`` (n, m) = exp(−|a_i − b_j|² / (2(ℓ0² + var_a_i + var_b_j))) for a (n, d), b (m, d),
+    variances (n,), (m,) [unit²]; NaN rows of a or b give D = 1."""
+    d2 = ((a[:, None, :] - b[None, :, :]) ** 2).sum(axis=2)
+    ell2 = l0**2 + var_a[:, None] + var_b[None, :]
+    D = np.exp(-0.5 * d2 / ell2)
+    return np.where(np.isnan(D), 1.0, np.maximum(D, D_FLOOR))
+
+
+def homogeneous_cosine(a, b, L: float) -> np.ndarray:
+    """``D`` (n, m) = max(cos([a_i, L], [b_j, L]), δ) for a (n, d), b (m, d); NaN rows → 1."""
+    ah = np.hstack([a, np.full((a.shape[0], 1), L)])
+    bh = np.hstack([b, np.full((b.shape[0], 1), L)])
+    ah /= np.linalg.norm(ah, axis=1, keepdims=True)
+    bh /= np.linalg.norm(bh, axis=1, keepdims=True)
+    D = ah @ bh.T
+    return np.where(np.isnan(D), 1.0, np.clip(D, D_FLOOR, 1.0))
+
+
+def categorical_vectors(labels: Sequence, conf: np.ndarray, vocab: dict) -> np.ndarray:
+    """Probability vectors (n, C): ``c·onehot + (1 − c)/C``; a ``None`` label gives a NaN row."""
+    C = max(len(vocab), 1)
+    out = np.empty((len(labels), C))
+    for k, (lab, c) in enumerate(zip(labels, conf, strict=True)):
+        if lab is None:
+            out[k] = np.nan
+        else:
+            out[k] = (1.0 - c) / C
+            out[k, vocab[lab]] += c
+    return out
+
+
+def categorical_cosine(pa: np.ndarray, pb: np.ndarray) -> np.ndarray:
+    """``D`` (n, m) = max(cos(pa_i, pb_j), δ) of non-negative vectors; NaN rows give 1."""
+    na = np.linalg.norm(pa, axis=1, keepdims=True)
+    nb = np.linalg.norm(pb, axis=1, keepdims=True)
+    D = (pa / na) @ (pb / nb).T
+    return np.where(np.isnan(D), 1.0, np.clip(D, D_FLOOR, 1.0))
+
+
+class Feature(Protocol):
+    """A feature extractor: D between VD P-IDs (for the weights) and VD × AD (for the cost)."""
+
+    name: str
+
+    def vd_vd(self, vd: VDBatch) -> np.ndarray:
+        """(K_v, K_v) similarities in (0, 1]."""
+        ...
+
+    def vd_ad(self, vd: VDBatch, ad: ADBatch) -> np.ndarray:
+        """(K_v, K_a) similarities in (0, 1]."""
+        ...
+
+
+Getter = Callable[[object], tuple[np.ndarray, np.ndarray]]
+
+
+@dataclasses.dataclass
+class ContinuousFeature:
+    """A vector feature; ``vd_get``/``ad_get`` return (values (K, d), per-row variance (K,)).
+
+    ``l0`` [feature unit] is the kernel floor ℓ0 (or L of the homogeneous cosine).
+    """
+
+    name: str
+    vd_get: Getter
+    ad_get: Getter
+    l0: float
+    kernel: str = "gaussian"
+
+    def __post_init__(self):
+        if self.kernel not in KERNELS:
+            raise InputError(f"feature {self.name}: kernel must be one of {KERNELS}")
+        if not self.l0 > 0:
+            raise InputError(f"feature {self.name}: l0 must be > 0, got {self.l0!r}")
+
+    def _d(self, a, va, b, vb):
+        if self.kernel == "gaussian":
+            return gaussian_cosine(a, va, b, vb, self.l0)
+        return homogeneous_cosine(a, b, self.l0)
+
+    def vd_vd(self, vd):
+        a, va = self.vd_get(vd)
+        return self._d(a, va, a, va)
+
+    def vd_ad(self, vd, ad):
+        a, va = self.vd_get(vd)
+        b, vb = self.ad_get(ad)
+        return self._d(a, va, b, vb)
+
+
+@dataclasses.dataclass
+class CategoricalFeature:
+    """A label feature; ``vd_get``/``ad_get`` return (labels list, confidences (K,))."""
+
+    name: str
+    vd_get: Callable
+    ad_get: Callable
+
+    def _vectors(self, *sides):
+        vocab: dict = {}
+        for labels, _ in sides:
+            for lab in labels:
+                if lab is not None and lab not in vocab:
+                    vocab[lab] = len(vocab)
+        return [categorical_vectors(lab, conf, vocab) for lab, conf in sides]
+
+    def vd_vd(self, vd):
+        (p,) = self._vectors(self.vd_get(vd))
+        return categorical_cosine(p, p)
+
+    def vd_ad(self, vd, ad):
+        p, q = self._vectors(self.vd_get(vd), self.ad_get(ad))
+        return categorical_cosine(p, q)
+
+
+def relative_position(l0: float = 1.0, kernel: str = "gaussian") -> ContinuousFeature:
+    """Relative position [m]. ℓ0 = 1 m (assumption: timing and lever-arm errors not in R)."""
+    return ContinuousFeature("relative_position", lambda b: (b.position, b.position_var),
+                             lambda b: (b.position, b.position_var), l0, kernel)
+
+
+def relative_velocity(l0: float = 0.5, kernel: str = "gaussian") -> ContinuousFeature:
+    """Relative velocity [m/s]. ℓ0 = 0.5 m/s (assumption)."""
+    return ContinuousFeature("relative_velocity", lambda b: (b.velocity, b.velocity_var),
+                             lambda b: (b.velocity, b.velocity_var), l0, kernel)
+
+
+def wing_type() -> CategoricalFeature:
+    """Wing type (airframe class) from the detector vs the beacon's declared airframe."""
+    return CategoricalFeature("wing_type", lambda b: (b.wing, b.wing_conf),
+                              lambda b: (b.wing, np.ones(len(b.wing))))
+
+
+def body_colour() -> CategoricalFeature:
+    """Body colour from the detector vs the beacon's declared colour."""
+    return CategoricalFeature("body_colour", lambda b: (b.colour, b.colour_conf),
+                              lambda b: (b.colour, np.ones(len(b.colour))))
+
+
+class FeatureSet:
+    """Ordered registry of feature extractors (the paper's Remark 1).
+
+    ``FeatureSet.default()`` holds relative position, relative velocity, wing type and body
+    colour; :meth:`register` adds any object with ``name``, ``vd_vd`` and ``vd_ad``.
+    """
+
+    def __init__(self, features: Sequence[Feature] = ()):
+        self._features: dict[str, Feature] = {}
+        for f in features:
+            self.register(f)
+
+    @classmethod
+    def default(cls, kernel: str = "gaussian") -> FeatureSet:
+        return cls([relative_position(kernel=kernel), relative_velocity(kernel=kernel),
+                    wing_type(), body_colour()])
+
+    def register(self, feature: Feature) -> None:
+        if feature.name in self._features:
+            raise InputError(f"feature {feature.name!r} is already registered")
+        self._features[feature.name] = feature
+
+    @property
+    def names(self) -> list[str]:
+        return list(self._features)
+
+    def __len__(self) -> int:
+        return len(self._features)
+
+    def vd_vd(self, vd: VDBatch) -> np.ndarray:
+        """(K_f, K_v, K_v) stacked per-feature similarities among VD P-IDs."""
+        return np.stack([f.vd_vd(vd) for f in self._features.values()]) if len(vd) else \
+            np.zeros((len(self), 0, 0))
+
+    def vd_ad(self, vd: VDBatch, ad: ADBatch) -> np.ndarray:
+        """(K_f, K_v, K_a) stacked per-feature similarities VD × AD."""
+        if len(vd) == 0 or len(ad) == 0:
+            return np.zeros((len(self), len(vd), len(ad)))
+        return np.stack([f.vd_ad(vd, ad) for f in self._features.values()])

@@ -1,0 +1,147 @@
+"""Typed records crossing into the pipeline: the observer, VD P-IDs, AD P-IDs (beacons).
+
+Frames: the observer's state and every AD P-ID are in world ENU [m, m/s]; a VD P-ID is relative to
+the observer, in its local level frame (ENU axes at the observer), as the sensors measure it.
+A VD position is given either as a polar measurement (r, θ = atan2(y, x), φ = asin(z/r) with
+their standard deviations; converted by :mod:`pipeline.mucm`) or as a Cartesian point with its
+covariance. Categorical features (wing type, body colour) are labels from one vocabulary shared
+by detector and beacon (e.g. ``"quad"``, ``"hex"``; ``"black"``) with the detector's confidence
+in [0, 1]; ``None`` = not observed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import numpy as np
+
+from ._checks import as_float_array, check_covariance
+from .errors import InputError
+
+
+def _vec(name: str, v, n: int = 3) -> np.ndarray:
+    a = as_float_array(name, v)
+    if a.shape != (n,):
+        raise InputError(f"{name}: expected shape ({n},), got {a.shape}")
+    return a
+
+
+def _conf(name: str, c: float) -> float:
+    c = float(c)
+    if not 0.0 <= c <= 1.0:
+        raise InputError(f"{name}: confidence must be in [0, 1], got {c!r}")
+    return c
+
+
+@dataclasses.dataclass(frozen=True)
+class ObserverState:
+    """The UAV running DPI-Mapping: time ``t`` [s], ``position``, ``velocity`` (3,) in world ENU
+    [m, m/s], ``heading`` [rad] = yaw of its forward axis, counter-clockwise from east."""
+
+    t: float
+    position: np.ndarray
+    velocity: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(3))
+    heading: float = 0.0
+
+    def __post_init__(self):
+        object.__setattr__(self, "position", _vec("observer.position", self.position))
+        object.__setattr__(self, "velocity", _vec("observer.velocity", self.velocity))
+        if not np.isfinite([self.t, self.heading]).all():
+            raise InputError("observer: t and heading must be finite")
+
+
+@dataclasses.dataclass(frozen=True)
+class PolarMeasurement:
+    """Range ``r`` [m], azimuth ``theta`` and elevation ``phi`` [rad] with error stds."""
+
+    r: float
+    theta: float
+    phi: float
+    sigma_r: float
+    sigma_theta: float
+    sigma_phi: float
+
+    def __post_init__(self):
+        v = np.array([self.r, self.theta, self.phi, self.sigma_r, self.sigma_theta,
+                      self.sigma_phi], float)
+        if not np.isfinite(v).all():
+            raise InputError(f"polar measurement: not finite: {v.tolist()}")
+        if self.r < 0 or min(self.sigma_r, self.sigma_theta, self.sigma_phi) < 0:
+            raise InputError(f"polar measurement: r and sigmas must be >= 0: {v.tolist()}")
+
+
+@dataclasses.dataclass(frozen=True)
+class VDPID:
+    """A neighbour seen in the visual domain (camera box or radar detection) at time ``t`` [s].
+
+    Exactly one of ``polar`` or (``position`` (3,) [m] relative, ``position_cov`` (3, 3) [m²]).
+    ``velocity`` (3,) [m/s] relative with ``velocity_cov`` if the sensor measures it.
+    ``source``: sensor name (``"camera"``, ``"radar"``). ``extra``: inputs of registered features.
+    """
+
+    t: float
+    polar: PolarMeasurement | None = None
+    position: np.ndarray | None = None
+    position_cov: np.ndarray | None = None
+    velocity: np.ndarray | None = None
+    velocity_cov: np.ndarray | None = None
+    wing_type: str | None = None
+    wing_confidence: float = 1.0
+    colour: str | None = None
+    colour_confidence: float = 1.0
+    source: str = "camera"
+    extra: dict[str, Any] = dataclasses.field(default_factory=dict)
+
+    def __post_init__(self):
+        if not np.isfinite(self.t):
+            raise InputError("VD P-ID: t must be finite")
+        if (self.polar is None) == (self.position is None):
+            raise InputError("VD P-ID: give exactly one of polar or position")
+        if self.position is not None:
+            object.__setattr__(self, "position", _vec("VD position", self.position))
+            if self.position_cov is None:
+                raise InputError("VD P-ID: position needs position_cov")
+            object.__setattr__(self, "position_cov",
+                               check_covariance("VD position_cov", self.position_cov, 3))
+        if self.velocity is not None:
+            object.__setattr__(self, "velocity", _vec("VD velocity", self.velocity))
+            cov = np.eye(3) if self.velocity_cov is None else self.velocity_cov
+            object.__setattr__(self, "velocity_cov", check_covariance("VD velocity_cov", cov, 3))
+        _conf("wing_confidence", self.wing_confidence)
+        _conf("colour_confidence", self.colour_confidence)
+
+
+@dataclasses.dataclass(frozen=True)
+class ADPID:
+    """A beacon: the neighbour's D-ID (e.g. its IP address) and its self-reported P-ID.
+
+    ``t`` [s] the time of the fix; ``position`` (3,) world ENU [m] from GNSS with
+    ``position_cov`` (3, 3) [m²]; ``velocity`` (3,) world ENU [m/s] (speed and course) with
+    ``velocity_cov``; ``airframe`` (wing type label), ``colour``; ``rssi_range`` [m] and its
+    std if the receiver estimated a range from RSSI (carried, not used by the default features).
+    """
+
+    d_id: str
+    t: float
+    position: np.ndarray
+    position_cov: np.ndarray
+    velocity: np.ndarray | None = None
+    velocity_cov: np.ndarray | None = None
+    airframe: str | None = None
+    colour: str | None = None
+    rssi_range: float | None = None
+    rssi_range_sigma: float | None = None
+    extra: dict[str, Any] = dataclasses.field(default_factory=dict)
+
+    def __post_init__(self):
+        if not np.isfinite(self.t):
+            raise InputError(f"beacon {self.d_id!r}: t must be finite")
+        object.__setattr__(self, "position", _vec("beacon position", self.position))
+        object.__setattr__(self, "position_cov",
+                           check_covariance("beacon position_cov", self.position_cov, 3))
+        if self.velocity is not None:
+            object.__setattr__(self, "velocity", _vec("beacon velocity", self.velocity))
+            cov = np.eye(3) * 0.25 if self.velocity_cov is None else self.velocity_cov
+            object.__setattr__(self, "velocity_cov",
+                               check_covariance("beacon velocity_cov", cov, 3))

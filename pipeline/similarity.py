@@ -1,0 +1,85 @@
+r"""Dynamic weights and the harmonic-mean similarity (paper §III-A), vectorised.
+
+For feature k with VD-VD similarities ``D_im`` (i ≠ m, in (0, 1]) the paper's distinguishability
+is ``p(i, k) = Σ_{j≠i} D_ij Π_{m≠i,j} (1 − D_im)`` (``rule="paper"``). Read literally this is the
+probability that *exactly one* other neighbour looks like i — it is 0 when i differs from all (the
+case the text calls distinguishable). ``rule="distinct"`` is the text's stated meaning,
+``p(i, k) = Π_{m≠i} (1 − D_im)``, the probability that i differs from every other neighbour.
+Both are computed without an O(K³) loop: ``Π_{m≠i,j} E_im = Π_{m≠i} E_im / E_ij`` with
+``E = 1 − D``, and an exact path when factors are 0 (count the zero factors of each row: none →
+divide; one → only the j at that zero keeps the product of the others; two or more → 0).
+
+``w_k = mean_i p(i, k)``, ``w'_k = w_k / Σ w``; if Σ w = 0 (e.g. K_v ≤ 1 under the paper rule, or
+all features ambiguous) the weights are uniform. Similarity: ``s(i, j) = 1 / Σ_k w'_k / D_k(i, j)``
+and the matching cost ``c(i, j) = 1/s = Σ_k w'_k / D_k(i, j)`` ≥ 1 (= 1 when every D is 1).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .errors import InputError
+
+RULES = ("paper", "distinct")
+
+
+def _check_square(D: np.ndarray) -> np.ndarray:
+    D = np.asarray(D, float)
+    if D.ndim != 2 or D.shape[0] != D.shape[1]:
+        raise InputError(f"D: expected a (K, K) matrix, got shape {D.shape}")
+    if np.isnan(D).any() or (D < 0).any() or (D > 1).any():
+        raise InputError("D: entries must be in [0, 1]")
+    return D
+
+
+def prevalence(D, rule: str = "paper") -> np.ndarray:
+    """``p(i)`` (K,) of one feature from its VD-VD similarity matrix ``D`` (K, K); the diagonal
+    is ignored."""
+    if rule not in RULES:
+        raise InputError(f"rule: expected one of {RULES}, got {rule!r}")
+    D = _check_square(D)
+    K = D.shape[0]
+    if K == 0:
+        return np.zeros(0)
+    E = 1.0 - D
+    off = ~np.eye(K, dtype=bool)
+    E_off = np.where(off, E, 1.0)  # neutral on the diagonal
+    zero = (E_off == 0.0)
+    nz_prod = np.where(zero, 1.0, E_off).prod(axis=1)  # product of the non-zero factors
+    if rule == "distinct":
+        return np.where(zero.any(axis=1), 0.0, nz_prod)
+    nzero = zero.sum(axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        excl = np.where(nzero[:, None] == 0, nz_prod[:, None] / E_off, 0.0)
+    one = (nzero == 1)[:, None] & zero
+    excl = np.where(one, nz_prod[:, None], excl)  # the lone zero factor is the excluded j
+    return np.where(off, D * excl, 0.0).sum(axis=1)
+
+
+def feature_weights(D_vv, rule: str = "paper") -> np.ndarray:
+    """Normalised weights ``w'`` (K_f,) from stacked VD-VD similarities ``D_vv`` (K_f, K, K)."""
+    D_vv = np.asarray(D_vv, float)
+    if D_vv.ndim != 3:
+        raise InputError(f"D_vv: expected shape (K_f, K, K), got {D_vv.shape}")
+    kf = D_vv.shape[0]
+    if kf == 0:
+        raise InputError("D_vv: no features")
+    w = np.array([prevalence(D, rule).mean() if D.shape[0] else 0.0 for D in D_vv])
+    total = w.sum()
+    return w / total if total > 0 else np.full(kf, 1.0 / kf)
+
+
+def cost_matrix(D_va, weights) -> np.ndarray:
+    """Matching cost ``c = Σ_k w'_k / D_k`` (K_v, K_a) from ``D_va`` (K_f, K_v, K_a) in (0, 1]."""
+    D_va = np.asarray(D_va, float)
+    w = np.asarray(weights, float)
+    if D_va.ndim != 3 or w.shape != (D_va.shape[0],):
+        raise InputError(f"cost_matrix: D_va {D_va.shape} and weights {w.shape} do not fit")
+    if (D_va <= 0).any() or (D_va > 1).any() or np.isnan(D_va).any():
+        raise InputError("D_va: entries must be in (0, 1]")
+    return np.tensordot(w, 1.0 / D_va, axes=1)
+
+
+def similarity(D_va, weights) -> np.ndarray:
+    """Harmonic-mean similarity ``s`` (K_v, K_a) in (0, 1] (paper eq. 1)."""
+    return 1.0 / cost_matrix(D_va, weights)
