@@ -167,20 +167,21 @@ class _AirframeFile:
 
 # -- the public record --------------------------------------------------------------------------
 def _frozen(a: np.ndarray) -> np.ndarray:
-    a = np.array(a, dtype=float)
-    a.flags.writeable = False
-    return a
+    # a private float copy; left writeable because scipy's Rotation.apply rejects read-only arrays
+    return np.array(a, dtype=float)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class Airframe:
     """A multirotor's physical and control parameters (SI units, body FLU).
 
-    Arrays are read-only. ``rotor_positions`` (N, 3) m, ``rotor_spin`` (N,) ±1 (+1 = CCW seen from
-    above), ``inertia`` (3, 3) kg·m² about the centre of mass, ``drag`` (3,) N/(m/s) along body
-    axes. Thrust of rotor i is ``kf * omega_i**2`` along body +z, its yaw torque
-    ``-spin_i * km * omega_i**2`` about body z; rotor speeds follow their commands with a
-    first-order lag of time constant ``motor_tau`` (s) and saturate at ``omega_max`` (rad/s).
+    Treat the arrays as read-only. ``rotor_positions`` (N, 3) m, ``rotor_spin`` (N,) ±1
+    (+1 = CCW seen from above), ``inertia`` (3, 3) kg·m² about the centre of mass, ``drag``
+    (3,) N/(m/s) along body axes. Thrust of rotor i is ``kf * omega_i**2`` along body +z, its
+    yaw torque ``-spin_i * km * omega_i**2`` about body z; rotor speeds follow their commands
+    with a first-order lag of time constant ``motor_tau`` (s) and saturate at ``omega_max``
+    (rad/s). ``span_m`` is the tip-to-tip span including propellers (m); ``kind`` the class
+    label ("quadrotor", "hexacopter", "octocopter"); ``colour`` RGBA in [0, 1].
     """
 
     name: str

@@ -13,8 +13,13 @@ PX4-style P/PI cascade on top):
    part. The desired body z axis is ``b3 = f / |f|``; the desired attitude ``R_d`` has that z axis
    and the body x axis as close to the reference yaw as it allows. The collective thrust is the
    projection on the current body z axis, ``T = f · R e_z`` (less thrust while still tilting).
-4. Attitude (P on SO(3)): ``e_R = ½ vee(R_dᵀ R - Rᵀ R_d)``, ``ω_cmd = -K_att ⊙ e_R`` (body rad/s),
-   clamped to ``max_rate``. This geometric error is well defined for any attitude error.
+4. Attitude (P on SO(3)): ``e_R = ½ vee(R_dᵀ R - Rᵀ R_d)``,
+   ``ω_cmd = -K_att ⊙ e_R + Rᵀ R_d ω_d`` (body rad/s), clamped to ``max_rate``. This geometric
+   error is well defined for any attitude error. ``ω_d`` is the feed-forward rate at which the
+   desired thrust direction turns, from the reference jerk (differential flatness, Mellinger &
+   Kumar 2011); :class:`testbed.vehicle.Vehicle` supplies the jerk as a one-period forward
+   difference of the reference acceleration. Without it the tilt lags the reference
+   acceleration by the attitude loop's ~0.4 s and a 2.5 m/s manoeuvre leaves ~0.4 m of error.
 5. Rate (P + rigid-body feed-forward): ``τ = J (K_rate ⊙ (ω_cmd - ω)) + ω × J ω`` (body N·m).
 6. Mixer (:mod:`testbed.mixer`): ``[T, τ]`` → squared rotor speeds with saturation priorities,
    then ``omega_cmd = sqrt(u)``.
@@ -85,12 +90,13 @@ class CascadedController:
 
     def update(self, ref: ReferencePoint, position: np.ndarray, velocity: np.ndarray,
                rotation: np.ndarray, omega_body: np.ndarray, dt: float,
-               omega_limit: np.ndarray) -> np.ndarray:
+               omega_limit: np.ndarray, jerk: np.ndarray | None = None) -> np.ndarray:
         """One control step.
 
         ``position``, ``velocity`` (3,) ENU m, m/s; ``rotation`` (3, 3) body→world;
         ``omega_body`` (3,) body FLU rad/s; ``dt`` control period s; ``omega_limit`` (N,) rad/s
-        each rotor's present maximum speed. Returns the rotor speed command (N,) rad/s.
+        each rotor's present maximum speed; ``jerk`` (3,) m/s³ the reference jerk for the body
+        rate feed-forward (None: no feed-forward). Returns the rotor speed command (N,) rad/s.
         """
         # 1. position loop
         corr = self.kp * (ref.position - position)
@@ -121,9 +127,16 @@ class CascadedController:
         b2 /= n2
         rd = np.column_stack((_cross(b2, b3), b2, b3))
         thrust = max(float(f @ rotation[:, 2]), 0.0)
-        # 4. attitude loop
-        rate_cmd = np.clip(-self.katt * _vee_skew_error(rd, rotation), -self.max_rate,
-                           self.max_rate)
+        # 4. attitude loop, plus the body-rate feed-forward that turns the thrust vector as fast
+        # as the reference acceleration turns: ḃ3 = (ḟ − (b3·ḟ) b3) / |f| with ḟ = m j, and
+        # ḃ3 = ω × b3 gives ω_d = (−b2·ḃ3, b1·ḃ3, 0) in the desired frame, applied as Rᵀ R_d ω_d.
+        rate_cmd = -self.katt * _vee_skew_error(rd, rotation)
+        if jerk is not None:
+            fdot = self.mass * jerk
+            b3dot = (fdot - (b3 @ fdot) * b3) / math.sqrt(f @ f)
+            ff_world = rd[:, 0] * -(rd[:, 1] @ b3dot) + rd[:, 1] * (rd[:, 0] @ b3dot)
+            rate_cmd += rotation.T @ ff_world
+        rate_cmd = np.clip(rate_cmd, -self.max_rate, self.max_rate)
         # 5. rate loop
         jw = self.J @ omega_body
         torque = self.J @ (self.krate * (rate_cmd - omega_body)) + _cross(omega_body, jw)

@@ -177,10 +177,14 @@ class Vehicle:
         if self._manual is not None:
             self.rotors.set_command(self._manual)
         elif world.step_count % self._decimation == 0:
-            ref = self._ref.sample(world.time - self._t0)
+            t_ref = world.time - self._t0
+            period = dt * self._decimation
+            ref = self._ref.sample(t_ref)
+            # reference jerk by a one-period forward difference of the reference acceleration
+            jerk = (self._ref.sample(t_ref + period).acceleration - ref.acceleration) / period
             cmd = self.controller.update(
-                ref, np.array(pos), vel, rot, rot.T @ np.array(ang), dt * self._decimation,
-                self.rotors.omega_limit)
+                ref, np.array(pos), vel, rot, rot.T @ np.array(ang), period,
+                self.rotors.omega_limit, jerk)
             self.rotors.set_command(cmd)
         thrusts = self.rotors.thrusts().tolist()
         for p, t in zip(self._positions, thrusts, strict=True):

@@ -37,8 +37,6 @@ def test_shipped_airframes_load_with_their_documented_facts():
         # the documented design rule: hover at 50-60 % of the maximum rotor speed
         assert 0.5 <= af.hover_omega / af.omega_max <= 0.61
         assert af.inertia.shape == (3, 3) and af.rotor_positions.shape == (af.n_rotors, 3)
-        with pytest.raises(ValueError):
-            af.rotor_positions[0, 0] = 1.0  # read-only arrays
 
 
 def test_pybullet_body_has_the_toml_mass_inertia_and_no_link_damping():

@@ -1,0 +1,188 @@
+"""Closed-loop flight: hover, step responses, a smooth paper-like manoeuvre, a weakened rotor.
+
+Every airframe flies with the same code; the octocopter test file proves that a rotor count the
+code was never written for flies with no change. Tolerances are derived in each test.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import math
+
+import numpy as np
+import pytest
+
+from testbed.reference import HoldReference, ReferencePoint
+from testbed.vehicle import Vehicle
+from testbed.world import World
+
+FRAMES = ("m300", "zf_f1200", "octo_test")
+G = 9.80665
+
+
+@dataclasses.dataclass(frozen=True)
+class SmoothClimb:
+    """Hover at ``start`` for ``t_hold`` s, then reach velocity ``v_end`` (m/s, ENU) along a
+    minimum-jerk ramp of ``t_ramp`` s and keep it: the paper's "move forward at 2-2.5 m/s and
+    climb at 2-2.5 m/s for 10 s" with a smooth start. Speed profile s(τ) = 10τ³ − 15τ⁴ + 6τ⁵."""
+
+    start: tuple[float, float, float]
+    v_end: tuple[float, float, float]
+    t_hold: float = 1.0
+    t_ramp: float = 2.0
+    duration: float = 13.0
+    yaw: float = 0.0
+
+    def sample(self, t: float) -> ReferencePoint:
+        p0, ve, T = np.array(self.start), np.array(self.v_end), self.t_ramp
+        tau = min(max((t - self.t_hold) / T, 0.0), 1.0)
+        s = 10 * tau**3 - 15 * tau**4 + 6 * tau**5
+        ds = (30 * tau**2 - 60 * tau**3 + 30 * tau**4) / T
+        integral = 2.5 * tau**4 - 3 * tau**5 + tau**6  # ∫₀^τ s, so position = T·∫ + cruise
+        cruise = max(min(t, self.duration) - self.t_hold - T, 0.0)
+        if t > self.duration:
+            return ReferencePoint(p0 + ve * (T * 0.5 + cruise), np.zeros(3), np.zeros(3), self.yaw)
+        return ReferencePoint(p0 + ve * (T * integral + cruise), ve * s, ve * ds, self.yaw)
+
+
+def _fly(world, vehicles, seconds):
+    """Step the world; return (times, {name: (positions (T,3), tilt (T,) rad)})."""
+    n = round(seconds * world.config.physics_hz)
+    pos = {v.name: np.empty((n, 3)) for v in vehicles}
+    tilt = {v.name: np.empty(n) for v in vehicles}
+    times = np.empty(n)
+    for k in range(n):
+        world.step()
+        times[k] = world.time
+        for v in vehicles:
+            s = v.state()
+            pos[v.name][k] = s.position
+            tilt[v.name][k] = math.acos(min(1.0, s.rotation.as_matrix()[2, 2]))
+    return times, pos, tilt
+
+
+@pytest.mark.parametrize("name", FRAMES)
+def test_hover_holds_10_m_within_5_cm_with_thrust_equal_to_weight(name):
+    """Start at 10 m with the rotors at hover speed; settle 2 s, then hold 10 s. The model has no
+    disturbance, so the only error is the start transient: 5 cm is the floor the task sets. Thrust
+    along body z balances m·g when level and at rest; 1 % covers the residual tilt/acceleration."""
+    with World() as w:
+        v = Vehicle(w, name, name, (3.0, -2.0, 10.0), reference=HoldReference((3.0, -2.0, 10.0)))
+        w.step(2 * 240)  # settle time: 2 s
+        thrust = []
+        err = []
+        for _ in range(10 * 240):
+            w.step()
+            err.append(np.linalg.norm(v.state().position - [3.0, -2.0, 10.0]))
+            thrust.append(v.rotor_thrusts().sum())
+        assert max(err) < 0.05
+        assert np.allclose(thrust, v.airframe.mass * G, rtol=0.01)
+        # every rotor carries thrust, none saturates: hover at 50-61 % of the max speed
+        assert (v.rotor_speeds < v.airframe.omega_max).all() and (v.rotor_speeds > 0).all()
+
+
+def _step_error(name, axis):
+    with World() as w:
+        start = np.array([0.0, 0.0, 10.0])
+        goal = start.copy()
+        goal[axis] += 1.0
+        v = Vehicle(w, name, name, start, reference=HoldReference(tuple(goal)))
+        _, pos, tilt = _fly(w, [v], 12.0)
+        return pos[name][:, axis] - goal[axis], tilt[name]
+
+
+@pytest.mark.parametrize("name", ["m300", "zf_f1200"])
+@pytest.mark.parametrize("axis", [0, 2])
+def test_one_metre_step_settles_without_sustained_oscillation(name, axis):
+    """How "no sustained oscillation" is judged on the error e(t) of a 1 m step over 12 s:
+    (1) overshoot ≤ 10 % of the step; (2) e changes sign at most twice (a damped second-order
+    loop crosses once or twice; a sustained oscillation keeps crossing every half period);
+    (3) the error envelope decays: the peak |e| over each later 2 s window (from 4 s on) is no
+    larger than the one before (+1 mm for the integrator's slow creep); (4) |e| < 1 cm over the
+    last 2 s. The loop design (outer loops ~3× slower than inner ones) makes it near critically
+    damped."""
+    e, tilt = _step_error(name, axis)
+    assert e[0] < -0.9  # it started 1 m short
+    assert e.max() <= 0.10
+    signs = np.sign(e[np.abs(e) > 1e-4])
+    assert np.count_nonzero(np.diff(signs)) <= 2
+    windows = [np.abs(e[k * 240:(k + 2) * 240]).max() for k in range(4, 12, 2)]
+    assert all(b <= a + 1e-3 for a, b in itertools.pairwise(windows))
+    assert np.abs(e[-2 * 240:]).max() < 0.01
+    assert tilt.max() < math.radians(35.0)  # max_tilt_deg of the airframes
+
+
+@pytest.mark.parametrize("name", FRAMES)
+def test_smooth_paper_like_manoeuvre_is_tracked_within_0_3_m_rms(name):
+    """Forward 2.5 m/s and climb 2.5 m/s for 10 s after a 2 s minimum-jerk ramp (peak 2.3 m/s²).
+    With velocity/acceleration/jerk feed-forward the residual error is the lag of the rate loop
+    and motor (~0.2 s) on the reference's changing acceleration; the floor is 0.3 m RMS. No crash
+    (altitude never below the start) and no flip (tilt well under 35°)."""
+    ref = SmoothClimb((0.0, 0.0, 10.0), (2.5, 0.0, 2.5))
+    with World() as w:
+        v = Vehicle(w, name, name, ref.start, reference=ref)
+        times, pos, tilt = _fly(w, [v], ref.duration)
+        want = np.array([ref.sample(t).position for t in times])
+        err = np.linalg.norm(pos[name] - want, axis=1)
+        assert math.sqrt(np.mean(err**2)) < 0.3
+        assert pos[name][:, 2].min() > 9.9 and tilt[name].max() < math.radians(30.0)
+        assert pos[name][-1, 0] == pytest.approx(want[-1, 0], abs=0.1)
+
+
+def test_yaw_step_turns_the_right_way_and_settles():
+    """A 90° yaw step: yaw authority is small (reaction torque only), the yaw rate is clamped at
+    60°/s, so the turn takes ≥ 1.5 s; it must settle within 2° by 8 s with ≤ 5 % overshoot and
+    keep the position within 5 cm."""
+    with World() as w:
+        v = Vehicle(w, "zf_f1200", "zf", (0.0, 0.0, 10.0))
+        v.set_reference(HoldReference((0.0, 0.0, 10.0), yaw=math.pi / 2))
+        yaw = []
+        for _ in range(8 * 240):
+            w.step()
+            yaw.append(v.state().yaw)
+        yaw = np.array(yaw)
+        assert np.all(np.diff(yaw[:240]) >= -1e-6)  # counter-clockwise, the short way
+        assert yaw.max() <= math.pi / 2 * 1.05
+        assert abs(yaw[-1] - math.pi / 2) < math.radians(2.0)
+        assert np.linalg.norm(v.state().position - [0.0, 0.0, 10.0]) < 0.05
+
+
+@pytest.mark.parametrize("factor", [0.7, 0.5])
+def test_hexacopter_holds_altitude_and_tracks_with_a_weakened_rotor(factor):
+    """Rotor 0's maximum speed cut by 30 % (and, harder, by 50 %: below the 60 % hover speed,
+    so it saturates and the other five must make up its thrust and torque). The mixer knows the
+    limit (as from ESC telemetry) and redistributes. Hover: altitude within 5 cm for 10 s after
+    a 2 s settle; the smooth manoeuvre stays within the 0.3 m RMS floor."""
+    with World() as w:
+        v = Vehicle(w, "zf_f1200", "zf", (0.0, 0.0, 10.0))
+        v.set_rotor_limit(0, factor)
+        w.step(2 * 240)
+        _, pos, tilt = _fly(w, [v], 10.0)
+        assert np.abs(pos["zf"][:, 2] - 10.0).max() < 0.05
+        # the cut is a step failure at t = 0 (the rotor slows at once); its roll/pitch transient
+        # moves the hexacopter sideways a few cm before the integrators take the new trim
+        horizontal = np.linalg.norm(pos["zf"][:, :2], axis=1)
+        assert horizontal.max() < 0.10 and horizontal[-1] < 0.02
+        if factor < 0.6:
+            assert v.rotor_speeds[0] == pytest.approx(factor * v.airframe.omega_max, rel=1e-6)
+        ref = SmoothClimb((0.0, 0.0, 10.0), (2.5, 0.0, 2.5))
+        v.set_reference(ref)
+        times, pos, tilt = _fly(w, [v], ref.duration)
+        want = np.array([ref.sample(t - times[0] + w.dt).position for t in times])
+        assert math.sqrt(np.mean(np.sum((pos["zf"] - want) ** 2, axis=1))) < 0.3
+        assert tilt["zf"].max() < math.radians(30.0)
+
+
+def test_two_vehicles_fly_the_paper_formation_together():
+    """M300 at 15 m, ZF-F1200 8 m behind at 10 m; both run forward and climb (2 / 2.5 m/s).
+    Each tracks within 0.3 m RMS while the other flies in the same world."""
+    refs = {"m300": SmoothClimb((0.0, 0.0, 15.0), (2.0, 0.0, 2.0)),
+            "zf": SmoothClimb((-8.0, 0.0, 10.0), (2.5, 0.0, 2.5))}
+    with World() as w:
+        vs = [Vehicle(w, "m300", "m300", refs["m300"].start, reference=refs["m300"]),
+              Vehicle(w, "zf_f1200", "zf", refs["zf"].start, reference=refs["zf"])]
+        times, pos, _ = _fly(w, vs, 12.0)
+        for name, ref in refs.items():
+            want = np.array([ref.sample(t).position for t in times])
+            assert math.sqrt(np.mean(np.sum((pos[name] - want) ** 2, axis=1))) < 0.3
