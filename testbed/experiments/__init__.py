@@ -1,0 +1,1 @@
+"""Experiments: flights, the paper replay and studies built from the testbed's pieces."""

@@ -1,0 +1,58 @@
+"""The ``fly`` job: fly every trial, write truth.csv, a summary, and optional frames."""
+
+from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+
+from rich.console import Console
+from rich.table import Table
+from tqdm import tqdm
+
+from testbed import atomic
+from testbed.errors import ConfigError
+from testbed.experiments.flight import TRUTH_COLUMNS, fly_trial
+from testbed.trajectories import paper_scenario
+
+SCENARIOS = ("paper",)
+
+
+def run_fly(scenario: str, trials: int, seed: int, out: Path, truth_hz: float = 30.0,
+            frames: bool = False, console: Console | None = None) -> dict:
+    """Fly ``trials`` trials of ``scenario``; returns the summary written to fly_summary.json."""
+    if scenario not in SCENARIOS:
+        raise ConfigError(f"--scenario {scenario!r}: unknown; choose one of {', '.join(SCENARIOS)}")
+    console = console or Console(stderr=True)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    plan = paper_scenario(trials=trials, seed=seed)
+    rows: list[list] = []
+    per_trial = []
+    t_wall = time.perf_counter()
+    sim_total = 0.0
+    for trial in plan:
+        with tqdm(total=round(trial.duration, 3), desc=f"trial {trial.index}", unit="sim s",
+                  leave=False, bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} sim s") as bar:
+            flight = fly_trial(trial, truth_hz=truth_hz, progress=bar.update)
+        rows.extend(flight.truth_rows())
+        sim_total += flight.sim_s
+        per_trial.append({"trial": trial.index, "heading_deg": math.degrees(trial.heading),
+                          "vehicles": flight.summary()})
+    wall = time.perf_counter() - t_wall
+    atomic.write_csv(out / "truth.csv", TRUTH_COLUMNS, rows)
+    summary = {"scenario": scenario, "trials": trials, "seed": seed, "truth_hz": truth_hz,
+               "sim_s": sim_total, "wall_s": wall, "realtime_factor": sim_total / wall,
+               "per_trial": per_trial}
+    atomic.write_json(out / "fly_summary.json", summary)
+    table = Table(title=f"fly {scenario}: {trials} trials, seed {seed}")
+    for col in ("trial", "vehicle", "RMS err (m)", "max err (m)", "max tilt (°)"):
+        table.add_column(col)
+    for tr in per_trial:
+        for name, s in tr["vehicles"].items():
+            table.add_row(str(tr["trial"]), name, f"{s['rms_error_m']:.3f}",
+                          f"{s['max_error_m']:.3f}", f"{s['max_tilt_deg']:.1f}")
+    Console().print(table)
+    Console().print(f"{sim_total:.1f} sim s in {wall:.1f} s wall "
+                    f"({sim_total / wall:.1f}× real time); wrote {out / 'truth.csv'}")
+    return summary
