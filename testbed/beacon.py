@@ -33,6 +33,8 @@ class BeaconIntervalConfig:
     displacement_m: float = 4.0  # D: ETSI EN 302 637-2 CAM position-change trigger
     min_interval_s: float = 0.1  # T_min: ETSI CAM upper rate 10 Hz
     max_interval_s: float = 1.0  # T_max: ETSI CAM lower rate 1 Hz; F3411 dynamic messages ≥ 1 Hz
+    neighbour_timeout_s: float = 3.0  # a neighbour unheard this long leaves v_rel (assumption:
+    # three missed beacons at T_max)
 
     def __post_init__(self) -> None:
         if not self.displacement_m > 0:
@@ -41,6 +43,10 @@ class BeaconIntervalConfig:
             raise ConfigError(
                 "beacon intervals need 0 < min_interval_s <= max_interval_s, got "
                 f"{self.min_interval_s}, {self.max_interval_s}"
+            )
+        if not self.neighbour_timeout_s > 0:
+            raise ConfigError(
+                f"beacon.neighbour_timeout_s must be > 0, got {self.neighbour_timeout_s}"
             )
 
 
