@@ -1,0 +1,11 @@
+"""The UAV swarm's mobility and 802.11 network, simulated on SimPy.
+
+- :mod:`~testbed.swarm.mobility`: 3-D random waypoint with a stationary start (Navidi & Camp).
+- :mod:`~testbed.swarm.timing`: 802.11a interframe spaces and airtime (integer ns).
+- :mod:`~testbed.swarm.phy`: the shared medium — per-packet shadowing, carrier sense, SINR.
+- :mod:`~testbed.swarm.mac`: the 802.11 DCF of one node (event-driven backoff with freezing).
+- :mod:`~testbed.swarm.network`: nodes, queues, packet records, the upper-layer API.
+- :mod:`~testbed.swarm.beacons`: beacon load at the beacon module's adaptive interval.
+- :mod:`~testbed.swarm.bianchi` and :mod:`~testbed.swarm.saturation`: Bianchi's saturation
+  model and the saturated scenario that validates the MAC against it.
+"""

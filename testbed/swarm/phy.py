@@ -1,0 +1,233 @@
+"""Shared-medium PHY of the swarm: per-packet channel draws, carrier sense and SINR reception.
+
+One :class:`Medium` object holds the radio state of every node as numpy arrays, so each
+transmission start or end costs a handful of vector operations over all nodes instead of a
+Python loop. The channel is :class:`testbed.radio.LogDistanceChannel` (log-distance path loss,
+log-normal shadowing). Model, with sources and assumptions:
+
+- **Received power** of a frame at every node is drawn once per frame and receiver when the frame
+  starts, from the positions at that instant (``mobility.positions``): shadowing is independent
+  per packet and link, with no temporal or spatial correlation (the radio model's and the
+  paper's RSSI model, σ = 5/√10 dB); the power is constant over the frame (a frame lasts < 2.5 ms,
+  a UAV at 60 m/s moves < 15 cm in that time). The drawn power is the RSSI reported with a
+  reception. Propagation delay is neglected (≤ 3 µs across the 600 m box, inside the 9 µs slot
+  budget that 802.11 reserves for it as aAirPropagationTime).
+- **Preamble detection / lock**: an idle receiver (not transmitting, not already receiving) locks
+  onto a new frame when its power reaches the receiver sensitivity (−82 dBm, the 6 Mbit/s
+  figure, since the PLCP header is always sent at 6 Mbit/s) and its SINR at the start reaches
+  the 6 Mbit/s threshold. A locked receiver stays on its frame: a later, stronger frame is
+  interference, not re-acquired (no "frame capture" re-sync, as ns-3's default PHY).
+- **SINR over the whole frame**: interference is the sum in mW of every other overlapping
+  frame's power at the receiver; the frame is decoded iff signal / (noise + max interference over
+  the frame) ≥ the rate's threshold. Thresholds (dB) are the 802.11a minimum sensitivities
+  (IEEE 802.11-2016 Table 17-18) minus the channel's noise floor (−91 dBm), i.e. the SNR at which
+  the standard's sensitivity figures are specified: 9 dB at 6 Mbit/s … 26 dB at 54 Mbit/s.
+  Capture follows: a frame survives an overlap when it stays that much above noise + interference.
+- **Carrier sense (CCA)**: a node senses the medium busy while it transmits, while it is locked
+  onto a frame (preamble detect, which at −82 dBm is the 802.11a CCA signal-detect level), while
+  the summed power of all frames reaches the energy-detect threshold (−62 dBm, IEEE 802.11-2016
+  §17.3.10.6: 20 dB above the minimum sensitivity), or while its NAV is set (virtual carrier
+  sense from an overheard unicast's Duration field, covering SIFS + ACK).
+- **Half duplex**: a node that starts to transmit abandons the frame it was receiving.
+
+Times are integer ns; powers dBm outside, mW inside.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from testbed.radio import LogDistanceChannel
+from testbed.swarm.errors import NetworkError
+from testbed.swarm.timing import SECOND, SENSITIVITY_DBM
+
+DATA, ACK = 0, 1
+BROADCAST = -1
+
+
+@dataclasses.dataclass(frozen=True)
+class PhyConfig:
+    """Carrier-sense and reception parameters.
+
+    - ``cs_threshold_dbm`` = −62 dBm: CCA energy-detect threshold (IEEE 802.11-2016
+      §17.3.10.6, 20 MHz channel).
+    - ``sinr_offset_db`` = 0 dB: added to every rate's SINR threshold (sensitivity − noise
+      floor); an assumption knob for receivers better or worse than the standard's minimum.
+    """
+
+    cs_threshold_dbm: float = -62.0
+    sinr_offset_db: float = 0.0
+
+
+def sinr_threshold_db(rate_mbps: int, noise_floor_dbm: float, offset_db: float = 0.0) -> float:
+    """SINR (dB) a frame at ``rate_mbps`` needs: 802.11a sensitivity − noise floor + offset."""
+    return SENSITIVITY_DBM[rate_mbps] - noise_floor_dbm + offset_db
+
+
+@dataclasses.dataclass(eq=False, slots=True)
+class Frame:
+    """One PPDU on the air. ``dst`` is a node index or :data:`BROADCAST`; times in ns."""
+
+    fid: int
+    kind: int  # DATA or ACK
+    src: int
+    dst: int
+    rate_mbps: int
+    duration_ns: int
+    seq: int = 0
+    packet: Any = None
+    t_start_ns: int = 0
+
+
+@dataclasses.dataclass
+class RxOutcome:
+    """What happened to a frame at the receivers when it ended.
+
+    ``ok``: indices (int array) of nodes that decoded it; ``rssi_dbm``: their received powers
+    (dBm), same order; ``failed``: indices of nodes that were locked on it but lost it to
+    interference (SINR below threshold).
+    """
+
+    ok: np.ndarray
+    rssi_dbm: np.ndarray
+    failed: np.ndarray
+
+
+@dataclasses.dataclass
+class PhyCounters:
+    """Reception counters over all nodes and frames."""
+
+    frames: int = 0
+    rx_ok: int = 0
+    rx_sinr_fail: int = 0  # locked, lost to interference (collision)
+    rx_aborted: int = 0  # locked, abandoned because the receiver started to transmit
+    rx_not_locked: int = 0  # power ≥ sensitivity but the receiver was busy or SINR too low
+
+
+class Medium:
+    """Radio state of ``n`` nodes sharing one channel.
+
+    ``positions_at(t_s)`` returns ``(n, 3)`` positions (m); ``schedule(t_ns, fn)`` runs ``fn()``
+    at time ``t_ns`` (used for NAV expiry). ``listeners`` (set by the network) is the list of the
+    nodes' MACs: a node with ``watch[i]`` true gets ``on_busy(t_ns)`` / ``on_idle(t_ns)`` when its
+    carrier-sense state changes.
+    """
+
+    def __init__(self, n: int, channel: LogDistanceChannel, positions_at: Callable,
+                 rng: np.random.Generator, config: PhyConfig, schedule: Callable):
+        self.n = n
+        self.channel = channel
+        self.config = config
+        self._positions_at = positions_at
+        self._rng = rng
+        self._schedule = schedule
+        self.noise_mw = 10.0 ** (channel.noise_floor_dbm / 10.0)
+        self.cs_mw = 10.0 ** (config.cs_threshold_dbm / 10.0)
+        self.sens_dbm = channel.sensitivity_dbm
+        self._thr = {r: 10.0 ** (sinr_threshold_db(r, channel.noise_floor_dbm,
+                                                   config.sinr_offset_db) / 10.0)
+                     for r in SENSITIVITY_DBM}
+        self._lock_thr = self._thr[6]
+        self.rx_total_mw = np.zeros(n)
+        self.tx_active = np.zeros(n, dtype=bool)
+        self.lock = np.full(n, -1, dtype=np.int64)
+        self.lock_sig_mw = np.zeros(n)
+        self.lock_max_interf_mw = np.zeros(n)
+        self.rx_error = np.zeros(n, dtype=bool)  # last reception failed → EIFS
+        self.nav_until = np.zeros(n, dtype=np.int64)
+        self.busy = np.zeros(n, dtype=bool)
+        self.idle_since = np.zeros(n, dtype=np.int64)
+        self.watch = np.zeros(n, dtype=bool)
+        self.listeners: list = []
+        self._active: dict[int, tuple[Frame, np.ndarray, np.ndarray]] = {}
+        self.counters = PhyCounters()
+
+    # -- carrier sense ---------------------------------------------------------------------------
+    def _update_busy(self, now: int) -> None:
+        busy = (self.tx_active | (self.lock >= 0) | (self.rx_total_mw >= self.cs_mw)
+                | (self.nav_until > now))
+        changed = busy != self.busy
+        if not changed.any():
+            return
+        self.idle_since[changed & ~busy] = now
+        self.busy = busy
+        for i in np.flatnonzero(changed & self.watch).tolist():
+            if busy[i]:
+                self.listeners[i].on_busy(now)
+            else:
+                self.listeners[i].on_idle(now)
+
+    def set_nav(self, nodes: np.ndarray, until_ns: int, now: int) -> None:
+        """Set the NAV of ``nodes`` (int array) to at least ``until_ns`` (virtual carrier sense)."""
+        if nodes.size == 0:
+            return
+        self.nav_until[nodes] = np.maximum(self.nav_until[nodes], until_ns)
+        self._update_busy(now)
+        self._schedule(until_ns, self._nav_expired)
+
+    def _nav_expired(self, now: int) -> None:
+        self._update_busy(now)
+
+    # -- transmissions ---------------------------------------------------------------------------
+    def start(self, frame: Frame, now: int) -> None:
+        """Put ``frame`` on the air at ``now`` (ns): draw its power at every node, update locks."""
+        s = frame.src
+        if self.tx_active[s]:
+            raise NetworkError(f"node {s} started a transmission while already transmitting")
+        pos = self._positions_at(now / SECOND)
+        d = np.linalg.norm(pos - pos[s], axis=1)
+        rssi = self.channel.sample_rx_power_dbm(d, self._rng)
+        mw = 10.0 ** (rssi / 10.0)
+        mw[s] = 0.0
+        rssi[s] = -np.inf
+        self._active[frame.fid] = (frame, mw, rssi)
+        self.counters.frames += 1
+        if self.lock[s] >= 0:
+            self.lock[s] = -1
+            self.counters.rx_aborted += 1
+        self.tx_active[s] = True
+        total = self.rx_total_mw + mw
+        self.rx_total_mw = total
+        locked = self.lock >= 0
+        interf = np.maximum(total - self.lock_sig_mw, 0.0)
+        np.maximum(self.lock_max_interf_mw, np.where(locked, interf, 0.0),
+                   out=self.lock_max_interf_mw)
+        audible = rssi >= self.sens_dbm
+        others = np.maximum(total - mw, 0.0)
+        can = audible & ~locked & ~self.tx_active
+        new = can & (mw >= self._lock_thr * (self.noise_mw + others))
+        self.counters.rx_not_locked += int(audible.sum() - new.sum())
+        self.lock[new] = frame.fid
+        self.lock_sig_mw[new] = mw[new]
+        self.lock_max_interf_mw[new] = others[new]
+        self._update_busy(now)
+
+    def end(self, frame: Frame, now: int) -> RxOutcome:
+        """Take ``frame`` off the air at ``now`` (ns) and return who decoded it."""
+        _, mw, rssi = self._active.pop(frame.fid)
+        self.tx_active[frame.src] = False
+        if self._active:
+            self.rx_total_mw = np.maximum(self.rx_total_mw - mw, 0.0)
+        else:
+            self.rx_total_mw = np.zeros(self.n)  # no float residue once the air is empty
+        mine = self.lock == frame.fid
+        good = self.lock_sig_mw >= self._thr[frame.rate_mbps] * (self.noise_mw
+                                                                  + self.lock_max_interf_mw)
+        ok = np.flatnonzero(mine & good)
+        failed = np.flatnonzero(mine & ~good)
+        self.lock[mine] = -1
+        self.rx_error[ok] = False
+        self.rx_error[failed] = True
+        self.counters.rx_ok += ok.size
+        self.counters.rx_sinr_fail += failed.size
+        self._update_busy(now)
+        return RxOutcome(ok=ok, rssi_dbm=rssi[ok], failed=failed)
+
+    def receiving_from(self, node: int, src: int, kind: int) -> bool:
+        """Whether ``node`` is locked onto a frame of ``kind`` (DATA/ACK) from ``src`` now."""
+        entry = self._active.get(int(self.lock[node]))
+        return entry is not None and entry[0].src == src and entry[0].kind == kind

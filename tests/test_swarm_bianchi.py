@@ -1,0 +1,53 @@
+"""The DCF under saturation against Bianchi's analytical model (IEEE JSAC 2000)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from testbed.swarm.bianchi import (
+    bianchi_closed_form_tau,
+    fixed_point,
+    saturation_throughput,
+    tau_of_p,
+)
+from testbed.swarm.saturation import simulate_saturation
+from testbed.swarm.timing import Dot11aTiming
+
+
+@pytest.mark.parametrize("p", [0.0, 0.1, 0.3, 0.5, 0.7, 0.9])
+def test_renewal_form_matches_bianchi_eq7_for_unlimited_retries(p: float) -> None:
+    # Bianchi's closed form (eq. 7) vs the renewal sum truncated at 400 stages (p^400 ≈ 0).
+    assert tau_of_p(p, 15, 1023, 400) == pytest.approx(bianchi_closed_form_tau(p, 15, 1023),
+                                                       rel=1e-7)
+
+
+def test_fixed_point_is_consistent_and_one_station_never_collides() -> None:
+    for n in (2, 10, 50):
+        tau, p = fixed_point(n, 15, 1023, 7)
+        assert p == pytest.approx(1 - (1 - tau) ** (n - 1), abs=1e-12)
+    tau, p = fixed_point(1, 15, 1023, 7)
+    assert p == 0.0 and tau == pytest.approx(2 / 17)  # mean backoff 7.5 slots + 1
+
+
+def test_single_station_throughput_is_exact_cycle_arithmetic() -> None:
+    # One station: cycle = DIFS + 7.5 slots + data + SIFS + ACK = 34 + 67.5 + 248 + 16 + 28 µs.
+    r = saturation_throughput(1, 1500, 54)
+    assert r.throughput_bps == pytest.approx(12000 / 393.5e-6, rel=1e-12)
+
+
+# Simulated 2 s of saturation after 0.1 s warm-up, 1500-byte MSDUs at 54 Mbit/s (ACK 24).
+# Monte-Carlo error: batch means over 10 × 0.2 s batches measure a standard error of 0.3–0.8 %
+# of the throughput (≈ 4000–5000 successes per run), so the 5 % tolerance is > 6 standard
+# errors; the rest of the budget covers the model's own approximations (its chain decrements
+# the counter in busy slots too, which overstates τ; measured deviations are −1.2 % … +2.3 %).
+@pytest.mark.parametrize("n", [5, 10, 20, 50])
+def test_saturation_throughput_matches_bianchi(n: int) -> None:
+    model = saturation_throughput(n, 1500, 54, Dot11aTiming())
+    sim = simulate_saturation(n, 1500, 54, duration_s=2.0, warmup_s=0.1, seed=100 + n)
+    batches = np.asarray(sim.batch_bps)
+    se = batches.std(ddof=1) / math.sqrt(batches.size)
+    assert se < 0.01 * sim.throughput_bps  # the MC error is what the tolerance assumes
+    assert sim.throughput_bps == pytest.approx(model.throughput_bps, rel=0.05)
