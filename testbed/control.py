@@ -26,7 +26,11 @@ PX4-style P/PI cascade on top):
 
 The whole cascade runs at ``gains.control_hz`` (240 Hz by default: every physics step) with a
 zero-order hold in between; the motor lag and physics run at the world rate. The controller is
-pure (no PyBullet): it takes arrays, so it can be tested and reused on its own.
+pure (no PyBullet): it takes arrays, so it can be tested and reused on its own. Steps 1-5 are
+written out in scalar Python floats: for 3-vectors that is ~3× faster than numpy's per-call
+overhead, and the controller is most of the cost of a physics step (``testbed/benchmarks/
+physics.py``); ``tests/test_flight_control.py`` checks them against a numpy transcription of the
+equations above. The inertia is diagonal (the airframe loader requires principal axes).
 """
 
 from __future__ import annotations
@@ -42,51 +46,41 @@ from testbed.reference import ReferencePoint
 GRAVITY = 9.80665  # m/s², the world's standard gravity (testbed.world.WorldConfig default)
 
 
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a × b for (3,) vectors (np.cross costs ~30 µs of Python overhead per call)."""
-    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
-                     a[0] * b[1] - a[1] * b[0]])
-
-
-def _vee_skew_error(rd: np.ndarray, r: np.ndarray) -> np.ndarray:
-    """½ vee(R_dᵀ R − Rᵀ R_d) (3,) for rotation matrices (3, 3)."""
-    m = rd.T @ r
-    return 0.5 * np.array([m[2, 1] - m[1, 2], m[0, 2] - m[2, 0], m[1, 0] - m[0, 1]])
-
-
 class CascadedController:
     """Position-tracking controller of one multirotor; gains and geometry from the airframe.
 
     Call :meth:`update` once per control period with the measured state; it returns the rotor
-    speed command (N,) rad/s. ``gravity`` (m/s²) must match the world's.
+    speed command (N,) rad/s. ``gravity`` (m/s²) must match the world's. After each call
+    ``last_wrench`` (4,) holds the requested [T (N), τx, τy, τz (N·m, body)] and
+    ``last_rate_cmd`` (3,) the body-rate command (rad/s).
     """
 
     def __init__(self, airframe: Airframe, gravity: float = GRAVITY):
         self.af = airframe
         g = airframe.gains
         self.g = float(gravity)
-        self.mass = airframe.mass
-        self.J = np.array(airframe.inertia, dtype=float)
-        self.kp = np.array(g.pos_p)
-        self.kv = np.array(g.vel_p)
-        self.ki = np.array(g.vel_i)
-        self.ki_lim = g.vel_i_limit
-        self.katt = np.array(g.att_p)
-        self.krate = np.array(g.rate_p)
-        self.max_rate = np.array(g.max_rate)
+        self.mass = float(airframe.mass)
+        self.J = tuple(float(v) for v in np.diag(airframe.inertia))
+        self.kp = tuple(g.pos_p)
+        self.kv = tuple(g.vel_p)
+        self.ki = tuple(g.vel_i)
+        self.ki_lim = float(g.vel_i_limit)
+        self.katt = tuple(g.att_p)
+        self.krate = tuple(g.rate_p)
+        self.max_rate = tuple(g.max_rate)
         self.tan_tilt = math.tan(g.max_tilt)
-        self.max_xy, self.max_z = g.max_speed_xy, g.max_speed_z
-        self.drag = np.array(airframe.drag)
+        self.max_xy, self.max_z = float(g.max_speed_xy), float(g.max_speed_z)
+        self.drag = tuple(float(v) for v in airframe.drag)
         self.allocation = allocation_matrix(airframe.rotor_positions, airframe.rotor_spin,
                                             airframe.kf, airframe.km)
         self.mixer = Mixer(self.allocation)
-        self.integral = np.zeros(3)  # ∫(v_cmd − v) dt weighted by Ki: m/s²
-        self.last_wrench = np.zeros(4)  # requested [T, τx, τy, τz]
+        self.integral = [0.0, 0.0, 0.0]  # Ki ∫(v_cmd − v) dt per world axis, m/s²
+        self.last_wrench = np.zeros(4)
         self.last_rate_cmd = np.zeros(3)
 
     def reset(self) -> None:
         """Forget the integrator state (e.g. when a new reference starts far away)."""
-        self.integral[:] = 0.0
+        self.integral = [0.0, 0.0, 0.0]
 
     def update(self, ref: ReferencePoint, position: np.ndarray, velocity: np.ndarray,
                rotation: np.ndarray, omega_body: np.ndarray, dt: float,
@@ -98,51 +92,89 @@ class CascadedController:
         each rotor's present maximum speed; ``jerk`` (3,) m/s³ the reference jerk for the body
         rate feed-forward (None: no feed-forward). Returns the rotor speed command (N,) rad/s.
         """
-        # 1. position loop
-        corr = self.kp * (ref.position - position)
-        h = math.hypot(corr[0], corr[1])
+        px, py, pz = np.asarray(position, dtype=float).tolist()
+        vx, vy, vz = np.asarray(velocity, dtype=float).tolist()
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = np.asarray(
+            rotation, dtype=float).ravel().tolist()
+        wx, wy, wz = np.asarray(omega_body, dtype=float).tolist()
+        qx, qy, qz = np.asarray(ref.position, dtype=float).tolist()
+        ux, uy, uz = np.asarray(ref.velocity, dtype=float).tolist()
+        ax, ay, az = np.asarray(ref.acceleration, dtype=float).tolist()
+        kp, kv, ki, lim = self.kp, self.kv, self.ki, self.ki_lim
+        m = self.mass
+
+        # 1. position loop: velocity command = feed-forward + clamped P correction
+        cx, cy, cz = kp[0] * (qx - px), kp[1] * (qy - py), kp[2] * (qz - pz)
+        h = math.hypot(cx, cy)
         if h > self.max_xy:
-            corr[:2] *= self.max_xy / h
-        corr[2] = min(max(corr[2], -self.max_z), self.max_z)
-        ev = ref.velocity + corr - velocity
-        # 2. velocity loop
-        self.integral = np.clip(self.integral + self.ki * ev * dt, -self.ki_lim, self.ki_lim)
-        acc = ref.acceleration + self.kv * ev + self.integral
-        # 3. thrust vector with drag feed-forward (drag along body axes, rotated to world)
-        v_body = rotation.T @ velocity
-        f = self.mass * acc + rotation @ (self.drag * v_body)
-        f[2] += self.mass * self.g
-        fz = max(f[2], 0.1 * self.mass * self.g)
-        f[2] = fz
-        h = math.hypot(f[0], f[1])
+            cx, cy = cx * self.max_xy / h, cy * self.max_xy / h
+        cz = min(max(cz, -self.max_z), self.max_z)
+        ex, ey, ez = ux + cx - vx, uy + cy - vy, uz + cz - vz
+        # 2. velocity loop (PI, clamped integral)
+        it = self.integral
+        it[0] = min(max(it[0] + ki[0] * ex * dt, -lim), lim)
+        it[1] = min(max(it[1] + ki[1] * ey * dt, -lim), lim)
+        it[2] = min(max(it[2] + ki[2] * ez * dt, -lim), lim)
+        ax += kv[0] * ex + it[0]
+        ay += kv[1] * ey + it[1]
+        az += kv[2] * ez + it[2]
+        # 3. thrust vector f = m (a + g e_z) + R diag(d) Rᵀ v, tilt-limited
+        dx, dy, dz = self.drag
+        bx = dx * (r00 * vx + r10 * vy + r20 * vz)
+        by = dy * (r01 * vx + r11 * vy + r21 * vz)
+        bz = dz * (r02 * vx + r12 * vy + r22 * vz)
+        fx = m * ax + r00 * bx + r01 * by + r02 * bz
+        fy = m * ay + r10 * bx + r11 * by + r12 * bz
+        fz = max(m * (az + self.g) + r20 * bx + r21 * by + r22 * bz, 0.1 * m * self.g)
+        h = math.hypot(fx, fy)
         if h > fz * self.tan_tilt:
-            f[:2] *= fz * self.tan_tilt / h
-        b3 = f / math.sqrt(f @ f)
-        c1 = np.array([math.cos(ref.yaw), math.sin(ref.yaw), 0.0])
-        b2 = _cross(b3, c1)
-        n2 = math.sqrt(b2 @ b2)
-        if n2 < 1e-6:  # thrust along the yaw direction (|tilt| = 90°): keep the current heading
-            b2 = _cross(b3, rotation[:, 0])
-            n2 = math.sqrt(b2 @ b2)
-        b2 /= n2
-        rd = np.column_stack((_cross(b2, b3), b2, b3))
-        thrust = max(float(f @ rotation[:, 2]), 0.0)
-        # 4. attitude loop, plus the body-rate feed-forward that turns the thrust vector as fast
-        # as the reference acceleration turns: ḃ3 = (ḟ − (b3·ḟ) b3) / |f| with ḟ = m j, and
-        # ḃ3 = ω × b3 gives ω_d = (−b2·ḃ3, b1·ḃ3, 0) in the desired frame, applied as Rᵀ R_d ω_d.
-        rate_cmd = -self.katt * _vee_skew_error(rd, rotation)
+            fx, fy = fx * fz * self.tan_tilt / h, fy * fz * self.tan_tilt / h
+        fn = math.sqrt(fx * fx + fy * fy + fz * fz)
+        z0, z1, z2 = fx / fn, fy / fn, fz / fn  # desired body z (b3)
+        c0, c1 = math.cos(ref.yaw), math.sin(ref.yaw)
+        y0, y1, y2 = -z2 * c1, z2 * c0, z0 * c1 - z1 * c0  # b3 × (cos ψ, sin ψ, 0)
+        n = math.sqrt(y0 * y0 + y1 * y1 + y2 * y2)
+        if n < 1e-6:  # thrust along the yaw direction (tilt 90°): keep the present heading
+            y0, y1, y2 = z1 * r20 - z2 * r10, z2 * r00 - z0 * r20, z0 * r10 - z1 * r00
+            n = math.sqrt(y0 * y0 + y1 * y1 + y2 * y2)
+        y0, y1, y2 = y0 / n, y1 / n, y2 / n  # b2
+        x0, x1, x2 = y1 * z2 - y2 * z1, y2 * z0 - y0 * z2, y0 * z1 - y1 * z0  # b1 = b2 × b3
+        thrust = max(fx * r02 + fy * r12 + fz * r22, 0.0)
+        # 4. attitude loop: e_R = ½ vee(R_dᵀ R − Rᵀ R_d); (R_dᵀ R)_ij = b_i · (column j of R)
+        m21 = z0 * r01 + z1 * r11 + z2 * r21
+        m12 = y0 * r02 + y1 * r12 + y2 * r22
+        m02 = x0 * r02 + x1 * r12 + x2 * r22
+        m20 = z0 * r00 + z1 * r10 + z2 * r20
+        m10 = y0 * r00 + y1 * r10 + y2 * r20
+        m01 = x0 * r01 + x1 * r11 + x2 * r21
+        ka = self.katt
+        sx = -ka[0] * 0.5 * (m21 - m12)
+        sy = -ka[1] * 0.5 * (m02 - m20)
+        sz = -ka[2] * 0.5 * (m10 - m01)
         if jerk is not None:
-            fdot = self.mass * jerk
-            b3dot = (fdot - (b3 @ fdot) * b3) / math.sqrt(f @ f)
-            ff_world = rd[:, 0] * -(rd[:, 1] @ b3dot) + rd[:, 1] * (rd[:, 0] @ b3dot)
-            rate_cmd += rotation.T @ ff_world
-        rate_cmd = np.clip(rate_cmd, -self.max_rate, self.max_rate)
-        # 5. rate loop
-        jw = self.J @ omega_body
-        torque = self.J @ (self.krate * (rate_cmd - omega_body)) + _cross(omega_body, jw)
+            # feed-forward: ḃ3 = (ḟ − (b3·ḟ) b3) / |f| with ḟ = m j; ω_d = (−b2·ḃ3, b1·ḃ3, 0)
+            jx, jy, jz = np.asarray(jerk, dtype=float).tolist()
+            jx, jy, jz = m * jx / fn, m * jy / fn, m * jz / fn
+            dot = z0 * jx + z1 * jy + z2 * jz
+            d0, d1, d2 = jx - dot * z0, jy - dot * z1, jz - dot * z2
+            w1 = -(y0 * d0 + y1 * d1 + y2 * d2)
+            w2 = x0 * d0 + x1 * d1 + x2 * d2
+            g0, g1, g2 = x0 * w1 + y0 * w2, x1 * w1 + y1 * w2, x2 * w1 + y2 * w2  # R_d ω_d
+            sx += r00 * g0 + r10 * g1 + r20 * g2  # Rᵀ (R_d ω_d)
+            sy += r01 * g0 + r11 * g1 + r21 * g2
+            sz += r02 * g0 + r12 * g1 + r22 * g2
+        mr = self.max_rate
+        sx = min(max(sx, -mr[0]), mr[0])
+        sy = min(max(sy, -mr[1]), mr[1])
+        sz = min(max(sz, -mr[2]), mr[2])
+        # 5. rate loop: τ = J K_rate (ω_cmd − ω) + ω × J ω
+        jx_, jy_, jz_ = self.J
+        kr = self.krate
+        tx = jx_ * kr[0] * (sx - wx) + (jz_ - jy_) * wy * wz
+        ty = jy_ * kr[1] * (sy - wy) + (jx_ - jz_) * wz * wx
+        tz = jz_ * kr[2] * (sz - wz) + (jy_ - jx_) * wx * wy
         # 6. mixer
-        wrench = np.array([thrust, torque[0], torque[1], torque[2]])
+        wrench = np.array([thrust, tx, ty, tz])
         self.last_wrench = wrench
-        self.last_rate_cmd = rate_cmd
-        u = self.mixer.mix(wrench, omega_limit**2)
-        return np.sqrt(u)
+        self.last_rate_cmd = np.array([sx, sy, sz])
+        return np.sqrt(self.mixer.mix(wrench, np.asarray(omega_limit) ** 2))

@@ -186,3 +186,56 @@ def test_two_vehicles_fly_the_paper_formation_together():
         for name, ref in refs.items():
             want = np.array([ref.sample(t).position for t in times])
             assert math.sqrt(np.mean(np.sum((pos[name] - want) ** 2, axis=1))) < 0.3
+
+
+def _wrench_oracle(af, ref, p, v, rot, w_body, dt, jerk):
+    """The controller's documented equations (testbed.control docstring) in plain numpy."""
+    g = af.gains
+    corr = np.array(g.pos_p) * (ref.position - p)
+    h = np.hypot(*corr[:2])
+    if h > g.max_speed_xy:
+        corr[:2] *= g.max_speed_xy / h
+    corr[2] = np.clip(corr[2], -g.max_speed_z, g.max_speed_z)
+    ev = ref.velocity + corr - v
+    integral = np.clip(np.array(g.vel_i) * ev * dt, -g.vel_i_limit, g.vel_i_limit)
+    acc = ref.acceleration + np.array(g.vel_p) * ev + integral
+    f = af.mass * (acc + np.array([0.0, 0.0, G])) + rot @ np.diag(af.drag) @ rot.T @ v
+    f[2] = max(f[2], 0.1 * af.mass * G)
+    if np.hypot(*f[:2]) > f[2] * math.tan(g.max_tilt):
+        f[:2] *= f[2] * math.tan(g.max_tilt) / np.hypot(*f[:2])
+    b3 = f / np.linalg.norm(f)
+    b2 = np.cross(b3, [math.cos(ref.yaw), math.sin(ref.yaw), 0.0])
+    b2 /= np.linalg.norm(b2)
+    rd = np.column_stack([np.cross(b2, b3), b2, b3])
+    thrust = max(f @ rot[:, 2], 0.0)
+    skew = rd.T @ rot - rot.T @ rd
+    e_r = 0.5 * np.array([skew[2, 1], skew[0, 2], skew[1, 0]])
+    fdot = af.mass * jerk
+    b3dot = (fdot - (b3 @ fdot) * b3) / np.linalg.norm(f)
+    w_d = np.array([-(rd[:, 1] @ b3dot), rd[:, 0] @ b3dot, 0.0])
+    rate = np.clip(-np.array(g.att_p) * e_r + rot.T @ rd @ w_d, -np.array(g.max_rate),
+                   np.array(g.max_rate))
+    j = af.inertia
+    tau = j @ (np.array(g.rate_p) * (rate - w_body)) + np.cross(w_body, j @ w_body)
+    return np.array([thrust, *tau]), rate
+
+
+@pytest.mark.parametrize("name", FRAMES)
+def test_controller_scalar_code_matches_a_numpy_transcription_of_its_equations(name, rng):
+    from scipy.spatial.transform import Rotation
+
+    from testbed.airframe import load_airframe
+    from testbed.control import CascadedController
+
+    af = load_airframe(name)
+    for _ in range(40):
+        ctrl = CascadedController(af, gravity=G)
+        ref = ReferencePoint(rng.normal(0, 3, 3), rng.normal(0, 2, 3), rng.normal(0, 2, 3),
+                             float(rng.uniform(-math.pi, math.pi)))
+        p, v = rng.normal(0, 3, 3), rng.normal(0, 2, 3)
+        rot = Rotation.from_rotvec(rng.normal(0, 0.4, 3)).as_matrix()
+        w_body, jerk = rng.normal(0, 0.5, 3), rng.normal(0, 3, 3)
+        ctrl.update(ref, p, v, rot, w_body, 1 / 240, np.full(af.n_rotors, af.omega_max), jerk)
+        wrench, rate = _wrench_oracle(af, ref, p, v, rot, w_body, 1 / 240, jerk)
+        assert np.allclose(ctrl.last_wrench, wrench, rtol=1e-9, atol=1e-9)
+        assert np.allclose(ctrl.last_rate_cmd, rate, rtol=1e-9, atol=1e-12)
