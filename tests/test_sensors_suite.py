@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import math
 
 import numpy as np
@@ -136,3 +137,23 @@ def test_suite_input_errors():
     with pytest.raises(ConfigError, match="needs a world"):
         SensorSuite([VehicleSensors("a", "10.0.0.1", "quadrotor", (0, 0, 0), lrf_target="b")])
     assert math.isfinite(suite.config.radio.mean_range_m)
+
+
+def test_a_vehicle_in_between_hides_the_one_behind_from_the_radar():
+    # Real airframe collision shapes: a third vehicle halfway on the M300–ZF line occludes the ZF.
+    with World(seed=0) as world:
+        m300 = Vehicle(world, "m300", "m300", M300_POS)
+        zf = Vehicle(world, "zf_f1200", "zf1200", ZF_POS)
+        mid = Vehicle(world, "m300", "blocker", (M300_POS + ZF_POS) / 2)
+        cfg = SensorsConfig()
+        cfg = dataclasses.replace(cfg, radar=dataclasses.replace(
+            cfg.radar, pd_max=1.0, pd_r50_m=1e3, clutter_rate_per_scan=0.0))  # Pd = 1
+        suite = SensorSuite([vehicle_sensors(m300, "10.0.0.1", radar=True),
+                       vehicle_sensors(zf, "10.0.0.2"), vehicle_sensors(mid, "10.0.0.3")],
+                      cfg, 0, world)
+        seen = []
+        for _ in range(20):
+            world.step(24)
+            o = suite.observe(world.time, [m300.state(), zf.state(), mid.state()])
+            seen += [d.truth for d in o.radar]
+        assert seen.count("blocker") == 20 and "zf1200" not in seen
