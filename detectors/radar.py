@@ -23,6 +23,11 @@ Occlusion: a ray from the observer to the target's centre (``pybullet.rayTestBat
 first body hit is neither the target nor the observer, the target is occluded. A hit on the
 observer's own body is skipped by re-casting from just beyond the hit.
 
+Mounting (assumptions): the radar sits at the vehicle's centre of mass (its real offset on top
+of the M300, ≈ 0.2 m, is neglected) and its elevation FOV is taken in the local level frame, as
+if stabilised; a body-fixed radar's FOV would tilt with the airframe (a few degrees at the
+paper's speeds).
+
 The CSM radar of the paper's M300 has no public specification: every figure below is an
 assumption, typical of 24/77 GHz FMCW obstacle-avoidance radars, and says so.
 """
