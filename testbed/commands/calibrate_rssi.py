@@ -19,7 +19,7 @@ def calibrate_rssi(
     out: Path = typer.Option(..., help="Output folder for rssi_fit.json and the plot."),
     seed: int = typer.Option(0, help="Seed of the shadowing draws."),
     config: Path = typer.Option(
-        None, help="Sensors TOML (its [radio] and [calibration] tables); default: built-ins."
+        None, help="Sensors TOML (its radio and calibration tables); default: built-ins."
     ),
 ) -> None:
     """Fit P0 and the path-loss exponent to a simulated calibration flight (paper Fig. 5a)."""
