@@ -132,10 +132,18 @@ def gl_projection_matrix(
 
 
 def depth_from_zbuffer(zbuf: np.ndarray, near: float, far: float) -> np.ndarray:
-    """Metric depth along the optical axis (m) from PyBullet's z-buffer; ``inf`` where empty."""
-    d = np.asarray(zbuf, dtype=np.float64)
-    z = far * near / (far - (far - near) * d)
-    z[z >= 0.999 * far] = np.inf
+    """Metric depth along the optical axis (m) from PyBullet's z-buffer; ``inf`` where empty.
+
+    z = far·near / (far − (far − near)·d), evaluated in float64 (the subtraction cancels badly in
+    float32) and returned as float32. "Empty" is z ≥ 0.999·far (the cleared buffer reads d ≈ 1).
+    """
+    empty_d = (far - far * near / (0.999 * far)) / (far - near)  # d at z = 0.999·far
+    z = np.asarray(zbuf, dtype=np.float64)
+    empty = z >= empty_d
+    z *= -(far - near)
+    z += far
+    np.divide(far * near, z, out=z)
+    z[empty] = np.inf
     return z.astype(np.float32)
 
 
@@ -385,12 +393,17 @@ class Camera:
     # -- ground truth -----------------------------------------------------------------------------
     def _boxes(self, seg: np.ndarray, pose: CameraPose, exclude: set[str],
                visibility: bool) -> tuple[VehicleBox, ...]:
-        counts = np.bincount(seg.ravel() + 1)
+        # Only owned bodies can get a box; comparing per candidate body beats a bincount of ids.
         owners: dict[str, list[int]] = {}
-        for body in np.nonzero(counts[1:])[0]:
-            owner = self.world.owner_of(int(body))
-            if owner is not None and owner not in exclude:
-                owners.setdefault(owner, []).append(int(body))
+        counts: dict[int, int] = {}
+        for body in _all_bodies(self.world.client):
+            owner = self.world.owner_of(body)
+            if owner is None or owner in exclude:
+                continue
+            n = int(np.count_nonzero(seg == body))
+            if n:
+                counts[body] = n
+                owners.setdefault(owner, []).append(body)
         H, W = seg.shape
         out = []
         for owner, bodies in sorted(owners.items()):
@@ -398,7 +411,7 @@ class Camera:
             rows = np.flatnonzero(mask.any(axis=1))
             cols = np.flatnonzero(mask.any(axis=0))
             box = (cols[0] - 0.5, rows[0] - 0.5, cols[-1] + 0.5, rows[-1] + 0.5)
-            pixels = int(counts[np.asarray(bodies) + 1].sum())
+            pixels = sum(counts[b] for b in bodies)
             if not visibility:
                 edge = rows[0] == 0 or cols[0] == 0 or rows[-1] == H - 1 or cols[-1] == W - 1
                 out.append(VehicleBox(owner, tuple(bodies), box, pixels, truncated=bool(edge)))
