@@ -214,3 +214,64 @@ def test_bad_sends_raise() -> None:
         net.send(0, 1, 100, rate_mbps=11)
     with pytest.raises(NetworkError, match="queue_limit"):
         NetworkConfig(queue_limit=-1)
+
+
+def test_nav_protects_the_ack_from_a_node_hidden_from_the_receiver() -> None:
+    # A (0 m) sends unicasts to B (−500 m). C (+100 m) hears A's data but not B (600 m away,
+    # −82.3 dBm < −82 dBm), so it cannot sense B's ACK. C gets a frame during A's data: without
+    # NAV it could transmit from DIFS (34 µs) after the data, inside the ACK (16–60 µs), and
+    # destroy it at A. With NAV (SIFS + ACK from the overheard data frame) it waits until the
+    # ACK is over, then DIFS + backoff: every unicast is acked at the first attempt.
+    net, _ = _net([[0, 0, 0], [-500, 0, 0], [100, 0, 0]], seed=5)
+    rounds = 300
+    for r in range(rounds):
+        t = 1_000 * US + r * 5_000 * US
+        net.call_at(t, lambda now: net.send(0, 1, 264))
+        net.call_at(t + 100 * US, lambda now: net.send(2, BROADCAST, 264))
+    net.run(2.0)
+    uni = [p for p in net.packets if p.src == 0]
+    bc = [p for p in net.packets if p.src == 2]
+    assert all(p.status == "acked" and p.attempts == 1 for p in uni)
+    for u, b in zip(uni, bc, strict=True):
+        data_end = u.t_first_tx_ns + DATA6
+        waited = b.t_first_tx_ns - (data_end + SIFS + ACK6 + DIFS)
+        assert waited >= 0 and waited % SLOT == 0
+
+
+def test_eifs_after_a_corrupted_frame() -> None:
+    # Hidden terminals A and C collide at B. B has a frame queued meanwhile; after the frame it
+    # was locked onto (A's) ends in error, B waits EIFS (94 µs) before counting its backoff.
+    # C's frame (−80.7 dBm at B) stays below the −62 dBm energy-detect threshold after that.
+    net, _ = _net([[-500, 0, 0], [0, 0, 0], [500, 0, 0]], seed=2)
+    rounds = 100
+    for r in range(rounds):
+        t = 1_000 * US + r * 5_000 * US
+        net.call_at(t, lambda now: net.send(0, BROADCAST, 264))
+        net.call_at(t + 100 * US, lambda now: (net.send(2, BROADCAST, 264),
+                                               net.send(1, BROADCAST, 100)))
+    net.run(1.0)
+    for r in range(rounds):
+        a, c, b = net.packets[3 * r: 3 * r + 3]
+        assert (a.src, b.src, c.src) == (0, 1, 2) and a.n_received == 0
+        waited = b.t_first_tx_ns - (a.t_first_tx_ns + DATA6 + 94 * US)
+        assert waited >= 0 and waited % SLOT == 0 and waited <= 15 * SLOT
+
+
+def test_lost_acks_cause_retries_but_no_duplicate_delivery() -> None:
+    # A link at the edge of the range (mean margin +0.3σ, per-packet shadowing): data and ACK
+    # are each lost with probability ≈ 0.38. A lost ACK after a decoded data frame makes the
+    # sender retry; the receiver acknowledges the copy but must not deliver it twice.
+    ch = LogDistanceChannel()
+    d = 10 ** ((ch.p0_dbm - (ch.sensitivity_dbm + 0.3 * ch.shadowing_sigma_db)) / 20.0)
+    net, got = _net([[0, 0, 0], [d, 0, 0]], sigma=ch.shadowing_sigma_db, seed=9)
+    n = 400
+    for k in range(n):
+        net.call_at(k * 20_000 * US, lambda now: net.send(0, 1, 264))
+    net.run(n * 0.02 + 0.1)
+    pids = [dv.packet.pid for dv in got]
+    assert len(pids) == len(set(pids))  # each packet delivered at most once
+    acked = [p for p in net.packets if p.status == "acked"]
+    assert all(p.t_delivered_ns is not None and p.t_delivered_ns <= p.t_done_ns for p in acked)
+    # Copies really happened: more data frames decoded at B than packets delivered.
+    decoded_at_b = net.counters.ack_frames  # B sends one ACK per decoded data frame
+    assert decoded_at_b > len(pids) + 20

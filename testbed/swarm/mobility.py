@@ -114,6 +114,8 @@ class RandomWaypoint:
         self._rng = rng
         self._box = np.asarray(config.box_m, dtype=float)
         self._t = 0.0
+        self._pos_cache: tuple[float, np.ndarray] | None = None
+        self._vel_cache: tuple[float, np.ndarray] | None = None
         if config.init == "stationary":
             self._init_stationary()
         else:
@@ -184,6 +186,8 @@ class RandomWaypoint:
             raise MobilityError(f"mobility: query time must be finite, got {t}")
         if t < self._t:
             raise MobilityError(f"mobility: time went backwards ({t} s after {self._t} s)")
+        if t > self._t:
+            self._pos_cache = self._vel_cache = None
         self._t = t
         while True:
             done = np.flatnonzero(self._t_leave < t)
@@ -208,20 +212,33 @@ class RandomWaypoint:
         return np.clip(f, 0.0, 1.0)
 
     def positions(self, t: float) -> np.ndarray:
-        """Positions ``(n, 3)`` (m) of all nodes at time ``t`` (s, non-decreasing over calls)."""
-        self._advance(float(t))
-        f = self._fraction(float(t))[:, None]
-        return self._start + f * (self._dest - self._start)
+        """Positions ``(n, 3)`` (m) of all nodes at time ``t`` (s, non-decreasing over calls).
+
+        The array is read-only (it is cached for repeated queries at the same time).
+        """
+        t = float(t)
+        if self._pos_cache is not None and self._pos_cache[0] == t:
+            return self._pos_cache[1]
+        self._advance(t)
+        f = self._fraction(t)[:, None]
+        pos = self._start + f * (self._dest - self._start)
+        pos.setflags(write=False)
+        self._pos_cache = (t, pos)
+        return pos
 
     def velocities(self, t: float) -> np.ndarray:
-        """Velocities ``(n, 3)`` (m/s) at time ``t`` (s); zero while a node pauses."""
-        self._advance(float(t))
+        """Velocities ``(n, 3)`` (m/s) at time ``t`` (s); zero while a node pauses (read-only)."""
         t = float(t)
+        if self._vel_cache is not None and self._vel_cache[0] == t:
+            return self._vel_cache[1]
+        self._advance(t)
         delta = self._dest - self._start
         length = np.linalg.norm(delta, axis=1)
         moving = (t < self._t_arrive) & (length > 0)
         v = np.zeros_like(delta)
         v[moving] = delta[moving] * (self._speed[moving] / length[moving])[:, None]
+        v.setflags(write=False)
+        self._vel_cache = (t, v)
         return v
 
     def speeds(self, t: float) -> np.ndarray:

@@ -69,7 +69,8 @@ class Packet:
     ``status``: "queued" → "acked" (unicast confirmed), "sent" (broadcast on the air),
     "dropped_queue" (interface queue full), "dropped_retry" (retry limit reached).
     ``t_delivered_ns``: when the destination decoded it (unicast, first copy) or when the
-    broadcast ended (``n_received`` nodes decoded it). Latency = delivered − enqueued; the
+    broadcast ended (``n_received`` nodes decoded it, ``n_collided`` locked onto it but lost it
+    to interference, summed over all attempts for a unicast). Latency = delivered − enqueued; the
     per-hop MAC delay = done − head of line.
     """
 
@@ -90,6 +91,7 @@ class Packet:
     t_done_ns: int | None = None
     t_delivered_ns: int | None = None
     n_received: int = 0
+    n_collided: int = 0
 
     @property
     def latency_s(self) -> float | None:
@@ -257,6 +259,7 @@ class Network:
                 macs[frame.dst].on_ack(frame, now)
             return
         pkt = frame.packet
+        pkt.n_collided += int(out.failed.size)
         if frame.dst == BROADCAST:
             pkt.t_delivered_ns = now
             pkt.n_received = int(out.ok.size)
