@@ -82,6 +82,30 @@ class _DragSection:
 
 
 @dataclasses.dataclass(frozen=True)
+class Geometry:
+    """Rendering and contact geometry of the URDF (m); no effect on the flight physics.
+
+    ``assets/airframes/generate_urdf.py`` writes the URDF from these values and the TOML's rotor
+    positions, mass and inertia.
+    """
+
+    body_half_extents: tuple[float, float, float] = (0.17, 0.12, 0.08)  # central box, m
+    arm_radius: float = 0.018  # m
+    prop_diameter: float = 0.5334  # m (propeller disc of each rotor)
+    motor_radius: float = 0.035  # m
+    gear_height: float = 0.30  # m, skids this far below the CoM
+    gear_half_width: float = 0.22  # m, skids at y = ±this
+
+    def __post_init__(self) -> None:
+        vals = (*self.body_half_extents, self.arm_radius, self.prop_diameter, self.motor_radius,
+                self.gear_height, self.gear_half_width)
+        if min(vals) <= 0:
+            raise ConfigError(f"geometry: every size must be > 0, got {vals}")
+        if self.gear_height <= self.body_half_extents[2]:
+            raise ConfigError("geometry.gear_height must exceed the body's half height")
+
+
+@dataclasses.dataclass(frozen=True)
 class ControlGains:
     """Gains and limits of the cascaded controller (see :mod:`testbed.control`).
 
@@ -151,6 +175,7 @@ class _AirframeFile:
     rotors: _RotorSection | None = None
     drag: _DragSection = _DragSection((0.0, 0.0, 0.0))
     control: _ControlSection = _ControlSection()
+    geometry: Geometry = Geometry()
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
@@ -181,7 +206,8 @@ class Airframe:
     yaw torque ``-spin_i * km * omega_i**2`` about body z; rotor speeds follow their commands
     with a first-order lag of time constant ``motor_tau`` (s) and saturate at ``omega_max``
     (rad/s). ``span_m`` is the tip-to-tip span including propellers (m); ``kind`` the class
-    label ("quadrotor", "hexacopter", "octocopter"); ``colour`` RGBA in [0, 1].
+    label ("quadrotor", "hexacopter", "octocopter"); ``colour`` RGBA in [0, 1]; ``geometry`` the
+    URDF's rendering sizes (``geometry.prop_diameter`` m).
     """
 
     name: str
@@ -200,6 +226,7 @@ class Airframe:
     urdf_path: Path
     gains: ControlGains
     source_path: Path
+    geometry: Geometry
     description: str = ""
 
     @property
@@ -278,12 +305,13 @@ def _urdf_check(urdf: Path, body: _BodySection, rotors: _RotorSection) -> None:
         raise AssetError(f"{urdf}: {len(discs)} rotor visuals for {len(rotors.positions)} rotors")
 
 
-def load_airframe(name_or_path: str | Path) -> Airframe:
+def load_airframe(name_or_path: str | Path, check_urdf: bool = True) -> Airframe:
     """Load and validate an airframe.
 
     ``name_or_path``: a bare name (``"m300"``) looks up ``assets/airframes/<name>.toml``; anything
     else is a path to a TOML file. Raises :class:`~testbed.errors.AssetError` naming the file and
-    key when a file is missing or a value is invalid.
+    key when a file is missing or a value is invalid. ``check_urdf=False`` skips the URDF checks
+    (only for ``assets/airframes/generate_urdf.py``, which writes the URDF from the TOML).
     """
     path = _resolve(name_or_path)
     if not path.is_file():
@@ -296,9 +324,10 @@ def load_airframe(name_or_path: str | Path) -> Airframe:
         raise AssetError(msg if str(path) in msg else f"{path}: {msg}") from None
     assert f.body is not None and f.rotors is not None  # checked in __post_init__
     urdf = (path.parent / f.urdf).resolve()
-    if not urdf.is_file():
-        raise AssetError(f"{path}: key 'urdf' names {urdf}, which was not found")
-    _urdf_check(urdf, f.body, f.rotors)
+    if check_urdf:
+        if not urdf.is_file():
+            raise AssetError(f"{path}: key 'urdf' names {urdf}, which was not found")
+        _urdf_check(urdf, f.body, f.rotors)
     return Airframe(
         name=f.name,
         kind=f.kind,
@@ -316,6 +345,7 @@ def load_airframe(name_or_path: str | Path) -> Airframe:
         urdf_path=urdf,
         gains=f.control.gains(),
         source_path=path.resolve(),
+        geometry=f.geometry,
         description=f.description,
     )
 

@@ -109,3 +109,16 @@ def test_urdf_that_disagrees_with_the_toml_is_rejected(tmp_path, old, new, words
 def test_missing_airframe_names_the_file():
     with pytest.raises(AssetError, match=r"no_such_frame\.toml"):
         load_airframe("no_such_frame")
+
+
+def test_committed_urdfs_are_what_the_generator_writes_from_the_tomls():
+    """The URDFs are generated from the TOMLs (generate_urdf.py): no hand edits drift apart."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("generate_urdf",
+                                                  AIRFRAMES_DIR / "generate_urdf.py")
+    gen = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(gen)
+    for name in SHIPPED:
+        toml = AIRFRAMES_DIR / f"{name}.toml"
+        assert gen.urdf_text(toml) == toml.with_suffix(".urdf").read_text(), name

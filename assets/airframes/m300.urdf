@@ -1,8 +1,9 @@
 <?xml version="1.0"?>
-<!-- m300: geometry for rendering and contact. Physics parameters live in m300.toml;
-     the inertial block equals the TOML body (checked by testbed.airframe.load_airframe).
-     One rigid link: arms, motors, propeller discs (visual rotor_<i> at TOML rotor i) and
-     landing gear are fixed visuals of the body. Collision: body box + two skids. -->
+<!-- m300: geometry for rendering and contact, written by generate_urdf.py from m300.toml
+     (edit the TOML and rerun it). Physics parameters live in the TOML; the inertial block equals
+     its [body] table (checked by testbed.airframe.load_airframe). One rigid link: arms, motors,
+     propeller discs (visual rotor_<i> at TOML rotor i) and landing gear are fixed visuals of the
+     body. Collision: body box + two skids. -->
 <robot name="m300">
   <material name="frame"><color rgba="0.55 0.56 0.58 1"/></material>
   <material name="prop"><color rgba="0.15 0.15 0.16 0.85"/></material>

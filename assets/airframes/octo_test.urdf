@@ -1,8 +1,9 @@
 <?xml version="1.0"?>
-<!-- octo_test: geometry for rendering and contact. Physics parameters live in octo_test.toml;
-     the inertial block equals the TOML body (checked by testbed.airframe.load_airframe).
-     One rigid link: arms, motors, propeller discs (visual rotor_<i> at TOML rotor i) and
-     landing gear are fixed visuals of the body. Collision: body box + two skids. -->
+<!-- octo_test: geometry for rendering and contact, written by generate_urdf.py from octo_test.toml
+     (edit the TOML and rerun it). Physics parameters live in the TOML; the inertial block equals
+     its [body] table (checked by testbed.airframe.load_airframe). One rigid link: arms, motors,
+     propeller discs (visual rotor_<i> at TOML rotor i) and landing gear are fixed visuals of the
+     body. Collision: body box + two skids. -->
 <robot name="octo_test">
   <material name="frame"><color rgba="0.8 0.35 0.1 1"/></material>
   <material name="prop"><color rgba="0.15 0.15 0.16 0.85"/></material>

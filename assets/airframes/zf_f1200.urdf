@@ -1,8 +1,9 @@
 <?xml version="1.0"?>
-<!-- zf_f1200: geometry for rendering and contact. Physics parameters live in zf_f1200.toml;
-     the inertial block equals the TOML body (checked by testbed.airframe.load_airframe).
-     One rigid link: arms, motors, propeller discs (visual rotor_<i> at TOML rotor i) and
-     landing gear are fixed visuals of the body. Collision: body box + two skids. -->
+<!-- zf_f1200: geometry for rendering and contact, written by generate_urdf.py from zf_f1200.toml
+     (edit the TOML and rerun it). Physics parameters live in the TOML; the inertial block equals
+     its [body] table (checked by testbed.airframe.load_airframe). One rigid link: arms, motors,
+     propeller discs (visual rotor_<i> at TOML rotor i) and landing gear are fixed visuals of the
+     body. Collision: body box + two skids. -->
 <robot name="zf_f1200">
   <material name="frame"><color rgba="0.06 0.06 0.07 1"/></material>
   <material name="prop"><color rgba="0.15 0.15 0.16 0.85"/></material>
