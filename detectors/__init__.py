@@ -1,0 +1,1 @@
+"""Raw sensor data to VD features: the YOLO-style UAV detector and the CSM-radar noise model."""

@@ -1,0 +1,155 @@
+"""Evaluate a detector on a rendered dataset: AP, recall per distance bin, wing-type accuracy.
+
+Definitions (all at IoU ≥ 0.5 unless named otherwise):
+
+- ``ap50``, ``ap50_95``, per class: COCO AP (:mod:`detectors.yolo.metrics`) from all detections
+  with score ≥ 0.01, over the required (non-ignored) truths. ``ap50_3_40m``: the same with truths
+  outside 3–40 m also ignored (COCO's treatment of truths outside an evaluated area range).
+- ``recall_by_range``: per distance bin, the share of required truths matched (class-agnostic,
+  greedy by score) by a detection with score ≥ the operating threshold; ``n`` and ``n_ignored``
+  (truths of the bin flagged ignore: tiny or mostly hidden) are given with it.
+- ``class_accuracy``: among those matched truths, the share whose detection has the truth's
+  class (the wing-type P-ID feature).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from tqdm import tqdm
+
+from detectors.dataset import DetectionDataset
+from detectors.yolo.infer import OPERATING_SCORE, UavDetector
+from detectors.yolo.metrics import ImageDetections, ImageTruth, evaluate_ap, match_agnostic
+from detectors.yolo.model import CLASS_NAMES
+from detectors.yolo.postprocess import NMSConfig
+
+RANGE_BINS_M: tuple[tuple[float, float], ...] = ((3, 10), (10, 20), (20, 40), (40, 80))
+
+
+@dataclasses.dataclass
+class TruthMatch:
+    """One truth of the evaluation set and what the detector made of it (operating threshold)."""
+
+    image: int
+    truth: int
+    class_id: int
+    range_m: float
+    ignore: bool
+    matched: bool
+    det_box: np.ndarray | None
+    det_class: int | None
+    det_score: float | None
+
+
+def run_detector(
+    detector: UavDetector, ds: DetectionDataset, batch: int = 4, progress: bool = True
+) -> list[ImageDetections]:
+    """Detections (score ≥ the detector's NMS threshold) for every frame of ``ds``."""
+    dets: list[ImageDetections] = []
+    for k0 in tqdm(range(0, len(ds), batch), desc="detect", disable=not progress, unit="batch"):
+        frames = [ds.image(k) for k in range(k0, min(len(ds), k0 + batch))]
+        for b, s, c in detector.raw(frames):
+            dets.append(ImageDetections(b, s, c))
+    return dets
+
+
+def evaluate_detections(
+    ds: DetectionDataset,
+    dets: list[ImageDetections],
+    operating_score: float = OPERATING_SCORE,
+) -> tuple[dict, list[TruthMatch]]:
+    """Metrics dict (see module docstring) and the per-truth matches."""
+    truths = [ds.truth(k) for k in range(len(ds))]
+    summary = evaluate_ap(dets, truths, len(CLASS_NAMES))
+    near = []
+    for k, t in enumerate(truths):
+        rng_m = np.array([a.range_m for a in ds.annotations[k]], float)
+        out = (rng_m < 3.0) | (rng_m > 40.0)
+        near.append(ImageTruth(t.boxes, t.classes, t.ignore_mask() | out))
+    summary_near = evaluate_ap(dets, near, len(CLASS_NAMES))
+    matches: list[TruthMatch] = []
+    for k, (d, t) in enumerate(zip(dets, truths, strict=True)):
+        m = match_agnostic(d, t, 0.5, operating_score)
+        for g, ann in enumerate(ds.annotations[k]):
+            j = int(m.gt_det[g])
+            matches.append(
+                TruthMatch(
+                    k,
+                    g,
+                    ann.class_id,
+                    ann.range_m,
+                    ann.ignore,
+                    bool(m.gt_matched[g]),
+                    d.boxes[j].copy() if j >= 0 else None,
+                    int(d.classes[j]) if j >= 0 else None,
+                    float(d.scores[j]) if j >= 0 else None,
+                )
+            )
+    bins = []
+    for lo, hi in RANGE_BINS_M:
+        sel = [
+            m
+            for m in matches
+            if lo <= m.range_m < hi or (hi == RANGE_BINS_M[-1][1] and m.range_m == hi)
+        ]
+        req = [m for m in sel if not m.ignore]
+        bins.append(
+            {
+                "range_m": [lo, hi],
+                "n": len(req),
+                "n_ignored": len(sel) - len(req),
+                "recall": (sum(m.matched for m in req) / len(req)) if req else None,
+            }
+        )
+    tp = [m for m in matches if m.matched and not m.ignore]
+    acc = (sum(m.det_class == m.class_id for m in tp) / len(tp)) if tp else None
+    per_class_acc = {}
+    for c, name in enumerate(CLASS_NAMES):
+        tc = [m for m in tp if m.class_id == c]
+        per_class_acc[name] = (sum(m.det_class == c for m in tc) / len(tc)) if tc else None
+    n_fp = 0
+    for d, t in zip(dets, truths, strict=True):
+        m = match_agnostic(d, ImageTruth(t.boxes, t.classes), 0.5, operating_score)
+        n_fp += int(((np.asarray(d.scores) >= operating_score) & ~m.det_tp).sum())
+    metrics = {
+        "frames": len(ds),
+        "truths_required": sum(not m.ignore for m in matches),
+        "truths_ignored": sum(m.ignore for m in matches),
+        "ap50": summary["ap50"],
+        "ap50_95": summary["ap50_95"],
+        "per_class_ap50": dict(zip(CLASS_NAMES, summary["per_class_ap50"], strict=True)),
+        "per_class_ap50_95": dict(zip(CLASS_NAMES, summary["per_class_ap50_95"], strict=True)),
+        "ap50_3_40m": summary_near["ap50"],
+        "ap50_95_3_40m": summary_near["ap50_95"],
+        "operating_score": operating_score,
+        "recall_by_range": bins,
+        "class_accuracy": acc,
+        "per_class_accuracy": per_class_acc,
+        "false_positives_per_frame": n_fp / max(1, len(ds)),
+    }
+    return metrics, matches
+
+
+def evaluate(
+    detector: UavDetector, ds: DetectionDataset, progress: bool = True
+) -> tuple[dict, list[TruthMatch]]:
+    """Run ``detector`` with the AP threshold (score ≥ 0.01) and evaluate (see module docstring)."""
+    operating = detector.nms.score_threshold
+    detector.nms = dataclasses.replace(detector.nms, score_threshold=0.01)
+    try:
+        dets = run_detector(detector, ds, progress=progress)
+    finally:
+        detector.nms = dataclasses.replace(detector.nms, score_threshold=operating)
+    return evaluate_detections(ds, dets, max(operating, 0.01))
+
+
+__all__ = [
+    "RANGE_BINS_M",
+    "NMSConfig",
+    "TruthMatch",
+    "evaluate",
+    "evaluate_detections",
+    "run_detector",
+]

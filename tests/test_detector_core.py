@@ -1,0 +1,197 @@
+"""Detector core: model size and fusing, decoding, GIoU, SimOTA assignment, NMS, AP, overfitting."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from detectors.errors import BoxError, ModelConfigError
+from detectors.yolo.assign import simota_assign
+from detectors.yolo.boxes import aligned_iou_giou
+from detectors.yolo.loss import detection_loss
+from detectors.yolo.metrics import ImageDetections, ImageTruth, average_precision, evaluate_ap
+from detectors.yolo.model import ModelConfig, YoloDetector, make_grids, num_parameters
+from detectors.yolo.postprocess import NMSConfig, decode_boxes, nms
+
+
+def test_model_size_output_shape_and_fused_equivalence():
+    torch.manual_seed(0)
+    m = YoloDetector()
+    assert num_parameters(m) <= 1_500_000  # the issue's Nano budget
+    x = torch.rand(2, 3, 96, 128)
+    with torch.no_grad():
+        m.train()
+        m(x)  # move BN running stats away from (0, 1) so fusing is not trivially exact
+        m.eval()
+        ref = m(x)
+        fused = m.fuse()(x)
+    n = sum((96 // s) * (128 // s) for s in (8, 16, 32))
+    assert ref.shape == (2, n, 5 + 2)
+    # folding BN is exact algebra; float32 rounding over ~30 layers stays far below 1e-3
+    assert torch.allclose(ref, fused, atol=1e-3, rtol=1e-3)
+    with pytest.raises(ModelConfigError):
+        m(torch.rand(1, 3, 100, 128))
+    with pytest.raises(ModelConfigError):
+        ModelConfig(width=0)
+
+
+def test_width_multiplier_scales_the_model():
+    small = num_parameters(YoloDetector(ModelConfig(width=0.125)))
+    big = num_parameters(YoloDetector(ModelConfig(width=0.25)))
+    assert big > 2 * small  # conv weights grow with width² (the head is fixed by head_width)
+
+
+def test_decode_matches_hand_formula():
+    grids = torch.tensor([[3.0, 2.0, 8.0], [1.0, 0.0, 32.0]])
+    raw = torch.tensor(
+        [[[0.5, 0.25, 0.0, np.log(2.0)], [0.0, 1.0, np.log(0.5), 0.0]]], dtype=torch.float32
+    )
+    b = decode_boxes(raw, grids)[0]
+    # centre ((gx + dx)·s, (gy + dy)·s), size (e^tw·s, e^th·s)
+    assert torch.allclose(b[0], torch.tensor([28 - 4, 18 - 8, 28 + 4, 18 + 8.0]))
+    assert torch.allclose(b[1], torch.tensor([32 - 8, 32 - 16, 32 + 8, 32 + 16.0]))
+
+
+def test_giou_textbook_values():
+    a = torch.tensor([[0.0, 0, 2, 2], [0, 0, 1, 1]])
+    b = torch.tensor([[1.0, 1, 3, 3], [2, 0, 3, 1]])
+    iou, giou = aligned_iou_giou(a, b)
+    # pair 1: inter 1, union 7, hull 9 → IoU 1/7, GIoU 1/7 − 2/9; pair 2: disjoint, hull 3, union 2
+    assert iou[0].item() == pytest.approx(1 / 7)
+    assert giou[0].item() == pytest.approx(1 / 7 - 2 / 9)
+    assert iou[1].item() == pytest.approx(0.0)
+    assert giou[1].item() == pytest.approx(-1 / 3)
+
+
+def test_simota_gives_every_truth_a_positive(rng):
+    """Random scenes: tiny, large, touching and nested boxes; raw outputs of an untrained net."""
+    torch.manual_seed(1)
+    m = YoloDetector().eval()
+    H, W = 128, 160
+    grids = make_grids(H, W)
+    with torch.no_grad():
+        raw = m(torch.rand(1, 3, H, W))[0]
+    boxes = decode_boxes(raw[None], grids)[0]
+    for _ in range(40):
+        g = int(rng.integers(1, 7))
+        c = rng.uniform([0, 0], [W, H], (g, 2))
+        wh = np.exp(rng.uniform(np.log(2), np.log(90), (g, 2)))
+        if rng.random() < 0.3:  # two nearly coincident tiny targets
+            c[-1] = c[0] + 1.0
+            wh[-1] = wh[0] = 3.0
+        gt = np.column_stack([c - wh / 2, c + wh / 2]).clip(0, [W, H, W, H])
+        gt[:, 2:] = np.maximum(gt[:, 2:], gt[:, :2] + 1)
+        cls = torch.from_numpy(rng.integers(0, 2, g))
+        a = simota_assign(
+            grids, boxes, raw[:, 4], raw[:, 5:], torch.tensor(gt, dtype=torch.float32), cls
+        )
+        counts = np.bincount(a.gt_index[a.fg].numpy(), minlength=g)
+        assert (counts >= 1).all(), (gt, counts)
+        assert (a.gt_index[~a.fg] == -1).all()
+
+
+def _greedy_nms_oracle(boxes, scores, thr):
+    """Textbook greedy NMS, written independently with python floats."""
+    order = sorted(range(len(scores)), key=lambda i: -scores[i])
+    keep = []
+    for i in order:
+        ok = True
+        for j in keep:
+            x1, y1 = max(boxes[i][0], boxes[j][0]), max(boxes[i][1], boxes[j][1])
+            x2, y2 = min(boxes[i][2], boxes[j][2]), min(boxes[i][3], boxes[j][3])
+            inter = max(0.0, x2 - x1) * max(0.0, y2 - y1)
+            ai = (boxes[i][2] - boxes[i][0]) * (boxes[i][3] - boxes[i][1])
+            aj = (boxes[j][2] - boxes[j][0]) * (boxes[j][3] - boxes[j][1])
+            if inter / (ai + aj - inter) > thr:
+                ok = False
+                break
+        if ok:
+            keep.append(i)
+    return keep
+
+
+def test_nms_removes_duplicates_and_matches_greedy_oracle(rng):
+    centres = np.array([[50, 50], [200, 80], [120, 300]], float)
+    boxes, scores = [], []
+    for c in centres:  # five jittered duplicates of each object
+        for _ in range(5):
+            cc = c + rng.normal(0, 1.0, 2)
+            boxes.append([cc[0] - 20, cc[1] - 15, cc[0] + 20, cc[1] + 15])
+            scores.append(rng.uniform(0.3, 1.0))
+    boxes, scores = np.array(boxes), np.array(scores)
+    keep = nms(boxes, scores, np.zeros(len(scores), int), NMSConfig(score_threshold=0.1))
+    assert len(keep) == 3
+    for k in range(3):  # the survivor of each cluster is its highest-scoring box
+        assert (
+            keep.tolist().count(int(np.argmax(np.where(np.arange(15) // 5 == k, scores, -1)))) == 1
+        )
+    # random overlapping boxes: same set as the oracle
+    for _ in range(10):
+        c = rng.uniform(0, 100, (30, 2))
+        wh = rng.uniform(5, 40, (30, 2))
+        b = np.column_stack([c, c + wh])
+        s = rng.random(30)
+        got = nms(b, s, np.zeros(30, int), NMSConfig(score_threshold=0.0, iou_threshold=0.45))
+        assert sorted(got.tolist()) == sorted(_greedy_nms_oracle(b.tolist(), s.tolist(), 0.45))
+    with pytest.raises(BoxError):
+        nms(np.zeros((3, 3)), np.zeros(3), np.zeros(3))
+
+
+def test_ap_hand_computed_case():
+    """2 truths, detections TP (0.9), FP (0.8), TP (0.7): precision 1, 1/2, 2/3 at recall ½, ½, 1;
+    monotone envelope 1, 2/3, 2/3; 101-point sampling: recall 0..0.50 (51 points) → 1,
+    recall 0.51..1 (50 points) → 2/3. AP = (51 + 50·2/3) / 101."""
+    t = ImageTruth(np.array([[0, 0, 10, 10], [20, 20, 30, 30.0]]), np.array([0, 0]))
+    d = ImageDetections(
+        np.array([[0, 0, 10, 10], [50, 50, 60, 60], [21, 21, 30, 30.0]]),
+        np.array([0.9, 0.8, 0.7]),
+        np.array([0, 0, 0]),
+    )
+    expected = (51 + 50 * 2 / 3) / 101
+    assert average_precision([d], [t], 0, 0.5) == pytest.approx(expected)
+    # at IoU 0.85 the third box (IoU 0.81) becomes a FP: recall stops at ½ → AP = 51/101
+    assert average_precision([d], [t], 0, 0.85) == pytest.approx(51 / 101)
+    # a detection on an ignored truth is neither TP nor FP: ignoring the truth the FP... (none)
+    t_ign = ImageTruth(t.boxes.copy(), t.classes.copy(), np.array([False, True]))
+    # required truth 0 found first with precision 1 → AP 1; the 0.7 box hits the ignored truth
+    assert average_precision([d], [t_ign], 0, 0.5) == pytest.approx((101 * 1.0) / 101)
+    r = evaluate_ap([d], [t], 2)
+    assert r["per_class_ap50"][1] is None and r["ap50"] == pytest.approx(expected)
+
+
+def test_ap_duplicate_detection_is_a_false_positive():
+    t = ImageTruth(np.array([[0, 0, 10, 10.0]]), np.array([1]))
+    d = ImageDetections(
+        np.array([[0, 0, 10, 10], [0, 0, 10, 10.0]]), np.array([0.9, 0.8]), np.array([1, 1])
+    )
+    # first: TP (P=1, R=1); the duplicate only adds a FP after full recall: AP stays 1
+    assert average_precision([d], [t], 1, 0.5) == pytest.approx(1.0)
+    d2 = ImageDetections(d.boxes, np.array([0.8, 0.9]), np.array([1, 1]))
+    assert average_precision([d2], [t], 1, 0.5) == pytest.approx(1.0)  # same boxes, same result
+    d3 = ImageDetections(
+        np.array([[40, 40, 50, 50], [0, 0, 10, 10.0]]), np.array([0.9, 0.8]), np.array([1, 1])
+    )
+    assert average_precision([d3], [t], 1, 0.5) == pytest.approx(0.5)  # FP first: P = ½ at R = 1
+
+
+def test_loss_decreases_on_tiny_overfit_set():
+    torch.manual_seed(0)
+    H, W = 96, 128
+    x = torch.rand(2, 3, H, W) * 0.2 + 0.5
+    x[0, :, 30:50, 40:70] = 0.05
+    x[1, :, 60:70, 100:108] = 0.95
+    t = [torch.tensor([[0, 40, 30, 70, 50.0]]), torch.tensor([[1, 100, 60, 108, 70.0]])]
+    m = YoloDetector()
+    g = make_grids(H, W)
+    opt = torch.optim.AdamW(m.parameters(), lr=3e-3)
+    losses = []
+    for _ in range(80):
+        parts = detection_loss(m(x), g, t)
+        opt.zero_grad()
+        parts.total.backward()
+        opt.step()
+        losses.append(float(parts.total.detach()))
+    # measured: ≈ 13 → ≈ 2 in 80 steps; require at least a 3× drop (averaged over the last 10)
+    assert np.mean(losses[-10:]) < np.mean(losses[:3]) / 3
+    assert parts.num_fg >= 2  # every truth has a positive
