@@ -269,13 +269,27 @@ def _cell(v: Any) -> Any:
 class SensorLog:
     """Rows of every epoch, written as radar.csv, beacons.csv, lrf.csv and gnss.csv."""
 
-    def __init__(self) -> None:
+    def __init__(self, with_trial: bool = False) -> None:
+        #: with_trial: every file gets a leading ``trial`` column (several trials in one log)
+        self.with_trial = with_trial
         self.radar: list[list[Any]] = []
         self.beacons: list[list[Any]] = []
         self.lrf: list[list[Any]] = []
         self.gnss: list[list[Any]] = []
 
-    def add(self, obs: EpochObservations) -> None:
+    def add(self, obs: EpochObservations, trial: int | None = None) -> None:
+        """Append the epoch's rows; ``trial`` is required when the log was made ``with_trial``."""
+        if self.with_trial and trial is None:
+            raise ConfigError("sensor log: this log has a trial column; pass trial=")
+        n0 = {k: len(getattr(self, k)) for k in ("radar", "beacons", "lrf", "gnss")}
+        self._add_rows(obs)
+        if self.with_trial:
+            for k, start in n0.items():
+                rows = getattr(self, k)
+                for i in range(start, len(rows)):
+                    rows[i].insert(0, int(trial))
+
+    def _add_rows(self, obs: EpochObservations) -> None:
         for d in obs.radar:
             self.radar.append([d.t, d.observer, d.range_m, d.azimuth_rad, d.elevation_rad,
                                d.radial_velocity_m_s, d.truth])
@@ -300,6 +314,8 @@ class SensorLog:
                  "lrf.csv": (LRF_COLUMNS, self.lrf), "gnss.csv": (GNSS_COLUMNS, self.gnss)}
         paths = {}
         for fname, (cols, rows) in files.items():
+            if self.with_trial:
+                cols = ["trial", *cols]
             paths[fname] = atomic.write_csv(out / fname, cols,
                                             ([_cell(v) for v in row] for row in rows), "{!r}")
         return paths

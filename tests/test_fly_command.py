@@ -28,6 +28,16 @@ def test_fly_writes_truth_deterministically(tmp_path):
     for v in a["per_trial"][0]["vehicles"].values():
         assert v["rms_error_m"] <= 0.3  # issue 2 floor: RMS error vs. reference per trial
     assert a["per_trial"][0]["vehicles"] == b["per_trial"][0]["vehicles"]
+    # issue 3: every flight also writes the sensors' per-epoch records, with the trial column
+    for name in ("radar.csv", "beacons.csv", "lrf.csv", "gnss.csv"):
+        da = (tmp_path / "a" / name).read_bytes()
+        assert da == (tmp_path / "b" / name).read_bytes(), name
+        header = da.decode().splitlines()[0].split(",")
+        assert header[0] == "trial" and "t" in header
+    beacons = list(csv.DictReader(open(tmp_path / "a" / "beacons.csv")))
+    # both vehicles hear each other (9-14 m apart, far above sensitivity)
+    assert {r["receiver"] for r in beacons} == {"m300", "zf_f1200"}
+    assert {r["d_id"] for r in beacons if r["receiver"] == "m300"} == {"10.0.0.2"}
 
 
 def test_unknown_scenario_is_a_typed_error(tmp_path):

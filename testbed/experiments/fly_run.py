@@ -13,13 +13,29 @@ from tqdm import tqdm
 from testbed import atomic
 from testbed.errors import ConfigError
 from testbed.experiments.flight import TRUTH_COLUMNS, fly_trial
+from testbed.sensors import SensorLog, SensorsConfig, SensorSuite, vehicle_sensors
 from testbed.trajectories import paper_scenario
 
 SCENARIOS = ("paper",)
+#: D-IDs (IPv4) of the paper's vehicles; the M300 is the observer (RTK GNSS, CSM radar, H20 LRF).
+PAPER_D_IDS = {"m300": "10.0.0.1", "zf_f1200": "10.0.0.2"}
+OBSERVER = "m300"
+TARGET = "zf_f1200"
+
+
+def paper_sensor_suite(world, vehicles: dict, config: SensorsConfig | None, seed: int
+                       ) -> SensorSuite:
+    """The paper's sensors: the M300 carries RTK GNSS, the CSM radar and the H20 LRF aimed at the
+    ZF-F1200; both vehicles broadcast beacons with standalone (ZF) or RTK (M300) GNSS."""
+    specs = [vehicle_sensors(vehicles[OBSERVER], PAPER_D_IDS[OBSERVER], rtk=True, radar=True,
+                             lrf_target=TARGET),
+             vehicle_sensors(vehicles[TARGET], PAPER_D_IDS[TARGET])]
+    return SensorSuite(specs, config, seed, world)
 
 
 def run_fly(scenario: str, trials: int, seed: int, out: Path, truth_hz: float = 30.0,
-            frames: bool = False, console: Console | None = None) -> dict:
+            frames: bool = False, console: Console | None = None, sensor_hz: float = 60.0,
+            sensors: SensorsConfig | None = None) -> dict:
     """Fly ``trials`` trials of ``scenario``; returns the summary written to fly_summary.json."""
     if scenario not in SCENARIOS:
         raise ConfigError(f"--scenario {scenario!r}: unknown; choose one of {', '.join(SCENARIOS)}")
@@ -29,18 +45,27 @@ def run_fly(scenario: str, trials: int, seed: int, out: Path, truth_hz: float = 
     plan = paper_scenario(trials=trials, seed=seed)
     rows: list[list] = []
     per_trial = []
+    log = SensorLog(with_trial=True)
     t_wall = time.perf_counter()
     sim_total = 0.0
     for trial in plan:
         with tqdm(total=round(trial.duration, 3), desc=f"trial {trial.index}", unit="sim s",
                   leave=False, bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} sim s") as bar:
-            flight = fly_trial(trial, truth_hz=truth_hz, progress=bar.update)
+            def attach(world, vehicles, clock, trial=trial):
+                suite = paper_sensor_suite(world, vehicles, sensors, world.seed)
+                names = list(vehicles)
+                clock.every(1.0 / sensor_hz, lambda t: log.add(
+                    suite.observe(t, [vehicles[n].state() for n in names]), trial=trial.index),
+                    name="sensors")
+
+            flight = fly_trial(trial, truth_hz=truth_hz, attach=attach, progress=bar.update)
         rows.extend(flight.truth_rows())
         sim_total += flight.sim_s
         per_trial.append({"trial": trial.index, "heading_deg": math.degrees(trial.heading),
                           "vehicles": flight.summary()})
     wall = time.perf_counter() - t_wall
     atomic.write_csv(out / "truth.csv", TRUTH_COLUMNS, rows)
+    log.write(out)
     summary = {"scenario": scenario, "trials": trials, "seed": seed, "truth_hz": truth_hz,
                "sim_s": sim_total, "wall_s": wall, "realtime_factor": sim_total / wall,
                "per_trial": per_trial}
