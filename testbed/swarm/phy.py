@@ -6,9 +6,12 @@ Python loop. The channel is :class:`testbed.radio.LogDistanceChannel` (log-dista
 log-normal shadowing). Model, with sources and assumptions:
 
 - **Received power** of a frame at every node is drawn once per frame and receiver when the frame
-  starts, from the positions at that instant (``mobility.positions``): shadowing is independent
-  per packet and link, with no temporal or spatial correlation (the radio model's and the
-  paper's RSSI model, σ = 5/√10 dB); the power is constant over the frame (a frame lasts < 2.5 ms,
+  starts, from the positions at that instant (``mobility.positions``). By default
+  (``shadowing="per_packet"``) shadowing is independent per packet and link, with no temporal or
+  spatial correlation and no reciprocity (the radio model's and the paper's RSSI model,
+  σ = 5/√10 dB). ``shadowing="per_link"`` instead keeps one reciprocal value per link that
+  decorrelates with the distance its ends move (Gudmundson, :mod:`~testbed.swarm.shadowing`).
+  The power is constant over the frame (a frame lasts < 2.5 ms,
   a UAV at 60 m/s moves < 15 cm in that time). The drawn power is the RSSI reported with a
   reception. Propagation delay is neglected (≤ 3 µs across the 600 m box, inside the 9 µs slot
   budget that 802.11 reserves for it as aAirPropagationTime).
@@ -43,6 +46,7 @@ import numpy as np
 
 from testbed.radio import LogDistanceChannel
 from testbed.swarm.errors import NetworkError
+from testbed.swarm.shadowing import CorrelatedShadowing
 from testbed.swarm.timing import SECOND, SENSITIVITY_DBM
 
 DATA, ACK = 0, 1
@@ -57,10 +61,23 @@ class PhyConfig:
       §17.3.10.6, 20 MHz channel).
     - ``sinr_offset_db`` = 0 dB: added to every rate's SINR threshold (sensitivity − noise
       floor); an assumption knob for receivers better or worse than the standard's minimum.
+    - ``shadowing`` = "per_packet": independent draws per packet (the paper's RSSI model), or
+      "per_link": reciprocal, movement-correlated per-link shadowing.
+    - ``decorrelation_m`` = 37 m: decorrelation distance of "per_link" shadowing. Assumption: no
+      air-to-air figure found; 37 m is 3GPP TR 38.901 Table 7.5-6's LOS value for UMa/RMa.
     """
 
     cs_threshold_dbm: float = -62.0
     sinr_offset_db: float = 0.0
+    shadowing: str = "per_packet"
+    decorrelation_m: float = 37.0
+
+    def __post_init__(self) -> None:
+        if self.shadowing not in ("per_packet", "per_link"):
+            raise NetworkError(f"phy.shadowing must be 'per_packet' or 'per_link', got "
+                               f"{self.shadowing!r}")
+        if not self.decorrelation_m > 0:
+            raise NetworkError(f"phy.decorrelation_m must be > 0 m, got {self.decorrelation_m}")
 
 
 def sinr_threshold_db(rate_mbps: int, noise_floor_dbm: float, offset_db: float = 0.0) -> float:
@@ -132,6 +149,9 @@ class Medium:
                                                    config.sinr_offset_db) / 10.0)
                      for r in SENSITIVITY_DBM}
         self._lock_thr = self._thr[6]
+        self._shadow = (CorrelatedShadowing(n, channel.shadowing_sigma_db,
+                                            config.decorrelation_m, rng)
+                        if config.shadowing == "per_link" else None)
         self.rx_total_mw = np.zeros(n)
         self.tx_active = np.zeros(n, dtype=bool)
         self.lock = np.full(n, -1, dtype=np.int64)
@@ -180,7 +200,10 @@ class Medium:
             raise NetworkError(f"node {s} started a transmission while already transmitting")
         pos = self._positions_at(now / SECOND)
         d = np.linalg.norm(pos - pos[s], axis=1)
-        rssi = self.channel.sample_rx_power_dbm(d, self._rng)
+        if self._shadow is None:
+            rssi = self.channel.sample_rx_power_dbm(d, self._rng)
+        else:
+            rssi = self.channel.mean_rx_power_dbm(d) + self._shadow.row(s, pos)
         mw = 10.0 ** (rssi / 10.0)
         mw[s] = 0.0
         rssi[s] = -np.inf
