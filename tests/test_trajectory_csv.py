@@ -137,3 +137,21 @@ def test_smoothing_spline_tames_noisy_logs(tmp_path, rng):
     # Interpolating 5 cm noise at 10 Hz differentiates it to ~0.5–1 m/s of velocity noise; the
     # smoothing spline must be several times better.
     assert v_rms(smooth) < 0.25 * v_rms(interp)
+
+
+def test_committed_example_files_describe_the_same_flight():
+    # tests/data/zf_f1200_{enu,wgs84}.csv: the ZF-F1200 of paper trial 0 (seed 0) at 1 Hz, written
+    # with 0.1 mm (ENU) and 1e-10° ≈ 0.01 mm (WGS84) resolution around the default origin.
+    from pathlib import Path
+
+    from testbed.trajectories import paper_trial
+
+    data = Path(__file__).parent / "data"
+    enu = load_csv_trajectory(data / "zf_f1200_enu.csv")
+    geo = load_csv_trajectory(data / "zf_f1200_wgs84.csv", GeodeticOrigin())
+    ref = paper_trial(0, seed=0).vehicle("zf_f1200").reference
+    for t in enu.times:
+        truth = ref.sample(t).position
+        assert np.max(np.abs(enu.sample(t).position - truth)) < 1e-4
+        assert np.max(np.abs(geo.sample(t).position - truth)) < 1e-4
+    assert enu.sample(5.0).yaw == pytest.approx(paper_trial(0, seed=0).heading, abs=1e-4)
