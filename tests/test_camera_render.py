@@ -199,3 +199,16 @@ def test_capture_leaves_the_world_as_it_was(world):
     np.testing.assert_array_equal(rgb_only.rgb, first.rgb)
     assert first.rgb.shape == (240, 320, 3) and first.rgb.dtype == np.uint8
     assert first.depth.shape == (240, 320) and first.segmentation.dtype == np.int32
+
+
+def test_hiding_the_ground_plane_by_body_id():
+    with World() as world:  # with the ground plane
+        _box(world, [0.5, 0.5, 0.5], [10, 0, 5], owner="a")
+        cam = Camera(world, CameraIntrinsics(width=320, height=240))
+        pose = CameraPose.look_at([0, 0, 10], [10, 0, 5])
+        seen = cam.capture(pose, visibility=False)
+        bare = cam.capture(pose, visibility=False, hidden=[world.plane_id])
+        assert np.any(seen.segmentation == world.plane_id)
+        assert not np.any(bare.segmentation == world.plane_id)
+        assert bare.box("a").pixels == seen.box("a").pixels  # the ground never covered it
+        assert np.isinf(bare.depth[bare.segmentation == -1]).all()
