@@ -6,6 +6,7 @@ import csv
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from testbed.errors import ConfigError
@@ -51,3 +52,18 @@ def test_cli_bad_trials_is_one_line(tmp_path):
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr
     assert len([ln for ln in proc.stderr.splitlines() if ln.strip()]) == 1
+
+
+def test_fly_frames_show_the_target(tmp_path):
+    import cv2
+
+    run_fly("paper", trials=1, seed=1, out=tmp_path, truth_hz=5.0, frames=True)
+    pngs = sorted((tmp_path / "frames").glob("trial00_*.png"))
+    assert len(pngs) == 3
+    for p in pngs:
+        img = cv2.imread(str(p))
+        assert img.shape == (480, 640, 3)
+        # the truth box is drawn in TRUTH_BGR: the target was in view and boxed in every frame
+        from testbed.frame_draw import TRUTH_BGR
+
+        assert np.all(img == np.array(TRUTH_BGR, np.uint8), axis=2).sum() > 50

@@ -33,6 +33,27 @@ def paper_sensor_suite(world, vehicles: dict, config: SensorsConfig | None, seed
     return SensorSuite(specs, config, seed, world)
 
 
+FRAMES_PER_TRIAL = 3
+
+
+def _attach_frames(world, clock, trial, folder: Path) -> None:
+    """Save FRAMES_PER_TRIAL frames of the M300's gimbal camera (looking at the ZF-F1200) with
+    the ground-truth boxes drawn: at the start of the motion, half-way, and at the end."""
+    from testbed.frame_draw import TRUTH_BGR, draw_boxes, write_png
+    from testbed.gimbal import GimbalCamera, GimbalConfig
+
+    cam = GimbalCamera(world, OBSERVER, gimbal=GimbalConfig(mode="look_at", target=TARGET))
+    period = trial.duration / FRAMES_PER_TRIAL
+
+    def shoot(t: float) -> None:
+        frame = cam.capture()
+        boxes = [(b.box, f"{b.name} vis {b.visible_fraction:.2f}") for b in frame.boxes]
+        write_png(folder / f"trial{trial.index:02d}_t{t:05.2f}.png",
+                  draw_boxes(frame.rgb, boxes, TRUTH_BGR))
+
+    clock.every(period, shoot, name="frames", phase=trial.motion_start)
+
+
 def run_fly(scenario: str, trials: int, seed: int, out: Path, truth_hz: float = 30.0,
             frames: bool = False, console: Console | None = None, sensor_hz: float = 60.0,
             sensors: SensorsConfig | None = None) -> dict:
@@ -57,6 +78,8 @@ def run_fly(scenario: str, trials: int, seed: int, out: Path, truth_hz: float = 
                 clock.every(1.0 / sensor_hz, lambda t: log.add(
                     suite.observe(t, [vehicles[n].state() for n in names]), trial=trial.index),
                     name="sensors")
+                if frames:
+                    _attach_frames(world, clock, trial, out / "frames")
 
             flight = fly_trial(trial, truth_hz=truth_hz, attach=attach, progress=bar.update)
         rows.extend(flight.truth_rows())
