@@ -116,7 +116,7 @@ class ControlGains:
     control_hz: float = 240.0  # rate of the whole cascade, Hz (a divisor of the physics rate)
     pos_p: tuple[float, float, float] = (0.6, 0.6, 1.0)  # 1/s: velocity per metre of error
     vel_p: tuple[float, float, float] = (1.6, 1.6, 3.0)  # 1/s: acceleration per m/s of error
-    vel_i: tuple[float, float, float] = (0.15, 0.15, 0.5)  # 1/s²
+    vel_i: tuple[float, float, float] = (0.05, 0.05, 0.3)  # 1/s²
     vel_i_limit: float = 2.0  # m/s², clamp of each integral term (anti-windup)
     att_p: tuple[float, float, float] = (3.0, 3.0, 1.5)  # 1/s: body rate per rad of error
     rate_p: tuple[float, float, float] = (8.0, 8.0, 3.0)  # 1/s: angular accel per rad/s error

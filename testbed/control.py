@@ -7,7 +7,11 @@ PX4-style P/PI cascade on top):
    ``max_speed_xy`` (horizontal norm) and ``max_speed_z``.
 2. Velocity (PI): ``a_cmd = a_ref + Kv ⊙ (v_cmd - v) + Ki ⊙ ∫(v_cmd - v) dt``; each integral term is
    clamped to ``vel_i_limit`` (m/s², anti-windup). The integral removes steady errors such as a
-   mass or drag mismatch, so hover converges to the set point exactly.
+   mass or drag mismatch. It is kept small (0.05 /s² horizontally): the loop's characteristic
+   polynomial ``s³ + Kv s² + (Kv Kp + Ki) s + Ki Kp`` has a slow pole near ``Ki / Kv`` whose
+   creep after a disturbance grows with ``Ki``; the model feeds weight and drag forward, so the
+   integral only trims. With the shipped gains (Kp 0.6, Kv 1.6) the P/P part is damped at
+   ζ = ½√(Kv/Kp) ≈ 0.8 before the attitude lag, and a 1 m step does not overshoot.
 3. Thrust vector: ``f = m (a_cmd + g e_z) + D_w v`` (the linear drag, known from the airframe, is
    fed forward). Its tilt from vertical is limited to ``max_tilt`` by shortening the horizontal
    part. The desired body z axis is ``b3 = f / |f|``; the desired attitude ``R_d`` has that z axis

@@ -64,19 +64,24 @@ def _fly(world, vehicles, seconds):
 
 @pytest.mark.parametrize("name", FRAMES)
 def test_hover_holds_10_m_within_5_cm_with_thrust_equal_to_weight(name):
-    """Start at 10 m with the rotors at hover speed; settle 2 s, then hold 10 s. The model has no
-    disturbance, so the only error is the start transient: 5 cm is the floor the task sets. Thrust
-    along body z balances m·g when level and at rest; 1 % covers the residual tilt/acceleration."""
+    """Start at the 10 m hover point with the rotors at hover speed, kicked: 0.5-0.7 m/s and
+    0.2-0.3 rad/s about every axis (a gust). Settle time 3 s, then hold 10 s: within the 5 cm
+    floor (measured ≤ 3.3 cm at 3 s, decaying). Thrust along body z balances m·g when level and
+    at rest; the 1 % band covers the residual tilt and the integrator's slow trim."""
+    import pybullet as pb
+
     with World() as w:
         v = Vehicle(w, name, name, (3.0, -2.0, 10.0), reference=HoldReference((3.0, -2.0, 10.0)))
-        w.step(2 * 240)  # settle time: 2 s
+        pb.resetBaseVelocity(v.body_id, [0.5, -0.5, 0.3], [0.3, -0.3, 0.2],
+                             physicsClientId=w.client)
+        w.step(3 * 240)  # settle time: 3 s
         thrust = []
         err = []
         for _ in range(10 * 240):
             w.step()
             err.append(np.linalg.norm(v.state().position - [3.0, -2.0, 10.0]))
             thrust.append(v.rotor_thrusts().sum())
-        assert max(err) < 0.05
+        assert max(err) < 0.05 and err[-1] < 0.02
         assert np.allclose(thrust, v.airframe.mass * G, rtol=0.01)
         # every rotor carries thrust, none saturates: hover at 50-61 % of the max speed
         assert (v.rotor_speeds < v.airframe.omega_max).all() and (v.rotor_speeds > 0).all()
