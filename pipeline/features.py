@@ -83,10 +83,15 @@ class ADBatch:
 def gaussian_cosine(a, var_a, b, var_b, l0: float) -> np.ndarray:
     """``D`` (n, m) = exp(−|a_i − b_j|² / (2(ℓ0² + var_a_i + var_b_j))) for a (n, d), b (m, d),
     variances (n,), (m,) [unit²]; NaN rows of a or b give D = 1."""
-    d2 = ((a[:, None, :] - b[None, :, :]) ** 2).sum(axis=2)
-    ell2 = l0**2 + var_a[:, None] + var_b[None, :]
-    D = np.exp(-0.5 * d2 / ell2)
-    return np.where(np.isnan(D), 1.0, np.maximum(D, D_FLOOR))
+    miss_a, miss_b = np.isnan(a).any(axis=1), np.isnan(b).any(axis=1)
+    a0, b0 = np.where(miss_a[:, None], 0.0, a), np.where(miss_b[:, None], 0.0, b)
+    # |a − b|² = |a|² + |b|² − 2 a·b (one matrix product instead of an (n, m, d) array)
+    d2 = np.maximum((a0**2).sum(1)[:, None] + (b0**2).sum(1)[None, :] - 2.0 * (a0 @ b0.T), 0.0)
+    ell2 = l0**2 + np.where(miss_a, 0.0, var_a)[:, None] + np.where(miss_b, 0.0, var_b)[None, :]
+    D = np.maximum(np.exp(-0.5 * d2 / ell2), D_FLOOR)
+    D[miss_a] = 1.0
+    D[:, miss_b] = 1.0
+    return D
 
 
 def homogeneous_cosine(a, b, L: float) -> np.ndarray:
@@ -102,13 +107,12 @@ def homogeneous_cosine(a, b, L: float) -> np.ndarray:
 def categorical_vectors(labels: Sequence, conf: np.ndarray, vocab: dict) -> np.ndarray:
     """Probability vectors (n, C): ``c·onehot + (1 − c)/C``; a ``None`` label gives a NaN row."""
     C = max(len(vocab), 1)
-    out = np.empty((len(labels), C))
-    for k, (lab, c) in enumerate(zip(labels, conf, strict=True)):
-        if lab is None:
-            out[k] = np.nan
-        else:
-            out[k] = (1.0 - c) / C
-            out[k, vocab[lab]] += c
+    conf = np.asarray(conf, float)
+    code = np.array([-1 if lab is None else vocab[lab] for lab in labels], np.intp)
+    out = np.repeat(((1.0 - conf) / C)[:, None], C, axis=1)
+    have = np.flatnonzero(code >= 0)
+    out[have, code[have]] += conf[have]
+    out[code < 0] = np.nan
     return out
 
 

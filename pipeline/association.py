@@ -1,0 +1,99 @@
+r"""Association of this epoch's VD measurements with the tracks' predictions (paper §III-D).
+
+Both associators take the measurements ``y`` (M, 3) and their covariances ``R`` (M, 3, 3), the
+predicted track positions ``h`` (N, 3) = H x̂_{n|n−1} with covariances ``Ph`` (N, 3, 3), all
+relative to the observer [m, m²], and return a :class:`~pipeline.assignment.Matching` of
+measurement rows to track columns; unmatched measurements start tracks.
+
+* :class:`CosineAssociator` — the paper's rule (eq. 6), read as "most similar": the cosine
+  *distance* ``1 − cos(y_k, h_j)`` is the cost, pairs beyond ``gate`` are not associated, and
+  conflicts (two measurements choosing one track, which the paper leaves open) are settled
+  greedily, most similar pair first. It looks at bearing only (DESIGN.md).
+* :class:`MahalanobisAssociator` — the improvement: ``d² = νᵀ S⁻¹ ν`` with ``ν = y − h`` and
+  ``S = Ph + R``, gated at the χ²₃ quantile ``gate_probability`` (0.99 → 11.34), and a global
+  minimum-sum assignment of d² (``linear_sum_assignment``), as a GNN tracker in Stone Soup or
+  DeepSORT's gated matching cascade without the appearance term.
+  Pairs are pre-screened with the bound ``d² ≥ |ν|² / (tr Ph + tr R)`` so S is inverted only for
+  pairs that can pass the gate.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from scipy.stats import chi2
+
+from .assignment import Matching, greedy, hungarian
+from .errors import InputError
+
+
+def _check(y, R, h, Ph):
+    if y.ndim != 2 or y.shape[1] != 3 or R.shape != (y.shape[0], 3, 3):
+        raise InputError(f"association: y {y.shape} / R {R.shape} must be (M, 3) / (M, 3, 3)")
+    if h.ndim != 2 or h.shape[1] != 3 or Ph.shape != (h.shape[0], 3, 3):
+        raise InputError(f"association: h {h.shape} / Ph {Ph.shape} must be (N, 3) / (N, 3, 3)")
+
+
+def _empty() -> Matching:
+    return Matching(np.zeros(0, np.intp), np.zeros(0, np.intp))
+
+
+@dataclasses.dataclass
+class CosineAssociator:
+    """Paper rule; ``gate`` is the largest cosine distance accepted (default 1 − cos 3°, an
+    assumption: ten times the 0.3° camera bearing noise)."""
+
+    gate: float = float(1 - np.cos(np.deg2rad(3.0)))
+
+    def cost(self, y, R, h, Ph) -> np.ndarray:
+        """Cosine distances (M, N) in [0, 2]."""
+        yn = y / np.maximum(np.linalg.norm(y, axis=1, keepdims=True), 1e-12)
+        hn = h / np.maximum(np.linalg.norm(h, axis=1, keepdims=True), 1e-12)
+        return np.clip(1.0 - yn @ hn.T, 0.0, 2.0)
+
+    def __call__(self, y, R, h, Ph) -> Matching:
+        _check(y, R, h, Ph)
+        if 0 in (y.shape[0], h.shape[0]):
+            return _empty()
+        return greedy(self.cost(y, R, h, Ph), gate=self.gate)
+
+
+@dataclasses.dataclass
+class MahalanobisAssociator:
+    """χ²-gated global nearest neighbour on the Mahalanobis distance."""
+
+    gate_probability: float = 0.99999
+
+    def __post_init__(self):
+        if not 0 < self.gate_probability < 1:
+            raise InputError(f"gate_probability must be in (0, 1), got {self.gate_probability}")
+        self.gate = float(chi2.ppf(self.gate_probability, 3))
+
+    def cost(self, y, R, h, Ph) -> np.ndarray:
+        """Squared Mahalanobis distances d² (M, N); pairs that cannot pass the gate are inf."""
+        return self._cost(y, R, h, Ph)[0]
+
+    def _cost(self, y, R, h, Ph):
+        nu = y[:, None, :] - h[None, :, :]
+        n2 = (nu**2).sum(axis=2)
+        bound = np.trace(R, axis1=1, axis2=2)[:, None] + np.trace(Ph, axis1=1, axis2=2)[None, :]
+        cand = n2 <= self.gate * bound
+        out = np.full(n2.shape, np.inf)
+        nll = np.full(n2.shape, np.inf)
+        k, j = np.nonzero(cand)
+        if k.size:
+            S = R[k] + Ph[j]
+            v = nu[k, j]
+            out[k, j] = np.einsum("ni,ni->n", v, np.linalg.solve(S, v[:, :, None])[:, :, 0])
+            nll[k, j] = out[k, j] + np.linalg.slogdet(S)[1]
+        return out, nll
+
+    def __call__(self, y, R, h, Ph) -> Matching:
+        _check(y, R, h, Ph)
+        if 0 in (y.shape[0], h.shape[0]):
+            return _empty()
+        d2, nll = self._cost(y, R, h, Ph)
+        m = hungarian(np.where(d2 <= self.gate, nll - nll[np.isfinite(nll)].min(initial=0.0),
+                               np.inf))
+        return m

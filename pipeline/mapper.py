@@ -1,0 +1,449 @@
+r"""The DPI-Mapping tracker: the D-ID ⇄ P-ID table the EC service queries (paper §II-B, §III).
+
+Composed of swappable parts (Stone Soup style): a :class:`~pipeline.features.FeatureSet` and a
+weight rule (similarity), a matcher ``(cost, gate) -> Matching`` (BIM by default), the MUCM
+conversion variant, a :class:`~pipeline.kalman.KalmanBank` (CV model), an associator
+(:mod:`pipeline.association`), :class:`Initiator` and :class:`Deleter`.
+
+One :meth:`DPIMapper.step` at time ``t`` with the observer's own state and this epoch's VD P-IDs
+and received beacons:
+
+1. VD P-IDs → relative points ``y`` (M, 3) and covariances (MUCM for polar measurements).
+2. Each track is predicted to ``t`` and the VD points are associated with the predictions
+   (the associator); a VD point left over starts a track (its **P-ID**, an int that stays with
+   it); the track's state is world ENU (observer position added), so relative and absolute
+   frames never mix.
+3. Beacons update the AD table (the latest AD P-ID per D-ID; an older beacon than the one held
+   is dropped and counted). **BIM runs only when new beacons arrived** (the paper's framework;
+   ``bim_every_epoch=True`` runs it every epoch): this epoch's VD P-IDs against every AD P-ID
+   younger than ``ad_max_age``, extrapolated to ``t`` with its velocity (covariance grown by
+   ``τ²·velocity_cov``). Cost ``1/s`` from the dynamic-weight similarity; each matched pair gives
+   the measurement's track that D-ID (taken from any other track holding it).
+4. Beacons of mapped D-IDs are fused into their tracks at their own time stamps (prediction
+   between beacons: the paper's Asynchrony), then the VD points at ``t``. A beacon whose NIS
+   exceeds the χ²₃ quantile ``beacon_gate_probability`` is not fused (counted): a wrong mapping
+   must not pull the track. Out-of-order measurements are rejected and counted (KalmanBank).
+5. :class:`Deleter`: a track dies when it had no VD point for ``max_coast`` seconds.
+
+Outputs: :class:`Track` records; queries :meth:`d_id_of`, :meth:`p_id_of`, :meth:`select`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Sequence
+
+import numpy as np
+from scipy.stats import chi2
+
+from .assignment import Matching
+from .association import CosineAssociator, MahalanobisAssociator
+from .bim import bim_match
+from .errors import InputError, OutOfOrderError
+from .features import ADBatch, FeatureSet, VDBatch
+from .kalman import H_POSITION, H_STATE, ConstantVelocity, KalmanBank, update
+from .mucm import convert
+from .pids import ADPID, VDPID, ObserverState
+from .similarity import cost_matrix, feature_weights
+
+Matcher = Callable[..., Matching]
+
+
+@dataclasses.dataclass(frozen=True)
+class Track:
+    """One neighbour seen in VD. ``p_id`` (int, stable), ``d_id`` (str or None yet), time ``t``
+    [s], state ``x`` (6,) world ENU [m, m/s] and ``P`` (6, 6), ``last_match_cost`` (BIM cost of
+    its D-ID, dimensionless, nan if never matched), ``vd_index`` (index into this step's VD
+    P-IDs that updated it, or None), ``hits`` (VD updates so far)."""
+
+    p_id: int
+    d_id: str | None
+    t: float
+    x: np.ndarray
+    P: np.ndarray
+    last_match_cost: float
+    vd_index: int | None
+    hits: int
+
+    @property
+    def position(self) -> np.ndarray:
+        return self.x[:3]
+
+    @property
+    def velocity(self) -> np.ndarray:
+        return self.x[3:]
+
+
+@dataclasses.dataclass(frozen=True)
+class Initiator:
+    """Birth: a VD point not associated with any track starts one at its position; velocity =
+    the observer's plus the measured relative velocity if any, std ``sigma_v0`` [m/s] per axis
+    (default 10 m/s, an assumption: about half the swarm's top speed)."""
+
+    sigma_v0: float = 10.0
+
+    def initial(self, z_abs, R, v_abs):
+        """x0 (M, 6), P0 (M, 6, 6) from points (M, 3), covariances (M, 3, 3), velocities (M, 3)."""
+        m = z_abs.shape[0]
+        P0 = np.zeros((m, 6, 6))
+        P0[:, :3, :3] = R
+        P0[:, 3:, 3:] = self.sigma_v0**2 * np.eye(3)
+        return np.hstack([z_abs, v_abs]), P0
+
+
+@dataclasses.dataclass(frozen=True)
+class Deleter:
+    """Death: a track without a VD point for longer than ``max_coast`` [s] (default 1 s, an
+    assumption: ten missed camera frames at 10 Hz) is removed."""
+
+    max_coast: float = 1.0
+
+    def keep(self, t: float, last_vd_t: np.ndarray) -> np.ndarray:
+        return (t - last_vd_t) <= self.max_coast
+
+
+@dataclasses.dataclass
+class MapperConfig:
+    """Parameters of :class:`DPIMapper` (defaults are the paper's where it gives them).
+
+    ``bim_alpha``, ``bim_epsilon``: BIM α = 1, ε = 0.02 (paper §IV-B). ``match_gate``: cost above
+    which a VD/AD pair is not mapped (dimensionless; 50 = the similarity below 0.02, an
+    assumption). ``weight_rule``: ``"paper"`` or ``"distinct"`` (:mod:`pipeline.similarity`).
+    ``mucm_variant``: see :func:`pipeline.mucm.convert`. ``ad_max_age`` [s]: AD P-IDs older than
+    this are not matched (3 s, assumption: three missed 1 Hz beacons).
+    ``beacon_gate_probability``: χ² gate of beacon fusion. ``sigma_a`` [m/s²]: CV model.
+    ``bim_input``: what stands for a VD P-ID's position and velocity in BIM — ``"measurement"``
+    (the paper: this epoch's converted point, velocity only if the sensor measured it) or
+    ``"track"`` (default, chosen by measurement: the track's VD-updated estimate at ``t``, its
+    position and velocity with their covariances; it carries earlier beacons of its D-ID too).
+    """
+
+    bim_alpha: float = 1.0
+    bim_epsilon: float = 0.02
+    match_gate: float = 50.0
+    weight_rule: str = "paper"
+    mucm_variant: str = "mucm"
+    ad_max_age: float = 3.0
+    beacon_gate_probability: float = 0.9999
+    sigma_a: float = 2.0
+    bim_every_epoch: bool = False
+    bim_input: str = "track"
+
+    def __post_init__(self):
+        if self.bim_input not in ("track", "measurement"):
+            raise InputError(f"bim_input: 'track' or 'measurement', not {self.bim_input!r}")
+
+
+def vd_batch(pids: Sequence[VDPID], variant: str = "mucm"):
+    """VD records → (:class:`VDBatch`, R (K, 3, 3)), positions relative [m]."""
+    k = len(pids)
+    pos = np.empty((k, 3))
+    R = np.empty((k, 3, 3))
+    polar = [i for i, p in enumerate(pids) if p.polar is not None]
+    if polar:
+        pm = np.array([[pids[i].polar.r, pids[i].polar.theta, pids[i].polar.phi,
+                        pids[i].polar.sigma_r, pids[i].polar.sigma_theta,
+                        pids[i].polar.sigma_phi] for i in polar])
+        pos[polar], R[polar] = convert(*pm.T, variant=variant)
+    for i, p in enumerate(pids):
+        if p.polar is None:
+            pos[i], R[i] = p.position, p.position_cov
+    vel = np.full((k, 3), np.nan)
+    vvar = np.zeros(k)
+    for i, p in enumerate(pids):
+        if p.velocity is not None:
+            vel[i] = p.velocity
+            vvar[i] = np.trace(p.velocity_cov) / 3
+    batch = VDBatch(pos, np.trace(R, axis1=1, axis2=2) / 3, vel, vvar,
+                    [p.wing_type for p in pids], np.array([p.wing_confidence for p in pids]),
+                    [p.colour for p in pids], np.array([p.colour_confidence for p in pids]),
+                    pids)
+    return batch, R
+
+
+class DPIMapper:
+    """D-ID ⇄ P-ID mapping for one observer. See the module docstring for the step.
+
+    ``features``: a :class:`FeatureSet` (default: position, velocity, wing type, colour).
+    ``matcher``: ``f(cost, gate=...) -> Matching`` (default :func:`pipeline.bim.bim_match` with the
+    config's α, ε). ``associator``: ``"mahalanobis"`` (default), ``"cosine"`` or a callable with
+    the :mod:`pipeline.association` signature.
+    """
+
+    def __init__(self, config: MapperConfig | None = None, features: FeatureSet | None = None,
+                 matcher: Matcher | None = None, associator="mahalanobis",
+                 initiator: Initiator | None = None, deleter: Deleter | None = None):
+        self.config = config or MapperConfig()
+        c = self.config
+        self.features = features or FeatureSet.default()
+        self.matcher = matcher or (lambda cost, gate=None: bim_match(
+            cost, alpha=c.bim_alpha, epsilon=c.bim_epsilon, gate=gate))
+        if associator == "mahalanobis":
+            associator = MahalanobisAssociator()
+        elif associator == "cosine":
+            associator = CosineAssociator()
+        elif not callable(associator):
+            raise InputError(f"associator: 'mahalanobis', 'cosine' or a callable, not "
+                             f"{associator!r}")
+        self.associator = associator
+        self.initiator = initiator or Initiator()
+        self.deleter = deleter or Deleter()
+        self.bank = KalmanBank(ConstantVelocity(c.sigma_a))
+        self._beacon_gate = float(chi2.ppf(c.beacon_gate_probability, 3))
+        self.p_ids = np.zeros(0, np.int64)
+        self.d_ids: list[str | None] = []
+        self.last_vd_t = np.zeros(0)
+        self.last_cost = np.zeros(0)
+        self.hits = np.zeros(0, np.int64)
+        self.ad: dict[str, ADPID] = {}
+        self._ad_rows: dict[str, tuple] = {}  # per D-ID: (t, position, var, velocity, var)
+        self.t: float | None = None
+        self.observer: ObserverState | None = None
+        self._next_id = 0
+        self.counters = {"stale_beacons": 0, "gated_beacons": 0, "bim_runs": 0, "births": 0,
+                         "deaths": 0}
+        self._tracks: list[Track] = []
+
+    # -- step ---------------------------------------------------------------------------------
+    def step(self, t: float, observer: ObserverState, vd_pids: Sequence[VDPID] = (),
+             beacons: Sequence[ADPID] = ()) -> list[Track]:
+        """Process one epoch at time ``t`` [s]; returns the live tracks (see :class:`Track`).
+
+        ``observer``: own state at ``t`` (world ENU). ``vd_pids``: this epoch's VD P-IDs
+        (relative to the observer, measured at ``t``). ``beacons``: AD P-IDs received since the
+        last step, each with its own time ≤ ``t``. Raises :class:`OutOfOrderError` if ``t`` is
+        earlier than the previous step and :class:`InputError` for a beacon from the future.
+        """
+        t = float(t)
+        if not np.isfinite(t):
+            raise InputError("t: must be finite")
+        if self.t is not None and t < self.t:
+            raise OutOfOrderError(f"step at t={t} s after a step at t={self.t} s")
+        for b in beacons:
+            if b.t > t + 1e-9:
+                raise InputError(f"beacon {b.d_id!r} at t={b.t} s is after the step time {t} s")
+        self.t, self.observer = t, observer
+        o = observer.position
+        vd, R = vd_batch(vd_pids, self.config.mucm_variant)
+        y = vd.position
+
+        # 2. association with predictions at t
+        n = len(self.bank)
+        idx_all = np.arange(n)
+        if n and len(vd):
+            xp, Pp = self.bank.predicted(idx_all, t)
+            m = self.associator(y, R, xp[:, :3] - o, Pp[:, :3, :3])
+        else:
+            m = Matching(np.zeros(0, np.intp), np.zeros(0, np.intp))
+        track_of = np.full(len(vd), -1, np.int64)
+        track_of[m.rows] = m.cols
+        new = np.flatnonzero(track_of < 0)
+        if new.size:
+            rel_v = np.where(np.isnan(vd.velocity[new]), 0.0, vd.velocity[new])
+            x0, P0 = self.initiator.initial(y[new] + o, R[new], rel_v + observer.velocity)
+            self.bank.add(x0, P0, np.full(new.size, t))
+            ids = np.arange(self._next_id, self._next_id + new.size)
+            self._next_id += new.size
+            self.p_ids = np.concatenate([self.p_ids, ids])
+            self.d_ids.extend([None] * new.size)
+            self.last_vd_t = np.concatenate([self.last_vd_t, np.full(new.size, t)])
+            self.last_cost = np.concatenate([self.last_cost, np.full(new.size, np.nan)])
+            self.hits = np.concatenate([self.hits, np.ones(new.size, np.int64)])
+            track_of[new] = np.arange(n, n + new.size)
+            self.counters["births"] += int(new.size)
+
+        # 3. AD table and BIM
+        fresh = []
+        for b in beacons:
+            held = self.ad.get(b.d_id)
+            if held is not None and b.t <= held.t:
+                self.counters["stale_beacons"] += 1
+                continue
+            self.ad[b.d_id] = b
+            has_v = b.velocity is not None
+            self._ad_rows[b.d_id] = (
+                b.t, b.position, np.trace(b.position_cov) / 3,
+                b.velocity if has_v else np.full(3, np.nan),
+                np.trace(b.velocity_cov) / 3 if has_v else 0.0)
+            fresh.append(b)
+        if len(vd) and self.ad and (fresh or self.config.bim_every_epoch):
+            bim_vd = vd
+            if self.config.bim_input == "track":
+                bim_vd = self._track_view(t, observer, vd, R, m, track_of)
+            self._run_bim(t, observer, bim_vd, track_of)
+
+        # 4. beacon fusion (own time stamps), then VD at t
+        self._fuse_beacons(fresh)
+        old = track_of[m.rows] if m.rows.size else np.zeros(0, np.int64)
+        if old.size:
+            self.bank.update(old, np.full(old.size, t), y[m.rows] + o, R[m.rows])
+            self.hits[old] += 1
+        self.last_vd_t[track_of] = t
+        self.bank.predict_to(np.arange(len(self.bank)), t)
+
+        # 5. deaths
+        keep = self.deleter.keep(t, self.last_vd_t)
+        vd_index = np.full(len(self.bank), -1, np.int64)
+        vd_index[track_of] = np.arange(len(vd))
+        if not keep.all():
+            self.counters["deaths"] += int((~keep).sum())
+            self.bank.remove(keep)
+            self.p_ids, self.last_vd_t = self.p_ids[keep], self.last_vd_t[keep]
+            self.last_cost, self.hits = self.last_cost[keep], self.hits[keep]
+            self.d_ids = [d for d, k in zip(self.d_ids, keep, strict=True) if k]
+            vd_index = vd_index[keep]
+        self._tracks = [
+            Track(int(self.p_ids[k]), self.d_ids[k], float(self.bank.t[k]), self.bank.x[k],
+                  self.bank.P[k], float(self.last_cost[k]),
+                  None if vd_index[k] < 0 else int(vd_index[k]), int(self.hits[k]))
+            for k in range(len(self.bank))
+        ]
+        return self._tracks
+
+    def _track_view(self, t, observer, vd: VDBatch, R, m: Matching, track_of) -> VDBatch:
+        """``vd`` with position/velocity replaced by each measurement's track estimate at t."""
+        xs, Ps = self.bank.predicted(track_of, t)
+        if m.rows.size:
+            xs[m.rows], Ps[m.rows], _, _ = update(xs[m.rows], Ps[m.rows],
+                                                  vd.position[m.rows] + observer.position,
+                                                  R[m.rows], H_POSITION)
+        return dataclasses.replace(
+            vd, position=xs[:, :3] - observer.position,
+            position_var=np.trace(Ps[:, :3, :3], axis1=1, axis2=2) / 3,
+            velocity=xs[:, 3:] - observer.velocity,
+            velocity_var=np.trace(Ps[:, 3:, 3:], axis1=1, axis2=2) / 3)
+
+    def _ad_batch(self, t: float, observer: ObserverState) -> ADBatch:
+        c = self.config
+        live = [b for b in self.ad.values() if t - b.t <= c.ad_max_age]
+        if not live:
+            e = np.zeros((0, 3))
+            return ADBatch(e, np.zeros(0), e, np.zeros(0), [], [], [], [])
+        rows = [self._ad_rows[b.d_id] for b in live]
+        tb, pos, pvar, vel, vvar = (np.array(x) for x in zip(*rows, strict=True))
+        tau = t - tb
+        has_v = ~np.isnan(vel[:, 0])
+        pos = pos + np.where(has_v, tau, 0.0)[:, None] * np.nan_to_num(vel)
+        pvar = pvar + np.where(has_v, tau**2 * vvar, 0.0)
+        return ADBatch(pos - observer.position, pvar, vel - observer.velocity, vvar,
+                       [b.airframe for b in live], [b.colour for b in live],
+                       [b.d_id for b in live], live)
+
+    def _run_bim(self, t, observer, vd: VDBatch, track_of: np.ndarray) -> None:
+        ad = self._ad_batch(t, observer)
+        if len(ad) == 0:
+            return
+        self.counters["bim_runs"] += 1
+        w = feature_weights(self.features.vd_vd(vd), self.config.weight_rule)
+        cost = cost_matrix(self.features.vd_ad(vd, ad), w)
+        m = self.matcher(cost, gate=self.config.match_gate)
+        holder = {d: k for k, d in enumerate(self.d_ids) if d is not None}
+        for i, j in zip(m.rows, m.cols, strict=True):
+            row = int(track_of[i])
+            d = ad.d_ids[j]
+            prev = holder.get(d)
+            if prev is not None and prev != row:
+                self.d_ids[prev] = None
+            old = self.d_ids[row]
+            if old is not None and holder.get(old) == row:
+                del holder[old]
+            self.d_ids[row] = d
+            holder[d] = row
+            self.last_cost[row] = cost[i, j]
+
+    def _fuse_beacons(self, fresh: Sequence[ADPID]) -> None:
+        if not fresh:
+            return
+        row_of = {d: k for k, d in enumerate(self.d_ids) if d is not None}
+        for with_vel in (False, True):
+            sel = [(row_of[b.d_id], b) for b in fresh
+                   if b.d_id in row_of and (b.velocity is not None) == with_vel]
+            if not sel:
+                continue
+            rows = np.array([r for r, _ in sel], np.intp)
+            tb = np.array([b.t for _, b in sel])
+            H = H_STATE if with_vel else H_POSITION
+            if with_vel:
+                z = np.array([np.r_[b.position, b.velocity] for _, b in sel])
+                Rb = np.zeros((len(sel), 6, 6))
+                for k, (_, b) in enumerate(sel):
+                    Rb[k, :3, :3], Rb[k, 3:, 3:] = b.position_cov, b.velocity_cov
+            else:
+                z = np.array([b.position for _, b in sel])
+                Rb = np.array([b.position_cov for _, b in sel])
+            in_order = tb >= self.bank.t[rows] - self.bank.tolerance
+            xp, Pp = self.bank.predicted(rows, tb)
+            _, _, nu, S = update(xp, Pp, z, Rb, H)
+            nis = np.einsum("ni,ni->n", nu[:, :3], np.linalg.solve(S[:, :3, :3],
+                                                                   nu[:, :3, None])[:, :, 0])
+            ok = (nis <= self._beacon_gate) | ~in_order
+            self.counters["gated_beacons"] += int((~ok).sum())
+            if ok.any():
+                self.bank.update(rows[ok], tb[ok], z[ok], Rb[ok], H)
+
+    # -- queries ------------------------------------------------------------------------------
+    @property
+    def tracks(self) -> list[Track]:
+        """The live tracks after the last step."""
+        return self._tracks
+
+    def d_id_of(self, p_id: int) -> str | None:
+        """The D-ID mapped to track ``p_id`` (None: not mapped yet or no such track)."""
+        for tr in self._tracks:
+            if tr.p_id == p_id:
+                return tr.d_id
+        return None
+
+    def p_id_of(self, d_id: str) -> int | None:
+        """The track (P-ID) that holds ``d_id``, or None."""
+        for tr in self._tracks:
+            if tr.d_id == d_id:
+                return tr.p_id
+        return None
+
+    def select(self, predicate: Callable[[Track, ObserverState], bool]) -> list[str]:
+        """D-IDs of mapped tracks for which ``predicate(track, observer)`` is true (the EC
+        service's receivers). Predicates: :func:`within`, :func:`behind`, :func:`approaching`,
+        combined with :func:`all_of`."""
+        if self.observer is None:
+            return []
+        return [tr.d_id for tr in self._tracks
+                if tr.d_id is not None and predicate(tr, self.observer)]
+
+
+Predicate = Callable[[Track, ObserverState], bool]
+
+
+def within(distance: float) -> Predicate:
+    """Neighbour within ``distance`` [m] of the observer (3-D)."""
+    if not distance > 0:
+        raise InputError(f"distance: must be > 0, got {distance!r}")
+    return lambda tr, o: bool(np.linalg.norm(tr.position - o.position) <= distance)
+
+
+def behind(half_angle: float = np.pi / 2) -> Predicate:
+    """Neighbour behind the observer: the horizontal bearing of the neighbour, measured from the
+    observer's backward axis (heading + π), is within ``half_angle`` [rad] (π/2 = the rear half
+    plane)."""
+    if not 0 < half_angle <= np.pi:
+        raise InputError(f"half_angle: must be in (0, π], got {half_angle!r}")
+
+    def pred(tr, o):
+        d = tr.position[:2] - o.position[:2]
+        n = np.linalg.norm(d)
+        if n == 0:
+            return False
+        back = -np.array([np.cos(o.heading), np.sin(o.heading)])
+        return bool(d @ back / n >= np.cos(half_angle) - 1e-12)
+
+    return pred
+
+
+def approaching() -> Predicate:
+    """Neighbour closing in: range rate (p − p_o)·(v − v_o) / |p − p_o| < 0."""
+    return lambda tr, o: bool((tr.position - o.position) @ (tr.velocity - o.velocity) < 0)
+
+
+def all_of(*predicates: Predicate) -> Predicate:
+    """Conjunction of predicates."""
+    return lambda tr, o: all(p(tr, o) for p in predicates)
