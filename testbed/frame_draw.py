@@ -26,7 +26,7 @@ def draw_boxes_bgr(img: np.ndarray, boxes: Sequence[tuple[Sequence[float], str]]
     """Draw boxes in place on a BGR image and return it."""
     for (x0, y0, x1, y1), label in boxes:
         p0 = (round(x0), round(y0))
-        cv2.rectangle(img, p0, (round(x1), round(y1)), colour_bgr, 1, cv2.LINE_AA)
+        cv2.rectangle(img, p0, (round(x1), round(y1)), colour_bgr, 1, cv2.LINE_8)
         cv2.putText(img, label, (p0[0], max(10, p0[1] - 3)), cv2.FONT_HERSHEY_SIMPLEX, 0.4,
                     colour_bgr, 1, cv2.LINE_AA)
     return img

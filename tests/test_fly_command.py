@@ -63,7 +63,7 @@ def test_fly_frames_show_the_target(tmp_path):
     for p in pngs:
         img = cv2.imread(str(p))
         assert img.shape == (480, 640, 3)
-        # the truth box is drawn in TRUTH_BGR: the target was in view and boxed in every frame
+        # the truth box outline (>= 100 px of exact TRUTH_BGR): the target was boxed in every frame
         from testbed.frame_draw import TRUTH_BGR
 
-        assert np.all(img == np.array(TRUTH_BGR, np.uint8), axis=2).sum() > 50
+        assert np.all(img == np.array(TRUTH_BGR, np.uint8), axis=2).sum() >= 100
