@@ -76,6 +76,11 @@ class Vehicle:
         pos = np.asarray(position, dtype=float)
         if pos.shape != (3,) or not np.isfinite(pos).all():
             raise ConfigError(f"vehicle {name!r}: position must be 3 finite numbers: {position}")
+        ratio = world.config.physics_hz / af.gains.control_hz
+        self._decimation = max(1, round(ratio))
+        if abs(ratio - self._decimation) > 1e-6:
+            raise ConfigError(f"vehicle {name!r}: control_hz {af.gains.control_hz} must divide the "
+                              f"physics rate {world.config.physics_hz}")
         self._client = world.client
         self.body_id = pb.loadURDF(
             str(af.urdf_path), pos.tolist(), pb.getQuaternionFromEuler([0.0, 0.0, float(yaw)]),
@@ -83,11 +88,6 @@ class Vehicle:
         pb.changeDynamics(self.body_id, -1, linearDamping=0.0, angularDamping=0.0,
                           physicsClientId=self._client)
         self.controller = CascadedController(af, gravity=world.config.gravity)
-        ratio = world.config.physics_hz / af.gains.control_hz
-        self._decimation = max(1, round(ratio))
-        if abs(ratio - self._decimation) > 1e-6:
-            raise ConfigError(f"vehicle {name!r}: control_hz {af.gains.control_hz} must divide the "
-                              f"physics rate {world.config.physics_hz}")
         # start with the rotors at the speeds that hover the vehicle (no drop at t = 0)
         hover = self.controller.mixer.mix(
             np.array([af.mass * world.config.gravity, 0.0, 0.0, 0.0]),

@@ -268,3 +268,26 @@ def test_paper_scenario_all_ten_trials_are_tracked():
                 yaw_err = (v.state().yaw - sv.yaw + math.pi) % (2 * math.pi) - math.pi
                 assert abs(yaw_err) < math.radians(2.0)
                 assert np.linalg.norm(pos[sv.name][-1] - sv.reference.end) < 0.05
+
+
+def test_outer_loops_may_run_slower_than_physics_and_bad_rates_are_refused():
+    """control_hz = 120 (every 2nd physics step, zero-order hold) still tracks the smooth
+    manoeuvre within the floor; a rate that does not divide 240 Hz is refused."""
+    from testbed.airframe import load_airframe
+    from testbed.errors import ConfigError
+
+    af = load_airframe("m300")
+    slow = dataclasses.replace(af, gains=dataclasses.replace(af.gains, control_hz=120.0))
+    ref = SmoothClimb((0.0, 0.0, 10.0), (2.5, 0.0, 2.5))
+    with World() as w:
+        v = Vehicle(w, slow, "m300", ref.start, reference=ref)
+        times, pos, _ = _fly(w, [v], ref.duration)
+        want = np.array([ref.sample(t).position for t in times])
+        assert math.sqrt(np.mean(np.sum((pos["m300"] - want) ** 2, axis=1))) < 0.3
+        odd = dataclasses.replace(af, gains=dataclasses.replace(af.gains, control_hz=100.0))
+        import pybullet as pb
+
+        bodies = pb.getNumBodies(physicsClientId=w.client)
+        with pytest.raises(ConfigError, match="control_hz"):
+            Vehicle(w, odd, "odd", (5.0, 0.0, 10.0))
+        assert "odd" not in w and pb.getNumBodies(physicsClientId=w.client) == bodies
