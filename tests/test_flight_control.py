@@ -58,7 +58,8 @@ def _fly(world, vehicles, seconds):
         for v in vehicles:
             s = v.state()
             pos[v.name][k] = s.position
-            tilt[v.name][k] = math.acos(min(1.0, s.rotation.as_matrix()[2, 2]))
+            qx, qy = s.quaternion[0], s.quaternion[1]
+            tilt[v.name][k] = math.acos(min(1.0, 1.0 - 2.0 * (qx * qx + qy * qy)))  # R_zz
     return times, pos, tilt
 
 
