@@ -51,3 +51,11 @@ def test_saturation_throughput_matches_bianchi(n: int) -> None:
     se = batches.std(ddof=1) / math.sqrt(batches.size)
     assert se < 0.01 * sim.throughput_bps  # the MC error is what the tolerance assumes
     assert sim.throughput_bps == pytest.approx(model.throughput_bps, rel=0.05)
+    # Per-station MAC service time. Each station always has exactly one frame in service, so by
+    # Little's law E[D] = n / (completion rate); completions are successes (S / L frames/s)
+    # plus retry-limit drops, which the finite-retry chain puts at a fraction p^7 of all
+    # frames: E[D] = n · L · (1 − p^7) / S. Same run, same 5 % tolerance.
+    frame_bits = 8 * 1500
+    e_d = n * frame_bits * (1 - model.p**7) / model.throughput_bps
+    assert sim.mean_service_s == pytest.approx(e_d, rel=0.05)
+    assert sim.dropped / sim.completed == pytest.approx(model.p**7, abs=0.01)

@@ -34,9 +34,15 @@ def test_unicast_on_idle_channel_takes_data_sifs_ack() -> None:
     # Medium idle for ≥ DIFS when the frame arrives: sent at once, no backoff (802.11-2016
     # §10.3.4.2). Delivered at the data frame's end, acked SIFS + ACK later.
     net, got = _net([[0, 0, 0], [10, 0, 0]])
+    trace = []
+    net.add_frame_observer(lambda f, out: trace.append((f.kind, f.src, f.t_start_ns,
+                                                        f.duration_ns, out.ok.tolist())))
     net.call_at(1_000 * US, lambda now: net.send(0, 1, 264))
     net.call_at(3_000 * US, lambda now: net.send(0, 1, 264, rate_mbps=54))
     net.run(0.01)
+    t0, t1 = 1_000 * US, 3_000 * US
+    assert trace == [(0, 0, t0, DATA6, [1]), (1, 1, t0 + DATA6 + SIFS, ACK6, [0]),
+                     (0, 0, t1, DATA54, [1]), (1, 1, t1 + DATA54 + SIFS, ACK24, [0])]
     p6, p54 = net.packets
     assert p6.status == p54.status == "acked" and p6.attempts == p54.attempts == 1
     assert p6.t_first_tx_ns == 1_000 * US

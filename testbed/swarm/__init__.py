@@ -9,3 +9,24 @@
 - :mod:`~testbed.swarm.bianchi` and :mod:`~testbed.swarm.saturation`: Bianchi's saturation
   model and the saturated scenario that validates the MAC against it.
 """
+
+from testbed.swarm.beacons import BeaconService, SwarmBeacon
+from testbed.swarm.mobility import RandomWaypoint, RandomWaypointConfig, StaticPositions
+from testbed.swarm.network import BROADCAST, Delivery, Network, NetworkConfig, Packet
+from testbed.swarm.phy import PhyConfig
+from testbed.swarm.timing import Dot11aTiming
+
+__all__ = [
+    "BROADCAST",
+    "BeaconService",
+    "Delivery",
+    "Dot11aTiming",
+    "Network",
+    "NetworkConfig",
+    "Packet",
+    "PhyConfig",
+    "RandomWaypoint",
+    "RandomWaypointConfig",
+    "StaticPositions",
+    "SwarmBeacon",
+]

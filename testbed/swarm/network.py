@@ -11,7 +11,11 @@ EC methods) talk to it through three calls:
   reached the upper layer of one or more nodes (a broadcast: every decoding node at once, as
   arrays; a unicast: its destination, duplicates removed);
 - ``net.call_at(t_ns, fn, *args)`` / ``net.call_in(delay_s, fn, *args)`` schedule ``fn(now_ns,
-  *args)``; ``net.run(until_s)`` advances the simulation.
+  *args)``; ``net.run(until_s)`` advances the simulation. SimPy processes work too
+  (``net.env.process(gen)``; the environment's time unit is the nanosecond).
+
+``net.add_frame_observer(fn)`` is a PHY trace: ``fn(frame, outcome)`` for every frame (data and
+ACK) when it leaves the air, with who decoded it and who lost it to interference.
 
 Node positions come from a mobility object with ``positions(t_s) -> (n, 3)`` (m), queried at
 every transmission start. Every random draw comes from the generator handed in: the same seed
@@ -31,7 +35,7 @@ import simpy
 from testbed.radio import LogDistanceChannel
 from testbed.swarm.errors import NetworkError
 from testbed.swarm.mac import DcfMac
-from testbed.swarm.phy import ACK, BROADCAST, DATA, Frame, Medium, PhyConfig
+from testbed.swarm.phy import ACK, BROADCAST, DATA, Frame, Medium, PhyConfig, RxOutcome
 from testbed.swarm.timing import SECOND, Dot11aTiming, ack_rate, check_rate
 
 __all__ = ["BROADCAST", "Delivery", "Network", "NetworkConfig", "Packet"]
@@ -156,6 +160,7 @@ class Network:
         self.packets: list[Packet] = []
         self._keep = keep_packets
         self._receivers: list[Callable[[Delivery], None]] = []
+        self._observers: list[Callable[[Frame, RxOutcome], None]] = []
         self._next_pid = 0
         self._next_fid = 0
         phy_rng, mac_rng = rng.spawn(2)
@@ -205,6 +210,10 @@ class Network:
         """Register ``fn(delivery)`` for every frame delivered to an upper layer."""
         self._receivers.append(fn)
 
+    def add_frame_observer(self, fn: Callable[[Frame, RxOutcome], None]) -> None:
+        """Register ``fn(frame, outcome)``, called for every frame as it leaves the air."""
+        self._observers.append(fn)
+
     def send(self, src: int, dst: int, size_bytes: int, payload: Any = None, kind: str = "data",
              rate_mbps: int | None = None,
              on_done: Callable[[Packet], None] | None = None) -> Packet:
@@ -250,6 +259,8 @@ class Network:
 
     def _end_frame(self, now: int, frame: Frame) -> None:
         out = self.medium.end(frame, now)
+        for fn in self._observers:
+            fn(frame, out)
         macs = self.macs
         for i in out.failed.tolist():
             macs[i].on_rx_failed(now)

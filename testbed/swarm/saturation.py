@@ -25,7 +25,9 @@ class SaturationResult:
     """Measured throughput (bit/s of MSDU payload at the sink) and the counts behind it.
 
     ``batch_bps``: throughput of each of ``len(batch_bps)`` equal batches of the measuring
-    window (for a batch-means error estimate).
+    window (for a batch-means error estimate). ``mean_service_s``: mean MAC service time
+    (head of line → acked or dropped) of the frames completed in the window, ``completed``
+    their number (acked + dropped), ``dropped`` those dropped at the retry limit.
     """
 
     n: int
@@ -35,6 +37,9 @@ class SaturationResult:
     acked: int
     events: int
     batch_bps: tuple[float, ...]
+    mean_service_s: float
+    completed: int
+    dropped: int
 
 
 def simulate_saturation(n: int, msdu_bytes: int, rate_mbps: int, duration_s: float,
@@ -57,7 +62,13 @@ def simulate_saturation(n: int, msdu_bytes: int, rate_mbps: int, duration_s: flo
         if d.packet.dst == 0:
             times.append(d.t_ns)
 
+    service: list[float] = []
+    dropped = [0]
+
     def refill(pkt) -> None:
+        if pkt.t_done_ns >= t0:
+            service.append(pkt.mac_delay_s)
+            dropped[0] += pkt.status == "dropped_retry"
         net.send(pkt.src, 0, msdu_bytes, on_done=refill)
 
     net.add_receiver(on_rx)
@@ -72,4 +83,6 @@ def simulate_saturation(n: int, msdu_bytes: int, rate_mbps: int, duration_s: flo
     return SaturationResult(n=n, throughput_bps=inside * bits / duration_s, delivered=inside,
                             data_frames=net.counters.data_frames, acked=net.counters.acked,
                             events=net.counters.events,
-                            batch_bps=tuple(float(c) * bits / batch_s for c in counts))
+                            batch_bps=tuple(float(c) * bits / batch_s for c in counts),
+                            mean_service_s=float(np.mean(service)), completed=len(service),
+                            dropped=dropped[0])
