@@ -281,3 +281,50 @@ def test_lost_acks_cause_retries_but_no_duplicate_delivery() -> None:
     # Copies really happened: more data frames decoded at B than packets delivered.
     decoded_at_b = net.counters.ack_frames  # B sends one ACK per decoded data frame
     assert decoded_at_b > len(pids) + 20
+
+
+def test_an_overheard_ack_for_another_station_is_not_taken_as_ours() -> None:
+    # Capture geometry (exponent 3): C (5 m from B) and A (66 m, hidden from C) both send a
+    # unicast to B, A 5 µs after C. B captures C's frame and ACKs C; A hears that ACK starting
+    # before its own ACKTimeout expires, but it is addressed to C: A must count a failure and
+    # retry (and then succeed), not wait forever.
+    net, got = _net([[-66, 0, 0], [0, 0, 0], [5, 0, 0]], exponent=3.0)
+    net.call_at(1_000 * US, lambda now: net.send(2, 1, 264))
+    net.call_at(1_005 * US, lambda now: net.send(0, 1, 264))
+    net.run(0.05)
+    c_pkt, a_pkt = net.packets
+    assert c_pkt.status == "acked" and c_pkt.attempts == 1
+    assert a_pkt.status == "acked" and a_pkt.attempts == 2
+    assert sorted(d.packet.pid for d in got) == [0, 1]
+
+
+def test_no_frame_is_ever_stuck_in_a_busy_network_with_hidden_terminals() -> None:
+    # Liveness: 60 nodes in a 1500 m box (many hidden pairs), per-packet shadowing, mixed
+    # broadcasts and unicasts at 6 and 24 Mbit/s. Every packet queued more than 0.5 s before the
+    # end must be finished (acked, sent or dropped) — a stuck MAC state would leave it queued;
+    # 0.5 s exceeds the worst case of 7 attempts with CW up to 1023 (≈ 7 × (0.5 + 9.2) ms) plus
+    # queueing of the few frames per node.
+    from testbed.swarm.mobility import RandomWaypoint, RandomWaypointConfig
+
+    rng = np.random.default_rng(17)
+    n = 60
+    mob = RandomWaypoint(n, RandomWaypointConfig(box_m=(1500.0, 1500.0, 150.0), v_max=60.0),
+                         rng)
+    net = Network(n, mob, LogDistanceChannel(), np.random.default_rng(18))
+    app = np.random.default_rng(19)
+    t_end = 3.0
+    for t in np.sort(app.uniform(0, t_end, 3000)):
+        src = int(app.integers(n))
+        dst = BROADCAST if app.random() < 0.5 else int((src + 1 + app.integers(n - 1)) % n)
+        rate = 6 if app.random() < 0.5 else 24
+        net.call_at(round(t * 1e9), lambda now, s=src, d=dst, r=rate:
+                    net.send(s, d, int(app.integers(50, 1500)), rate_mbps=r))
+    net.run(t_end)
+    old = [p for p in net.packets if p.t_enqueue_ns < (t_end - 0.5) * 1e9]
+    assert len(old) > 2000
+    assert all(p.status != "queued" for p in old)
+    st = {p.status for p in net.packets}
+    assert {"acked", "sent", "dropped_retry"} <= st
+    for p in net.packets:
+        if p.t_delivered_ns is not None:
+            assert p.t_enqueue_ns <= p.t_first_tx_ns < p.t_delivered_ns <= p.t_done_ns

@@ -251,6 +251,10 @@ class Medium:
         return RxOutcome(ok=ok, rssi_dbm=rssi[ok], failed=failed)
 
     def receiving_from(self, node: int, src: int, kind: int) -> bool:
-        """Whether ``node`` is locked onto a frame of ``kind`` (DATA/ACK) from ``src`` now."""
+        """Whether ``node`` is locked onto a frame of ``kind`` (DATA/ACK) from ``src`` that is
+        addressed to ``node``, right now."""
         entry = self._active.get(int(self.lock[node]))
-        return entry is not None and entry[0].src == src and entry[0].kind == kind
+        if entry is None:
+            return False
+        f = entry[0]
+        return f.src == src and f.kind == kind and f.dst == node
