@@ -153,3 +153,75 @@ __all__ = [
     "evaluate_detections",
     "run_detector",
 ]
+
+
+def vd_errors(
+    ds: DetectionDataset,
+    matches: list[TruthMatch],
+    range_model,
+    calibration_seed: int | None = None,
+    sigma=None,
+) -> dict:
+    """Errors of the VD features of matched detections against the truth of ``ds``.
+
+    Bearing error: the angle between the measured bearing and the true direction to the body
+    origin. Range error: (r̂ − r)/r. With ``calibration_seed`` a calibration error is drawn per
+    frame (one trial per frame) from ``numpy.random.default_rng([calibration_seed, frame])``.
+    Returns per distance bin the median |relative range error|, median bearing error (deg),
+    median signed relative range error (bias) and counts, plus the same over 3–20 m and over all.
+    """
+    from detectors.vd_features import CalibrationError, vd_features
+    from detectors.yolo.infer import Detection
+
+    rows = []
+    frames: dict[int, np.ndarray] = {}
+    for m in matches:
+        if not m.matched or m.ignore or m.det_class is None:
+            continue
+        K, R_wc, cam = ds.camera(m.image)
+        ann = ds.annotations[m.image][m.truth]
+        cal = (
+            CalibrationError.draw(np.random.default_rng([calibration_seed, m.image]), sigma)
+            if calibration_seed is not None
+            else None
+        )
+        if m.image not in frames:
+            frames = {m.image: ds.image(m.image)}
+        det = Detection(tuple(float(v) for v in m.det_box), float(m.det_score), int(m.det_class))
+        f = vd_features(det, frames[m.image], K, R_wc, range_model, cal, sigma)
+        rel = ann.position - cam
+        true_dir = rel / np.linalg.norm(rel)
+        ce = np.cos(f.elevation)
+        meas = np.array([ce * np.cos(f.azimuth), ce * np.sin(f.azimuth), np.sin(f.elevation)])
+        ang = float(np.degrees(np.arccos(np.clip(meas @ true_dir, -1.0, 1.0))))
+        rows.append((ann.range_m, (f.range_m - ann.range_m) / ann.range_m, ang))
+    arr = np.array(rows, float).reshape(-1, 3)
+
+    def summary(sel: np.ndarray) -> dict:
+        if not sel.any():
+            return {
+                "n": 0,
+                "range_rel_error_median": None,
+                "range_rel_bias_median": None,
+                "bearing_error_deg_median": None,
+            }
+        return {
+            "n": int(sel.sum()),
+            "range_rel_error_median": float(np.median(np.abs(arr[sel, 1]))),
+            "range_rel_error_p90": float(np.percentile(np.abs(arr[sel, 1]), 90)),
+            "range_rel_bias_median": float(np.median(arr[sel, 1])),
+            "bearing_error_deg_median": float(np.median(arr[sel, 2])),
+            "bearing_error_deg_p90": float(np.percentile(arr[sel, 2], 90)),
+        }
+
+    r = arr[:, 0]
+    out = {
+        "calibration_seed": calibration_seed,
+        "by_range": [
+            {"range_m": [lo, hi], **summary((r >= lo) & (r < hi) if hi < 80 else (r >= lo))}
+            for lo, hi in RANGE_BINS_M
+        ],
+        "range_3_20m": summary((r >= 3) & (r < 20)),
+        "all": summary(np.ones(len(r), bool)),
+    }
+    return out

@@ -72,16 +72,25 @@ class RadarConfig:
             return RadarConfigError(f"radar.{msg}")
 
         if not 0 <= self.min_range_m < self.max_range_m:
-            raise bad(f"min_range_m/max_range_m: need 0 <= min < max, got "
-                      f"{self.min_range_m}, {self.max_range_m}")
+            raise bad(
+                f"min_range_m/max_range_m: need 0 <= min < max, got "
+                f"{self.min_range_m}, {self.max_range_m}"
+            )
         if not -90 <= self.elevation_min_deg < self.elevation_max_deg <= 90:
-            raise bad(f"elevation_min_deg/elevation_max_deg: need -90 <= min < max <= 90, got "
-                      f"{self.elevation_min_deg}, {self.elevation_max_deg}")
+            raise bad(
+                f"elevation_min_deg/elevation_max_deg: need -90 <= min < max <= 90, got "
+                f"{self.elevation_min_deg}, {self.elevation_max_deg}"
+            )
         if not self.update_hz > 0:
             raise bad(f"update_hz must be > 0, got {self.update_hz}")
-        for name in ("sigma_range_m", "sigma_azimuth_deg", "sigma_elevation_deg",
-                     "sigma_radial_velocity_m_s", "clutter_rate_per_scan",
-                     "clutter_max_radial_speed_m_s"):
+        for name in (
+            "sigma_range_m",
+            "sigma_azimuth_deg",
+            "sigma_elevation_deg",
+            "sigma_radial_velocity_m_s",
+            "clutter_rate_per_scan",
+            "clutter_max_radial_speed_m_s",
+        ):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise bad(f"{name} must be finite and >= 0, got {v}")
@@ -97,8 +106,14 @@ class RadarConfig:
     @property
     def sigmas(self) -> np.ndarray:
         """(4,) σ of (r m, θ rad, φ rad, v_r m/s)."""
-        return np.array([self.sigma_range_m, math.radians(self.sigma_azimuth_deg),
-                         math.radians(self.sigma_elevation_deg), self.sigma_radial_velocity_m_s])
+        return np.array(
+            [
+                self.sigma_range_m,
+                math.radians(self.sigma_azimuth_deg),
+                math.radians(self.sigma_elevation_deg),
+                self.sigma_radial_velocity_m_s,
+            ]
+        )
 
     def detection_probability(self, r: np.ndarray | float) -> np.ndarray:
         """Pd at range(s) ``r`` (m) inside the FOV (same shape); the FOV test is separate."""
@@ -144,7 +159,10 @@ def spherical(rel_pos: np.ndarray, rel_vel: np.ndarray) -> np.ndarray:
 
 
 def first_hits(
-    client: int, origins: np.ndarray, ends: np.ndarray, skip_bodies: Sequence[int] = (),
+    client: int,
+    origins: np.ndarray,
+    ends: np.ndarray,
+    skip_bodies: Sequence[int] = (),
     max_recasts: int = 3,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Cast rays (N, 3) → (N, 3) in ENU (m) with ``rayTestBatch``; return, per ray, the first
@@ -196,8 +214,12 @@ class CsmRadar:
         return t + 1e-9 >= self._next_scan
 
     def scan(
-        self, t: float, position: np.ndarray, velocity: np.ndarray,
-        targets: Sequence[RadarTarget], client: int | None = None,
+        self,
+        t: float,
+        position: np.ndarray,
+        velocity: np.ndarray,
+        targets: Sequence[RadarTarget],
+        client: int | None = None,
         observer_body: int | None = None,
     ) -> list[RadarDetection]:
         """One scan at time ``t`` (s) from observer ENU ``position`` (3,) m / ``velocity`` (3,)
@@ -219,8 +241,13 @@ class CsmRadar:
             meas = np.zeros((len(targets), 4))
             meas[ok] = spherical(rel[ok], tv[ok] - vel)
             el_lo, el_hi = cfg.elevation_limits_rad
-            in_fov = ok & (meas[:, 0] >= cfg.min_range_m) & (meas[:, 0] <= cfg.max_range_m) & (
-                meas[:, 2] >= el_lo) & (meas[:, 2] <= el_hi)
+            in_fov = (
+                ok
+                & (meas[:, 0] >= cfg.min_range_m)
+                & (meas[:, 0] <= cfg.max_range_m)
+                & (meas[:, 2] >= el_lo)
+                & (meas[:, 2] <= el_hi)
+            )
             if client is not None and in_fov.any():
                 idx = np.flatnonzero(in_fov)
                 skip = [] if observer_body is None else [observer_body]
@@ -233,8 +260,17 @@ class CsmRadar:
             noise = rng.standard_normal((len(targets), 4)) * cfg.sigmas
             for i in np.flatnonzero(detected):
                 m = meas[i] + noise[i]
-                dets.append(RadarDetection(t, self.observer, float(m[0]), _wrap(m[1]),
-                                           float(m[2]), float(m[3]), targets[i].name))
+                dets.append(
+                    RadarDetection(
+                        t,
+                        self.observer,
+                        float(m[0]),
+                        _wrap(m[1]),
+                        float(m[2]),
+                        float(m[3]),
+                        targets[i].name,
+                    )
+                )
         dets.extend(self._clutter(t))
         order = rng.permutation(len(dets))
         return [dets[i] for i in order]
@@ -251,8 +287,12 @@ class CsmRadar:
         s0, s1 = (math.sin(a) for a in cfg.elevation_limits_rad)
         phi = np.arcsin(s0 + u[:, 2] * (s1 - s0))
         vr = cfg.clutter_max_radial_speed_m_s * (2 * u[:, 3] - 1)
-        return [RadarDetection(t, self.observer, float(r[k]), float(theta[k]), float(phi[k]),
-                               float(vr[k]), None) for k in range(n)]
+        return [
+            RadarDetection(
+                t, self.observer, float(r[k]), float(theta[k]), float(phi[k]), float(vr[k]), None
+            )
+            for k in range(n)
+        ]
 
 
 def _wrap(a: float) -> float:

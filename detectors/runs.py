@@ -1,0 +1,127 @@
+"""End-to-end runs behind ``dpi-testbed detector fit-range`` and ``detector eval``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from detectors.dataset import DetectionDataset, ensure_dataset
+from detectors.evaluate import RANGE_BINS_M, evaluate, vd_errors
+from detectors.vd_features import RANGE_MODEL_PATH, RangeModel, fit_range_model
+from detectors.yolo.infer import UavDetector
+from detectors.yolo.train import DATA_SEED_VAL, EVAL_SEED
+from testbed import atomic
+
+
+def _spans() -> tuple[float, ...]:
+    from testbed.airframe import load_airframe
+
+    return tuple(float(load_airframe(n).span_m) for n in ("m300", "zf_f1200"))
+
+
+def fit_range_on_split(
+    out: str | Path,
+    weights: str | Path | None = None,
+    frames: int = 600,
+    save_to: str | Path | None = None,
+    progress: bool = True,
+) -> tuple[RangeModel, Path]:
+    """Render (or reuse) the validation split (seed 202) under ``out``, detect, fit the range model.
+
+    Samples: required truths matched by a detection (IoU ≥ 0.5, operating score) and not cut by
+    the frame edge (visible fraction ≥ 0.95). The box-centre σ is 1.4826·MAD of the distance from
+    the detected box centre to the true projected body origin. Writes ``out/range_model.json``
+    (and ``save_to`` if given)."""
+    out = Path(out)
+    ds = ensure_dataset(
+        out / f"val_s{DATA_SEED_VAL}_n{frames}", frames, DATA_SEED_VAL, progress=progress
+    )
+    det = UavDetector.load(weights)
+    _, matches = evaluate(det, ds, progress=progress)
+    samples, centre_err = [], []
+    for m in matches:
+        if not m.matched or m.ignore:
+            continue
+        ann = ds.annotations[m.image][m.truth]
+        if ann.visible_fraction < 0.95:
+            continue
+        K, _, _ = ds.camera(m.image)
+        if m.det_class == m.class_id:
+            samples.append((m.class_id, m.det_box, float(0.5 * (K[0, 0] + K[1, 1])), ann.range_m))
+        c = np.array([(m.det_box[0] + m.det_box[2]) / 2, (m.det_box[1] + m.det_box[3]) / 2])
+        centre_err.append(np.linalg.norm(c - ann.centre_px))
+    ce = np.asarray(centre_err)
+    centre_px = float(1.4826 * np.median(np.abs(ce - np.median(ce))) + np.median(ce))
+    model = fit_range_model(
+        samples,
+        _spans(),
+        centre_px,
+        source=f"validation split seed {DATA_SEED_VAL}, {frames} frames, "
+        f"{len(samples)} matched boxes, weights {weights or 'shipped'}",
+    )
+    path = model.save(out / "range_model.json")
+    if save_to is not None:
+        model.save(save_to)
+    return model, path
+
+
+def _plot_recall(metrics: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    bins = metrics["recall_by_range"]
+    centres = [0.5 * (b["range_m"][0] + b["range_m"][1]) for b in bins]
+    widths = [b["range_m"][1] - b["range_m"][0] for b in bins]
+    rec = [b["recall"] if b["recall"] is not None else 0.0 for b in bins]
+    fig, ax = plt.subplots(figsize=(6, 4))
+    ax.bar(centres, rec, width=[0.9 * w for w in widths], color="tab:blue", alpha=0.8)
+    for c, r, b in zip(centres, rec, bins, strict=True):
+        ax.text(c, r + 0.01, f"{r:.3f}\nn={b['n']}", ha="center", va="bottom", fontsize=8)
+    ax.set_xlabel("range to target (m)")
+    ax.set_ylabel(f"recall (IoU ≥ 0.5, score ≥ {metrics['operating_score']})")
+    ax.set_ylim(0, 1.15)
+    ax.set_xticks([b["range_m"][0] for b in bins] + [bins[-1]["range_m"][1]])
+    ax.set_title(f"held-out recall vs distance (AP50 {metrics['ap50']:.3f})")
+    ax.grid(alpha=0.3, axis="y")
+    fig.tight_layout()
+    with atomic.atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=100)
+    plt.close(fig)
+
+
+def evaluate_on_heldout(
+    out: str | Path,
+    weights: str | Path | None = None,
+    frames: int = 1000,
+    seed: int = EVAL_SEED,
+    range_model: str | Path | None = None,
+    calibration_seed: int = 7,
+    progress: bool = True,
+) -> Path:
+    """Render ``frames`` held-out frames (``seed``), evaluate, write ``out/detector_eval.json``
+    (metrics of :func:`detectors.evaluate.evaluate_detections`, plus ``vd_errors`` without and
+    with calibration error) and ``out/recall_vs_range.png``."""
+    from detectors.yolo.train import DATA_SEED_TRAIN
+
+    out = Path(out)
+    if seed in (DATA_SEED_TRAIN, DATA_SEED_VAL):
+        from detectors.errors import DatasetError
+
+        raise DatasetError(f"eval: seed {seed} is a training/validation seed; use another")
+    ds: DetectionDataset = ensure_dataset(
+        out / f"heldout_s{seed}_n{frames}", frames, seed, progress=progress
+    )
+    det = UavDetector.load(weights)
+    metrics, matches = evaluate(det, ds, progress=progress)
+    rm = RangeModel.load(range_model or RANGE_MODEL_PATH)
+    metrics["vd_errors_perfect_calibration"] = vd_errors(ds, matches, rm, None)
+    metrics["vd_errors_with_calibration_error"] = vd_errors(ds, matches, rm, calibration_seed)
+    metrics["heldout_seed"] = seed
+    metrics["weights"] = str(weights or "shipped")
+    metrics["range_bins_m"] = [list(b) for b in RANGE_BINS_M]
+    path = atomic.write_json(out / "detector_eval.json", metrics)
+    _plot_recall(metrics, out / "recall_vs_range.png")
+    return path

@@ -1,0 +1,82 @@
+"""Detector benchmarks: CPU latency per 640×480 frame (1 and 2 torch threads) and render cost.
+
+Rows (``dpi-testbed bench --only detector``):
+- ``detector.latency``: median wall time of :meth:`UavDetector.detect` on one rendered 640×480
+  frame (network + decode + NMS), shipped weights, fused BN, with 1 and 2 threads; the baseline is
+  the same network unfused (batch norm kept, eager) in the same process.
+- ``detector.render``: median ms per synthetic training frame (render + background + effects).
+"""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+
+from testbed.bench import BenchContext, BenchRow, median_time, register
+
+
+@register("detector")
+def latency(ctx: BenchContext) -> list[BenchRow]:
+    import torch
+
+    from detectors.synth import iter_frames
+    from detectors.yolo.infer import UavDetector, load_weights
+    from detectors.yolo.model import make_grids, num_parameters
+    from detectors.yolo.postprocess import postprocess
+
+    frame = next(iter(iter_frames(1, ctx.seed + 12345))).image
+    base_model = load_weights()
+    det = UavDetector(copy.deepcopy(base_model))
+    unfused = copy.deepcopy(base_model).eval()
+    grids = make_grids(480, 640)
+    x = torch.from_numpy(frame).permute(2, 0, 1)[None].float() / 255
+
+    def run_unfused() -> None:
+        with torch.inference_mode():
+            postprocess(unfused(x), grids, det.nms)
+
+    rows = []
+    old = torch.get_num_threads()
+    try:
+        for n in (1, 2):
+            torch.set_num_threads(n)
+            t = median_time(lambda: det.detect(frame), ctx.repeats(60), warmup=5)
+            tb = median_time(run_unfused, ctx.repeats(60), warmup=5)
+            rows.append(
+                BenchRow(
+                    "detector",
+                    f"latency_640x480_{n}thread",
+                    t * 1e3,
+                    "ms",
+                    tb * 1e3,
+                    t / tb,
+                    note="fused vs unfused, same process",
+                    extra={"threads": n, "parameters": num_parameters(base_model)},
+                )
+            )
+    finally:
+        torch.set_num_threads(old)
+    return rows
+
+
+@register("detector")
+def render(ctx: BenchContext) -> list[BenchRow]:
+    from detectors.synth import SceneRenderer, SynthConfig
+
+    with SceneRenderer(SynthConfig()) as r:
+        counter = iter(range(10**9))
+        t = median_time(
+            lambda: r.frame(np.random.default_rng([ctx.seed, next(counter)])),
+            ctx.repeats(60),
+            warmup=2,
+        )
+    return [
+        BenchRow(
+            "detector",
+            "render_frame_640x480",
+            t * 1e3,
+            "ms",
+            note="TinyRenderer windows + procedural background + camera effects",
+        )
+    ]

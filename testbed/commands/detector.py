@@ -1,0 +1,82 @@
+"""``dpi-testbed detector``: render data, train, fit the range model, evaluate the UAV detector.
+
+- ``render --out DIR --frames N --seed S``: a dataset folder (``images/`` + COCO ``labels.json``).
+- ``train --out DIR [--seed] [--epochs] [--resume]``: ``checkpoint.pt`` each epoch, ``history.csv``,
+  ``curves.png``, ``weights.pt``, ``train_summary.json``.
+- ``fit-range --out DIR [--weights]``: validation-split detector boxes → ``range_model.json``.
+- ``eval --out DIR [--weights] [--frames] [--seed]``: a fresh held-out set (seed never used in
+  training) → ``DIR/detector_eval.json`` and ``DIR/recall_vs_range.png``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from testbed.cli import app
+
+detector_app = typer.Typer(
+    help="The YOLO-style UAV detector: render data, train, evaluate.", no_args_is_help=True
+)
+app.add_typer(detector_app, name="detector")
+
+
+@detector_app.command("render")
+def render(
+    out: Path = typer.Option(..., help="Dataset folder to write."),
+    frames: int = typer.Option(200, min=1, help="Number of frames."),
+    seed: int = typer.Option(0, help="Generator seed (frame i uses default_rng([seed, i]))."),
+) -> None:
+    """Render a synthetic dataset (images/ + COCO labels.json)."""
+    from detectors.dataset import write_dataset
+
+    path = write_dataset(out, frames, seed)
+    typer.echo(f"wrote {frames} frames and {path}")
+
+
+@detector_app.command("train")
+def train_cmd(
+    out: Path = typer.Option(..., help="Run folder (checkpoint, logs, weights, data)."),
+    seed: int = typer.Option(0, help="Seed of the initial weights and of the crops."),
+    epochs: int = typer.Option(20, min=1, help="Number of epochs."),
+    resume: bool = typer.Option(False, help="Continue from DIR/checkpoint.pt."),
+    train_frames: int = typer.Option(8000, min=1, help="Training frames (seed 101)."),
+    val_frames: int = typer.Option(300, min=1, help="Validation frames (seed 202)."),
+    data: Path = typer.Option(None, help="Dataset cache folder (default DIR/data)."),
+) -> None:
+    """Train the detector on rendered frames (seeded, resumable, logged)."""
+    from detectors.yolo.train import TrainConfig, train
+
+    cfg = TrainConfig(epochs=epochs, train_frames=train_frames, val_frames=val_frames)
+    weights = train(out, cfg, seed=seed, resume=resume, data_dir=data)
+    typer.echo(f"wrote {weights}")
+
+
+@detector_app.command("fit-range")
+def fit_range(
+    out: Path = typer.Option(..., help="Folder for range_model.json (and the validation data)."),
+    weights: Path = typer.Option(None, help="Weights file (default: the shipped weights)."),
+    frames: int = typer.Option(600, min=50, help="Validation frames (seed 202)."),
+) -> None:
+    """Fit the range-from-box constants on detector boxes of the validation split."""
+    from detectors.runs import fit_range_on_split
+
+    model, path = fit_range_on_split(out, weights, frames)
+    typer.echo(f"c={model.c} b={model.b} sigma_ln={model.sigma_ln}; wrote {path}")
+
+
+@detector_app.command("eval")
+def eval_cmd(
+    out: Path = typer.Option(..., help="Folder for detector_eval.json and the plot."),
+    weights: Path = typer.Option(None, help="Weights file (default: the shipped weights)."),
+    frames: int = typer.Option(1000, min=1, help="Held-out frames to render."),
+    seed: int = typer.Option(909, help="Held-out generator seed (never used in training)."),
+    range_model: Path = typer.Option(None, help="range_model.json (default: the shipped one)."),
+    calibration_seed: int = typer.Option(7, help="Seed of the per-frame calibration errors."),
+) -> None:
+    """Evaluate on a fresh held-out set: AP, recall per distance bin, wing type, VD errors."""
+    from detectors.runs import evaluate_on_heldout
+
+    path = evaluate_on_heldout(out, weights, frames, seed, range_model, calibration_seed)
+    typer.echo(f"wrote {path}")
