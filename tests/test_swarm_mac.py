@@ -328,3 +328,23 @@ def test_no_frame_is_ever_stuck_in_a_busy_network_with_hidden_terminals() -> Non
     for p in net.packets:
         if p.t_delivered_ns is not None:
             assert p.t_enqueue_ns <= p.t_first_tx_ns < p.t_delivered_ns <= p.t_done_ns
+
+
+@pytest.mark.parametrize(("target_db", "decoded"), [(9.3, True), (8.7, False)])
+def test_sinr_threshold_decides_an_overlapped_frame(target_db: float, decoded: bool) -> None:
+    # Exponent 3, σ = 0. B at 0, C at 24 m sends first; A on the other side, hidden from C
+    # (A–C > 69.6 m), overlaps the whole frame. A's distance is solved so that the SINR at B,
+    # S / (N + I) from the channel's mean powers, is target_db; 6 Mbit/s needs 9 dB
+    # (sensitivity −82 dBm − noise floor −91 dBm).
+    ch = LogDistanceChannel(shadowing_sigma_db=0.0, exponent=3.0)
+    s_mw = 10 ** (ch.mean_rx_power_dbm(24.0) / 10)
+    n_mw = 10 ** (ch.noise_floor_dbm / 10)
+    i_mw = s_mw / 10 ** (target_db / 10) - n_mw
+    d_a = 10 ** ((ch.p0_dbm - 10 * math.log10(i_mw)) / 30.0)
+    assert d_a + 24.0 > ch.mean_range_m  # hidden
+    net, got = _net([[-d_a, 0, 0], [0, 0, 0], [24, 0, 0]], exponent=3.0)
+    net.call_at(1_000 * US, lambda now: net.send(2, BROADCAST, 264))
+    net.call_at(1_000 * US + 1, lambda now: net.send(0, BROADCAST, 1000))  # longer: covers it
+    net.run(0.01)
+    at_b = [d.packet.src for d in got if 1 in d.receivers.tolist()]
+    assert at_b == ([2] if decoded else [])
