@@ -26,6 +26,7 @@ from scipy.stats import chi2
 
 from .assignment import Matching, greedy, hungarian
 from .errors import InputError
+from .features import outer_dot
 
 
 def _check(y, R, h, Ph):
@@ -50,7 +51,7 @@ class CosineAssociator:
         """Cosine distances (M, N) in [0, 2]."""
         yn = y / np.maximum(np.linalg.norm(y, axis=1, keepdims=True), 1e-12)
         hn = h / np.maximum(np.linalg.norm(h, axis=1, keepdims=True), 1e-12)
-        return np.clip(1.0 - yn @ hn.T, 0.0, 2.0)
+        return np.clip(1.0 - outer_dot(yn, hn), 0.0, 2.0)
 
     def __call__(self, y, R, h, Ph) -> Matching:
         _check(y, R, h, Ph)
@@ -75,8 +76,7 @@ class MahalanobisAssociator:
         return self._cost(y, R, h, Ph)[0]
 
     def _cost(self, y, R, h, Ph):
-        nu = y[:, None, :] - h[None, :, :]
-        n2 = (nu**2).sum(axis=2)
+        n2 = (y**2).sum(1)[:, None] + (h**2).sum(1)[None, :] - 2.0 * outer_dot(y, h)
         bound = np.trace(R, axis1=1, axis2=2)[:, None] + np.trace(Ph, axis1=1, axis2=2)[None, :]
         cand = n2 <= self.gate * bound
         out = np.full(n2.shape, np.inf)
@@ -84,7 +84,7 @@ class MahalanobisAssociator:
         k, j = np.nonzero(cand)
         if k.size:
             S = R[k] + Ph[j]
-            v = nu[k, j]
+            v = y[k] - h[j]
             out[k, j] = np.einsum("ni,ni->n", v, np.linalg.solve(S, v[:, :, None])[:, :, 0])
             nll[k, j] = out[k, j] + np.linalg.slogdet(S)[1]
         return out, nll
@@ -94,6 +94,21 @@ class MahalanobisAssociator:
         if 0 in (y.shape[0], h.shape[0]):
             return _empty()
         d2, nll = self._cost(y, R, h, Ph)
-        m = hungarian(np.where(d2 <= self.gate, nll - nll[np.isfinite(nll)].min(initial=0.0),
-                               np.inf))
-        return m
+        ok = d2 <= self.gate
+        # unambiguous pairs (the only candidate of both its row and its column) are taken
+        # directly; the global assignment runs on the rest only (same optimum, less work)
+        rc, cc = ok.sum(axis=1), ok.sum(axis=0)
+        single = ok & (rc[:, None] == 1) & (cc[None, :] == 1)
+        r1, c1 = np.nonzero(single)
+        rest_r = np.flatnonzero((rc > 0) & ~single.any(axis=1))
+        rest_c = np.flatnonzero((cc > 0) & ~single.any(axis=0))
+        rows, cols = [r1], [c1]
+        if rest_r.size and rest_c.size:
+            sub = nll[np.ix_(rest_r, rest_c)]
+            sub = np.where(ok[np.ix_(rest_r, rest_c)], sub - sub[np.isfinite(sub)].min(), np.inf)
+            m = hungarian(sub)
+            rows.append(rest_r[m.rows])
+            cols.append(rest_c[m.cols])
+        rows, cols = np.concatenate(rows), np.concatenate(cols)
+        order = np.argsort(rows)
+        return Matching(rows[order], cols[order])

@@ -80,15 +80,26 @@ class ADBatch:
         return self.position.shape[0]
 
 
+def outer_dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a @ b.T`` (n, m) for a short inner dimension, as a sum of outer products (a BLAS call
+    for an inner dimension of 3 is slower, and multi-threaded BLAS stalls on a busy machine)."""
+    out = np.multiply.outer(a[:, 0], b[:, 0]) if a.shape[1] else np.zeros((len(a), len(b)))
+    for k in range(1, a.shape[1]):
+        out += np.multiply.outer(a[:, k], b[:, k])
+    return out
+
+
 def gaussian_cosine(a, var_a, b, var_b, l0: float) -> np.ndarray:
     """``D`` (n, m) = exp(−|a_i − b_j|² / (2(ℓ0² + var_a_i + var_b_j))) for a (n, d), b (m, d),
     variances (n,), (m,) [unit²]; NaN rows of a or b give D = 1."""
     miss_a, miss_b = np.isnan(a).any(axis=1), np.isnan(b).any(axis=1)
     a0, b0 = np.where(miss_a[:, None], 0.0, a), np.where(miss_b[:, None], 0.0, b)
-    # |a − b|² = |a|² + |b|² − 2 a·b (one matrix product instead of an (n, m, d) array)
-    d2 = np.maximum((a0**2).sum(1)[:, None] + (b0**2).sum(1)[None, :] - 2.0 * (a0 @ b0.T), 0.0)
+    # |a − b|² = |a|² + |b|² − 2 a·b, no (n, m, d) array
+    d2 = np.maximum((a0**2).sum(1)[:, None] + (b0**2).sum(1)[None, :] - 2.0 * outer_dot(a0, b0),
+                    0.0)
     ell2 = l0**2 + np.where(miss_a, 0.0, var_a)[:, None] + np.where(miss_b, 0.0, var_b)[None, :]
-    D = np.maximum(np.exp(-0.5 * d2 / ell2), D_FLOOR)
+    # exp(−30) ≈ 1e-13 < D_FLOOR: clipping the exponent avoids exp's slow underflow path
+    D = np.maximum(np.exp(-np.minimum(0.5 * d2 / ell2, 30.0)), D_FLOOR)
     D[miss_a] = 1.0
     D[:, miss_b] = 1.0
     return D
@@ -100,7 +111,7 @@ def homogeneous_cosine(a, b, L: float) -> np.ndarray:
     bh = np.hstack([b, np.full((b.shape[0], 1), L)])
     ah /= np.linalg.norm(ah, axis=1, keepdims=True)
     bh /= np.linalg.norm(bh, axis=1, keepdims=True)
-    D = ah @ bh.T
+    D = outer_dot(ah, bh)
     return np.where(np.isnan(D), 1.0, np.clip(D, D_FLOOR, 1.0))
 
 
@@ -120,7 +131,7 @@ def categorical_cosine(pa: np.ndarray, pb: np.ndarray) -> np.ndarray:
     """``D`` (n, m) = max(cos(pa_i, pb_j), δ) of non-negative vectors; NaN rows give 1."""
     na = np.linalg.norm(pa, axis=1, keepdims=True)
     nb = np.linalg.norm(pb, axis=1, keepdims=True)
-    D = (pa / na) @ (pb / nb).T
+    D = outer_dot(pa / na, pb / nb)
     return np.where(np.isnan(D), 1.0, np.clip(D, D_FLOOR, 1.0))
 
 

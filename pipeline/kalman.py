@@ -68,13 +68,19 @@ class ConstantVelocity:
 
 def predict(x: np.ndarray, P: np.ndarray, dt: np.ndarray, model: ConstantVelocity):
     """Predict states ``x`` (N, 6) and covariances ``P`` (N, 6, 6) by ``dt`` (N,) [s] ≥ 0."""
-    # CV structure: x_p += dt·x_v; P ← F P Fᵀ written out for speed
+    # CV structure: x_p += dt·x_v (= F x)
     dt = np.asarray(dt, float)
     x = x.copy()
     x[:, :3] += dt[:, None] * x[:, 3:]
-    F = model.transition(dt)
-    P = F @ P @ np.swapaxes(F, 1, 2) + model.noise(dt)
-    return x, P
+    # F P Fᵀ by blocks, F = [[I, dt I], [0, I]]:
+    # Ppp + dt(Ppv + Pvp) + dt² Pvv,  Ppv + dt Pvv,  Pvp + dt Pvv,  Pvv
+    d = dt[:, None, None]
+    Pn = P.copy()
+    Pvv = P[:, 3:, 3:]
+    Pn[:, :3, 3:] += d * Pvv
+    Pn[:, 3:, :3] += d * Pvv
+    Pn[:, :3, :3] += d * (P[:, :3, 3:] + P[:, 3:, :3]) + d**2 * Pvv
+    return x, Pn + model.noise(dt)
 
 
 def update(x: np.ndarray, P: np.ndarray, z: np.ndarray, R: np.ndarray, H: np.ndarray):
@@ -83,7 +89,7 @@ def update(x: np.ndarray, P: np.ndarray, z: np.ndarray, R: np.ndarray, H: np.nda
     ``H`` (m, 6) is shared. Returns ``(x, P, nu, S)``: updated state (N, 6) and covariance
     (N, 6, 6), innovation ν (N, m) and its covariance S (N, m, m) (for gating and NIS).
     """
-    nu = z - x @ H.T
+    nu = z - np.einsum("ij,nj->ni", H, x)  # not x @ H.T: a 2-D BLAS call stalls when busy
     HP = H @ P  # (N, m, 6)
     S = HP @ H.T + R
     K = np.swapaxes(np.linalg.solve(S, HP), 1, 2)  # P Hᵀ S⁻¹, S symmetric

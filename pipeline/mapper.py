@@ -313,7 +313,9 @@ class DPIMapper:
             velocity=xs[:, 3:] - observer.velocity,
             velocity_var=np.trace(Ps[:, 3:, 3:], axis1=1, axis2=2) / 3)
 
-    def _ad_batch(self, t: float, observer: ObserverState) -> ADBatch:
+    def ad_batch(self, t: float, observer: ObserverState) -> ADBatch:
+        """The AD table as an :class:`ADBatch` at time ``t`` [s], relative to ``observer``:
+        entries younger than ``ad_max_age``, extrapolated with their velocity."""
         c = self.config
         live = [b for b in self.ad.values() if t - b.t <= c.ad_max_age]
         if not live:
@@ -330,7 +332,7 @@ class DPIMapper:
                        [b.d_id for b in live], live)
 
     def _run_bim(self, t, observer, vd: VDBatch, track_of: np.ndarray) -> None:
-        ad = self._ad_batch(t, observer)
+        ad = self.ad_batch(t, observer)
         if len(ad) == 0:
             return
         self.counters["bim_runs"] += 1

@@ -32,12 +32,13 @@ def _check_square(D: np.ndarray) -> np.ndarray:
     return D
 
 
-def prevalence(D, rule: str = "paper") -> np.ndarray:
+def prevalence(D, rule: str = "paper", check: bool = True) -> np.ndarray:
     """``p(i)`` (K,) of one feature from its VD-VD similarity matrix ``D`` (K, K); the diagonal
-    is ignored."""
+    is ignored. ``check=False`` skips input validation (for callers that built D)."""
     if rule not in RULES:
         raise InputError(f"rule: expected one of {RULES}, got {rule!r}")
-    D = _check_square(D)
+    if check:
+        D = _check_square(D)
     K = D.shape[0]
     if K == 0:
         return np.zeros(0)
@@ -64,7 +65,11 @@ def feature_weights(D_vv, rule: str = "paper") -> np.ndarray:
     kf = D_vv.shape[0]
     if kf == 0:
         raise InputError("D_vv: no features")
-    w = np.array([prevalence(D, rule).mean() if D.shape[0] else 0.0 for D in D_vv])
+    if D_vv.shape[1] != D_vv.shape[2] or np.isnan(D_vv).any() or (D_vv < 0).any() or (
+            D_vv > 1).any():
+        raise InputError("D_vv: expected (K_f, K, K) with entries in [0, 1]")
+    w = np.array([prevalence(D, rule, check=False).mean() if D.shape[0] else 0.0
+                  for D in D_vv])
     total = w.sum()
     return w / total if total > 0 else np.full(kf, 1.0 / kf)
 
@@ -77,7 +82,10 @@ def cost_matrix(D_va, weights) -> np.ndarray:
         raise InputError(f"cost_matrix: D_va {D_va.shape} and weights {w.shape} do not fit")
     if (D_va <= 0).any() or (D_va > 1).any() or np.isnan(D_va).any():
         raise InputError("D_va: entries must be in (0, 1]")
-    return np.tensordot(w, 1.0 / D_va, axes=1)
+    out = np.zeros(D_va.shape[1:])
+    for wk, Dk in zip(w, D_va, strict=True):  # not tensordot: no BLAS call on a busy machine
+        out += wk / Dk
+    return out
 
 
 def similarity(D_va, weights) -> np.ndarray:
