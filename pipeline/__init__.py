@@ -1,4 +1,63 @@
 """DPI-Mapping: match, fuse and associate dual identities (paper §III).
 
-Depends on numpy, scipy and filterpy only.
+Depends on numpy, scipy, filterpy and numba only (no PyBullet, torch or ``testbed``).
+
+Roles, one module each: :mod:`~pipeline.pids` (records), :mod:`~pipeline.features` (feature
+registry and the per-feature D), :mod:`~pipeline.similarity` (dynamic weights, harmonic-mean
+cost), :mod:`~pipeline.bim` and :mod:`~pipeline.assignment` (BIM, baselines, f1/f2),
+:mod:`~pipeline.mucm` (polar → Cartesian), :mod:`~pipeline.kalman` (batched CV filter),
+:mod:`~pipeline.association` (cosine / Mahalanobis), :mod:`~pipeline.mapper` (the tracker and
+the EC queries), :mod:`~pipeline.synthetic` and :mod:`~pipeline.mapping_study` (synthetic
+swarms and the accuracy table), :mod:`~pipeline.bim_study` (BIM optimality gaps).
 """
+
+from .assignment import Matching, bottleneck, greedy, hungarian, objective
+from .association import CosineAssociator, MahalanobisAssociator
+from .bim import bim_match
+from .errors import InputError, OutOfOrderError, PipelineError
+from .features import FeatureSet
+from .kalman import ConstantVelocity, KalmanBank
+from .mapper import (
+    Deleter,
+    DPIMapper,
+    Initiator,
+    MapperConfig,
+    Track,
+    all_of,
+    approaching,
+    behind,
+    within,
+)
+from .mucm import convert
+from .pids import ADPID, VDPID, ObserverState, PolarMeasurement
+
+__all__ = [
+    "ADPID",
+    "VDPID",
+    "ConstantVelocity",
+    "CosineAssociator",
+    "DPIMapper",
+    "Deleter",
+    "FeatureSet",
+    "Initiator",
+    "InputError",
+    "KalmanBank",
+    "MahalanobisAssociator",
+    "MapperConfig",
+    "Matching",
+    "ObserverState",
+    "OutOfOrderError",
+    "PipelineError",
+    "PolarMeasurement",
+    "Track",
+    "all_of",
+    "approaching",
+    "behind",
+    "bim_match",
+    "bottleneck",
+    "convert",
+    "greedy",
+    "hungarian",
+    "objective",
+    "within",
+]

@@ -266,6 +266,8 @@ class DPIMapper:
                 b.velocity if has_v else np.full(3, np.nan),
                 np.trace(b.velocity_cov) / 3 if has_v else 0.0)
             fresh.append(b)
+        for d in [d for d, b in self.ad.items() if t - b.t > 10 * self.config.ad_max_age]:
+            del self.ad[d], self._ad_rows[d]  # forget D-IDs silent for 10 × ad_max_age
         if len(vd) and self.ad and (fresh or self.config.bim_every_epoch):
             bim_vd = vd
             if self.config.bim_input == "track":
@@ -292,9 +294,10 @@ class DPIMapper:
             self.last_cost, self.hits = self.last_cost[keep], self.hits[keep]
             self.d_ids = [d for d, k in zip(self.d_ids, keep, strict=True) if k]
             vd_index = vd_index[keep]
+        xs, Ps = self.bank.x.copy(), self.bank.P.copy()  # records must not see later steps
         self._tracks = [
-            Track(int(self.p_ids[k]), self.d_ids[k], float(self.bank.t[k]), self.bank.x[k],
-                  self.bank.P[k], float(self.last_cost[k]),
+            Track(int(self.p_ids[k]), self.d_ids[k], float(self.bank.t[k]), xs[k], Ps[k],
+                  float(self.last_cost[k]),
                   None if vd_index[k] < 0 else int(vd_index[k]), int(self.hits[k]))
             for k in range(len(self.bank))
         ]

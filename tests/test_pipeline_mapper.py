@@ -124,3 +124,26 @@ def test_bad_records_and_predicates():
         mp.MapperConfig(bim_input="x")
     with pytest.raises(InputError):
         mp.DPIMapper(associator="nearest")
+
+
+def test_track_records_are_snapshots_and_empty_steps_work():
+    obs0, truth = _scene()
+    m = mp.DPIMapper()
+    assert m.select(mp.within(10.0)) == []
+    o, vd, bc, _ = _epoch(0.0, obs0, truth, True)
+    first = m.step(0.0, o, vd, bc)
+    x0 = first[0].x.copy()
+    o, vd, bc, _ = _epoch(0.1, obs0, truth, False)
+    m.step(0.1, o, vd, bc)
+    np.testing.assert_array_equal(first[0].x, x0)
+    assert len(m.step(0.2, o, [], [])) == 3  # nothing seen: tracks coast
+
+
+def test_mapping_table_rows():
+    from pipeline.mapping_study import mapping_table
+
+    rows = mapping_table(k_values=(3,), n_epochs=30, matchers=("bim-auction", "greedy"),
+                         bim_inputs=("track",))
+    assert [(r["matcher"], r["association"]) for r in rows] == [
+        ("bim-auction", "mahalanobis"), ("greedy", "mahalanobis"), ("bim-auction", "cosine")]
+    assert all(0 <= r["correct"] <= 1 for r in rows)
