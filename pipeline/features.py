@@ -28,6 +28,7 @@ import dataclasses
 from collections.abc import Callable, Sequence
 from typing import Protocol
 
+import numba
 import numpy as np
 
 from .errors import InputError
@@ -89,17 +90,32 @@ def outer_dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return out
 
 
+@numba.njit(cache=True)
+def _gaussian_kernel(a, va, b, vb, l0sq, floor):  # pragma: no cover - compiled
+    n, m, d = a.shape[0], b.shape[0], a.shape[1]
+    out = np.empty((n, m))
+    for i in range(n):
+        for j in range(m):
+            q = 0.0
+            for k in range(d):
+                e = a[i, k] - b[j, k]
+                q += e * e
+            x = 0.5 * q / (l0sq + va[i] + vb[j])
+            out[i, j] = np.exp(-x) if x < 30.0 else 0.0  # exp(−30) ≈ 1e-13 < floor
+            if out[i, j] < floor:
+                out[i, j] = floor
+    return out
+
+
 def gaussian_cosine(a, var_a, b, var_b, l0: float) -> np.ndarray:
     """``D`` (n, m) = exp(−|a_i − b_j|² / (2(ℓ0² + var_a_i + var_b_j))) for a (n, d), b (m, d),
-    variances (n,), (m,) [unit²]; NaN rows of a or b give D = 1."""
+    variances (n,), (m,) [unit²]; NaN rows of a or b give D = 1. (A compiled double loop.)"""
     miss_a, miss_b = np.isnan(a).any(axis=1), np.isnan(b).any(axis=1)
-    a0, b0 = np.where(miss_a[:, None], 0.0, a), np.where(miss_b[:, None], 0.0, b)
-    # |a − b|² = |a|² + |b|² − 2 a·b, no (n, m, d) array
-    d2 = np.maximum((a0**2).sum(1)[:, None] + (b0**2).sum(1)[None, :] - 2.0 * outer_dot(a0, b0),
-                    0.0)
-    ell2 = l0**2 + np.where(miss_a, 0.0, var_a)[:, None] + np.where(miss_b, 0.0, var_b)[None, :]
-    # exp(−30) ≈ 1e-13 < D_FLOOR: clipping the exponent avoids exp's slow underflow path
-    D = np.maximum(np.exp(-np.minimum(0.5 * d2 / ell2, 30.0)), D_FLOOR)
+    a0 = np.ascontiguousarray(np.where(miss_a[:, None], 0.0, a), dtype=float)
+    b0 = np.ascontiguousarray(np.where(miss_b[:, None], 0.0, b), dtype=float)
+    va = np.where(miss_a, 0.0, np.asarray(var_a, float))
+    vb = np.where(miss_b, 0.0, np.asarray(var_b, float))
+    D = _gaussian_kernel(a0, va, b0, vb, float(l0) ** 2, D_FLOOR)
     D[miss_a] = 1.0
     D[:, miss_b] = 1.0
     return D
@@ -127,12 +143,28 @@ def categorical_vectors(labels: Sequence, conf: np.ndarray, vocab: dict) -> np.n
     return out
 
 
+@numba.njit(cache=True)
+def _cosine_kernel(a, b, floor):  # pragma: no cover - compiled
+    n, m, d = a.shape[0], b.shape[0], a.shape[1]
+    na = np.sqrt((a * a).sum(axis=1))
+    nb = np.sqrt((b * b).sum(axis=1))
+    out = np.empty((n, m))
+    for i in range(n):
+        for j in range(m):
+            q = 0.0
+            for k in range(d):
+                q += a[i, k] * b[j, k]
+            c = q / (na[i] * nb[j])
+            if not c == c:  # NaN row: no evidence
+                c = 1.0
+            out[i, j] = min(max(c, floor), 1.0)
+    return out
+
+
 def categorical_cosine(pa: np.ndarray, pb: np.ndarray) -> np.ndarray:
     """``D`` (n, m) = max(cos(pa_i, pb_j), δ) of non-negative vectors; NaN rows give 1."""
-    na = np.linalg.norm(pa, axis=1, keepdims=True)
-    nb = np.linalg.norm(pb, axis=1, keepdims=True)
-    D = outer_dot(pa / na, pb / nb)
-    return np.where(np.isnan(D), 1.0, np.clip(D, D_FLOOR, 1.0))
+    return _cosine_kernel(np.ascontiguousarray(pa, float), np.ascontiguousarray(pb, float),
+                          D_FLOOR)
 
 
 class Feature(Protocol):

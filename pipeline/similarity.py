@@ -5,7 +5,8 @@ is ``p(i, k) = Σ_{j≠i} D_ij Π_{m≠i,j} (1 − D_im)`` (``rule="paper"``). R
 probability that *exactly one* other neighbour looks like i — it is 0 when i differs from all (the
 case the text calls distinguishable). ``rule="distinct"`` is the text's stated meaning,
 ``p(i, k) = Π_{m≠i} (1 − D_im)``, the probability that i differs from every other neighbour.
-Both are computed without an O(K³) loop: ``Π_{m≠i,j} E_im = Π_{m≠i} E_im / E_ij`` with
+Both are computed without an O(K³) loop (a compiled O(K²) loop):
+``Π_{m≠i,j} E_im = Π_{m≠i} E_im / E_ij`` with
 ``E = 1 − D``, and an exact path when factors are 0 (count the zero factors of each row: none →
 divide; one → only the j at that zero keeps the product of the others; two or more → 0).
 
@@ -16,6 +17,7 @@ and the matching cost ``c(i, j) = 1/s = Σ_k w'_k / D_k(i, j)`` ≥ 1 (= 1 when 
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 from .errors import InputError
@@ -42,19 +44,36 @@ def prevalence(D, rule: str = "paper", check: bool = True) -> np.ndarray:
     K = D.shape[0]
     if K == 0:
         return np.zeros(0)
-    E = 1.0 - D
-    off = ~np.eye(K, dtype=bool)
-    E_off = np.where(off, E, 1.0)  # neutral on the diagonal
-    zero = (E_off == 0.0)
-    nz_prod = np.where(zero, 1.0, E_off).prod(axis=1)  # product of the non-zero factors
-    if rule == "distinct":
-        return np.where(zero.any(axis=1), 0.0, nz_prod)
-    nzero = zero.sum(axis=1)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        excl = np.where(nzero[:, None] == 0, nz_prod[:, None] / E_off, 0.0)
-    one = (nzero == 1)[:, None] & zero
-    excl = np.where(one, nz_prod[:, None], excl)  # the lone zero factor is the excluded j
-    return np.where(off, D * excl, 0.0).sum(axis=1)
+    return _prevalence(np.ascontiguousarray(D, float), rule == "paper")
+
+
+@numba.njit(cache=True)
+def _prevalence(D, paper):  # pragma: no cover - compiled
+    K = D.shape[0]
+    p = np.zeros(K)
+    for i in range(K):
+        nz_prod = 1.0  # product of the non-zero factors E_im = 1 − D_im, m ≠ i
+        nzero = 0
+        zero_at = -1
+        for m in range(K):
+            if m != i:
+                e = 1.0 - D[i, m]
+                if e == 0.0:
+                    nzero += 1
+                    zero_at = m
+                else:
+                    nz_prod *= e
+        if not paper:
+            p[i] = nz_prod if nzero == 0 else 0.0
+        elif nzero == 0:
+            s = 0.0
+            for j in range(K):
+                if j != i:
+                    s += D[i, j] * nz_prod / (1.0 - D[i, j])
+            p[i] = s
+        elif nzero == 1:
+            p[i] = D[i, zero_at] * nz_prod  # only j = the zero factor keeps a non-zero product
+    return p
 
 
 def feature_weights(D_vv, rule: str = "paper") -> np.ndarray:
