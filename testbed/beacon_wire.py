@@ -36,6 +36,27 @@ offset  bytes  field           encoding (resolution; range)
 grid, so ``encode(decode(p)) == p`` for every valid packet ``p``. Any malformed input raises
 :class:`BeaconFormatError` (a ``ValueError``) whose :attr:`~BeaconFormatError.field` names the
 offending field; no other exception escapes :func:`decode`.
+
+Wire format, version 2 (signed; :func:`encode_signed` / :func:`decode_signed`, keys and
+verification in :mod:`testbed.beacon_auth`): bytes 0–41 are the version-1 body with version = 2,
+flags = 0x01 (SIGNED, required) and length = 49 + tag length; then
+
+======  =====  ==============  =============================================================
+offset  bytes  field           encoding
+======  =====  ==============  =============================================================
+0–41    42     body            as version 1 (version = 2, flags = 0x01, length = total)
+42      1      scheme          uint8: 1 = Ed25519 (RFC 8032), 2 = HMAC-SHA256 truncated to
+                               128 bits (RFC 2104, truncation as RFC 4868); others rejected
+43      1      key_id          uint8 key epoch of the signer (key rotation; the keyring says
+                               which epoch is current for each D-ID)
+44      1      tag_length      uint8, = 64 for Ed25519, = 16 for HMAC-SHA256-128
+45      L      tag             signature / MAC over bytes 0–44 (prefixed by a domain string,
+                               see :mod:`testbed.beacon_auth`); L = tag_length
+45+L    4      checksum        uint32 CRC-32 of bytes 0 … 44+L (channel errors, not security)
+======  =====  ==============  =============================================================
+
+Total 113 bytes with Ed25519, 65 bytes with HMAC-SHA256-128. The version-1 :func:`decode` keeps
+rejecting version 2 (field ``version``) and a version-1 packet with the SIGNED flag (``flags``).
 """
 
 from __future__ import annotations
@@ -52,10 +73,19 @@ import numpy as np
 from testbed.errors import TestbedError
 
 VERSION = 1
+SIGNED_VERSION = 2
 FLAG_SIGNED = 0x01
 _LAYOUT = struct.Struct("!BBH4sIQiiiHHhB3sI")
 PACKET_SIZE = _LAYOUT.size  # 46 bytes
 _BODY = struct.Struct("!BBH4sIQiiiHHhB3s")
+BODY_SIZE = _BODY.size  # 42 bytes
+_AUTH_HEADER = struct.Struct("!BBB")  # scheme, key_id, tag_length
+SIGNED_PREFIX_SIZE = BODY_SIZE + _AUTH_HEADER.size  # 45 bytes: what the tag authenticates
+#: signature scheme name → wire code (offset 42 of a version-2 packet)
+SCHEME_CODES: dict[str, int] = {"ed25519": 1, "hmac-sha256-128": 2}
+#: signature scheme name → tag length in bytes
+TAG_SIZES: dict[str, int] = {"ed25519": 64, "hmac-sha256-128": 16}
+_SCHEME_NAMES = {v: k for k, v in SCHEME_CODES.items()}
 
 AIRFRAME_CODES: dict[str, int] = {"quadrotor": 1, "hexacopter": 2, "octocopter": 3, "multirotor": 4}
 _AIRFRAME_NAMES = {v: k for k, v in AIRFRAME_CODES.items()}
@@ -138,6 +168,12 @@ def _quantise(value: float, scale: float, lo: int, hi: int, field: str) -> int:
 def encode(b: Beacon) -> bytes:
     """Serialise ``b`` to a version-1 packet (46 bytes). Out-of-range fields raise
     :class:`BeaconFormatError` naming the field."""
+    body = _pack_body(b, VERSION, 0, PACKET_SIZE)
+    return body + struct.pack("!I", zlib.crc32(body))
+
+
+def _pack_body(b: Beacon, version: int, flags: int, length: int) -> bytes:
+    """Bytes 0–41 (the version-1 body layout) with the given header values."""
     try:
         ip = ipaddress.IPv4Address(b.d_id).packed
     except (ipaddress.AddressValueError, ValueError, TypeError):
@@ -162,11 +198,10 @@ def encode(b: Beacon) -> bytes:
     colour = tuple(b.colour)
     if len(colour) != 3 or not all(isinstance(c, int) and 0 <= c <= 255 for c in colour):
         raise BeaconFormatError("colour", f"{b.colour!r} is not three integers in 0–255")
-    body = _BODY.pack(
-        VERSION, 0, PACKET_SIZE, ip, seq, ts, lat, lon, height, speed, course, vs,
+    return _BODY.pack(
+        version, flags, length, ip, seq, ts, lat, lon, height, speed, course, vs,
         AIRFRAME_CODES[b.airframe], bytes(colour),
     )
-    return body + struct.pack("!I", zlib.crc32(body))
 
 
 def decode(data: bytes) -> Beacon:
@@ -188,11 +223,16 @@ def decode(data: bytes) -> Beacon:
         raise BeaconFormatError("length", f"length field {length}, version 1 is {PACKET_SIZE}")
     if len(data) != length:
         raise BeaconFormatError("length", f"{len(data)} bytes, length field says {length}")
-    (_, _, _, ip, seq, ts, lat, lon, height, speed, course, vs, airframe, colour, crc) = (
-        _LAYOUT.unpack(data)
-    )
-    if zlib.crc32(data[:-4]) != crc:
+    if zlib.crc32(data[:-4]) != struct.unpack_from("!I", data, len(data) - 4)[0]:
         raise BeaconFormatError("checksum", "CRC-32 mismatch")
+    return _unpack_body(data)
+
+
+def _unpack_body(data: bytes) -> Beacon:
+    """The beacon in bytes 0–41 (header already checked), with the field-range checks."""
+    (_, _, _, ip, seq, ts, lat, lon, height, speed, course, vs, airframe, colour) = (
+        _BODY.unpack_from(data)
+    )
     if ts > MAX_TIMESTAMP_US:
         raise BeaconFormatError("timestamp", f"{ts} µs exceeds the maximum 2^53 µs")
     if not -900_000_000 <= lat <= 900_000_000:
@@ -216,3 +256,77 @@ def decode(data: bytes) -> Beacon:
         airframe=_AIRFRAME_NAMES[airframe],
         colour=(colour[0], colour[1], colour[2]),
     )
+
+
+@dataclasses.dataclass(frozen=True)
+class SignedBeacon:
+    """A parsed version-2 packet: the ``beacon``, the signature ``scheme`` name, the signer's
+    ``key_id``, ``signed_bytes`` (bytes 0–44, the message the tag covers) and the ``tag``."""
+
+    beacon: Beacon
+    scheme: str
+    key_id: int
+    signed_bytes: bytes
+    tag: bytes
+
+
+def signed_prefix(b: Beacon, scheme: str, key_id: int) -> bytes:
+    """Bytes 0–44 of the version-2 packet for ``b`` (the part the tag authenticates).
+
+    ``scheme``: a key of :data:`SCHEME_CODES`; ``key_id``: 0–255. Bad values raise
+    :class:`BeaconFormatError` naming the field."""
+    if scheme not in SCHEME_CODES:
+        raise BeaconFormatError("scheme", f"unknown scheme {scheme!r} (known: "
+                                          f"{', '.join(SCHEME_CODES)})")
+    if not (isinstance(key_id, int) and 0 <= key_id <= 255):
+        raise BeaconFormatError("key_id", f"{key_id!r} is not an integer in 0–255")
+    tag_len = TAG_SIZES[scheme]
+    body = _pack_body(b, SIGNED_VERSION, FLAG_SIGNED, SIGNED_PREFIX_SIZE + tag_len + 4)
+    return body + _AUTH_HEADER.pack(SCHEME_CODES[scheme], key_id, tag_len)
+
+
+def encode_signed(prefix: bytes, tag: bytes) -> bytes:
+    """The full version-2 packet: ``prefix`` from :func:`signed_prefix`, the ``tag`` computed
+    over it, and the CRC-32. A tag of the wrong length raises :class:`BeaconFormatError`."""
+    if len(prefix) != SIGNED_PREFIX_SIZE:
+        raise BeaconFormatError("length", f"prefix of {len(prefix)} bytes, expected "
+                                          f"{SIGNED_PREFIX_SIZE}")
+    if len(tag) != prefix[-1]:
+        raise BeaconFormatError("tag_length", f"tag of {len(tag)} bytes, header says "
+                                              f"{prefix[-1]}")
+    head = bytes(prefix) + bytes(tag)
+    return head + struct.pack("!I", zlib.crc32(head))
+
+
+def decode_signed(data: bytes) -> SignedBeacon:
+    """Parse a version-2 packet (does *not* verify the tag: :mod:`testbed.beacon_auth` does).
+
+    Malformed input raises :class:`BeaconFormatError`, checked in this order: type, length,
+    version, flags, length field, checksum, scheme, tag length, field ranges."""
+    if not isinstance(data, bytes | bytearray | memoryview):
+        raise BeaconFormatError("data", f"expected bytes, got {type(data).__name__}")
+    data = bytes(data)
+    if len(data) < 4:
+        raise BeaconFormatError("length", f"{len(data)} bytes is shorter than the 4-byte header")
+    version, flags, length = struct.unpack_from("!BBH", data)
+    if version != SIGNED_VERSION:
+        raise BeaconFormatError("version", f"version {version} is not the signed version 2")
+    if flags != FLAG_SIGNED:
+        raise BeaconFormatError("flags", f"version 2 needs flags 0x01 (SIGNED), got "
+                                         f"0x{flags:02x}")
+    if len(data) != length:
+        raise BeaconFormatError("length", f"{len(data)} bytes, length field says {length}")
+    if length < SIGNED_PREFIX_SIZE + 4:
+        raise BeaconFormatError("length", f"{length} bytes is shorter than the "
+                                          f"{SIGNED_PREFIX_SIZE + 4}-byte minimum")
+    if zlib.crc32(data[:-4]) != struct.unpack_from("!I", data, length - 4)[0]:
+        raise BeaconFormatError("checksum", "CRC-32 mismatch")
+    code, key_id, tag_len = _AUTH_HEADER.unpack_from(data, BODY_SIZE)
+    if code not in _SCHEME_NAMES:
+        raise BeaconFormatError("scheme", f"unknown scheme code {code}")
+    scheme = _SCHEME_NAMES[code]
+    if tag_len != TAG_SIZES[scheme] or length != SIGNED_PREFIX_SIZE + tag_len + 4:
+        raise BeaconFormatError("tag_length", f"{tag_len} bytes in a {length}-byte packet; "
+                                              f"{scheme} needs {TAG_SIZES[scheme]}")
+    return SignedBeacon(_unpack_body(data), scheme, key_id, data[:SIGNED_PREFIX_SIZE],
+                        data[SIGNED_PREFIX_SIZE:-4])

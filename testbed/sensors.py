@@ -20,6 +20,11 @@ Beacons travel as bytes: the sender encodes (:mod:`testbed.beacon_wire`), the ch
 receiver whether the packet arrives and with what RSSI (:mod:`testbed.radio`), the receiver
 decodes. Propagation and MAC delay are not modelled here (the swarm network simulation owns
 them): a beacon is received in the epoch it is sent.
+
+With a ``keyring`` (:mod:`testbed.beacon_auth`) every sender signs its beacons (version-2
+packets) and every receiver verifies them with its own :class:`~testbed.beacon_auth.
+BeaconVerifier` (``suite.verifiers[name]``, whose ``counters`` count accepted and rejected
+packets by kind); only accepted beacons are reported.
 """
 
 from __future__ import annotations
@@ -28,7 +33,7 @@ import dataclasses
 import math
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -52,6 +57,9 @@ from testbed.radio import LogDistanceChannel
 from testbed.rssi_ranging import CalibrationPlan
 from testbed.state import VehicleState
 from testbed.world import World
+
+if TYPE_CHECKING:
+    from testbed.beacon_auth import BeaconSigner, BeaconVerifier, FreshnessPolicy, Keyring
 
 #: The documented defaults file (its values equal the built-in defaults).
 DEFAULT_SENSORS_TOML = CONFIGS_DIR / "sensors.toml"
@@ -157,11 +165,13 @@ class _Gate:
 
 class SensorSuite:
     """The sensors of a set of vehicles. ``world`` (optional) enables radar occlusion and the
-    LRF; ``origin`` defaults to the world's geodetic origin."""
+    LRF; ``origin`` defaults to the world's geodetic origin; ``keyring`` (optional) signs and
+    verifies beacons under ``auth_policy`` (module docstring)."""
 
     def __init__(self, specs: Sequence[VehicleSensors], config: SensorsConfig | None = None,
                  seed: int = 0, world: World | None = None,
-                 origin: GeodeticOrigin | None = None):
+                 origin: GeodeticOrigin | None = None, *, keyring: Keyring | None = None,
+                 auth_policy: FreshnessPolicy | None = None):
         self.config = config or SensorsConfig()
         self.world = world
         self.origin = origin or (world.config.origin if world is not None else GeodeticOrigin())
@@ -192,6 +202,14 @@ class SensorSuite:
                     raise ConfigError(f"sensor suite: {s.name}'s LRF needs a world to ray-test")
                 self._lrf[s.name] = (LaserRangeFinder(cfg.lrf, s.name, s.body_id, rng(4)),
                                      _Gate(cfg.lrf.update_hz))
+        self.signers: dict[str, BeaconSigner] = {}
+        self.verifiers: dict[str, BeaconVerifier] = {}
+        if keyring is not None:
+            from testbed.beacon_auth import BeaconSigner, BeaconVerifier
+
+            for s in specs:
+                self.signers[s.name] = BeaconSigner(keyring, s.d_id)
+                self.verifiers[s.name] = BeaconVerifier(keyring.public(), auth_policy)
 
     def observe(self, t: float, states: Iterable[VehicleState] | Mapping[str, VehicleState]
                 ) -> EpochObservations:
@@ -216,8 +234,10 @@ class SensorSuite:
             seq = self._sched[name].poll(t, vrel)
             if seq is None:
                 continue
-            packet = encode(make_beacon(fixes[name], spec.d_id, seq, self.origin, spec.airframe,
-                                        spec.colour))
+            beacon = make_beacon(fixes[name], spec.d_id, seq, self.origin, spec.airframe,
+                                 spec.colour)
+            signer = self.signers.get(name)
+            packet = signer.sign(beacon) if signer is not None else encode(beacon)
             others = [n for n in self.specs if n != name]
             if not others:
                 continue
@@ -226,7 +246,14 @@ class SensorSuite:
             for k, rx in enumerate(others):
                 if not ok[k]:
                     continue
-                b = decode(packet)
+                verifier = self.verifiers.get(rx)
+                if verifier is None:
+                    b = decode(packet)
+                else:
+                    verdict = verifier.verify(packet, t)
+                    if verdict.beacon is None:
+                        continue
+                    b = verdict.beacon
                 self._heard[rx][b.d_id] = (t, b.velocity_enu())
                 out.append(BeaconReception(t, rx, b, packet, float(rssi[k]), name, float(d[k])))
         return out
