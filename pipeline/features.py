@@ -267,6 +267,23 @@ def body_colour() -> CategoricalFeature:
                               lambda b: (b.colour, np.ones(len(b.colour))))
 
 
+def _rssi_side(batch):
+    r = np.array([np.nan if b.rssi_range is None else b.rssi_range for b in batch.pids], float)
+    s = np.array([np.nan if b.rssi_range_sigma is None else b.rssi_range_sigma
+                  for b in batch.pids], float)
+    return r[:, None], np.nan_to_num(s) ** 2
+
+
+def rssi_range(l0: float = 1.0) -> ContinuousFeature:
+    """Range [m]: the VD P-ID's |relative position| against the beacon's RSSI range (an
+    example of a registered feature, not in the default set: RSSI ranging is coarse —
+    σ_ln ≈ 0.18 at σ = 5/√10 dB, n = 2 — so it mainly separates near from far)."""
+    return ContinuousFeature(
+        "rssi_range",
+        lambda b: (np.linalg.norm(b.position, axis=1)[:, None], b.position_var),
+        _rssi_side, l0)
+
+
 class FeatureSet:
     """Ordered registry of feature extractors (the paper's Remark 1).
 

@@ -128,3 +128,11 @@ def test_bad_input_raises():
         bank.add(np.zeros((1, 5)), np.eye(6)[None], np.array([0.0]))
     with pytest.raises(InputError):
         ConstantVelocity(-1.0)
+
+
+def test_process_noise_is_filterpys_q_discrete_white_noise():
+    model = ConstantVelocity(1.7)
+    dts = np.array([0.01, 0.1, 1.0, 2.5])
+    for dt, Q in zip(dts, model.noise(dts), strict=True):
+        ref = Q_discrete_white_noise(dim=2, dt=dt, var=1.7**2, block_size=3, order_by_dim=False)
+        np.testing.assert_allclose(Q, ref, rtol=1e-12)

@@ -138,3 +138,20 @@ def test_bad_input_raises():
         cost_matrix(np.zeros((1, 2, 2)), [1.0])
     with pytest.raises(InputError):
         relative_position(l0=-1.0)
+
+
+def test_registered_rssi_range_feature():
+    from pipeline.features import rssi_range
+    from pipeline.pids import ADPID
+
+    fs = FeatureSet([relative_position()])
+    fs.register(rssi_range())
+    vd = _vd([[10, 0, 0], [0, 100, 0]], [None, None], [None, None])
+    cov = np.eye(3)
+    pids = [ADPID("a", 0.0, np.zeros(3), cov, rssi_range=100.0, rssi_range_sigma=18.0),
+            ADPID("b", 0.0, np.zeros(3), cov)]  # no RSSI range: no evidence
+    ad = ADBatch(np.array([[50.0, 50, 0], [50, 50, 0]]), np.ones(2), np.zeros((2, 3)),
+                 np.ones(2), [None, None], [None, None], ["a", "b"], pids)
+    D = fs.vd_ad(vd, ad)[1]
+    assert D[1, 0] > D[0, 0]  # 100 m RSSI range fits the VD P-ID at 100 m better
+    assert (D[:, 1] == 1).all()
