@@ -147,6 +147,14 @@ class Recorder:
                          rr.Boxes2D(array=arr, array_format=rr.Box2DFormat.XYXY,
                                     labels=[lbl for _, lbl in boxes], colors=[colour]))
 
+    def log_jpeg(self, data: bytes) -> None:
+        """The camera image as JPEG bytes (compact: recordings stay small)."""
+        self.rec.log("world/camera/image", rr.EncodedImage(contents=data, media_type="image/jpeg"))
+
+    def restart_paths(self) -> None:
+        """Start new truth paths (e.g. for the next trial on the same timeline)."""
+        self._paths.clear()
+
     def log_points(self, entity: str, points: np.ndarray, labels: Sequence[str] | None = None,
                    colour: Sequence[int] = (255, 200, 0, 255), radius: float = 0.12) -> None:
         """Points (N, 3) in ENU at ``world/<entity>`` (radar returns, beacons)."""

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import time
 from collections.abc import Callable
 
 from testbed.errors import ConfigError
@@ -36,6 +37,7 @@ class EpochClock:
     def __init__(self, world: World):
         self.world = world
         self._tasks: list[_Periodic] = []
+        self.physics_s = 0.0  # wall seconds spent stepping the physics (for stage timings)
 
     def every(self, period: float, fn: Task, name: str = "", phase: float = 0.0) -> None:
         """Call ``fn(t)`` every ``period`` s, first at ``world.time + phase``."""
@@ -47,19 +49,24 @@ class EpochClock:
     def _step_of(self, t: float) -> int:
         return round(t / self.world.dt)
 
+    def _advance(self, n: int) -> None:
+        if n > 0:
+            t0 = time.perf_counter()
+            self.world.step(n)
+            self.physics_s += time.perf_counter() - t0
+
     def run(self, duration: float) -> None:
         """Advance the world by ``duration`` seconds, firing every task due in ``[now, end]``."""
         end_step = self.world.step_count + self._step_of(duration)
         while True:
             if not self._tasks:
-                self.world.step(end_step - self.world.step_count)
+                self._advance(end_step - self.world.step_count)
                 return
             next_step = min(self._step_of(t.due_time()) for t in self._tasks)
             if next_step > end_step:
-                self.world.step(end_step - self.world.step_count)
+                self._advance(end_step - self.world.step_count)
                 return
-            if next_step > self.world.step_count:
-                self.world.step(next_step - self.world.step_count)
+            self._advance(next_step - self.world.step_count)
             now = self.world.time
             for task in self._tasks:
                 while self._step_of(task.due_time()) <= self.world.step_count:

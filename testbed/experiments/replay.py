@@ -1,0 +1,329 @@
+"""The main job: replay the paper's M300/ZF-F1200 experiment (§IV-A, Fig. 5b) end to end.
+
+``run_replay`` flies every trial (:mod:`testbed.experiments.replay_trial`) — in parallel worker
+processes, one trial per task, so both cores work — and writes to ``out``:
+
+- ``errors.csv``: trial, t, method, range_true, range_est, error (= est − true, m, signed);
+- ``lrf.csv``: trial, t, lrf_range, range_true (the H20 laser reading beside the truth);
+- ``summary.json``: per method p50, p90 (of |error|), rmse, n; the p90 reductions of ``dpi``
+  against ``ad_only`` and ``vd_only``; the paper's figures; sim/wall seconds, real-time factor,
+  wall seconds per stage;
+- ``ranging_cdf.png``: CDF of |error| per method with the 90th percentiles, the paper's beside;
+- ``replay.rrd`` (unless ``record=False``): the rerun recording (:mod:`testbed.recorder`), trials
+  one after another on the ``sim`` timeline (trial k starts at k·slot seconds, ``slot`` = the
+  longest trial rounded up to whole seconds, + 1 s).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import multiprocessing as mp
+import os
+import queue
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from testbed import atomic
+from testbed.errors import ConfigError
+from testbed.experiments.replay_trial import METHODS, STAGES, TrialOutcome, TrialSettings
+from testbed.rssi_ranging import RssiFit, fit_log_distance, simulate_calibration
+from testbed.sensors import SensorsConfig
+from testbed.trajectories import ScenarioTrial, paper_scenario
+
+#: The paper's figures (§IV-A): 90th-percentile ranging error of DPI-Mapping 0.68 m, 51.18 % below
+#: AD-only and 25.49 % below VD-only; the AD/VD p90s follow from those.
+PAPER = {
+    "dpi_p90_m": 0.68,
+    "p90_reduction_vs_ad": 0.5118,
+    "p90_reduction_vs_vd": 0.2549,
+    "ad_only_p90_m": round(0.68 / (1 - 0.5118), 4),
+    "vd_only_p90_m": round(0.68 / (1 - 0.2549), 4),
+}
+ERROR_COLUMNS = ["trial", "t", "method", "range_true", "range_est", "error"]
+LRF_COLUMNS = ["trial", "t", "lrf_range", "range_true"]
+
+
+@dataclasses.dataclass(frozen=True)
+class ReplayConfig:
+    """Options of ``dpi-testbed replay`` (defaults: the paper's experiment)."""
+
+    trials: int = 10
+    seed: int = 0
+    camera_hz: float = 30.0
+    width: int = 640
+    height: int = 480
+    record: bool = True
+    record_image_hz: float = 5.0
+    workers: int = 2
+    trajectory: tuple[str, str] | None = None
+    sensors: SensorsConfig = dataclasses.field(default_factory=SensorsConfig)
+    calibration_error: bool = True
+
+    def __post_init__(self) -> None:
+        if self.trials < 1:
+            raise ConfigError(f"--trials must be >= 1, got {self.trials}")
+        if not self.camera_hz > 0:
+            raise ConfigError(f"--camera-hz must be > 0, got {self.camera_hz}")
+        if self.width < 32 or self.height < 32:
+            raise ConfigError(f"--width/--height must be >= 32 px, got {self.width}×{self.height}")
+        if self.workers < 1:
+            raise ConfigError(f"--workers must be >= 1, got {self.workers}")
+
+
+def calibrate_rssi(sensors: SensorsConfig, seed: int) -> RssiFit:
+    """The AD-only method's RSSI–distance fit from a simulated calibration flight (Fig. 5a)."""
+    data = simulate_calibration(sensors.radio, sensors.calibration,
+                                np.random.default_rng([seed, 5]))
+    return fit_log_distance(data.distance_m, data.rssi_dbm)
+
+
+def plan_trials(cfg: ReplayConfig) -> list[ScenarioTrial]:
+    """The paper scenario's trials, or the recorded flights replayed ``trials`` times."""
+    if cfg.trajectory is None:
+        return paper_scenario(trials=cfg.trials, seed=cfg.seed)
+    from testbed.experiments.recorded_scenario import recorded_trials
+
+    return recorded_trials(cfg.trajectory, cfg.trials, cfg.seed)
+
+
+# -- workers -------------------------------------------------------------------------------------
+_WORKER: dict = {}
+
+
+def _init_worker(progress_q) -> None:
+    import torch
+
+    from detectors.vd_features import RangeModel
+    from detectors.yolo.infer import UavDetector
+
+    torch.set_num_threads(1)
+    _WORKER["detector"] = UavDetector.load()
+    _WORKER["range_model"] = RangeModel.load()
+    _WORKER["q"] = progress_q
+
+
+def _work(args) -> TrialOutcome:
+    from testbed.experiments.replay_trial import run_trial
+
+    trial, settings, fit = args
+    q = _WORKER["q"]
+    return run_trial(trial, settings, fit, _WORKER["detector"], _WORKER["range_model"],
+                     progress=lambda dt: q.put((trial.index, dt)))
+
+
+# -- statistics ----------------------------------------------------------------------------------
+def method_stats(errors: np.ndarray) -> dict[str, float]:
+    """p50 and p90 of |error|, RMSE (m) and count of signed errors (N,)."""
+    e = np.asarray(errors, float)
+    if e.size == 0:
+        return {"p50": None, "p90": None, "rmse": None, "n": 0}
+    a = np.abs(e)
+    return {"p50": float(np.percentile(a, 50)), "p90": float(np.percentile(a, 90)),
+            "rmse": float(np.sqrt(np.mean(e**2))), "n": int(e.size)}
+
+
+def _reduction(ours: float | None, theirs: float | None) -> float | None:
+    if ours is None or theirs is None or theirs == 0:
+        return None
+    return 1.0 - ours / theirs
+
+
+def summarise(outcomes: list[TrialOutcome], cfg: ReplayConfig, wall_s: float) -> dict:
+    rows = [r for o in outcomes for r in o.rows]
+    methods = {}
+    for m in METHODS:
+        err = np.array([est - true for (_, _, mm, true, est) in rows if mm == m])
+        methods[m] = method_stats(err)
+    lrf = np.array([rng - true for o in outcomes for (_, _, rng, true) in o.lrf
+                    if math.isfinite(rng)])
+    sim_s = float(sum(o.sim_s for o in outcomes))
+    stages = {s: float(sum(o.stage_s[s] for o in outcomes)) for s in STAGES}
+    return {
+        "scenario": "paper" if cfg.trajectory is None else "recorded",
+        "trials": cfg.trials,
+        "seed": cfg.seed,
+        "camera_hz": cfg.camera_hz,
+        "resolution": [cfg.width, cfg.height],
+        "methods": methods,
+        "p90_reduction_vs_ad": _reduction(methods["dpi"]["p90"], methods["ad_only"]["p90"]),
+        "p90_reduction_vs_vd": _reduction(methods["dpi"]["p90"], methods["vd_only"]["p90"]),
+        "dpi_radar_p90_reduction_vs_ad": _reduction(methods["dpi_radar"]["p90"],
+                                                    methods["ad_only"]["p90"]),
+        "dpi_radar_p90_reduction_vs_vd": _reduction(methods["dpi_radar"]["p90"],
+                                                    methods["vd_only"]["p90"]),
+        "reference": {"lrf_minus_truth": method_stats(lrf)},
+        "paper": PAPER,
+        "sim_s": sim_s,
+        "wall_s": wall_s,
+        "realtime_factor": sim_s / wall_s if wall_s > 0 else None,
+        "workers": cfg.workers,
+        "stage_cpu_s": stages,
+        "calibration_errors": {o.index: dataclasses.asdict(o.calibration) for o in outcomes},
+        "counters": {o.index: o.counters for o in outcomes},
+    }
+
+
+# -- outputs -------------------------------------------------------------------------------------
+def plot_cdf(outcomes: list[TrialOutcome], summary: dict, path: Path) -> None:
+    """CDF of |error| per method, p90 marked; the paper's p90s as dashed lines."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = [r for o in outcomes for r in o.rows]
+    fig, ax = plt.subplots(figsize=(7, 4.5), dpi=120)
+    colours = {"ad_only": "tab:red", "vd_only": "tab:orange", "radar_only": "tab:purple",
+               "dpi": "tab:blue", "dpi_radar": "tab:green"}
+    xmax = 0.0
+    for m in METHODS:
+        a = np.sort(np.abs([est - true for (_, _, mm, true, est) in rows if mm == m]))
+        if a.size == 0:
+            continue
+        y = np.arange(1, a.size + 1) / a.size
+        p90 = summary["methods"][m]["p90"]
+        ax.step(a, y, where="post", color=colours[m], label=f"{m} (p90 {p90:.2f} m)")
+        ax.plot([p90], [0.9], "o", color=colours[m])
+        xmax = max(xmax, float(np.percentile(a, 99)))
+    for key, m in (("ad_only_p90_m", "ad_only"), ("vd_only_p90_m", "vd_only"),
+                   ("dpi_p90_m", "dpi")):
+        ax.axvline(PAPER[key], color=colours[m], ls="--", lw=0.8, alpha=0.8)
+    ax.plot([], [], "k--", lw=0.8, label="paper's p90 (dashed)")
+    ax.axhline(0.9, color="grey", lw=0.5)
+    ax.set_xlim(0, max(xmax, PAPER["ad_only_p90_m"]) * 1.05)
+    ax.set_ylim(0, 1.0)
+    ax.set_xlabel("absolute ranging error |r̂ − r| (m)")
+    ax.set_ylabel("CDF")
+    ax.set_title(f"Ranging error, {summary['trials']} trials, seed {summary['seed']} "
+                 "(paper Fig. 5b)")
+    ax.legend(loc="lower right", fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    with atomic.atomic_path(path) as tmp:
+        fig.savefig(tmp)
+    plt.close(fig)
+
+
+def write_recording(outcomes: list[TrialOutcome], path: Path, seed: int) -> Path:
+    """All trials' epoch logs into one .rrd, trials one after another on the sim timeline."""
+    from testbed.airframe import load_airframe
+    from testbed.recorder import Recorder
+
+    slot = math.ceil(max(o.sim_s for o in outcomes)) + 1.0
+    with Recorder(path, recording_id=f"dpi-replay-seed{seed}") as rec:
+        rec.log_ground(150.0)
+        for name in ("m300", "zf_f1200"):
+            af = load_airframe(name)
+            rec.log_airframe(name, af.rotor_positions, 0.5 * af.geometry.prop_diameter,
+                             af.colour)
+        for o in sorted(outcomes, key=lambda o: o.index):
+            rec.set_time(o.index * slot)
+            rec.restart_paths()
+            for e in o.log:
+                rec.set_time(o.index * slot + e.t)
+                for name, (p, q) in e.poses.items():
+                    rec.log_pose(name, p, q)
+                rec.log_camera(e.cam_position, e.cam_rotation, e.K, None, e.detections,
+                               e.truth_boxes)
+                if e.jpeg is not None:
+                    rec.log_jpeg(e.jpeg)
+                rec.log_points("radar", e.radar_points, colour=(255, 200, 0, 255))
+                rec.log_points("beacons", e.beacon_claimed, labels=e.beacon_labels,
+                               colour=(255, 80, 200, 255), radius=0.2)
+                rec.log_segments("beacons/gnss_error", e.beacon_true, e.beacon_claimed,
+                                 colour=(255, 80, 200, 255))
+                rec.log_tracks([lbl for lbl, _, _ in e.tracks],
+                               np.array([m for _, m, _ in e.tracks]).reshape(-1, 3),
+                               np.array([c for _, _, c in e.tracks]).reshape(-1, 3, 3))
+                rec.log_scalars(e.errors)
+    return path
+
+
+def print_table(summary: dict, console) -> None:
+    from rich.table import Table
+
+    table = Table(title=f"Ranging error vs. physics truth — {summary['trials']} trials, "
+                        f"seed {summary['seed']} (paper §IV-A beside)")
+    for col in ("method", "n", "p50 (m)", "p90 (m)", "RMSE (m)", "paper p90 (m)"):
+        table.add_column(col, justify="right" if col != "method" else "left")
+    paper_p90 = {"ad_only": PAPER["ad_only_p90_m"], "vd_only": PAPER["vd_only_p90_m"],
+                 "dpi": PAPER["dpi_p90_m"]}
+
+    def fmt(v):
+        return "—" if v is None else f"{v:.3f}"
+
+    for m, s in summary["methods"].items():
+        table.add_row(m, str(s["n"]), fmt(s["p50"]), fmt(s["p90"]), fmt(s["rmse"]),
+                      fmt(paper_p90.get(m)))
+    console.print(table)
+
+    def pct(v):
+        return "—" if v is None else f"{100 * v:.2f} %"
+
+    console.print(f"dpi p90 reduction vs ad_only: {pct(summary['p90_reduction_vs_ad'])} "
+                  f"(paper 51.18 %); vs vd_only: {pct(summary['p90_reduction_vs_vd'])} "
+                  f"(paper 25.49 %)")
+    console.print(f"{summary['sim_s']:.1f} sim s in {summary['wall_s']:.1f} s wall: real-time "
+                  f"factor {summary['realtime_factor']:.2f} with {summary['workers']} worker(s)")
+
+
+def run_replay(cfg: ReplayConfig, out: Path, console=None) -> dict:
+    """Run the replay and write its outputs into ``out``; returns the summary."""
+    from rich.console import Console
+    from tqdm import tqdm
+
+    console = console or Console()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    trials = plan_trials(cfg)
+    fit = calibrate_rssi(cfg.sensors, cfg.seed)
+    settings = TrialSettings(camera_hz=cfg.camera_hz, width=cfg.width, height=cfg.height,
+                             sensors=cfg.sensors, calibration_error=cfg.calibration_error,
+                             record=cfg.record, record_image_hz=cfg.record_image_hz)
+    t0 = time.perf_counter()
+    ctx = mp.get_context("spawn")
+    progress_q = ctx.Queue()
+    bars = {t.index: tqdm(total=round(t.duration, 2), desc=f"trial {t.index}", unit="sim s",
+                          position=i, leave=True,
+                          bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} sim s [{elapsed}]")
+            for i, t in enumerate(trials)}
+    stop = threading.Event()
+
+    def pump():
+        while not stop.is_set():
+            try:
+                idx, dt = progress_q.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            bars[idx].update(dt)
+
+    pumper = threading.Thread(target=pump, daemon=True)
+    pumper.start()
+    workers = min(cfg.workers, len(trials), os.cpu_count() or 1)
+    try:
+        with ctx.Pool(workers, initializer=_init_worker, initargs=(progress_q,)) as pool:
+            outcomes = pool.map(_work, [(t, settings, fit) for t in trials], chunksize=1)
+    finally:
+        stop.set()
+        pumper.join()
+        for b in bars.values():
+            b.close()
+    wall = time.perf_counter() - t0
+    summary = summarise(outcomes, cfg, wall)
+    rows = sorted((r for o in outcomes for r in o.rows), key=lambda r: (r[0], r[1], r[2]))
+    atomic.write_csv(out / "errors.csv", ERROR_COLUMNS,
+                     ([*r, r[4] - r[3]] for r in rows), "{!r}")
+    atomic.write_csv(out / "lrf.csv", LRF_COLUMNS,
+                     (r for o in outcomes for r in o.lrf), "{!r}")
+    plot_cdf(outcomes, summary, out / "ranging_cdf.png")
+    if cfg.record:
+        t1 = time.perf_counter()
+        write_recording(outcomes, out / "replay.rrd", cfg.seed)
+        summary["stage_cpu_s"]["recording"] += time.perf_counter() - t1
+    atomic.write_json(out / "summary.json", summary)
+    print_table(summary, console)
+    return summary
