@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import numba
 import numpy as np
 from scipy.stats import chi2
 
@@ -60,6 +61,38 @@ class CosineAssociator:
         return greedy(self.cost(y, R, h, Ph), gate=self.gate)
 
 
+@numba.njit(cache=True)
+def _mahalanobis(y, R, h, Ph, gate):  # pragma: no cover - compiled
+    """d² and d² + ln det S for every pair that can pass the gate (3×3 Cholesky by hand)."""
+    M, N = y.shape[0], h.shape[0]
+    d2 = np.full((M, N), np.inf)
+    nll = np.full((M, N), np.inf)
+    trR = R[:, 0, 0] + R[:, 1, 1] + R[:, 2, 2]
+    trP = Ph[:, 0, 0] + Ph[:, 1, 1] + Ph[:, 2, 2]
+    S = np.empty((3, 3))
+    for k in range(M):
+        for j in range(N):
+            v0, v1, v2 = y[k, 0] - h[j, 0], y[k, 1] - h[j, 1], y[k, 2] - h[j, 2]
+            if v0 * v0 + v1 * v1 + v2 * v2 > gate * (trR[k] + trP[j]):
+                continue  # d² ≥ |ν|² / λmax(S) ≥ |ν|² / tr S > gate
+            for a in range(3):
+                for b in range(3):
+                    S[a, b] = R[k, a, b] + Ph[j, a, b]
+            l00 = np.sqrt(S[0, 0])
+            l10 = S[1, 0] / l00
+            l20 = S[2, 0] / l00
+            l11 = np.sqrt(S[1, 1] - l10 * l10)
+            l21 = (S[2, 1] - l20 * l10) / l11
+            l22 = np.sqrt(S[2, 2] - l20 * l20 - l21 * l21)
+            w0 = v0 / l00  # solve L w = ν; d² = |w|²
+            w1 = (v1 - l10 * w0) / l11
+            w2 = (v2 - l20 * w0 - l21 * w1) / l22
+            q = w0 * w0 + w1 * w1 + w2 * w2
+            d2[k, j] = q
+            nll[k, j] = q + 2.0 * (np.log(l00) + np.log(l11) + np.log(l22))
+    return d2, nll
+
+
 @dataclasses.dataclass
 class MahalanobisAssociator:
     """χ²-gated global nearest neighbour on the Mahalanobis distance."""
@@ -76,18 +109,9 @@ class MahalanobisAssociator:
         return self._cost(y, R, h, Ph)[0]
 
     def _cost(self, y, R, h, Ph):
-        n2 = (y**2).sum(1)[:, None] + (h**2).sum(1)[None, :] - 2.0 * outer_dot(y, h)
-        bound = np.trace(R, axis1=1, axis2=2)[:, None] + np.trace(Ph, axis1=1, axis2=2)[None, :]
-        cand = n2 <= self.gate * bound
-        out = np.full(n2.shape, np.inf)
-        nll = np.full(n2.shape, np.inf)
-        k, j = np.nonzero(cand)
-        if k.size:
-            S = R[k] + Ph[j]
-            v = y[k] - h[j]
-            out[k, j] = np.einsum("ni,ni->n", v, np.linalg.solve(S, v[:, :, None])[:, :, 0])
-            nll[k, j] = out[k, j] + np.linalg.slogdet(S)[1]
-        return out, nll
+        return _mahalanobis(np.ascontiguousarray(y, float), np.ascontiguousarray(R, float),
+                            np.ascontiguousarray(h, float), np.ascontiguousarray(Ph, float),
+                            self.gate)
 
     def __call__(self, y, R, h, Ph) -> Matching:
         _check(y, R, h, Ph)
