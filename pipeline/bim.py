@@ -29,9 +29,12 @@ competition and their objects are reported unmatched (same result, no infinite a
 
 ``gate``: a pair above it (or ``inf``) is left unmatched; such entries cost ``gate`` inside the
 auction, so leaving a P-ID unmatched is never worse than forcing a pair beyond the gate.
-The default increment is ``"auction"`` — chosen by measurement (``testbed/benchmarks/pipeline.py``,
-``pipeline.bim_study``): on 1000 random 20×20 instances its f1 gap to the optimum is ≈ 0.1 %,
-the paper increment's several times larger. Compiled with numba (``cache=True``).
+The default increment is ``"auction"``, chosen by measurement (``python -m pipeline.bim_study``;
+bench ``pipeline.bim_gaps``): over 1000 random 20×20 instances, costs U[1, 10], the mean f1 gap
+to ``linear_sum_assignment`` is 0.008 % without and 0.84 % with the exchange step, against
+22.7 % / 7.96 % for the paper increment. The exchange step lowers the mean worst cost
+(3.091 → 3.017) and f2 (0.1232 → 0.1202) for the price of that f1. Compiled with numba
+(``cache=True``); at K = 140 BIM takes ≈ 0.4× the time of ``linear_sum_assignment``.
 """
 
 from __future__ import annotations
