@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable, Sequence
+from typing import NamedTuple
 
 import numpy as np
 from scipy.stats import chi2
@@ -49,12 +50,12 @@ from .similarity import cost_matrix, feature_weights
 Matcher = Callable[..., Matching]
 
 
-@dataclasses.dataclass(frozen=True)
-class Track:
+class Track(NamedTuple):
     """One neighbour seen in VD. ``p_id`` (int, stable), ``d_id`` (str or None yet), time ``t``
     [s], state ``x`` (6,) world ENU [m, m/s] and ``P`` (6, 6), ``last_match_cost`` (BIM cost of
     its D-ID, dimensionless, nan if never matched), ``vd_index`` (index into this step's VD
-    P-IDs that updated it, or None), ``hits`` (VD updates so far)."""
+    P-IDs that updated it, or None), ``hits`` (VD updates so far). Immutable (a NamedTuple:
+    140 of them are made every epoch)."""
 
     p_id: int
     d_id: str | None

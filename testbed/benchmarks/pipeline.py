@@ -27,15 +27,18 @@ def _epochs(k: int, n: int, seed: int):
     return [swarm.step() for _ in range(n)]
 
 
-def _median_step(mapper: DPIMapper, eps, warm: int) -> float:
+def _median_step(mapper: DPIMapper, eps, warm: int) -> tuple[float, float]:
+    """Median wall and process-CPU time [s] of one step (CPU time is less disturbed when
+    other jobs share the cores)."""
     for ep in eps[:warm]:
         mapper.step(ep.t, ep.observer, ep.vd_pids, ep.beacons)
-    samples = []
+    wall, cpu = [], []
     for ep in eps[warm:]:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         mapper.step(ep.t, ep.observer, ep.vd_pids, ep.beacons)
-        samples.append(time.perf_counter() - t0)
-    return float(np.median(samples))
+        wall.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+    return float(np.median(wall)), float(np.median(cpu))
 
 
 @register("pipeline")
@@ -47,12 +50,14 @@ def epoch(ctx: BenchContext) -> list[BenchRow]:
     for k in K_VALUES:
         n = 10 + ctx.repeats(40 if k <= 140 else 15)
         eps = _epochs(k, n, ctx.seed)
-        t_def = _median_step(DPIMapper(), eps, 10)
-        t_all = _median_step(DPIMapper(MapperConfig(bim_every_epoch=True)), eps, 10)
+        t_def, c_def = _median_step(DPIMapper(), eps, 10)
+        t_all, c_all = _median_step(DPIMapper(MapperConfig(bim_every_epoch=True)), eps, 10)
         rows.append(BenchRow("pipeline", f"epoch_K{k}", 1e3 * t_def, "ms",
-                             note="BIM when beacons arrived (paper)"))
+                             note=f"BIM when beacons arrived (paper); CPU {1e3 * c_def:.2f} ms",
+                             extra={"cpu_ms": 1e3 * c_def}))
         rows.append(BenchRow("pipeline", f"epoch_bim_every_epoch_K{k}", 1e3 * t_all, "ms",
-                             note="similarity + BIM + association + KF every epoch"))
+                             note=f"similarity + BIM + association + KF every epoch; CPU "
+                                  f"{1e3 * c_all:.2f} ms", extra={"cpu_ms": 1e3 * c_all}))
     return rows
 
 
