@@ -17,6 +17,11 @@ competition and their objects are reported unmatched (same result, no infinite a
      ``α·[(second-min − min) + ε] ≥ α·ε``, min and second-min over the competing bats ``Φ`` = the
      bidder and the holder of ``j``; the one with the lower cost keeps/takes ``j``.
 
+   The paper increment uses the competitors' spread, not the bidder's own alternatives, so when
+   two bats value an object alike its price creeps up by ≈ αε per bid: the number of bids grows
+   with (cost range)/(αε) (a 140×140 matrix with costs spanning 1…10⁶ takes ~2 s; the auction
+   increment 0.3 ms).
+
    Both terminate: every bid raises a price by ≥ αε, an object never bid on keeps price 0, and a
    bat only bids on ``j`` while ``c(i, j) + p_j`` ≤ its cost to an unheld object, so prices stay
    below the cost range and the number of bids is finite.
