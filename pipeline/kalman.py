@@ -58,12 +58,10 @@ class ConstantVelocity:
     def noise(self, dt: np.ndarray) -> np.ndarray:
         """Q of shape (N, 6, 6) [m², m²/s, m²/s²] for intervals ``dt`` of shape (N,) [s]."""
         q = self.sigma_a**2
-        Q = np.zeros((dt.shape[0], 6, 6))
-        for k in range(3):
-            Q[:, k, k] = q * dt**4 / 4
-            Q[:, k, k + 3] = Q[:, k + 3, k] = q * dt**3 / 2
-            Q[:, k + 3, k + 3] = q * dt**2
-        return Q
+        blocks = np.stack([dt**4 / 4, dt**3 / 2, dt**3 / 2, dt**2], axis=1) * q  # (N, 4)
+        # Q = [[a, b], [b, c]] ⊗ I₃
+        return (blocks.reshape(-1, 2, 1, 2, 1) * np.eye(3)[None, None, :, None, :]).reshape(
+            -1, 6, 6)
 
 
 def predict(x: np.ndarray, P: np.ndarray, dt: np.ndarray, model: ConstantVelocity):
@@ -163,18 +161,46 @@ class KalmanBank:
         self.t[i] = np.maximum(ti, self.t[i])
         return ok
 
-    def update(self, idx, t, z, R, H: np.ndarray = H_POSITION) -> np.ndarray:
+    def update_gated(self, idx, t, z, R, H: np.ndarray, gate: float, gate_dims: int = 3):
+        """Like :meth:`update`, but a row whose normalised innovation squared over its first
+        ``gate_dims`` measurement components exceeds ``gate`` is left as it is. Returns the
+        masks ``(accepted, gated)`` (M,); out-of-order rows are in neither (counted in
+        ``rejected``)."""
+        idx = np.asarray(idx, np.intp)
+        t = np.asarray(t, float)
+        ok = self._in_order(idx, t)
+        i, ti = idx[ok], t[ok]
+        dt = np.maximum(ti - self.t[i], 0.0)
+        xp, Pp = predict(self.x[i], self.P[i], dt, self.model)
+        xu, Pu, nu, S = update(xp, Pp, z[ok], R[ok], H)
+        g = gate_dims
+        w = np.linalg.solve(S[:, :g, :g], nu[:, :g, None])[:, :, 0]
+        nis = np.einsum("ni,ni->n", nu[:, :g], w)
+        keep = nis <= gate
+        self.x[i[keep]], self.P[i[keep]] = xu[keep], Pu[keep]
+        self.t[i[keep]] = np.maximum(ti[keep], self.t[i[keep]])
+        accepted = np.zeros(idx.shape, bool)
+        gated = np.zeros(idx.shape, bool)
+        accepted[np.flatnonzero(ok)[keep]] = True
+        gated[np.flatnonzero(ok)[~keep]] = True
+        return accepted, gated
+
+    def update(self, idx, t, z, R, H: np.ndarray = H_POSITION, check: bool = True) -> np.ndarray:
         """Predict rows ``idx`` (M,) to times ``t`` (M,) [s] and update them with ``z`` (M, m),
-        ``R`` (M, m, m); ``H`` (m, 6). Rows must be distinct. Returns the accepted mask (M,)."""
+        ``R`` (M, m, m); ``H`` (m, 6). Rows must be distinct. Returns the accepted mask (M,).
+        ``check=False`` skips the input validation (for callers whose inputs are built valid)."""
         idx = np.asarray(idx, np.intp)
         m = H.shape[0]
-        z = as_float_array("z", z, ndim=2)
-        R = check_covariance("R", R, m)
-        t = np.broadcast_to(as_float_array("t", t), idx.shape)
-        if z.shape != (idx.shape[0], m) or R.shape[0] != idx.shape[0]:
-            raise InputError(f"update: z {z.shape} / R {R.shape} do not fit {idx.shape[0]} rows")
-        if len(np.unique(idx)) != len(idx):
-            raise InputError("update: a track row appears twice in one batch")
+        if check:
+            z = as_float_array("z", z, ndim=2)
+            R = check_covariance("R", R, m)
+            t = np.broadcast_to(as_float_array("t", t), idx.shape)
+            if z.shape != (idx.shape[0], m) or R.shape[0] != idx.shape[0]:
+                raise InputError(
+                    f"update: z {z.shape} / R {R.shape} do not fit {idx.shape[0]} rows")
+            if len(np.unique(idx)) != len(idx):
+                raise InputError("update: a track row appears twice in one batch")
+        t = np.broadcast_to(np.asarray(t, float), idx.shape)
         ok = self.predict_to(idx, t)
         i = idx[ok]
         if i.size:

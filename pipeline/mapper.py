@@ -279,10 +279,12 @@ class DPIMapper:
         self._fuse_beacons(fresh)
         old = track_of[m.rows] if m.rows.size else np.zeros(0, np.int64)
         if old.size:
-            self.bank.update(old, np.full(old.size, t), y[m.rows] + o, R[m.rows])
+            self.bank.update(old, np.full(old.size, t), y[m.rows] + o, R[m.rows], check=False)
             self.hits[old] += 1
         self.last_vd_t[track_of] = t
-        self.bank.predict_to(np.arange(len(self.bank)), t)
+        coasting = np.flatnonzero(self.bank.t < t)  # the others are at t already
+        if coasting.size:
+            self.bank.predict_to(coasting, t)
 
         # 5. deaths
         keep = self.deleter.keep(t, self.last_vd_t)
@@ -377,15 +379,8 @@ class DPIMapper:
             else:
                 z = np.array([b.position for _, b in sel])
                 Rb = np.array([b.position_cov for _, b in sel])
-            in_order = tb >= self.bank.t[rows] - self.bank.tolerance
-            xp, Pp = self.bank.predicted(rows, tb)
-            _, _, nu, S = update(xp, Pp, z, Rb, H)
-            nis = np.einsum("ni,ni->n", nu[:, :3], np.linalg.solve(S[:, :3, :3],
-                                                                   nu[:, :3, None])[:, :, 0])
-            ok = (nis <= self._beacon_gate) | ~in_order
-            self.counters["gated_beacons"] += int((~ok).sum())
-            if ok.any():
-                self.bank.update(rows[ok], tb[ok], z[ok], Rb[ok], H)
+            _, gated = self.bank.update_gated(rows, tb, z, Rb, H, self._beacon_gate)
+            self.counters["gated_beacons"] += int(gated.sum())
 
     # -- queries ------------------------------------------------------------------------------
     @property
