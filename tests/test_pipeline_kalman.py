@@ -136,3 +136,17 @@ def test_process_noise_is_filterpys_q_discrete_white_noise():
     for dt, Q in zip(dts, model.noise(dts), strict=True):
         ref = Q_discrete_white_noise(dim=2, dt=dt, var=1.7**2, block_size=3, order_by_dim=False)
         np.testing.assert_allclose(Q, ref, rtol=1e-12)
+
+
+def test_update_gated_leaves_outliers_alone():
+    # P = I and R = I: S = 2 I, so NIS = |ν|² / 2; gate 11.34 (χ²₃ 0.99) passes ν = (1, 1, 1)
+    # (NIS 1.5) and stops ν = (10, 0, 0) (NIS 50).
+    bank = KalmanBank(ConstantVelocity(1e-6))
+    bank.add(np.zeros((3, 6)), np.broadcast_to(np.eye(6), (3, 6, 6)).copy(), np.array([0, 0, 5.0]))
+    z = np.array([[1.0, 1, 1], [10, 0, 0], [0, 0, 0]])
+    R = np.broadcast_to(np.eye(3), (3, 3, 3)).copy()
+    acc, gated = bank.update_gated(np.arange(3), np.array([1e-3, 1e-3, 1.0]), z, R, H_POSITION,
+                                   chi2.ppf(0.99, 3))
+    assert acc.tolist() == [True, False, False] and gated.tolist() == [False, True, False]
+    assert bank.rejected == 1
+    assert np.allclose(bank.x[1], 0) and bank.x[0, 0] > 0.4
