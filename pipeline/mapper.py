@@ -218,6 +218,8 @@ class DPIMapper:
         t = float(t)
         if not np.isfinite(t):
             raise InputError("t: must be finite")
+        if not isinstance(observer, ObserverState):
+            raise InputError(f"observer: expected an ObserverState, got {type(observer).__name__}")
         if self.t is not None and t < self.t:
             raise OutOfOrderError(f"step at t={t} s after a step at t={self.t} s")
         for b in beacons:

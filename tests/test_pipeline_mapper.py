@@ -100,6 +100,8 @@ def test_births_deaths_and_time_errors():
     assert m.p_id_of("C") is None
     with pytest.raises(OutOfOrderError):
         m.step(0.1, o, vd, [])
+    with pytest.raises(InputError, match="observer"):
+        m.step(0.6, np.zeros(3), vd, [])
     future = ADPID("A", 5.0, np.zeros(3), GNSS)
     with pytest.raises(InputError):
         m.step(0.5, o, [], [future])
