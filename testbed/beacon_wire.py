@@ -175,6 +175,8 @@ def encode(b: Beacon) -> bytes:
 def _pack_body(b: Beacon, version: int, flags: int, length: int) -> bytes:
     """Bytes 0–41 (the version-1 body layout) with the given header values."""
     try:
+        if not isinstance(b.d_id, str):  # IPv4Address would take an int and rename the sender
+            raise TypeError
         ip = ipaddress.IPv4Address(b.d_id).packed
     except (ipaddress.AddressValueError, ValueError, TypeError):
         raise BeaconFormatError("d_id", f"{b.d_id!r} is not an IPv4 address") from None

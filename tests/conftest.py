@@ -9,3 +9,17 @@ import pytest
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(12345)
+
+
+# Fuzz profiles (tests/test_trust_fuzz_*.py): DPI_FUZZ=long → 10 000 examples per suite; the
+# default "short" runs a few hundred so CI stays fast. Registered only: other hypothesis tests keep
+# their own settings; the fuzz modules apply the selected profile with @settings(parent=...).
+def _register_fuzz_profiles() -> None:
+    from hypothesis import HealthCheck, settings
+
+    common = {"deadline": None, "suppress_health_check": [HealthCheck.too_slow]}
+    settings.register_profile("dpi-fuzz-short", max_examples=300, **common)
+    settings.register_profile("dpi-fuzz-long", max_examples=10_000, **common)
+
+
+_register_fuzz_profiles()

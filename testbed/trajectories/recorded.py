@@ -2,12 +2,14 @@
 
 File format (one file per vehicle; UTF-8 text, comma-separated, first line a header):
 
-- ``t`` — time in seconds, strictly increasing (any origin; the reference starts at the first row).
+- ``t`` — time in seconds, strictly increasing (any origin; the reference starts at the first row),
+  at least ``MIN_TIME_STEP_S`` = 1 µs apart and spanning at most ``MAX_DURATION_S`` = 10⁹ s.
 - either ``x, y, z`` — world ENU position in metres,
   or ``lat, lon, alt`` — WGS84 latitude and longitude in degrees and height above the WGS84
   ellipsoid in metres, converted to ENU through :class:`testbed.geodesy.GeodeticOrigin` (pymap3d).
 - optional ``yaw`` — heading in degrees, counter-clockwise from east (ENU convention, *not* a
   compass bearing); unwrapped before interpolation.
+- ``x, y, z, alt`` within ±``MAX_ABS_COORDINATE_M`` = 10⁸ m, ``yaw`` within ±10⁶ degrees.
 
 Other columns are ignored. Blank lines are skipped. At least :data:`MIN_ROWS` data rows.
 Rows in error messages are line numbers of the file (the header is row 1).
@@ -33,6 +35,14 @@ from testbed.geodesy import GeodeticOrigin
 from testbed.reference import ReferencePoint
 
 MIN_ROWS = 4  # fewest samples for a genuinely cubic not-a-knot spline
+MIN_ROWS_SMOOTHING = 5  # scipy's make_smoothing_spline needs five
+# Sanity ranges that keep the splines far from float64 overflow (values beyond them made scipy
+# raise or the reference return inf; found by tests/test_trust_fuzz_trajectory.py). None limits
+# a real flight log: 1 µs between samples, 31.7 years in all, 100 000 km, 2 777 turns.
+MIN_TIME_STEP_S = 1e-6
+MAX_DURATION_S = 1e9
+MAX_ABS_COORDINATE_M = 1e8
+MAX_ABS_YAW_DEG = 1e6
 ENU_COLUMNS = ("x", "y", "z")
 GEODETIC_COLUMNS = ("lat", "lon", "alt")
 
@@ -146,6 +156,9 @@ def load_csv_trajectory(
     if len(data) < MIN_ROWS:
         raise TrajectoryFileError(path, None, None,
                                   f"needs at least {MIN_ROWS} data rows, has {len(data)}")
+    if smoothing is not None and len(data) < MIN_ROWS_SMOOTHING:  # scipy would raise
+        raise TrajectoryFileError(path, None, None, f"smoothing needs at least "
+                                  f"{MIN_ROWS_SMOOTHING} data rows, has {len(data)}")
     values = np.empty((len(data), len(wanted)))
     for r, (lineno, cells) in enumerate(data):
         if len(cells) != len(header):
@@ -164,12 +177,23 @@ def load_csv_trajectory(
                 raise TrajectoryFileError(path, lineno, name, f"latitude {v} outside [-90, 90]")
             if name == "lon" and not -180.0 <= v <= 180.0:
                 raise TrajectoryFileError(path, lineno, name, f"longitude {v} outside [-180, 180]")
+            if name in ("x", "y", "z", "alt") and not abs(v) <= MAX_ABS_COORDINATE_M:
+                raise TrajectoryFileError(path, lineno, name,
+                                          f"{v} m outside ±{MAX_ABS_COORDINATE_M} m")
+            if name == "yaw" and not abs(v) <= MAX_ABS_YAW_DEG:
+                raise TrajectoryFileError(path, lineno, name, f"{v}° outside ±{MAX_ABS_YAW_DEG}°")
             values[r, c] = v
         if r > 0 and values[r, 0] <= values[r - 1, 0]:
             raise TrajectoryFileError(
                 path, lineno, "t",
                 f"time {values[r, 0]} is not after the previous row's {values[r - 1, 0]}",
             )
+        if r > 0 and values[r, 0] - values[r - 1, 0] < MIN_TIME_STEP_S:
+            raise TrajectoryFileError(path, lineno, "t", f"time {values[r, 0]} is less than "
+                                      f"{MIN_TIME_STEP_S} s after the previous row's")
+        if values[r, 0] - values[0, 0] > MAX_DURATION_S:
+            raise TrajectoryFileError(path, lineno, "t", f"time {values[r, 0]} is more than "
+                                      f"{MAX_DURATION_S} s after the first row's")
     t = values[:, 0]
     xyz = values[:, 1:4]
     if has_geo:
