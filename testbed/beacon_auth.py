@@ -58,6 +58,7 @@ import hmac
 import ipaddress
 import os
 import secrets
+from collections import OrderedDict
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
@@ -433,14 +434,48 @@ class _ReplayState:
     newest_t: float  # largest accepted timestamp, s
 
 
+class TagCache:
+    """Results of tag checks by exact packet bytes, shared by the receivers of one simulation.
+
+    A tag check is a pure function of the keyring and the bytes, so a packet that every
+    receiver of a broadcast hears is checked once and looked up by the others: the verdicts are
+    identical, only the simulation's CPU time drops (a real receiver checks every packet it
+    gets). Holds the last ``maxsize`` results; must only be shared by verifiers of one keyring.
+    """
+
+    def __init__(self, maxsize: int = 4096):
+        self.maxsize = maxsize
+        self._results: OrderedDict[bytes, bool] = OrderedDict()
+        self.hits = 0
+        self.misses = 0
+
+    def get(self, key: bytes) -> bool | None:
+        r = self._results.get(key)
+        if r is None:
+            self.misses += 1
+        else:
+            self.hits += 1
+            self._results.move_to_end(key)
+        return r
+
+    def put(self, key: bytes, ok: bool) -> None:
+        self._results[key] = ok
+        if len(self._results) > self.maxsize:
+            self._results.popitem(last=False)
+
+
 class BeaconVerifier:
     """One receiver's verifier: keys from ``keyring`` (public part suffices for Ed25519),
-    windows from ``policy``; per-D-ID replay state; :attr:`counters` by verdict."""
+    windows from ``policy``; per-D-ID replay state; :attr:`counters` by verdict. ``tag_cache``
+    (optional, :class:`TagCache`) shares tag-check results with the other receivers of a
+    simulation."""
 
-    def __init__(self, keyring: Keyring, policy: FreshnessPolicy | None = None):
+    def __init__(self, keyring: Keyring, policy: FreshnessPolicy | None = None,
+                 tag_cache: TagCache | None = None):
         self.keyring = keyring
         self.policy = policy or FreshnessPolicy()
         self.counters = AuthCounters()
+        self.tag_cache = tag_cache
         self._pub = {d: Ed25519PublicKey.from_public_bytes(v.public_key)
                      for d, v in keyring.vehicles.items() if v.public_key is not None}
         self._replay: dict[str, _ReplayState] = {}
@@ -488,6 +523,17 @@ class BeaconVerifier:
         return Verdict("accepted", b)
 
     def _tag_ok(self, d_id: str, signed: bytes, tag: bytes) -> bool:
+        cache = self.tag_cache
+        if cache is None:
+            return self._check_tag(d_id, signed, tag)
+        key = signed + tag
+        ok = cache.get(key)
+        if ok is None:
+            ok = self._check_tag(d_id, signed, tag)
+            cache.put(key, ok)
+        return ok
+
+    def _check_tag(self, d_id: str, signed: bytes, tag: bytes) -> bool:
         if self.keyring.scheme == "ed25519":
             try:
                 self._pub[d_id].verify(tag, DOMAIN + signed)

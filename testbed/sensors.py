@@ -205,11 +205,12 @@ class SensorSuite:
         self.signers: dict[str, BeaconSigner] = {}
         self.verifiers: dict[str, BeaconVerifier] = {}
         if keyring is not None:
-            from testbed.beacon_auth import BeaconSigner, BeaconVerifier
+            from testbed.beacon_auth import BeaconSigner, BeaconVerifier, TagCache
 
+            public, cache = keyring.public(), TagCache()  # one tag check per broadcast
             for s in specs:
                 self.signers[s.name] = BeaconSigner(keyring, s.d_id)
-                self.verifiers[s.name] = BeaconVerifier(keyring.public(), auth_policy)
+                self.verifiers[s.name] = BeaconVerifier(public, auth_policy, cache)
 
     def observe(self, t: float, states: Iterable[VehicleState] | Mapping[str, VehicleState]
                 ) -> EpochObservations:

@@ -27,6 +27,7 @@ from testbed.beacon_auth import (
     BeaconVerifier,
     FreshnessPolicy,
     KeyringError,
+    TagCache,
     generate_keyring,
     keyring_from_mapping,
     load_keyring,
@@ -401,3 +402,30 @@ def test_suite_refuses_a_keyring_without_the_senders_keys():
     ring = generate_keyring(["10.0.0.1", "10.0.0.2"], seed=5)
     with pytest.raises(KeyringError):
         _paper_pair_flight(ring.public(), steps=1)
+
+
+def test_shared_tag_cache_changes_no_verdict():
+    # three receivers hear the same broadcasts, with forgeries and replays mixed in: with one
+    # shared cache each gives exactly the verdicts it gives alone, and tags are checked once
+    ring = generate_keyring(IDS, seed=12)
+    signers = [BeaconSigner(ring, d) for d in IDS]
+    rng = np.random.default_rng(3)
+    stream = []
+    for k in range(40):
+        s = signers[k % 3]
+        p = s.sign(_beacon(s.d_id, k // 3, 1.0 + 0.1 * k))
+        stream.append((1.0 + 0.1 * k, p))
+        if rng.random() < 0.3:  # an edited copy with its CRC repaired
+            i = int(rng.integers(4, len(p) - 4))
+            stream.append((1.0 + 0.1 * k, _recrc(p[:i] + bytes([p[i] ^ 0x10]) + p[i + 1:])))
+        if rng.random() < 0.3:
+            stream.append(stream[int(rng.integers(len(stream)))])
+    cache = TagCache()
+    alone = [BeaconVerifier(ring.public()) for _ in range(3)]
+    shared = [BeaconVerifier(ring.public(), tag_cache=cache) for _ in range(3)]
+    for t, p in sorted(stream, key=lambda x: x[0]):
+        for a, b in zip(alone, shared, strict=True):
+            assert a.verify(p, t) == b.verify(p, t)
+    assert all(a.counters == b.counters for a, b in zip(alone, shared, strict=True))
+    assert alone[0].counters.forged > 0 and alone[0].counters.replayed > 0
+    assert cache.misses > 0 and cache.hits >= 2 * cache.misses
