@@ -1,0 +1,145 @@
+r"""Emergency communication (EC): who should hear a message, whom each method sends it to, scores.
+
+Paper §IV-B: "the approaching neighbours behind are denoted as intended receivers". Our rule
+(the same three predicates the :class:`~pipeline.mapper.DPIMapper` answers queries with, here
+vectorised over all candidates): node j is an intended receiver of sender s iff
+
+- **within**: ``|p_j − p_s| ≤ radius_m`` (3-D). The paper gives no radius; ``radius_m`` = 50 m
+  is an assumption: at the 10–20 m/s closing speeds of the 5–20 m/s swarm it is a 2.5–5 s
+  warning horizon, and it lies inside the VD reach (camera 80 m, radar 30 m), so a UAV can
+  address its intended receivers from what it sees;
+- **behind**: the horizontal bearing of j from s, measured from s's backward axis
+  (heading + π, heading = atan2(v_y, v_x) of s's velocity), is within ``half_angle_rad``
+  (π/2: the rear half plane);
+- **approaching**: the range rate is negative, ``(p_j − p_s)·(v_j − v_s) < 0``.
+
+Ground truth applies the rule to the true states at the message's generation time; the
+feedback method applies it to the states its neighbours reported; DPI-Mapping applies it to its
+tracks (:meth:`DPIMapper.select`).
+
+Scores (paper's definitions, counted per (message, receiver)): RI = intended receivers that
+received the message, RU = unintended ones that received it, NI = intended ones that did not.
+Hit rate ``Hr = RI / (RI + NI)``, disturbance rate ``Dr = RU / (RU + RI)``.
+
+Pure numpy; positions [m] and velocities [m/s] in one Cartesian frame (world ENU).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from .errors import InputError
+
+
+@dataclasses.dataclass(frozen=True)
+class IntendedRule:
+    """The intended-receiver rule (module docstring): ``radius_m`` [m] (assumption, 50 m) and
+    ``half_angle_rad`` [rad] of the rear sector (π/2 = rear half plane, the mapper's default)."""
+
+    radius_m: float = 50.0
+    half_angle_rad: float = float(np.pi / 2)
+
+    def __post_init__(self):
+        if not (np.isfinite(self.radius_m) and self.radius_m > 0):
+            raise InputError(f"EC radius_m must be > 0 m, got {self.radius_m!r}")
+        if not 0 < self.half_angle_rad <= np.pi:
+            raise InputError(f"EC half_angle_rad must be in (0, π], got {self.half_angle_rad!r}")
+
+
+def intended_mask(sender_position, sender_velocity, positions, velocities,
+                  rule: IntendedRule) -> np.ndarray:
+    """Boolean (k,): which of k candidates satisfy the rule for the sender.
+
+    ``sender_position``, ``sender_velocity``: (3,) [m, m/s]; ``positions``, ``velocities``:
+    (k, 3). A candidate at the sender's horizontal position is not behind it. The caller removes
+    the sender itself from the candidates (or its zero offset makes it fail "behind").
+    """
+    ps = np.asarray(sender_position, float).reshape(3)
+    vs = np.asarray(sender_velocity, float).reshape(3)
+    p = np.asarray(positions, float).reshape(-1, 3)
+    v = np.asarray(velocities, float).reshape(-1, 3)
+    if p.shape != v.shape:
+        raise InputError(f"positions {p.shape} and velocities {v.shape} differ in shape")
+    d = p - ps
+    dist = np.sqrt(np.einsum("ij,ij->i", d, d))
+    within = dist <= rule.radius_m
+    h = np.hypot(d[:, 0], d[:, 1])
+    heading = np.arctan2(vs[1], vs[0])
+    back = -np.array([np.cos(heading), np.sin(heading)])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        cos_b = np.where(h > 0, (d[:, :2] @ back) / h, -2.0)
+    behind = cos_b >= np.cos(rule.half_angle_rad) - 1e-12
+    approaching = np.einsum("ij,ij->i", d, v - vs) < 0
+    return within & behind & approaching
+
+
+def intended_receivers(sender: int, positions, velocities, rule: IntendedRule) -> np.ndarray:
+    """Ground truth: indices (sorted int array) of the nodes intended by ``sender``.
+
+    ``positions``, ``velocities``: (n, 3) true states of every node [m, m/s].
+    """
+    p = np.asarray(positions, float)
+    v = np.asarray(velocities, float)
+    if not 0 <= sender < p.shape[0]:
+        raise InputError(f"sender {sender!r} is not a node index in [0, {p.shape[0]})")
+    mask = intended_mask(p[sender], v[sender], p, v, rule)
+    mask[sender] = False
+    return np.flatnonzero(mask)
+
+
+@dataclasses.dataclass
+class ECCounts:
+    """Totals over messages: ``ri``, ``ru``, ``ni`` (see the module docstring) and the latency
+    samples [s] of every (message, intended receiver) reception."""
+
+    ri: int = 0
+    ru: int = 0
+    ni: int = 0
+    messages: int = 0
+    latencies_s: list[float] = dataclasses.field(default_factory=list)
+
+    def add(self, intended, received: dict[int, float], t_generated: float) -> None:
+        """Score one message: ``intended`` node indices, ``received`` {node: first reception
+        time [s]}, generated at ``t_generated`` [s]."""
+        want = {int(i) for i in intended}
+        got = set(received)
+        hit = want & got
+        self.ri += len(hit)
+        self.ru += len(got - want)
+        self.ni += len(want - got)
+        self.messages += 1
+        self.latencies_s.extend(received[i] - t_generated for i in sorted(hit))
+
+    @property
+    def hit_rate(self) -> float:
+        """Hr = RI / (RI + NI) (nan when no message had an intended receiver)."""
+        return hit_rate(self.ri, self.ni)
+
+    @property
+    def disturbance_rate(self) -> float:
+        """Dr = RU / (RU + RI) (nan when nothing was received)."""
+        return disturbance_rate(self.ru, self.ri)
+
+
+def hit_rate(ri: int, ni: int) -> float:
+    """Hr = RI / (RI + NI); nan for 0 / 0."""
+    return ri / (ri + ni) if ri + ni else float("nan")
+
+
+def disturbance_rate(ru: int, ri: int) -> float:
+    """Dr = RU / (RU + RI); nan for 0 / 0."""
+    return ru / (ru + ri) if ru + ri else float("nan")
+
+
+def feedback_reply_window_s(n_expected: int, reply_worst_s: float) -> float:
+    """How long [s] a feedback sender waits for replies after its query left the air: the
+    replies are serialised on one channel, so ``n_expected`` replies, each taking at most
+    ``reply_worst_s`` (its first attempt's worst case: DIFS + the largest first backoff
+    CWmin·slot + data airtime + SIFS + ACK airtime), need at most their sum. The sender stops
+    waiting earlier when ``n_expected`` replies arrived."""
+    if n_expected < 0 or not reply_worst_s > 0:
+        raise InputError(f"feedback window: n_expected >= 0 and reply_worst_s > 0 needed, got "
+                         f"{n_expected!r}, {reply_worst_s!r}")
+    return n_expected * reply_worst_s

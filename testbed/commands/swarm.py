@@ -1,0 +1,50 @@
+"""``dpi-testbed swarm``: the large-scale EC study (paper §IV-B, Fig. 6) as a Dask sweep.
+
+Runs every (uavs, max_speed, run) of the grid with the chosen EC methods, appends each finished
+run to ``OUT/runs/`` (resumable: rerun the same command to finish a killed sweep), merges
+``OUT/runs.parquet`` and writes ``OUT/summary.json``, ``OUT/latency.png`` and ``OUT/rates.png``
+(:mod:`testbed.swarm.sweep`, :mod:`testbed.swarm.report`).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from testbed.cli import app
+
+
+@app.command()
+def swarm(
+    out: Path = typer.Option(..., help="Output folder (runs/, runs.parquet, summary.json, PNGs)."),
+    uavs: str = typer.Option("40,60,80,100,120,140", help="Swarm sizes, comma-separated."),
+    max_speed: str = typer.Option("20,40,60", help="Maximum speeds [m/s], comma-separated."),
+    runs: int = typer.Option(200, help="Runs per (uavs, max_speed) cell."),
+    duration: float = typer.Option(10.0, help="Seconds of EC traffic per run."),
+    methods: str = typer.Option("broadcast,feedback,dpi",
+                                help="EC methods: broadcast, feedback, dpi, dpi_fallback."),
+    seed: int = typer.Option(0, help="Sweep seed (a run's seed: seed, uavs, max_speed, run)."),
+    workers: int = typer.Option(1, help="LocalCluster workers (ignored with --scheduler)."),
+    scheduler: str = typer.Option("", help="Dask scheduler address, e.g. tcp://HOST:8786."),
+    processes: bool = typer.Option(None, "--processes/--threads",
+                                   help="Worker processes or threads (default: threads for "
+                                        "one worker, processes for more)."),
+    progress: bool = typer.Option(True, help="Show a progress bar."),
+) -> None:
+    """Sweep the EC study (latency, hit rate, disturbance rate) on Dask; resumable."""
+    from testbed.swarm.report import write_report
+    from testbed.swarm.sweep import SweepSpec, parse_list, read_parquet_rows, run_sweep
+
+    spec = SweepSpec(uavs=parse_list(uavs, int, "uavs"),
+                     max_speeds=parse_list(max_speed, float, "max-speed"), runs=runs,
+                     duration_s=duration, methods=parse_list(methods, str, "methods"), seed=seed)
+    path = run_sweep(spec, out, workers=workers, scheduler=scheduler or None,
+                     processes=processes, progress=progress)
+    s = write_report(read_parquet_rows(path), out)
+    floors = s["comparison"]["floors"]
+    typer.echo(f"wrote {path}, {out / 'summary.json'}, latency.png, rates.png")
+    for k, v in s["comparison"]["mean_over_cells"].items():
+        typer.echo(f"  {k}: {v:.4f}")
+    for k, v in floors.items():
+        typer.echo(f"  floor {k}: {'met' if v else 'NOT met'}")

@@ -1,0 +1,228 @@
+"""Sweeps of the EC study on Dask: one task per run, resumable, every finished run kept once.
+
+Layout of the output folder ``DIR``:
+
+- ``DIR/sweep.json``: the sweep's definition (grid, runs, seed, duration, methods). A rerun with a
+  different definition into the same folder is refused (:class:`SweepError`), so resumed runs
+  always belong to the same experiment.
+- ``DIR/runs/u{uavs}_v{max_speed}_r{run}.json``: one file per finished run, written atomically
+  (temp file + rename, :mod:`testbed.atomic`) by the client as each task completes: its metric
+  rows (one per method) and its wall times. A killed sweep leaves only whole files; rerunning
+  the command skips every run whose file exists, so each run ends up exactly once.
+- ``DIR/runs.parquet``: all runs' rows merged at the end (sorted by uavs, max_speed, run,
+  method; written atomically). It holds no wall times, so the same seed gives the identical
+  file. Columns: :func:`testbed.swarm.study.run_study`'s rows.
+
+Execution: ``scheduler=None`` starts an in-process ``dask.distributed.LocalCluster`` — with one
+worker a thread in this process (``processes=False``: no start-up cost, nothing to pickle);
+with more workers, worker processes (one thread each: a run is pure-Python work that holds the
+GIL, so threads would not run in parallel). ``scheduler="tcp://HOST:8786"`` submits the same
+tasks to a running cluster (e.g. one started by dask-jobqueue on Slurm/PBS); the workers need
+this package installed. A run's seed depends only on (seed, uavs, max_speed, run), so results do
+not depend on the worker or the order of completion.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from collections.abc import Sequence
+from pathlib import Path
+
+from testbed import atomic
+from testbed.swarm.errors import SwarmError
+from testbed.swarm.study import METHODS, StudyConfig, run_study
+
+
+class SweepError(SwarmError):
+    """A sweep definition is invalid or does not match the folder's existing sweep."""
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepSpec:
+    """A sweep: the grid ``uavs`` × ``max_speeds`` [m/s], ``runs`` per cell, ``duration_s`` [s]
+    of EC traffic per run, the ``methods`` and the sweep ``seed``."""
+
+    uavs: tuple[int, ...] = (40, 60, 80, 100, 120, 140)
+    max_speeds: tuple[float, ...] = (20.0, 40.0, 60.0)
+    runs: int = 200
+    duration_s: float = 10.0
+    methods: tuple[str, ...] = ("broadcast", "feedback", "dpi")
+    seed: int = 0
+
+    def __post_init__(self):
+        if not self.uavs or any(isinstance(u, bool) or int(u) != u or u < 2 for u in self.uavs):
+            raise SweepError(f"sweep.uavs must be integers >= 2, got {self.uavs}")
+        if not self.max_speeds or any(not (math.isfinite(v) and v >= 5) for v in self.max_speeds):
+            raise SweepError(f"sweep.max_speeds must be >= 5 m/s (the minimum speed), got "
+                             f"{self.max_speeds}")
+        if isinstance(self.runs, bool) or int(self.runs) != self.runs or self.runs < 1:
+            raise SweepError(f"sweep.runs must be an integer >= 1, got {self.runs!r}")
+        if not (math.isfinite(self.duration_s) and self.duration_s > 0):
+            raise SweepError(f"sweep.duration_s must be > 0 s, got {self.duration_s}")
+        bad = [m for m in self.methods if m not in METHODS]
+        if bad or not self.methods:
+            raise SweepError(f"sweep.methods: unknown {bad}; choose from {', '.join(METHODS)}")
+
+    def keys(self) -> list[tuple[int, float, int]]:
+        """Every run as (uavs, max_speed, run), in grid order."""
+        return [(int(u), float(v), r) for u in self.uavs for v in self.max_speeds
+                for r in range(self.runs)]
+
+    def study_config(self, uavs: int, max_speed: float) -> StudyConfig:
+        return StudyConfig(uavs=int(uavs), max_speed=float(max_speed),
+                           duration_s=self.duration_s, methods=tuple(self.methods))
+
+    def to_json(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["uavs"] = [int(u) for u in self.uavs]
+        d["max_speeds"] = [float(v) for v in self.max_speeds]
+        d["methods"] = list(self.methods)
+        return d
+
+
+def jsonable(obj):
+    """``obj`` with every non-finite float replaced by None (JSON has no NaN; parquet gets
+    nulls)."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [jsonable(v) for v in obj]
+    return obj
+
+
+def run_file(out: Path, key: tuple[int, float, int]) -> Path:
+    """Where run ``key`` = (uavs, max_speed, run) is stored under ``out``."""
+    u, v, r = key
+    return Path(out) / "runs" / f"u{u}_v{v:g}_r{r:04d}.json"
+
+
+def one_run(spec: SweepSpec, key: tuple[int, float, int]) -> tuple[list[dict], dict]:
+    """The task: run ``key`` of ``spec`` → (rows, timing) (:func:`run_study`)."""
+    u, v, r = key
+    return run_study(spec.study_config(u, v), spec.seed, r)
+
+
+def _check_folder(spec: SweepSpec, out: Path) -> None:
+    meta = out / "sweep.json"
+    want = spec.to_json()
+    if meta.exists():
+        have = json.loads(meta.read_text())
+        if have != want:
+            raise SweepError(f"{out}: holds a different sweep ({have}); use another --out")
+    else:
+        out.mkdir(parents=True, exist_ok=True)
+        atomic.write_json(meta, want)
+    (out / "runs").mkdir(exist_ok=True)
+
+
+def pending(spec: SweepSpec, out: Path) -> list[tuple[int, float, int]]:
+    """Runs of ``spec`` without a finished file under ``out``."""
+    return [k for k in spec.keys() if not run_file(out, k).exists()]
+
+
+def _client(workers: int, scheduler: str | None, processes: bool | None):
+    from dask.distributed import Client, LocalCluster
+
+    if scheduler:
+        return Client(scheduler), None
+    procs = workers > 1 if processes is None else processes
+    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=procs,
+                           dashboard_address=None)
+    return Client(cluster), cluster
+
+
+def run_sweep(spec: SweepSpec, out: str | Path, workers: int = 1, scheduler: str | None = None,
+              processes: bool | None = None, progress: bool = True,
+              limit: int | None = None) -> Path:
+    """Run every pending run of ``spec`` into ``out`` and merge ``runs.parquet``; returns its path.
+
+    ``workers``: LocalCluster workers (ignored with ``scheduler``); ``processes``: force worker
+    processes (True) or threads (False); default: threads for 1 worker, else processes.
+    ``limit``: run at most this many pending runs (then merge what exists) — for tests and
+    benchmarks.
+    """
+    out = Path(out)
+    if isinstance(workers, bool) or int(workers) != workers or workers < 1:
+        raise SweepError(f"workers must be an integer >= 1, got {workers!r}")
+    _check_folder(spec, out)
+    todo = pending(spec, out)
+    if limit is not None:
+        todo = todo[:limit]
+    if todo:
+        from dask.distributed import as_completed
+        from tqdm import tqdm
+
+        client, cluster = _client(workers, scheduler, processes)
+        try:
+            futs = {client.submit(one_run, spec, k, pure=False): k for k in todo}
+            bar = tqdm(total=len(spec.keys()), initial=len(spec.keys()) - len(pending(spec, out)),
+                       desc="swarm runs", unit="run", disable=not progress)
+            for fut in as_completed(futs):
+                rows, timing = fut.result()
+                atomic.write_json(run_file(out, futs[fut]),
+                                  jsonable({"rows": rows, "timing": timing}))
+                bar.update(1)
+            bar.close()
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()
+    return merge(spec, out)
+
+
+def load_runs(spec: SweepSpec, out: Path) -> tuple[list[dict], list[dict]]:
+    """(rows, timings) of the finished runs of ``spec`` under ``out``, in grid order."""
+    rows, timings = [], []
+    for k in spec.keys():
+        f = run_file(out, k)
+        if f.exists():
+            d = json.loads(f.read_text())
+            rows += d["rows"]
+            timings.append({"uavs": k[0], "max_speed": k[1], "run": k[2], **d["timing"]})
+    return rows, timings
+
+
+def merge(spec: SweepSpec, out: str | Path) -> Path:
+    """Write ``out/runs.parquet`` from the run files (atomically); returns its path."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    out = Path(out)
+    rows, _ = load_runs(spec, out)
+    order = {m: i for i, m in enumerate(METHODS)}
+    rows.sort(key=lambda r: (r["uavs"], r["max_speed"], r["run"], order[r["method"]]))
+    target = out / "runs.parquet"
+    table = pa.Table.from_pylist(rows) if rows else pa.table({})
+    with atomic.atomic_path(target) as tmp:
+        pq.write_table(table, tmp)
+    return target
+
+
+def read_parquet_rows(path: str | Path) -> list[dict]:
+    """The rows of a ``runs.parquet`` as dicts."""
+    import pyarrow.parquet as pq
+
+    return pq.read_table(path).to_pylist()
+
+
+def parse_list(text: str, kind: type, name: str) -> tuple:
+    """``"40,60"`` → (40, 60) of ``kind``; a typed error naming ``name`` otherwise."""
+    try:
+        vals = tuple(kind(x) for x in text.split(",") if x.strip())
+    except ValueError:
+        raise SweepError(f"--{name}: expected a comma-separated list, got {text!r}") from None
+    if not vals:
+        raise SweepError(f"--{name}: empty list")
+    return vals
+
+
+def summary_cells(rows: Sequence[dict]) -> dict:
+    """Group rows by (method, uavs, max_speed) → list of rows."""
+    cells: dict = {}
+    for r in rows:
+        cells.setdefault((r["method"], int(r["uavs"]), float(r["max_speed"])), []).append(r)
+    return cells

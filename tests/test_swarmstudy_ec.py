@@ -1,0 +1,80 @@
+"""EC decision logic (pipeline.ec): the intended-receiver rule against the mapper's own
+predicates (an independent implementation of the same geometry), and the RI/RU/NI counts against
+brute-force per-(message, receiver) counting."""
+
+import numpy as np
+import pytest
+
+from pipeline.ec import (
+    ECCounts,
+    IntendedRule,
+    disturbance_rate,
+    feedback_reply_window_s,
+    hit_rate,
+    intended_mask,
+    intended_receivers,
+)
+from pipeline.errors import InputError
+from pipeline.mapper import Track, all_of, approaching, behind, within
+from pipeline.pids import ObserverState
+
+
+def test_intended_mask_matches_mapper_predicates():
+    # Oracle: DPIMapper.select's predicates evaluated one track at a time on the same states.
+    rng = np.random.default_rng(1)
+    rule = IntendedRule(radius_m=60.0, half_angle_rad=np.pi / 2)
+    pred = all_of(behind(rule.half_angle_rad), approaching(), within(rule.radius_m))
+    for _ in range(20):
+        ps, vs = rng.uniform(0, 100, 3), rng.normal(0, 10, 3)
+        p, v = ps + rng.uniform(-90, 90, (200, 3)), rng.normal(0, 15, (200, 3))
+        obs = ObserverState(0.0, ps, vs, float(np.arctan2(vs[1], vs[0])))
+        want = [pred(Track(0, "x", 0.0, np.r_[p[k], v[k]], np.eye(6), np.nan, None, 1), obs)
+                for k in range(200)]
+        got = intended_mask(ps, vs, p, v, rule)
+        assert got.tolist() == want
+        assert 0 < got.sum() < 200  # the draw exercises both outcomes
+
+
+def test_intended_receivers_geometry():
+    # Sender at the origin flying east at 10 m/s. 1: 30 m behind, faster (approaching) → intended.
+    # 2: ahead. 3: behind but slower (receding). 4: behind, approaching, 100 m away (> radius).
+    p = np.array([[0, 0, 0], [-30, 0, 0], [30, 0, 0], [-30, 5, 0], [-100, 0, 0]], float)
+    v = np.array([[10, 0, 0], [15, 0, 0], [15, 0, 0], [5, 0, 0], [20, 0, 0]], float)
+    assert intended_receivers(0, p, v, IntendedRule(50.0)).tolist() == [1]
+    assert intended_receivers(0, p, v, IntendedRule(150.0)).tolist() == [1, 4]
+    with pytest.raises(InputError):
+        intended_receivers(7, p, v, IntendedRule())
+
+
+def test_counts_match_brute_force():
+    rng = np.random.default_rng(2)
+    c = ECCounts()
+    ri = ru = ni = 0
+    lat = []
+    for m in range(300):
+        want = set(rng.choice(30, rng.integers(0, 5), replace=False).tolist())
+        got = {int(j): 1.0 + rng.random() for j in rng.choice(30, rng.integers(0, 8),
+                                                               replace=False)}
+        c.add(sorted(want), got, 1.0)
+        for j in range(30):  # per (message, receiver)
+            ri += j in want and j in got
+            ru += j not in want and j in got
+            ni += j in want and j not in got
+            if j in want and j in got:
+                lat.append(got[j] - 1.0)
+    assert (c.ri, c.ru, c.ni, c.messages) == (ri, ru, ni, 300)
+    assert sorted(c.latencies_s) == pytest.approx(sorted(lat))
+    assert c.hit_rate == ri / (ri + ni)
+    assert c.disturbance_rate == ru / (ru + ri)
+    assert np.isnan(hit_rate(0, 0)) and np.isnan(disturbance_rate(0, 0))
+
+
+def test_feedback_window_and_rule_errors():
+    assert feedback_reply_window_s(10, 4e-4) == pytest.approx(4e-3)
+    assert feedback_reply_window_s(0, 4e-4) == 0.0
+    with pytest.raises(InputError):
+        feedback_reply_window_s(-1, 4e-4)
+    with pytest.raises(InputError):
+        IntendedRule(radius_m=0.0)
+    with pytest.raises(InputError):
+        IntendedRule(half_angle_rad=4.0)
