@@ -488,6 +488,8 @@ class BeaconVerifier:
         return v
 
     def _check(self, packet: bytes, t_rx: float) -> Verdict:
+        if isinstance(packet, memoryview):
+            packet = packet.tobytes()
         version = packet[0] if isinstance(packet, bytes | bytearray) and packet else None
         try:
             if version == VERSION:

@@ -159,7 +159,10 @@ def _finite(value: object, field: str) -> float:
 
 
 def _quantise(value: float, scale: float, lo: int, hi: int, field: str) -> int:
-    k = round(_finite(value, field) * scale)
+    x = _finite(value, field) * scale
+    if not math.isfinite(x):  # e.g. 1.8e301 deg × 1e7 overflows (found by fuzzing)
+        raise BeaconFormatError(field, f"{value!r} is outside [{lo / scale}, {hi / scale}]")
+    k = round(x)
     if not lo <= k <= hi:
         raise BeaconFormatError(field, f"{value!r} is outside [{lo / scale}, {hi / scale}]")
     return int(k)
@@ -206,15 +209,21 @@ def _pack_body(b: Beacon, version: int, flags: int, length: int) -> bytes:
     )
 
 
-def decode(data: bytes) -> Beacon:
-    """Parse a version-1 packet. Malformed input raises :class:`BeaconFormatError`, checked in
-    this order: type, length, version, flags, length field, checksum, field ranges."""
+def _header(data: bytes) -> tuple[bytes, int, int, int]:
+    """``(bytes(data), version, flags, length field)``; checks the type and the 4-byte minimum."""
     if not isinstance(data, bytes | bytearray | memoryview):
         raise BeaconFormatError("data", f"expected bytes, got {type(data).__name__}")
     data = bytes(data)
     if len(data) < 4:
         raise BeaconFormatError("length", f"{len(data)} bytes is shorter than the 4-byte header")
     version, flags, length = struct.unpack_from("!BBH", data)
+    return data, version, flags, length
+
+
+def decode(data: bytes) -> Beacon:
+    """Parse a version-1 packet. Malformed input raises :class:`BeaconFormatError`, checked in
+    this order: type, length, version, flags, length field, checksum, field ranges."""
+    data, version, flags, length = _header(data)
     if version != VERSION:
         raise BeaconFormatError("version", f"unsupported version {version} (this decoder: 1)")
     if flags & FLAG_SIGNED:
@@ -305,12 +314,7 @@ def decode_signed(data: bytes) -> SignedBeacon:
 
     Malformed input raises :class:`BeaconFormatError`, checked in this order: type, length,
     version, flags, length field, checksum, scheme, tag length, field ranges."""
-    if not isinstance(data, bytes | bytearray | memoryview):
-        raise BeaconFormatError("data", f"expected bytes, got {type(data).__name__}")
-    data = bytes(data)
-    if len(data) < 4:
-        raise BeaconFormatError("length", f"{len(data)} bytes is shorter than the 4-byte header")
-    version, flags, length = struct.unpack_from("!BBH", data)
+    data, version, flags, length = _header(data)
     if version != SIGNED_VERSION:
         raise BeaconFormatError("version", f"version {version} is not the signed version 2")
     if flags != FLAG_SIGNED:

@@ -11,7 +11,8 @@ import os
 import struct
 import zlib
 
-from hypothesis import given, settings
+from fuzz.mutations import mutate, operations
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from testbed.beacon_auth import VERDICTS, BeaconSigner, BeaconVerifier, generate_keyring
@@ -69,43 +70,15 @@ def _recrc(p: bytes) -> bytes:
     return p[:-4] + struct.pack("!I", zlib.crc32(p[:-4])) if len(p) >= 4 else p
 
 
-mutation = st.one_of(
-    st.tuples(st.just("flip"), st.integers(0, 10**6), st.integers(0, 7)),
-    st.tuples(st.just("set"), st.integers(0, 10**6), st.integers(0, 255)),
-    st.tuples(st.just("insert"), st.integers(0, 10**6), st.binary(min_size=1, max_size=8)),
-    st.tuples(st.just("delete"), st.integers(0, 10**6), st.integers(1, 8)),
-    st.tuples(st.just("truncate"), st.integers(0, 10**6), st.just(0)),
-    st.tuples(st.just("extend"), st.just(0), st.binary(min_size=1, max_size=80)),
-)
-
-
-def _mutate(p: bytes, ops) -> bytes:
-    b = bytearray(p)
-    for op, pos, arg in ops:
-        i = pos % (len(b) + 1)
-        if op == "flip" and b:
-            b[i % len(b)] ^= 1 << arg
-        elif op == "set" and b:
-            b[i % len(b)] = arg
-        elif op == "insert":
-            b[i:i] = arg
-        elif op == "delete":
-            del b[i:i + arg]
-        elif op == "truncate":
-            del b[i:]
-        elif op == "extend":
-            b += arg
-    return bytes(b)
-
-
 @FUZZ
-@given(which=st.integers(0, len(ORIGINALS) - 1), ops=st.lists(mutation, min_size=1, max_size=4),
+@given(which=st.integers(0, len(ORIGINALS) - 1),
+       ops=operations(("flip", "set", "insert", "delete", "truncate", "extend"), 4, 80),
        repair_crc=st.booleans())
 def test_mutated_packets_are_refused_unless_unchanged(which, ops, repair_crc):
     # repair_crc models an attacker who edits a packet and fixes its checksum: then only the
     # signature stands between the edit and the receiver
     original = ORIGINALS[which]
-    p = _mutate(original, ops)
+    p = mutate(original, ops)
     if repair_crc:
         p = _recrc(p)
     kinds = _check_everything(p)
@@ -139,6 +112,8 @@ finite_or_not = st.one_of(st.floats(allow_nan=True, allow_infinity=True),
        airframe=st.one_of(st.sampled_from(["quadrotor", "hexacopter", "rotor"]), st.text()),
        colour=st.one_of(st.tuples(*[st.integers(-2, 300)] * 3),
                         st.lists(st.integers(0, 255), max_size=4).map(tuple)))
+@example(d_id="10.0.0.1", seq=0, t=0.0, lat=0.0, lon=1.7976931348623158e301, h=0.0, speed=0.0,
+         course=0.0, vs=0.0, airframe="quadrotor", colour=(0, 0, 0))  # was OverflowError
 def test_encoders_refuse_bad_fields_with_the_typed_error(d_id, seq, t, lat, lon, h, speed,
                                                           course, vs, airframe, colour):
     b = Beacon(d_id, seq, t, lat, lon, h, speed, course, vs, airframe, colour)

@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from fuzz.mutations import mutate, operations
 from hypothesis import event, example, given, settings
 from hypothesis import strategies as st
 
@@ -122,25 +123,7 @@ def scratch(tmp_path_factory) -> Path:
     return d
 
 
-def _text_mutations(data: bytes, ops) -> bytes:
-    b = bytearray(data)
-    for op, pos, arg in ops:
-        i = pos % (len(b) + 1)
-        if op == "delete":
-            del b[i:i + len(arg)]
-        elif op == "insert":
-            b[i:i] = arg
-        else:
-            b[i:i + len(arg)] = arg
-    return bytes(b)
-
-
-text_ops = st.lists(st.tuples(st.sampled_from(["delete", "insert", "replace"]),
-                              st.integers(0, 10**6),
-                              st.one_of(st.binary(min_size=1, max_size=4),
-                                        st.sampled_from([b"=", b"[", b"]", b"\n", b'"', b"-",
-                                                         b"e9", b"nan", b",", b"0"]))),
-                    min_size=1, max_size=5)
+text_ops = operations(("delete", "insert", "replace"), 5, 4)
 
 
 # ----------------------------------------------------------------------------- sensors
@@ -169,7 +152,7 @@ def test_sensors_config_documents_only_raise_config_error(scratch, doc):
 @example(ops=[("insert", 0, b"\x80")])  # not UTF-8: was UnicodeDecodeError
 def test_mutated_sensors_file_only_raises_config_error(scratch, ops):
     path = scratch / "sensors_text.toml"
-    path.write_bytes(_text_mutations(DEFAULT_SENSORS_TOML.read_bytes(), ops))
+    path.write_bytes(mutate(DEFAULT_SENSORS_TOML.read_bytes(), ops))
     _load_sensors(path)
 
 
@@ -246,7 +229,7 @@ def test_mutated_airframe_documents_only_raise_asset_error(scratch, ops, check_u
 @example(ops=[("insert", 0, b"\x80")], check_urdf=True)  # not UTF-8: was UnicodeDecodeError
 def test_mutated_airframe_file_only_raises_asset_error(scratch, ops, check_urdf):
     target = scratch / "m300_text.toml"
-    target.write_bytes(_text_mutations(M300_TOML.read_bytes(), ops))
+    target.write_bytes(mutate(M300_TOML.read_bytes(), ops))
     _load_airframe(target, check_urdf)
 
 
@@ -261,7 +244,7 @@ KEYRING_TEXT = {s: generate_keyring(["10.0.0.1", "10.0.0.2"], s, seed=6).to_toml
 def test_mutated_keyrings_only_raise_config_error(scratch, scheme, ops):
     # KeyringError is a ConfigError; a keyring that still loads has valid 32-byte keys
     path = scratch / "keyring.toml"
-    path.write_bytes(_text_mutations(KEYRING_TEXT[scheme], ops))
+    path.write_bytes(mutate(KEYRING_TEXT[scheme], ops))
     try:
         ring = load_keyring(path)
     except ConfigError:

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from fuzz.mutations import mutate, operations
 from hypothesis import event, example, given, settings
 from hypothesis import strategies as st
 
@@ -106,27 +107,6 @@ def test_numeric_extremes_only_raise_the_typed_error(scratch, head, times, coord
 
 @FUZZ
 @given(name=st.sampled_from(sorted(VALID)),
-       ops=st.lists(st.tuples(st.sampled_from(["delete", "insert", "replace", "swap_lines",
-                                               "duplicate_line"]),
-                              st.integers(0, 10**6), st.binary(min_size=1, max_size=4)),
-                    min_size=1, max_size=5))
+       ops=operations(("delete", "insert", "replace", "swap_lines", "duplicate_line"), 5, 4))
 def test_mutated_valid_files_only_raise_the_typed_error(scratch, name, ops):
-    b = bytearray(VALID[name])
-    for op, pos, arg in ops:
-        i = pos % (len(b) + 1)
-        if op == "delete":
-            del b[i:i + len(arg)]
-        elif op == "insert":
-            b[i:i] = arg
-        elif op == "replace":
-            b[i:i + len(arg)] = arg
-        else:
-            lines = bytes(b).split(b"\n")
-            k = pos % len(lines)
-            if op == "swap_lines":
-                j = (k + 1) % len(lines)
-                lines[k], lines[j] = lines[j], lines[k]
-            else:
-                lines.insert(k, lines[k])
-            b = bytearray(b"\n".join(lines))
-    _load_and_check(scratch, bytes(b))
+    _load_and_check(scratch, mutate(VALID[name], ops))
