@@ -383,7 +383,7 @@ class FreshnessPolicy:
                 f"beacon auth: replay_window must be in 1–65536, got {self.replay_window}")
 
 
-#: verdict kinds, in the order the receiver checks them (module docstring)
+#: verdict kinds (the module docstring gives the order of the checks)
 VERDICTS = ("accepted", "malformed", "unsigned", "unknown_sender", "forged", "stale", "future",
             "replayed")
 
@@ -476,6 +476,11 @@ class BeaconVerifier:
         self.policy = policy or FreshnessPolicy()
         self.counters = AuthCounters()
         self.tag_cache = tag_cache
+        if keyring.scheme == "hmac-sha256-128" and keyring.swarm_secret is None:
+            raise KeyringError("verifier", "swarm.secret", "hmac-sha256-128 needs the secret")
+        missing = [d for d, v in keyring.vehicles.items() if v.public_key is None]
+        if keyring.scheme == "ed25519" and missing:
+            raise KeyringError("verifier", f"{missing[0]}.public_key", "missing")
         self._pub = {d: Ed25519PublicKey.from_public_bytes(v.public_key)
                      for d, v in keyring.vehicles.items() if v.public_key is not None}
         self._replay: dict[str, _ReplayState] = {}

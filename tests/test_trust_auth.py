@@ -198,6 +198,18 @@ def test_missing_keyring_file_is_a_config_error(tmp_path):
         load_keyring(tmp_path / "none.toml")
 
 
+def test_verifier_needs_public_keys_or_the_swarm_secret():
+    ring = generate_keyring(IDS, seed=1)
+    no_pk = dataclasses.replace(ring, vehicles={
+        **ring.vehicles, "10.0.0.2": dataclasses.replace(ring.vehicles["10.0.0.2"],
+                                                         public_key=None)})
+    with pytest.raises(KeyringError, match=r"10\.0\.0\.2\.public_key"):
+        BeaconVerifier(no_pk)
+    hm = generate_keyring(IDS, "hmac-sha256-128", seed=1)
+    with pytest.raises(KeyringError, match=r"swarm\.secret"):
+        BeaconVerifier(dataclasses.replace(hm, swarm_secret=None))
+
+
 def test_signer_needs_its_private_key():
     ring = generate_keyring(IDS, seed=1)
     with pytest.raises(KeyringError):
