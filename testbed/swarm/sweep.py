@@ -52,8 +52,9 @@ class SweepSpec:
     seed: int = 0
 
     def __post_init__(self):
-        if not self.uavs or any(isinstance(u, bool) or int(u) != u or u < 2 for u in self.uavs):
-            raise SweepError(f"sweep.uavs must be integers >= 2, got {self.uavs}")
+        if not self.uavs or any(isinstance(u, bool) or int(u) != u or u < 10 for u in self.uavs):
+            raise SweepError(f"sweep.uavs must be integers >= 10 (10 UAVs start an EC message "
+                             f"every second), got {self.uavs}")
         if not self.max_speeds or any(not (math.isfinite(v) and v >= 5) for v in self.max_speeds):
             raise SweepError(f"sweep.max_speeds must be >= 5 m/s (the minimum speed), got "
                              f"{self.max_speeds}")
