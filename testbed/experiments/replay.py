@@ -21,6 +21,7 @@ import math
 import multiprocessing as mp
 import os
 import queue
+import signal
 import threading
 import time
 from pathlib import Path
@@ -95,7 +96,11 @@ _WORKER: dict = {}
 
 
 def _init_worker(progress_q) -> None:
+    import signal
+
     import torch
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles interrupts
 
     from detectors.vd_features import RangeModel
     from detectors.yolo.infer import UavDetector
@@ -267,8 +272,10 @@ def print_table(summary: dict, console) -> None:
     console.print(f"dpi p90 reduction vs ad_only: {pct(summary['p90_reduction_vs_ad'])} "
                   f"(paper 51.18 %); vs vd_only: {pct(summary['p90_reduction_vs_vd'])} "
                   f"(paper 25.49 %)")
-    console.print(f"{summary['sim_s']:.1f} sim s in {summary['wall_s']:.1f} s wall: real-time "
-                  f"factor {summary['realtime_factor']:.2f} with {summary['workers']} worker(s)")
+    rtf = summary["realtime_factor"]
+    console.print(f"{summary['sim_s']:.1f} sim s, {summary['wall_s']:.1f} s wall: real-time "
+                  f"factor {'—' if rtf is None else f'{rtf:.2f}'} with {summary['workers']} "
+                  "worker(s)")
 
 
 def run_replay(cfg: ReplayConfig, out: Path, console=None) -> dict:
@@ -284,13 +291,18 @@ def run_replay(cfg: ReplayConfig, out: Path, console=None) -> dict:
     settings = TrialSettings(camera_hz=cfg.camera_hz, width=cfg.width, height=cfg.height,
                              sensors=cfg.sensors, calibration_error=cfg.calibration_error,
                              record=cfg.record, record_image_hz=cfg.record_image_hz)
+    cache = TrialCache(out, cfg)
+    done = cache.load()
+    todo = [t for t in trials if t.index not in done]
+    if done:
+        console.print(f"resuming: {len(done)} finished trial(s) found in {cache.folder}")
     t0 = time.perf_counter()
     ctx = mp.get_context("spawn")
     progress_q = ctx.Queue()
     bars = {t.index: tqdm(total=round(t.duration, 2), desc=f"trial {t.index}", unit="sim s",
                           position=i, leave=True,
                           bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} sim s [{elapsed}]")
-            for i, t in enumerate(trials)}
+            for i, t in enumerate(todo)}
     stop = threading.Event()
 
     def pump():
@@ -303,17 +315,28 @@ def run_replay(cfg: ReplayConfig, out: Path, console=None) -> dict:
 
     pumper = threading.Thread(target=pump, daemon=True)
     pumper.start()
-    workers = min(cfg.workers, len(trials), os.cpu_count() or 1)
+    workers = max(1, min(cfg.workers, len(todo), os.cpu_count() or 1))
+    outcomes = list(done.values())
+    previous = signal.signal(signal.SIGTERM, _raise_interrupt)
     try:
-        with ctx.Pool(workers, initializer=_init_worker, initargs=(progress_q,)) as pool:
-            outcomes = pool.map(_work, [(t, settings, fit) for t in trials], chunksize=1)
+        if todo:
+            with ctx.Pool(workers, initializer=_init_worker, initargs=(progress_q,)) as pool:
+                for outcome in pool.imap_unordered(_work, [(t, settings, fit) for t in todo]):
+                    cache.save(outcome)  # a finished trial survives an interruption
+                    outcomes.append(outcome)
     finally:
+        signal.signal(signal.SIGTERM, previous)
         stop.set()
         pumper.join()
         for b in bars.values():
             b.close()
+    outcomes.sort(key=lambda o: o.index)
     wall = time.perf_counter() - t0
     summary = summarise(outcomes, cfg, wall)
+    # the real-time factor counts only the trials simulated by this invocation
+    sim_now = sum(o.sim_s for o in outcomes if o.index not in done)
+    summary["realtime_factor"] = sim_now / wall if sim_now > 0 else None
+    summary["resumed_trials"] = sorted(done)
     rows = sorted((r for o in outcomes for r in o.rows), key=lambda r: (r[0], r[1], r[2]))
     atomic.write_csv(out / "errors.csv", ERROR_COLUMNS,
                      ([*r, r[4] - r[3]] for r in rows), "{!r}")
@@ -325,5 +348,47 @@ def run_replay(cfg: ReplayConfig, out: Path, console=None) -> dict:
         write_recording(outcomes, out / "replay.rrd", cfg.seed)
         summary["stage_cpu_s"]["recording"] += time.perf_counter() - t1
     atomic.write_json(out / "summary.json", summary)
+    cache.clear()
     print_table(summary, console)
     return summary
+
+
+def _raise_interrupt(signum, frame) -> None:
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
+class TrialCache:
+    """Finished trials of an unfinished run, under ``out/.partial/<config hash>/``.
+
+    Each trial is pickled atomically when it finishes; a rerun with the same configuration loads
+    them and runs only the rest. The folder is removed once the run's outputs are written.
+    """
+
+    def __init__(self, out: Path, cfg: ReplayConfig):
+        import hashlib
+
+        key = hashlib.sha256(repr(cfg).encode()).hexdigest()[:16]
+        self.folder = Path(out) / ".partial" / key
+
+    def load(self) -> dict[int, TrialOutcome]:
+        import pickle
+
+        found = {}
+        for p in sorted(self.folder.glob("trial*.pkl")):
+            try:
+                o = pickle.loads(p.read_bytes())
+            except Exception:  # a corrupt cache entry is recomputed, never trusted
+                continue
+            if isinstance(o, TrialOutcome):
+                found[o.index] = o
+        return found
+
+    def save(self, outcome: TrialOutcome) -> None:
+        import pickle
+
+        atomic.write_bytes(self.folder / f"trial{outcome.index:03d}.pkl", pickle.dumps(outcome))
+
+    def clear(self) -> None:
+        import shutil
+
+        shutil.rmtree(self.folder.parent, ignore_errors=True)
