@@ -7,7 +7,8 @@ intended receiver reached: no latency; no intended receiver: no hit rate) is lef
 metric, and ``n`` says how many runs remained.
 
 Comparisons (``comparison``), per cell and averaged over cells, beside the paper's numbers:
-DPI's mean-latency reduction against feedback (1 − L_dpi / L_fb; paper 66.54 %), its
+DPI's (and, under ``comparison_variants``, each DPI variant's)
+mean-latency reduction against feedback (1 − L_dpi / L_fb; paper 66.54 %), its
 disturbance-rate reduction against broadcast (1 − Dr_dpi / Dr_bc; paper 75.72 %) and against
 feedback (paper 36.29 %), and its hit-rate gain over feedback (Hr_dpi / Hr_fb − 1, paper
 16.14 %; the paper does not say whether its 36.29 % and 16.14 % are relative or in points, so
@@ -55,7 +56,9 @@ def summarise(rows: Sequence[dict]) -> dict:
             cell[name] = mean_ci90([r[name] for r in rs])
         cell["intended_per_message"] = float(np.mean([r["intended_per_message"] for r in rs]))
         cells.append(cell)
+    variants = sorted({c["method"] for c in cells if c["method"].startswith("dpi_")})
     return {"cells": cells, "comparison": compare(cells),
+            "comparison_variants": {v: compare(cells, v) for v in variants},
             "definitions": {"hit_rate": "RI/(RI+NI)", "disturbance_rate": "RU/(RU+RI)",
                             "latency": "generation to first reception by an intended UAV",
                             "ci": "90 % Student-t interval of the per-run means"}}
@@ -79,16 +82,17 @@ def _all(values, test) -> bool | None:
     return bool(all(test(x) for x in v)) if v else None
 
 
-def compare(cells: Sequence[dict]) -> dict:
-    """Per-cell and mean comparisons of dpi against feedback and broadcast, and the floors."""
+def compare(cells: Sequence[dict], dpi: str = "dpi") -> dict:
+    """Per-cell and mean comparisons of the DPI variant ``dpi`` against feedback and broadcast,
+    and the floors."""
     grid = sorted({(c["uavs"], c["max_speed"]) for c in cells})
     methods = {c["method"] for c in cells}
     per = []
     for u, v in grid:
         g = {m: {k: _get(cells, m, u, v, k) for k in METRICS} for m in methods}
         row = {"uavs": u, "max_speed": v}
-        if {"dpi", "feedback"} <= methods:
-            d, f = g["dpi"], g["feedback"]
+        if {dpi, "feedback"} <= methods:
+            d, f = g[dpi], g["feedback"]
             row["latency_reduction_vs_feedback"] = 1 - d["latency_mean_ms"] / f["latency_mean_ms"]
             row["dr_improvement_vs_feedback"] = 1 - d["disturbance_rate"] / f["disturbance_rate"] \
                 if f["disturbance_rate"] else float("nan")
@@ -96,8 +100,8 @@ def compare(cells: Sequence[dict]) -> dict:
             row["hr_improvement_vs_feedback"] = d["hit_rate"] / f["hit_rate"] - 1 \
                 if f["hit_rate"] else float("nan")
             row["hr_points_vs_feedback"] = d["hit_rate"] - f["hit_rate"]
-        if {"dpi", "broadcast"} <= methods:
-            d, b = g["dpi"], g["broadcast"]
+        if {dpi, "broadcast"} <= methods:
+            d, b = g[dpi], g["broadcast"]
             row["dr_reduction_vs_broadcast"] = 1 - d["disturbance_rate"] / b["disturbance_rate"]
             row["hr_points_vs_broadcast"] = d["hit_rate"] - b["hit_rate"]
         for m in methods:
@@ -109,9 +113,9 @@ def compare(cells: Sequence[dict]) -> dict:
     if "broadcast" in methods:
         floors["broadcast_latency_below_10ms_everywhere"] = _all(
             [r["broadcast_latency_mean_ms"] for r in per], lambda x: x < 10)
-    if "dpi" in methods:
+    if dpi in methods:
         floors["dpi_latency_below_20ms_everywhere"] = _all(
-            [r["dpi_latency_mean_ms"] for r in per], lambda x: x < 20)
+            [r[f"{dpi}_latency_mean_ms"] for r in per], lambda x: x < 20)
     if "latency_reduction_vs_feedback" in mean:
         floors["dpi_latency_60pc_below_feedback"] = _all(
             [mean["latency_reduction_vs_feedback"]], lambda x: x >= 0.6)
@@ -120,11 +124,12 @@ def compare(cells: Sequence[dict]) -> dict:
                                                      lambda x: x >= 0.7)
         floors["dpi_hr_within_2pts_of_broadcast"] = _all(
             [r["hr_points_vs_broadcast"] for r in per], lambda x: abs(x) <= 0.02)
-    return {"per_cell": per, "mean_over_cells": mean, "paper": PAPER, "floors": floors}
+    return {"dpi_variant": dpi, "per_cell": per, "mean_over_cells": mean, "paper": PAPER,
+            "floors": floors}
 
 
 STYLE = {"broadcast": ("tab:blue", "o"), "feedback": ("tab:orange", "s"), "dpi": ("tab:green", "^"),
-         "dpi_fallback": ("tab:olive", "v")}
+         "dpi_confirmed": ("tab:red", "D"), "dpi_fallback": ("tab:olive", "v")}
 
 
 def _plot(cells, names, ylabels, path: Path, title: str) -> Path:

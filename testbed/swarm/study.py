@@ -24,6 +24,10 @@ traffic must not load each other's channel), with the same network, beacon and G
   observer state; the sender selects ``all_of(behind(), approaching(), within(R))`` from its
   latest tracks and unicasts at once to their D-IDs; an unmapped track that satisfies the
   rule is skipped. ``dpi_fallback`` instead adds one EC broadcast when there is such a track.
+  ``dpi_confirmed`` selects only confirmed tracks, those with at least ``confirm_hits`` = 3 VD
+  updates (the usual M-of-N track confirmation before a track is acted on; assumption: 3
+  detections = 0.3 s at 10 Hz): a tentative track born from a false alarm may have been handed
+  a far UAV's D-ID by BIM in its first epochs.
 
 Message sizes: EC message 264-byte MSDU (assumption: DESIGN.md's 802.11a example frame; the
 paper gives none), query 28 + 20 bytes (UDP/IPv4 + sender id, position, sequence), reply
@@ -68,7 +72,7 @@ from testbed.swarm.sensing import (
 )
 from testbed.swarm.timing import SECOND, ack_rate
 
-METHODS = ("broadcast", "feedback", "dpi", "dpi_fallback")
+METHODS = ("broadcast", "feedback", "dpi", "dpi_confirmed", "dpi_fallback")
 EC_MSDU_BYTES = 264
 QUERY_MSDU_BYTES = UDP_IPV4_HEADER_BYTES + 20
 REPLY_MSDU_BYTES = UDP_IPV4_HEADER_BYTES + 46
@@ -99,6 +103,7 @@ class StudyConfig:
     channel: LogDistanceChannel = dataclasses.field(default_factory=LogDistanceChannel)
     network: NetworkConfig = dataclasses.field(default_factory=NetworkConfig)
     path_dt_s: float = 0.01
+    confirm_hits: int = 3
 
     def __post_init__(self):
         if isinstance(self.uavs, bool) or not isinstance(self.uavs, int) or self.uavs < 2:
@@ -238,6 +243,9 @@ class MethodSim:
             self.mappers = [DPIMapper() for _ in range(n)]
             r = cfg.rule.radius_m
             self.predicate = all_of(behind(cfg.rule.half_angle_rad), approaching(), within(r))
+            if method == "dpi_confirmed":
+                self.predicate = all_of(self.predicate,
+                                        lambda tr, o, h=cfg.confirm_hits: tr.hits >= h)
             period = round(SECOND / cfg.sensing.vd_rate_hz)
             for k in range(int(cfg.end_s * SECOND // period) + 1):
                 self.net.call_at(k * period, self._vd_tick)
