@@ -49,12 +49,14 @@ class IntendedRule:
 
 
 def intended_mask(sender_position, sender_velocity, positions, velocities,
-                  rule: IntendedRule) -> np.ndarray:
+                  rule: IntendedRule, distances=None) -> np.ndarray:
     """Boolean (k,): which of k candidates satisfy the rule for the sender.
 
     ``sender_position``, ``sender_velocity``: (3,) [m, m/s]; ``positions``, ``velocities``:
     (k, 3). A candidate at the sender's horizontal position is not behind it. The caller removes
     the sender itself from the candidates (or its zero offset makes it fail "behind").
+    ``distances`` (k,) [m]: if given, the "within" test uses these (e.g. RSSI ranges) instead of
+    the distances between the positions.
     """
     ps = np.asarray(sender_position, float).reshape(3)
     vs = np.asarray(sender_velocity, float).reshape(3)
@@ -63,7 +65,12 @@ def intended_mask(sender_position, sender_velocity, positions, velocities,
     if p.shape != v.shape:
         raise InputError(f"positions {p.shape} and velocities {v.shape} differ in shape")
     d = p - ps
-    dist = np.sqrt(np.einsum("ij,ij->i", d, d))
+    if distances is None:
+        dist = np.sqrt(np.einsum("ij,ij->i", d, d))
+    else:
+        dist = np.asarray(distances, float).reshape(-1)
+        if dist.shape[0] != p.shape[0]:
+            raise InputError(f"distances: {dist.shape[0]} values for {p.shape[0]} candidates")
     within = dist <= rule.radius_m
     h = np.hypot(d[:, 0], d[:, 1])
     heading = np.arctan2(vs[1], vs[0])

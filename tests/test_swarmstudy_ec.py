@@ -44,6 +44,10 @@ def test_intended_receivers_geometry():
     assert intended_receivers(0, p, v, IntendedRule(150.0)).tolist() == [1, 4]
     with pytest.raises(InputError):
         intended_receivers(7, p, v, IntendedRule())
+    # Given distances (e.g. RSSI ranges) replace the geometric ones in the "within" test only.
+    far = np.array([0, 80, 0, 0, 40.0])
+    assert intended_mask(p[0], v[0], p, v, IntendedRule(50.0), far).tolist() == \
+        [False, False, False, False, True]
 
 
 def test_counts_match_brute_force():
@@ -51,7 +55,7 @@ def test_counts_match_brute_force():
     c = ECCounts()
     ri = ru = ni = 0
     lat = []
-    for m in range(300):
+    for _ in range(300):
         want = set(rng.choice(30, rng.integers(0, 5), replace=False).tolist())
         got = {int(j): 1.0 + rng.random() for j in rng.choice(30, rng.integers(0, 8),
                                                                replace=False)}

@@ -41,9 +41,10 @@ class LinearMotion:
 
 
 # Sender 0 flies east at 10 m/s in the middle of the box. 1: 30 m behind, faster → the one
-# intended receiver. 2: 30 m ahead. 3: behind but slower (receding). 4: 100 m behind (> 50 m).
+# intended receiver. 2: 30 m ahead. 3: behind but slower (receding). 4: 150 m behind (125 m
+# at the message's 2.5 s, > 50 m).
 P0 = np.array([[300, 300, 75], [270, 300, 75], [330, 300, 75], [270, 310, 75],
-               [200, 300, 75]], float)
+               [150, 300, 75]], float)
 V = np.array([[10, 0, 0], [15, 0, 0], [15, 0, 0], [5, 0, 0], [20, 0, 0]], float)
 
 
@@ -81,6 +82,13 @@ def test_feedback_asks_then_unicasts_to_the_intended_one():
         + airtime_us(EC_MSDU_BYTES)
     assert 1000 * row["latency_mean_ms"] >= lo
     assert row["feedback_timeouts"] == 0  # all four expected replies arrived
+
+
+def test_feedback_rssi_ranges_from_the_replies():
+    # At 2.5 s node 1 is 17.5 m behind: it passes the 50 m test unless its RSSI range errs by
+    # ×2.9 (5.9 σ_ln, σ_ln = 0.18); node 4, 125 m behind, fails it unless by ×0.4 (−5.1 σ_ln).
+    _, row = _scripted("feedback_rssi")
+    assert (row["ri"], row["ru"], row["ni"]) == (1, 0, 0)
 
 
 def test_dpi_unicasts_to_what_it_sees():

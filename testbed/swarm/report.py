@@ -128,7 +128,8 @@ def compare(cells: Sequence[dict], dpi: str = "dpi") -> dict:
             "floors": floors}
 
 
-STYLE = {"broadcast": ("tab:blue", "o"), "feedback": ("tab:orange", "s"), "dpi": ("tab:green", "^"),
+STYLE = {"broadcast": ("tab:blue", "o"), "feedback": ("tab:orange", "s"),
+         "feedback_rssi": ("tab:brown", "P"), "dpi": ("tab:green", "^"),
          "dpi_confirmed": ("tab:red", "D"), "dpi_fallback": ("tab:olive", "v")}
 
 

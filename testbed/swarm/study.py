@@ -19,6 +19,9 @@ traffic must not load each other's channel), with the same network, beacon and G
   first-attempt worst case) after its query left the air has passed; it applies the intended
   rule to its own GNSS fix and the replies (extrapolated to the decision with their velocity)
   and unicasts the EC message to each chosen UAV;
+- ``feedback_rssi``: the same exchange, but the sender takes each neighbour's distance from the
+  reply's RSSI (log-distance inversion, σ = 5/√10 dB shadowing: the paper's "RSSI error model")
+  instead of from the GNSS positions; direction and approach still come from the reports;
 - ``dpi``: every UAV runs a :class:`~pipeline.mapper.DPIMapper` at the VD rate (10 Hz) on its
   VD (:mod:`testbed.swarm.sensing`) and the beacons it decoded, with its own GNSS fix as the
   observer state; the sender selects ``all_of(behind(), approaching(), within(R))`` from its
@@ -72,7 +75,7 @@ from testbed.swarm.sensing import (
 )
 from testbed.swarm.timing import SECOND, ack_rate
 
-METHODS = ("broadcast", "feedback", "dpi", "dpi_confirmed", "dpi_fallback")
+METHODS = ("broadcast", "feedback", "feedback_rssi", "dpi", "dpi_confirmed", "dpi_fallback")
 EC_MSDU_BYTES = 264
 QUERY_MSDU_BYTES = UDP_IPV4_HEADER_BYTES + 20
 REPLY_MSDU_BYTES = UDP_IPV4_HEADER_BYTES + 46
@@ -298,7 +301,7 @@ class MethodSim:
         net = self.net
         if self.method == "broadcast":
             net.send(s, BROADCAST, EC_MSDU_BYTES, payload=k, kind="ec")
-        elif self.method == "feedback":
+        elif self.method.startswith("feedback"):
             fresh = self.beacons.heard_t[s] >= t - self.beacons.cfg.neighbour_timeout_s
             n_exp = int(fresh.sum())
             self._pending[k] = {"s": s, "n_exp": n_exp, "replies": [], "done": False, "t": t}
@@ -343,7 +346,10 @@ class MethodSim:
         pos = np.array([r[2] for r in p["replies"]]) + \
             (t - tr)[:, None] * np.array([r[3] for r in p["replies"]])
         vel = np.array([r[3] for r in p["replies"]])
-        chosen = ids[intended_mask(own_p[0], own_v[0], pos, vel, self.cfg.rule)]
+        dist = None
+        if self.method == "feedback_rssi":
+            dist = self.cfg.channel.range_from_rssi(np.array([r[4] for r in p["replies"]]))
+        chosen = ids[intended_mask(own_p[0], own_v[0], pos, vel, self.cfg.rule, dist)]
         for j in chosen.tolist():
             self.net.send(s, int(j), EC_MSDU_BYTES, payload=k, kind="ec")
 
@@ -371,7 +377,7 @@ class MethodSim:
             if p["done"]:
                 self.stats["late_replies"] += 1
                 return
-            p["replies"].append((r, t, pos, vel))
+            p["replies"].append((r, t, pos, vel, float(d.rssi_dbm[0])))
             if len(p["replies"]) >= p["n_exp"]:
                 self._decide(d.t_ns, k)
 
