@@ -80,6 +80,11 @@ def test_camera_fov_limits():
     assert all(2 not in e.truth[0] for e in six)
     assert sum(3 in e.truth[0] for e in six) > 150
     assert sum(1 in e.truth[0] for e in six) > 150
+    # "sphere" coverage: the 40° target is seen with the bin's recall (0.90 at 20 m).
+    sph = _sense(SensingConfig(radar=NO_RADAR, camera=CAM, vd_coverage="sphere"), p, v, 200)
+    assert sum(2 in e.truth[0] for e in sph) > 150
+    with pytest.raises(ConfigError):
+        SensingConfig(vd_coverage="dome")
 
 
 def test_radar_detection_probability_and_noise():

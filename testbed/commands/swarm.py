@@ -31,6 +31,8 @@ def swarm(
                                    help="Worker processes or threads (default: threads for "
                                         "one worker, processes for more)."),
     progress: bool = typer.Option(True, help="Show a progress bar."),
+    vd_coverage: str = typer.Option("ring", help="VD coverage: ring (cameras' ±27.9° elevation "
+                                                 "band) or sphere (every direction)."),
 ) -> None:
     """Sweep the EC study (latency, hit rate, disturbance rate) on Dask; resumable."""
     from testbed.swarm.report import write_report
@@ -38,7 +40,8 @@ def swarm(
 
     spec = SweepSpec(uavs=parse_list(uavs, int, "uavs"),
                      max_speeds=parse_list(max_speed, float, "max-speed"), runs=runs,
-                     duration_s=duration, methods=parse_list(methods, str, "methods"), seed=seed)
+                     duration_s=duration, methods=parse_list(methods, str, "methods"), seed=seed,
+                     vd_coverage=vd_coverage)
     path = run_sweep(spec, out, workers=workers, scheduler=scheduler or None,
                      processes=processes, progress=progress)
     s = write_report(read_parquet_rows(path), out)

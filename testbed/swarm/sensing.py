@@ -21,6 +21,12 @@ VD (per observer, per epoch at ``vd_rate_hz``):
   and σ/cos φ in azimuth; wing-type label right with the detector's class accuracy, colour
   right with ``colour_accuracy``; false positives Poisson(fp per frame) per camera, uniform in
   the camera volume.
+- **Coverage** (``vd_coverage``): ``"ring"`` (default) — the cameras' vertical FOV limits
+  what they see to elevations within ±27.9° of the level plane, which is only sin 27.9° = 47 %
+  of all directions (the radar adds ±15° within 30 m); ``"sphere"`` — surround vision covering
+  every elevation too (assumption, as :mod:`pipeline.synthetic`, which has no elevation limit,
+  and as the paper's simulation, whose scaled image samples see every neighbour), the cameras'
+  azimuth layout and per-bin performance unchanged.
 - **One VD P-ID per target per epoch** (a detection-level fusion assumed upstream): the
   radar's polar measurement when the radar detects it, else the camera's; the camera's labels
   when a camera detects it. False alarms are extra P-IDs (truth −1).
@@ -171,6 +177,7 @@ class SensingConfig:
     ``vd_rate_hz`` = 10: the radar's scan rate (RadarConfig.update_hz) and a 10 Hz camera
     pipeline (assumption). ``colour_accuracy`` = 0.9: assumption (the synthetic swarm's).
     ``gate_m`` = 120 m: AD prefilter radius (module docstring). ``gnss``: standalone preset.
+    ``vd_coverage``: ``"ring"`` or ``"sphere"`` (module docstring).
     """
 
     radar: RadarConfig = dataclasses.field(default_factory=RadarConfig)
@@ -182,8 +189,12 @@ class SensingConfig:
     vd_rate_hz: float = 10.0
     gate_m: float = 120.0
     gnss: GnssErrorModel = STANDALONE
+    vd_coverage: str = "ring"
 
     def __post_init__(self):
+        if self.vd_coverage not in ("ring", "sphere"):
+            raise ConfigError(f"sensing.vd_coverage must be 'ring' or 'sphere', got "
+                              f"{self.vd_coverage!r}")
         if isinstance(self.camera_count, bool) or not isinstance(self.camera_count, int) or \
                 self.camera_count < 0:
             raise ConfigError(f"sensing.camera_count must be an integer >= 0, got "
@@ -254,8 +265,11 @@ class VDSensing:
             spacing = 2 * np.pi / c.camera_count
             off = wrap(theta - heading[:, None])
             k = np.round(off / spacing)
-            in_c = (np.abs(wrap(off - k * spacing)) <= math.radians(c.camera_hfov_deg) / 2) & \
-                (np.abs(phi) <= math.radians(c.camera_vfov_deg) / 2)
+            in_c = np.abs(wrap(off - k * spacing)) <= math.radians(c.camera_hfov_deg) / 2
+            if c.vd_coverage == "ring":
+                in_c &= np.abs(phi) <= math.radians(c.camera_vfov_deg) / 2
+            elif c.camera_count * c.camera_hfov_deg >= 360:
+                in_c[:] = True
             pd_c = np.where(in_c & np.isfinite(r), c.camera.recall_at(np.where(in_c, r, 0.0)),
                             0.0)
             cam_hit = rng.random((n, n)) < pd_c
@@ -311,7 +325,7 @@ class VDSensing:
         n_radar = rng.poisson(rc.clutter_rate_per_scan, n)
         n_cam = rng.poisson(cam.false_positives_per_frame * c.camera_count, n) \
             if c.camera_count else np.zeros(n, np.int64)
-        el_c = math.radians(c.camera_vfov_deg) / 2
+        el_c = math.radians(c.camera_vfov_deg) / 2 if c.vd_coverage == "ring" else math.pi / 2
         specs = ((n_radar, rc.min_range_m, rc.max_range_m, self._el_r, "radar"),
                  (n_cam, cam.min_range_m, cam.max_range_m, (-el_c, el_c), "camera"))
         for counts, r0, r1, (e0, e1), src in specs:

@@ -32,6 +32,7 @@ from pathlib import Path
 
 from testbed import atomic
 from testbed.swarm.errors import SwarmError
+from testbed.swarm.sensing import SensingConfig
 from testbed.swarm.study import METHODS, StudyConfig, run_study
 
 
@@ -42,7 +43,8 @@ class SweepError(SwarmError):
 @dataclasses.dataclass(frozen=True)
 class SweepSpec:
     """A sweep: the grid ``uavs`` × ``max_speeds`` [m/s], ``runs`` per cell, ``duration_s`` [s]
-    of EC traffic per run, the ``methods`` and the sweep ``seed``."""
+    of EC traffic per run, the ``methods``, the sweep ``seed`` and the VD coverage
+    (:class:`~testbed.swarm.sensing.SensingConfig`'s ``vd_coverage``)."""
 
     uavs: tuple[int, ...] = (40, 60, 80, 100, 120, 140)
     max_speeds: tuple[float, ...] = (20.0, 40.0, 60.0)
@@ -50,6 +52,7 @@ class SweepSpec:
     duration_s: float = 10.0
     methods: tuple[str, ...] = ("broadcast", "feedback", "dpi")
     seed: int = 0
+    vd_coverage: str = "ring"
 
     def __post_init__(self):
         if not self.uavs or any(isinstance(u, bool) or int(u) != u or u < 10 for u in self.uavs):
@@ -65,6 +68,9 @@ class SweepSpec:
         bad = [m for m in self.methods if m not in METHODS]
         if bad or not self.methods:
             raise SweepError(f"sweep.methods: unknown {bad}; choose from {', '.join(METHODS)}")
+        if self.vd_coverage not in ("ring", "sphere"):
+            raise SweepError(f"sweep.vd_coverage must be 'ring' or 'sphere', got "
+                             f"{self.vd_coverage!r}")
 
     def keys(self) -> list[tuple[int, float, int]]:
         """Every run as (uavs, max_speed, run), in grid order."""
@@ -73,13 +79,16 @@ class SweepSpec:
 
     def study_config(self, uavs: int, max_speed: float) -> StudyConfig:
         return StudyConfig(uavs=int(uavs), max_speed=float(max_speed),
-                           duration_s=self.duration_s, methods=tuple(self.methods))
+                           duration_s=self.duration_s, methods=tuple(self.methods),
+                           sensing=SensingConfig(vd_coverage=self.vd_coverage))
 
     def to_json(self) -> dict:
         d = dataclasses.asdict(self)
         d["uavs"] = [int(u) for u in self.uavs]
         d["max_speeds"] = [float(v) for v in self.max_speeds]
         d["methods"] = list(self.methods)
+        if self.vd_coverage == "ring":  # the default is left out: older folders stay valid
+            del d["vd_coverage"]
         return d
 
 
