@@ -193,73 +193,120 @@ def procedural_background(
     """Sky above the true horizon and ground below it, (H, W, 3) float32 RGB in [0, 1].
 
     The horizon is where the pixel ray is level: n·(R_wc K⁻¹ [u, v, 1]) = 0 with n = up. Drawn at
-    half resolution (cost) and upscaled; sensor noise adds the fine grain later."""
+    half resolution (cost) and upscaled; sensor noise adds the fine grain later. Equivalent to
+    ``BackgroundStyle.draw(rng, width, height).compose(K, R_wc)``."""
+    return BackgroundStyle.draw(rng, width, height).compose(K, R_wc)
+
+
+def _half_res_K(K: np.ndarray) -> np.ndarray:
     half = K.astype(float).copy()
     half[:2] *= 0.5
     half[:2, 2] = (K[:2, 2] + 0.5) / 2 - 0.5  # OpenCV pixel centres: u_half = (u + 0.5)/2 − 0.5
-    small = _background(rng, half, R_wc, width // 2, height // 2)
-    return cv2.resize(small, (width, height), interpolation=cv2.INTER_LINEAR)
+    return half
 
 
-def _background(
-    rng: np.random.Generator, K: np.ndarray, R_wc: np.ndarray, width: int, height: int
-) -> np.ndarray:
-    lin = np.array([0.0, 0.0, 1.0]) @ R_wc @ np.linalg.inv(K)  # (3,): a·u + b·v + c
-    uu, vv = np.meshgrid(np.arange(width, dtype=np.float32), np.arange(height, dtype=np.float32))
-    norm = float(np.hypot(lin[0], lin[1])) or 1.0
-    dist = ((lin[0] * uu + lin[1] * vv + lin[2]) / norm * K[0, 0]).astype(np.float32)  # px above
-    elev = np.clip(dist / (0.5 * height), -1.5, 1.5)[..., None]
-    kind = rng.choice(4, p=[0.45, 0.3, 0.15, 0.1])  # clear, overcast, hazy/bright, dusk
-    if kind == 0:
-        top = np.array([0.25, 0.45, 0.85]) * rng.uniform(0.7, 1.1)
-        hor = np.array([0.7, 0.8, 0.95]) * rng.uniform(0.85, 1.05)
-    elif kind == 1:
-        g = rng.uniform(0.45, 0.85)
-        top, hor = np.full(3, g) * rng.uniform(0.95, 1.05, 3), np.full(3, min(1.0, g + 0.08))
-    elif kind == 2:
-        top = np.array([0.75, 0.82, 0.92]) * rng.uniform(0.9, 1.08)
-        hor = np.array([0.95, 0.95, 0.97])
-    else:
-        top = np.array([0.2, 0.25, 0.45]) * rng.uniform(0.7, 1.2)
-        hor = np.array([0.95, 0.6, 0.35]) * rng.uniform(0.8, 1.05)
-    top, hor = top.astype(np.float32), hor.astype(np.float32)
-    t = np.clip(elev, 0, 1) ** np.float32(rng.uniform(0.5, 1.0))
-    sky = hor * (1 - t) + top * t
-    cover = rng.uniform(0, 0.9)
-    if cover > 0.1:
-        n = _noise(rng, height, width, (160, 64, 24, 8))
-        cl = np.clip((n - (1 - cover) * 0.7 - 0.2) * rng.uniform(2, 6), 0, 1)[..., None]
-        shade = rng.uniform(0.75, 1.0) * (
-            0.85 + 0.15 * _noise(rng, height, width, (40, 10))[..., None]
+@dataclasses.dataclass(frozen=True)
+class BackgroundStyle:
+    """Every random choice of a procedural background, drawn once (weather, colours, textures in
+    image space at half resolution); :meth:`compose` lays them out for a camera pose.
+
+    Drawing is the costly part (multi-scale noise); composing for a new pose is cheap, so a
+    sequence of frames of one scene (the replay) draws one style and composes it per frame."""
+
+    width: int
+    height: int
+    top: np.ndarray
+    hor: np.ndarray
+    sky_gamma: float
+    clouds: np.ndarray | None  # (h, w, 1) cloud alpha, or None for a clear sky
+    cloud_shade: np.ndarray | None  # (h, w, 1)
+    ground_base: np.ndarray
+    ground: np.ndarray  # (h, w, 3) textured ground with patches, before haze
+    haze_k: float
+    haze_a: float
+    ridge: np.ndarray | None  # (w,) tree line / hill heights in px above the horizon, or None
+    dark: np.ndarray | None
+
+    @classmethod
+    def draw(cls, rng: np.random.Generator, width: int, height: int) -> BackgroundStyle:
+        """Draw a style for a ``width`` × ``height`` frame (textures at half resolution)."""
+        w, h = width // 2, height // 2
+        kind = rng.choice(4, p=[0.45, 0.3, 0.15, 0.1])  # clear, overcast, hazy/bright, dusk
+        if kind == 0:
+            top = np.array([0.25, 0.45, 0.85]) * rng.uniform(0.7, 1.1)
+            hor = np.array([0.7, 0.8, 0.95]) * rng.uniform(0.85, 1.05)
+        elif kind == 1:
+            g = rng.uniform(0.45, 0.85)
+            top, hor = np.full(3, g) * rng.uniform(0.95, 1.05, 3), np.full(3, min(1.0, g + 0.08))
+        elif kind == 2:
+            top = np.array([0.75, 0.82, 0.92]) * rng.uniform(0.9, 1.08)
+            hor = np.array([0.95, 0.95, 0.97])
+        else:
+            top = np.array([0.2, 0.25, 0.45]) * rng.uniform(0.7, 1.2)
+            hor = np.array([0.95, 0.6, 0.35]) * rng.uniform(0.8, 1.05)
+        top, hor = top.astype(np.float32), hor.astype(np.float32)
+        sky_gamma = float(rng.uniform(0.5, 1.0))
+        cover = rng.uniform(0, 0.9)
+        clouds = shade = None
+        if cover > 0.1:
+            n = _noise(rng, h, w, (160, 64, 24, 8))
+            clouds = np.clip((n - (1 - cover) * 0.7 - 0.2) * rng.uniform(2, 6), 0, 1)[..., None]
+            shade = rng.uniform(0.75, 1.0) * (
+                0.85 + 0.15 * _noise(rng, h, w, (40, 10))[..., None]
+            )
+            shade = np.clip(shade, 0, 1)
+        ground_base = rng.choice(
+            [
+                [0.25, 0.38, 0.18],
+                [0.42, 0.36, 0.25],
+                [0.45, 0.45, 0.45],
+                [0.6, 0.55, 0.4],
+                [0.18, 0.28, 0.15],
+            ]
         )
-        sky = sky * (1 - cl) + np.clip(shade, 0, 1) * cl
-    ground_base = rng.choice(
-        [
-            [0.25, 0.38, 0.18],
-            [0.42, 0.36, 0.25],
-            [0.45, 0.45, 0.45],
-            [0.6, 0.55, 0.4],
-            [0.18, 0.28, 0.15],
-        ]
-    )
-    ground_base = (np.asarray(ground_base) * rng.uniform(0.7, 1.2)).astype(np.float32)
-    tex = _noise(rng, height, width, (96, 32, 8, 3))[..., None]
-    ground = ground_base * (0.6 + 0.8 * tex)
-    for _ in range(rng.integers(0, 4)):  # fields, roads, roofs: straight-edged patches
-        mask = np.zeros((height, width), np.uint8)
-        pts = rng.uniform([-0.2 * width, -0.2 * height], [1.2 * width, 1.2 * height], (4, 2))
-        cv2.fillConvexPoly(mask, cv2.convexHull(pts.astype(np.int32)), 1)
-        col = rng.uniform(0.1, 0.8, 3).astype(np.float32)
-        ground = np.where(mask[..., None] > 0, 0.5 * ground + 0.5 * col, ground)
-    haze = np.clip(1 - (-np.clip(elev, -1.5, 0)) * rng.uniform(2, 6), 0, 1) * rng.uniform(0.2, 0.7)
-    ground = ground * (1 - haze) + hor * haze
-    sky_mask = np.clip(dist + 0.5, 0, 1)[..., None]  # anti-aliased horizon
-    if rng.random() < 0.4:  # tree line / hills on the horizon
-        ridge = (_noise(rng, 1, width, (64, 16))[0] * rng.uniform(3, 25)).astype(np.float32)
-        hill = np.clip(ridge[None, :] - dist + 0.5, 0, 1)[..., None] * (dist[..., None] > -2)
-        dark = ground_base * rng.uniform(0.3, 0.7)
-        sky = sky * (1 - hill) + dark * hill
-    return np.clip(sky * sky_mask + ground * (1 - sky_mask), 0, 1).astype(np.float32)
+        ground_base = (np.asarray(ground_base) * rng.uniform(0.7, 1.2)).astype(np.float32)
+        tex = _noise(rng, h, w, (96, 32, 8, 3))[..., None]
+        ground = ground_base * (0.6 + 0.8 * tex)
+        for _ in range(rng.integers(0, 4)):  # fields, roads, roofs: straight-edged patches
+            mask = np.zeros((h, w), np.uint8)
+            pts = rng.uniform([-0.2 * w, -0.2 * h], [1.2 * w, 1.2 * h], (4, 2))
+            cv2.fillConvexPoly(mask, cv2.convexHull(pts.astype(np.int32)), 1)
+            col = rng.uniform(0.1, 0.8, 3).astype(np.float32)
+            ground = np.where(mask[..., None] > 0, 0.5 * ground + 0.5 * col, ground)
+        haze_k, haze_a = float(rng.uniform(2, 6)), float(rng.uniform(0.2, 0.7))
+        ridge = dark = None
+        if rng.random() < 0.4:  # tree line / hills on the horizon
+            ridge = (_noise(rng, 1, w, (64, 16))[0] * rng.uniform(3, 25)).astype(np.float32)
+            dark = ground_base * rng.uniform(0.3, 0.7)
+        return cls(width, height, top, hor, sky_gamma, clouds, shade, ground_base, ground, haze_k,
+                   haze_a, ridge, dark)
+
+    def compose(self, K: np.ndarray, R_wc: np.ndarray) -> np.ndarray:
+        """The background seen with intrinsics ``K`` and attitude ``R_wc`` (OpenCV camera → ENU):
+        (H, W, 3) float32 RGB in [0, 1]."""
+        small = self._compose_half(_half_res_K(np.asarray(K, float)), R_wc)
+        return cv2.resize(small, (self.width, self.height), interpolation=cv2.INTER_LINEAR)
+
+    def _compose_half(self, K: np.ndarray, R_wc: np.ndarray) -> np.ndarray:
+        width, height = self.width // 2, self.height // 2
+        lin = np.array([0.0, 0.0, 1.0]) @ R_wc @ np.linalg.inv(K)  # (3,): a·u + b·v + c
+        uu = np.arange(width, dtype=np.float32)[None, :]
+        vv = np.arange(height, dtype=np.float32)[:, None]
+        norm = float(np.hypot(lin[0], lin[1])) or 1.0
+        dist = ((lin[0] * uu + lin[1] * vv + lin[2]) / norm * K[0, 0]).astype(np.float32)
+        elev = np.clip(dist / (0.5 * height), -1.5, 1.5)[..., None]
+        t = np.clip(elev, 0, 1) ** np.float32(self.sky_gamma)
+        sky = self.hor * (1 - t) + self.top * t
+        if self.clouds is not None:
+            sky = sky * (1 - self.clouds) + self.cloud_shade * self.clouds
+        haze = np.clip(1 - (-np.clip(elev, -1.5, 0)) * self.haze_k, 0, 1) * self.haze_a
+        ground = self.ground * (1 - haze) + self.hor * haze
+        sky_mask = np.clip(dist + 0.5, 0, 1)[..., None]  # anti-aliased horizon
+        if self.ridge is not None:
+            hill = np.clip(self.ridge[None, :] - dist + 0.5, 0, 1)[..., None] * (
+                dist[..., None] > -2)
+            sky = sky * (1 - hill) + self.dark * hill
+        return np.clip(sky * sky_mask + ground * (1 - sky_mask), 0, 1).astype(np.float32)
 
 
 # -- the renderer -----------------------------------------------------------------------------
@@ -478,13 +525,13 @@ class SceneRenderer:
             if out is None:
                 continue
             u0, v0, prem, a = out
-            _paste(img, u0, v0, prem, a)
+            paste_layer(img, u0, v0, prem, a)
             layers.append((spec, r, pos, quat, u0, v0, a))
         # visible coverage of each layer: its alpha times the transparency of everything nearer
         vis_full = []
         for _spec, _r, _pos, _quat, u0, v0, a in layers:
             full = np.zeros((H, W), np.float32)
-            _paste_alpha(full, u0, v0, a)
+            paste_alpha(full, u0, v0, a)
             vis_full.append(full)
         occl = np.zeros((H, W), np.float32)
         for i, (spec, *_rest) in enumerate(layers):
@@ -547,7 +594,9 @@ def _window_slices(u0: int, v0: int, h: int, w: int, H: int, W: int):
     return (slice(y0, y1), slice(x0, x1)), (slice(y0 - v0, y1 - v0), slice(x0 - u0, x1 - u0))
 
 
-def _paste(img: np.ndarray, u0: int, v0: int, prem: np.ndarray, a: np.ndarray) -> None:
+def paste_layer(img: np.ndarray, u0: int, v0: int, prem: np.ndarray, a: np.ndarray) -> None:
+    """Composite a premultiplied window ``prem`` (h, w, 3) with coverage ``a`` (h, w) over
+    ``img`` (H, W, 3) at top-left pixel (u0, v0), in place; parts outside the frame are cut."""
     sl = _window_slices(u0, v0, a.shape[0], a.shape[1], img.shape[0], img.shape[1])
     if sl is None:
         return
@@ -555,7 +604,8 @@ def _paste(img: np.ndarray, u0: int, v0: int, prem: np.ndarray, a: np.ndarray) -
     img[dst] = img[dst] * (1 - a[src][..., None]) + prem[src]
 
 
-def _paste_alpha(full: np.ndarray, u0: int, v0: int, a: np.ndarray) -> None:
+def paste_alpha(full: np.ndarray, u0: int, v0: int, a: np.ndarray) -> None:
+    """Write coverage window ``a`` into the frame-sized map ``full`` at (u0, v0), in place."""
     sl = _window_slices(u0, v0, a.shape[0], a.shape[1], full.shape[0], full.shape[1])
     if sl is not None:
         full[sl[0]] = a[sl[1]]

@@ -7,8 +7,9 @@ window around its projection (the exact pinhole geometry of a full-frame render,
 a fraction of the cost: a full 640×480 TinyRenderer frame with the ground plane takes ≈ 200 ms
 here, a window a few ms — see ``dpi-testbed bench --only render``), composited far to near over a
 procedural sky/ground in the same camera geometry, then sensor noise is added. The background's
-weather and textures are fixed per trial (seeded from the trial), so they do not flicker between
-frames; the sensor noise is drawn per frame.
+weather and textures (:class:`detectors.synth.BackgroundStyle`) are drawn once per trial (seeded
+from the trial) and composed for each frame's camera attitude, so the horizon moves with the
+camera and nothing flickers; the sensor noise is drawn per frame.
 
 Ground-truth boxes come from each vehicle's composited coverage (pixels with coverage ≥ 0.3, as
 the training labels), with its visible fraction.
@@ -22,12 +23,12 @@ import math
 import numpy as np
 
 from detectors.synth import (
+    BackgroundStyle,
     SceneRenderer,
     SynthConfig,
     TargetSpec,
-    _paste,
-    _paste_alpha,
-    procedural_background,
+    paste_alpha,
+    paste_layer,
 )
 from testbed.airframe import Airframe
 from testbed.camera import CameraPose
@@ -73,7 +74,8 @@ class ReplayCamera:
                                       K=self.K)
         self.radius = {name: 0.5 * float(af.span_m) * 1.15 for name, af in airframes.items()}
         self.body = {name: self.renderer.bodies[(af.name, 1.0)] for name, af in airframes.items()}
-        self.background_seed = int(seed)
+        self.background = BackgroundStyle.draw(np.random.default_rng([seed, 2]), self.width,
+                                               self.height)
         rng = np.random.default_rng(seed)
         self.light = {  # one light per trial (the sun does not move in 14 s)
             "lightDirection": (rng.normal(size=3) + np.array([0.0, 0.0, 1.5])).tolist(),
@@ -91,8 +93,7 @@ class ReplayCamera:
         """Render the vehicles in ``states`` (name → true state) from ``pose``."""
         W, H = self.width, self.height
         R_wc, cam = pose.rotation, pose.position
-        img = procedural_background(np.random.default_rng(self.background_seed), self.K, R_wc,
-                                    W, H)
+        img = self.background.compose(self.K, R_wc)
         order = sorted(states, key=lambda n: -float(np.linalg.norm(states[n].position - cam)))
         layers = []
         for name in order:
@@ -102,13 +103,13 @@ class ReplayCamera:
             if out is None:
                 continue
             u0, v0, prem, a = out
-            _paste(img, u0, v0, prem, a)
+            paste_layer(img, u0, v0, prem, a)
             layers.append((name, u0, v0, a, float(np.linalg.norm(st.position - cam))))
         truth = []
         transp = np.ones((H, W), np.float32)
         for name, u0, v0, a, rng_m in reversed(layers):  # nearest first
             full = np.zeros((H, W), np.float32)
-            _paste_alpha(full, u0, v0, a)
+            paste_alpha(full, u0, v0, a)
             vis = full * transp
             transp = transp * (1.0 - full)
             ys, xs = np.nonzero(vis >= LABEL_COVERAGE)
