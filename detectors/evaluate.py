@@ -168,7 +168,10 @@ def vd_errors(
     origin. Range error: (r̂ − r)/r. With ``calibration_seed`` a calibration error is drawn per
     frame (one trial per frame) from ``numpy.random.default_rng([calibration_seed, frame])``.
     Returns per distance bin the median |relative range error|, median bearing error (deg),
-    median signed relative range error (bias) and counts, plus the same over 3–20 m and over all.
+    median signed relative range error (bias) and counts, plus the same over 3–20 m and over all:
+    over *clean* targets (visible fraction ≥ 0.95, box not touching the frame edge: the range
+    estimator's domain; a truncated box is flagged by :func:`vd_features`), and over all matched
+    targets (``*_including_cut_or_occluded``).
     """
     from detectors.vd_features import CalibrationError, vd_features
     from detectors.yolo.infer import Detection
@@ -194,8 +197,10 @@ def vd_errors(
         ce = np.cos(f.elevation)
         meas = np.array([ce * np.cos(f.azimuth), ce * np.sin(f.azimuth), np.sin(f.elevation)])
         ang = float(np.degrees(np.arccos(np.clip(meas @ true_dir, -1.0, 1.0))))
-        rows.append((ann.range_m, (f.range_m - ann.range_m) / ann.range_m, ang))
-    arr = np.array(rows, float).reshape(-1, 3)
+        clean = ann.visible_fraction >= 0.95 and not f.truncated
+        rows.append((ann.range_m, (f.range_m - ann.range_m) / ann.range_m, ang, clean))
+    arr = np.array(rows, float).reshape(-1, 4)
+    clean = arr[:, 3] > 0
 
     def summary(sel: np.ndarray) -> dict:
         if not sel.any():
@@ -218,10 +223,40 @@ def vd_errors(
     out = {
         "calibration_seed": calibration_seed,
         "by_range": [
-            {"range_m": [lo, hi], **summary((r >= lo) & (r < hi) if hi < 80 else (r >= lo))}
+            {
+                "range_m": [lo, hi],
+                **summary(clean & ((r >= lo) & (r < hi) if hi < 80 else (r >= lo))),
+            }
             for lo, hi in RANGE_BINS_M
         ],
-        "range_3_20m": summary((r >= 3) & (r < 20)),
-        "all": summary(np.ones(len(r), bool)),
+        "range_3_20m": summary(clean & (r >= 3) & (r < 20)),
+        "all": summary(clean),
+        "range_3_20m_including_cut_or_occluded": summary((r >= 3) & (r < 20)),
+        "all_including_cut_or_occluded": summary(np.ones(len(r), bool)),
     }
     return out
+
+
+def best_f1_threshold(
+    ds: DetectionDataset, dets: list[ImageDetections], grid: np.ndarray | None = None
+) -> tuple[float, float]:
+    """(score threshold, F1) maximising class-agnostic F1 at IoU ≥ 0.5 over required truths
+    (detections matched to ignored truths count as neither TP nor FP). ``grid`` of thresholds
+    defaults to 0.05, 0.10, ..., 0.90."""
+    grid = np.round(np.arange(0.05, 0.91, 0.05), 2) if grid is None else grid
+    truths = [ds.truth(k) for k in range(len(ds))]
+    best = (float(grid[0]), -1.0)
+    for thr in grid:
+        tp = fp = fn = 0
+        for d, t in zip(dets, truths, strict=True):
+            m = match_agnostic(d, t, 0.5, float(thr))
+            ign = t.ignore_mask()
+            tp += int((m.gt_matched & ~ign).sum())
+            fn += int((~m.gt_matched & ~ign).sum())
+            on_ignored = np.zeros(len(d.scores), bool)
+            on_ignored[m.gt_det[(m.gt_det >= 0) & ign]] = True
+            fp += int(((np.asarray(d.scores) >= thr) & ~m.det_tp & ~on_ignored).sum())
+        f1 = 2 * tp / max(1, 2 * tp + fp + fn)
+        if f1 > best[1]:
+            best = (float(thr), float(f1))
+    return best

@@ -2,12 +2,20 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
 
 from detectors.dataset import DetectionDataset, ensure_dataset
-from detectors.evaluate import RANGE_BINS_M, evaluate, vd_errors
+from detectors.evaluate import (
+    RANGE_BINS_M,
+    best_f1_threshold,
+    evaluate,
+    evaluate_detections,
+    run_detector,
+    vd_errors,
+)
 from detectors.vd_features import RANGE_MODEL_PATH, RangeModel, fit_range_model
 from detectors.yolo.infer import UavDetector
 from detectors.yolo.train import DATA_SEED_VAL, EVAL_SEED
@@ -30,15 +38,20 @@ def fit_range_on_split(
     """Render (or reuse) the validation split (seed 202) under ``out``, detect, fit the range model.
 
     Samples: required truths matched by a detection (IoU ≥ 0.5, operating score) and not cut by
-    the frame edge (visible fraction ≥ 0.95). The box-centre σ is 1.4826·MAD of the distance from
-    the detected box centre to the true projected body origin. Writes ``out/range_model.json``
+    the frame edge (visible fraction ≥ 0.95). The box-centre σ (per axis) is the median distance
+    from the detected box centre to the true projected body origin over 1.1774. Also reports the
+    score threshold of best F1 on this split (in ``source``). Writes ``out/range_model.json``
     (and ``save_to`` if given)."""
     out = Path(out)
     ds = ensure_dataset(
         out / f"val_s{DATA_SEED_VAL}_n{frames}", frames, DATA_SEED_VAL, progress=progress
     )
     det = UavDetector.load(weights)
-    _, matches = evaluate(det, ds, progress=progress)
+    operating = det.nms.score_threshold
+    det.nms = dataclasses.replace(det.nms, score_threshold=0.01)
+    dets = run_detector(det, ds, progress=progress)
+    best_thr, best_f1 = best_f1_threshold(ds, dets)
+    _, matches = evaluate_detections(ds, dets, operating)
     samples, centre_err = [], []
     for m in matches:
         if not m.matched or m.ignore:
@@ -51,14 +64,16 @@ def fit_range_on_split(
             samples.append((m.class_id, m.det_box, float(0.5 * (K[0, 0] + K[1, 1])), ann.range_m))
         c = np.array([(m.det_box[0] + m.det_box[2]) / 2, (m.det_box[1] + m.det_box[3]) / 2])
         centre_err.append(np.linalg.norm(c - ann.centre_px))
-    ce = np.asarray(centre_err)
-    centre_px = float(1.4826 * np.median(np.abs(ce - np.median(ce))) + np.median(ce))
+    # per-axis σ from the median 2-D error: for isotropic normal errors |e| is Rayleigh with
+    # median σ·√(2 ln 2) = 1.1774·σ
+    centre_px = float(np.median(np.asarray(centre_err)) / 1.1774)
     model = fit_range_model(
         samples,
         _spans(),
         centre_px,
         source=f"validation split seed {DATA_SEED_VAL}, {frames} frames, "
-        f"{len(samples)} matched boxes, weights {weights or 'shipped'}",
+        f"{len(samples)} matched boxes, weights {weights or 'shipped'}; best-F1 score "
+        f"threshold {best_thr} (F1 {best_f1:.4f}), operating threshold {operating}",
     )
     path = model.save(out / "range_model.json")
     if save_to is not None:

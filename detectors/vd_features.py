@@ -47,6 +47,9 @@ Colour
 The background is the median of a ring of pixels just outside the box; the body's pixels inside
 the box are those farther from that colour than an Otsu threshold (at least 12/255); the colour
 is their median RGB (and its HSV), σ the robust spread (1.4826·MAD) per channel.
+
+A box touching the frame edge is flagged ``truncated``: its extent is a lower bound, so r̂ is an
+upper bound; its σ_r is raised to at least r̂/2.
 """
 
 from __future__ import annotations
@@ -267,6 +270,7 @@ class VDFeatures:
     colour_hsv: tuple[float, float, float]
     sigma_colour_rgb: tuple[float, float, float]
     box: tuple[float, float, float, float]
+    truncated: bool = False  # box touches the frame edge: r̂ is then an over-estimate
 
     @property
     def relative_position(self) -> np.ndarray:
@@ -301,6 +305,10 @@ def vd_features(
     f = 0.5 * (Kb[0, 0] + Kb[1, 1])
     r, sr = range_from_box(box, det.class_id, f, model)
     sr = r * math.hypot(model.sigma_ln[det.class_id], s.focal_rel)
+    H, W = frame.shape[:2]
+    truncated = bool(box[0] <= 0.5 or box[1] <= 0.5 or box[2] >= W - 1.5 or box[3] >= H - 1.5)
+    if truncated:  # part of the body is outside the frame: the box under-measures its extent
+        sr = max(sr, 0.5 * r)
     pix = model.centre_px / f
     s_yaw, s_pitch = math.radians(s.gimbal_yaw_deg), math.radians(s.gimbal_pitch_deg)
     s_el = math.hypot(pix, s_pitch)
@@ -323,4 +331,5 @@ def vd_features(
         (float(hsv[0]) / 360.0, float(hsv[1]), float(hsv[2])),
         tuple(float(x) for x in srgb),
         tuple(float(x) for x in box),
+        truncated,
     )

@@ -177,21 +177,87 @@ def test_ap_duplicate_detection_is_a_false_positive():
 
 def test_loss_decreases_on_tiny_overfit_set():
     torch.manual_seed(0)
-    H, W = 96, 128
+    H, W = 64, 96
     x = torch.rand(2, 3, H, W) * 0.2 + 0.5
-    x[0, :, 30:50, 40:70] = 0.05
-    x[1, :, 60:70, 100:108] = 0.95
-    t = [torch.tensor([[0, 40, 30, 70, 50.0]]), torch.tensor([[1, 100, 60, 108, 70.0]])]
+    x[0, :, 20:40, 30:60] = 0.05
+    x[1, :, 40:50, 70:78] = 0.95
+    t = [torch.tensor([[0, 30, 20, 60, 40.0]]), torch.tensor([[1, 70, 40, 78, 50.0]])]
     m = YoloDetector()
     g = make_grids(H, W)
     opt = torch.optim.AdamW(m.parameters(), lr=3e-3)
     losses = []
-    for _ in range(80):
+    for _ in range(60):
         parts = detection_loss(m(x), g, t)
         opt.zero_grad()
         parts.total.backward()
         opt.step()
         losses.append(float(parts.total.detach()))
-    # measured: ≈ 13 → ≈ 2 in 80 steps; require at least a 3× drop (averaged over the last 10)
+    # measured: ≈ 13 → ≈ 2–3 in 60 steps; require at least a 3× drop (mean of the last 10)
     assert np.mean(losses[-10:]) < np.mean(losses[:3]) / 3
     assert parts.num_fg >= 2  # every truth has a positive
+
+
+def _brute_force_ap(dets, truths, cls, thr):
+    """Independent re-derivation (no ignores): rank every detection of ``cls`` over all images,
+    match each to the unmatched same-image truth of highest IoU ≥ thr, then at each of the 101
+    recall levels take the best precision reached at that recall or beyond."""
+    recs = sorted(
+        (
+            (float(d.scores[k]), i, k)
+            for i, d in enumerate(dets)
+            for k in range(len(d.scores))
+            if d.classes[k] == cls
+        ),
+        key=lambda r: -r[0],
+    )
+    n_pos = sum(int((t.classes == cls).sum()) for t in truths)
+    used = [set() for _ in truths]
+    tp = []
+    for _, i, k in recs:
+        bx = dets[i].boxes[k]
+        best, best_iou = None, thr
+        for g in range(len(truths[i].classes)):
+            if truths[i].classes[g] != cls or g in used[i]:
+                continue
+            gb = truths[i].boxes[g]
+            iw = max(0.0, min(bx[2], gb[2]) - max(bx[0], gb[0]))
+            ih = max(0.0, min(bx[3], gb[3]) - max(bx[1], gb[1]))
+            inter = iw * ih
+            u = (bx[2] - bx[0]) * (bx[3] - bx[1]) + (gb[2] - gb[0]) * (gb[3] - gb[1]) - inter
+            if inter / u >= best_iou:
+                best, best_iou = g, inter / u
+        if best is not None:
+            used[i].add(best)
+        tp.append(best is not None)
+    pts = []
+    c = 0
+    for n, hit in enumerate(tp, 1):
+        c += hit
+        pts.append((c / n_pos, c / n))
+    total = 0.0
+    for r in np.linspace(0, 1, 101):
+        total += max([p for rr, p in pts if rr >= r - 1e-12], default=0.0)
+    return total / 101
+
+
+def test_ap_matches_brute_force_on_random_scenes(rng):
+    for _ in range(15):
+        dets, truths = [], []
+        for _ in range(int(rng.integers(1, 5))):
+            g = int(rng.integers(0, 4))
+            c = rng.uniform(20, 200, (g, 2))
+            tb = np.column_stack([c - 10, c + 10])
+            tc = rng.integers(0, 2, g)
+            k = int(rng.integers(0, 6))
+            src = rng.integers(0, max(g, 1), k)
+            db = (tb[src] if g else rng.uniform(0, 200, (k, 4))) + rng.normal(0, 4, (k, 4))
+            db[:, 2:] = np.maximum(db[:, 2:], db[:, :2] + 1)
+            dets.append(ImageDetections(db, rng.random(k), rng.integers(0, 2, k)))
+            truths.append(ImageTruth(tb, tc))
+        for cls in (0, 1):
+            if sum((t.classes == cls).sum() for t in truths) == 0:
+                continue
+            for thr in (0.5, 0.75):
+                assert average_precision(dets, truths, cls, thr) == pytest.approx(
+                    _brute_force_ap(dets, truths, cls, thr), abs=1e-12
+                )

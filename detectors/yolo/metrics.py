@@ -77,51 +77,75 @@ def _ap_from_pr(tp: np.ndarray, n_pos: int) -> float:
     return float(sampled.mean())
 
 
+def _match_image(
+    d: ImageDetections, t: ImageTruth, cls: int, thresholds: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """COCO greedy matching of one image and class at every threshold.
+
+    Returns (scores (k,), tp (T, k) bool, skip (T, k) bool: matched an ignored truth) for the
+    image's detections of ``cls`` in descending score order (stable)."""
+    dk = np.nonzero(np.asarray(d.classes) == cls)[0]
+    dk = dk[np.argsort(-np.asarray(d.scores)[dk], kind="stable")]
+    scores = np.asarray(d.scores, float)[dk]
+    T = len(thresholds)
+    tp = np.zeros((T, len(dk)), bool)
+    skip = np.zeros((T, len(dk)), bool)
+    gk = np.nonzero(np.asarray(t.classes) == cls)[0]
+    if len(dk) == 0 or len(gk) == 0:
+        return scores, tp, skip
+    ign_all = t.ignore_mask()[gk]
+    # COCO: required truths first, then ignored ones; once a required match is found the ignored
+    # ones are not considered. An ignored truth may be matched many times.
+    order = np.argsort(ign_all, kind="stable")
+    gk, ign = gk[order], ign_all[order]
+    ious = iou_matrix(np.asarray(d.boxes)[dk], np.asarray(t.boxes)[gk])  # (k, g)
+    for ti, thr in enumerate(thresholds):
+        matched = np.zeros(len(gk), bool)
+        for j in np.nonzero(ious.max(axis=1) >= thr)[0]:
+            best, best_iou = -1, thr
+            for g in range(len(gk)):
+                if matched[g] and not ign[g]:
+                    continue
+                if best >= 0 and not ign[best] and ign[g]:
+                    break
+                if ious[j, g] < best_iou:
+                    continue
+                best, best_iou = g, ious[j, g]
+            if best >= 0:
+                if ign[best]:
+                    skip[ti, j] = True
+                else:
+                    matched[best] = True
+                    tp[ti, j] = True
+    return scores, tp, skip
+
+
+def average_precisions(
+    dets: list[ImageDetections], truths: list[ImageTruth], cls: int, thresholds: np.ndarray
+) -> np.ndarray:
+    """AP of class ``cls`` at each IoU threshold (T,) over all images (NaN: no truths).
+
+    Detections are ranked over all images by score (stable: ties in image order)."""
+    _check(dets, truths)
+    n_pos = sum(int(((np.asarray(t.classes) == cls) & ~t.ignore_mask()).sum()) for t in truths)
+    thresholds = np.asarray(thresholds, float)
+    parts = [_match_image(d, t, cls, thresholds) for d, t in zip(dets, truths, strict=True)]
+    scores = np.concatenate([p[0] for p in parts]) if parts else np.zeros(0)
+    tp = np.concatenate([p[1] for p in parts], axis=1) if parts else np.zeros((len(thresholds), 0))
+    skip = np.concatenate([p[2] for p in parts], axis=1) if parts else tp
+    order = np.argsort(-scores, kind="stable")
+    out = np.empty(len(thresholds))
+    for ti in range(len(thresholds)):
+        keep = ~skip[ti, order]
+        out[ti] = _ap_from_pr(tp[ti, order][keep], n_pos)
+    return out
+
+
 def average_precision(
     dets: list[ImageDetections], truths: list[ImageTruth], cls: int, iou_threshold: float
 ) -> float:
     """AP of class ``cls`` at one IoU threshold over all images (NaN if the class has no truths)."""
-    _check(dets, truths)
-    records = []  # (score, image, det index)
-    n_pos = 0
-    for i, (d, t) in enumerate(zip(dets, truths, strict=True)):
-        n_pos += int(((np.asarray(t.classes) == cls) & ~t.ignore_mask()).sum())
-        for k in np.nonzero(np.asarray(d.classes) == cls)[0]:
-            records.append((float(d.scores[k]), i, int(k)))
-    records.sort(key=lambda r: -r[0])  # stable: ties keep image order
-    matched = [np.zeros(len(t.classes), bool) for t in truths]
-    ious = {}
-    tp_list = []
-    for _, i, k in records:
-        t = truths[i]
-        gt_sel = np.nonzero(np.asarray(t.classes) == cls)[0]
-        if gt_sel.size == 0:
-            tp_list.append(False)
-            continue
-        if i not in ious:
-            ious[i] = iou_matrix(dets[i].boxes, t.boxes)
-        row = ious[i][k]
-        ign = t.ignore_mask()
-        # COCO: required truths first, then ignored ones; stop at the ignored ones once a
-        # required match is found. An ignored truth may be matched many times.
-        order = gt_sel[np.argsort(ign[gt_sel], kind="stable")]
-        best, best_iou = -1, iou_threshold
-        for g in order:
-            if matched[i][g] and not ign[g]:
-                continue
-            if best >= 0 and not ign[best] and ign[g]:
-                break
-            if row[g] < best_iou:
-                continue
-            best, best_iou = int(g), row[g]
-        if best < 0:
-            tp_list.append(False)
-        elif ign[best]:
-            continue  # matched an ignored truth: neither TP nor FP
-        else:
-            matched[i][best] = True
-            tp_list.append(True)
-    return _ap_from_pr(np.asarray(tp_list, bool), n_pos)
+    return float(average_precisions(dets, truths, cls, np.array([iou_threshold]))[0])
 
 
 def evaluate_ap(
@@ -129,10 +153,7 @@ def evaluate_ap(
 ) -> dict[str, object]:
     """AP50, AP50:95 (mean over classes that have truths) and the per-class values."""
     table = np.array(
-        [
-            [average_precision(dets, truths, c, float(t)) for t in IOU_THRESHOLDS]
-            for c in range(num_classes)
-        ]
+        [average_precisions(dets, truths, c, IOU_THRESHOLDS) for c in range(num_classes)]
     )  # (C, T)
     present = ~np.isnan(table[:, 0])
     ap50 = float(table[present, 0].mean()) if present.any() else 0.0

@@ -39,7 +39,7 @@ EVAL_SEED = 909  # never used in training
 
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
-    epochs: int = 20
+    epochs: int = 12
     batch_size: int = 32
     lr: float = 3e-3
     weight_decay: float = 5e-4
