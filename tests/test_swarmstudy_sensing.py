@@ -152,11 +152,15 @@ def test_beacon_inbox_gate_and_rssi_range():
 def test_camera_performance_from_eval(tmp_path):
     ev = {"recall_by_range": [{"range_m": [3, 10], "recall": 0.9},
                               {"range_m": [10, 20], "recall": None}],
-          "false_positives_per_frame": 0.2, "class_accuracy": 0.8}
+          "false_positives_per_frame": 0.2, "class_accuracy": 0.8,
+          "vd_errors_with_calibration_error": {"all": {"range_rel_error_median": 0.06745,
+                                                       "bearing_error_deg_median": 1.1774}}}
     f = tmp_path / "detector_eval.json"
     f.write_text(json.dumps(ev))
     c = CameraPerformance.from_eval(f)
     assert c.recall == (0.9, 0.0) and c.false_positives_per_frame == 0.2
+    # Gaussian median |x| = 0.6745 σ; Rayleigh median = 1.1774 σ per axis.
+    assert c.sigma_ln == pytest.approx(0.1) and c.bearing_sigma_deg == pytest.approx(1.0)
     assert str(f) in c.source
     with pytest.raises(ConfigError):
         CameraPerformance.from_eval(tmp_path / "missing.json")

@@ -33,6 +33,9 @@ def swarm(
     progress: bool = typer.Option(True, help="Show a progress bar."),
     vd_coverage: str = typer.Option("ring", help="VD coverage: ring (cameras' ±27.9° elevation "
                                                  "band) or sphere (every direction)."),
+    detector_eval: Path = typer.Option(None, help="detector_eval.json whose camera recall, "
+                                                  "false positives and errors replace the "
+                                                  "assumed defaults."),
 ) -> None:
     """Sweep the EC study (latency, hit rate, disturbance rate) on Dask; resumable."""
     from testbed.swarm.report import write_report
@@ -41,7 +44,8 @@ def swarm(
     spec = SweepSpec(uavs=parse_list(uavs, int, "uavs"),
                      max_speeds=parse_list(max_speed, float, "max-speed"), runs=runs,
                      duration_s=duration, methods=parse_list(methods, str, "methods"), seed=seed,
-                     vd_coverage=vd_coverage)
+                     vd_coverage=vd_coverage,
+                     detector_eval=str(detector_eval) if detector_eval else None)
     path = run_sweep(spec, out, workers=workers, scheduler=scheduler or None,
                      processes=processes, progress=progress)
     s = write_report(read_parquet_rows(path), out)

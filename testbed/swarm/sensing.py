@@ -136,11 +136,13 @@ class CameraPerformance:
     @classmethod
     def from_eval(cls, path: str | Path, features_path: str | Path | None = None
                   ) -> CameraPerformance:
-        """Read ``detector_eval.json`` (``recall_by_range``, ``false_positives_per_frame``,
-        ``class_accuracy``) and optionally the VD-feature error JSON (``by_range`` with
-        ``range_rel_error_median`` and ``bearing_error_deg_median``; a median |error| of a
-        Gaussian is 0.6745 σ, and the bearing error is a 2-D angle whose median is 1.1774 σ per
-        axis for a circular Gaussian). Missing values keep the defaults (named in ``source``)."""
+        """Read ``detector_eval.json`` (``dpi-testbed detector eval``: ``recall_by_range``,
+        ``false_positives_per_frame``, ``class_accuracy``) and the VD-feature errors — from
+        ``features_path`` or, when the eval holds them, its ``vd_errors_with_calibration_error``
+        (else ``vd_errors_perfect_calibration``) — ``all.range_rel_error_median`` and
+        ``all.bearing_error_deg_median``. A median |error| of a Gaussian is 0.6745 σ (σ_ln ≈ σ of
+        the relative error for small errors); the bearing error is a 2-D angle whose median is
+        1.1774 σ per axis (Rayleigh). Missing values keep the defaults (named in ``source``)."""
         base = cls()
         try:
             ev = json.loads(Path(path).read_text())
@@ -156,15 +158,24 @@ class CameraPerformance:
         if ev.get("class_accuracy") is not None:
             kw["class_accuracy"] = float(ev["class_accuracy"])
         src = f"recall/fp/class accuracy from {path}"
-        if features_path is not None:
-            try:
-                fe = json.loads(Path(features_path).read_text())
+        fe, fsrc = None, None
+        try:
+            if features_path is not None:
+                fe, fsrc = json.loads(Path(features_path).read_text()), str(features_path)
+            else:
+                for key in ("vd_errors_with_calibration_error", "vd_errors_perfect_calibration"):
+                    if ev.get(key):
+                        fe, fsrc = ev[key], f"{path} ({key})"
+                        break
+            if fe is not None:
                 allb = fe["all"]
                 kw["sigma_ln"] = float(allb["range_rel_error_median"]) / 0.6745
                 kw["bearing_sigma_deg"] = float(allb["bearing_error_deg_median"]) / 1.1774
-            except (OSError, KeyError, TypeError, ValueError) as exc:
-                raise ConfigError(f"VD feature eval {features_path}: unreadable ({exc})") from None
-            src += f"; σ_ln and bearing σ from {features_path}"
+        except (OSError, KeyError, TypeError, ValueError) as exc:
+            raise ConfigError(f"VD feature errors {fsrc or features_path}: unreadable "
+                              f"({exc})") from None
+        if fe is not None:
+            src += f"; σ_ln and bearing σ from {fsrc}"
         else:
             src += f"; σ_ln {base.sigma_ln} and bearing σ {base.bearing_sigma_deg}° assumed"
         return cls(**kw, source=src)

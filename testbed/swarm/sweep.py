@@ -32,7 +32,7 @@ from pathlib import Path
 
 from testbed import atomic
 from testbed.swarm.errors import SwarmError
-from testbed.swarm.sensing import SensingConfig
+from testbed.swarm.sensing import CameraPerformance, SensingConfig
 from testbed.swarm.study import METHODS, StudyConfig, run_study
 
 
@@ -44,7 +44,9 @@ class SweepError(SwarmError):
 class SweepSpec:
     """A sweep: the grid ``uavs`` × ``max_speeds`` [m/s], ``runs`` per cell, ``duration_s`` [s]
     of EC traffic per run, the ``methods``, the sweep ``seed`` and the VD coverage
-    (:class:`~testbed.swarm.sensing.SensingConfig`'s ``vd_coverage``)."""
+    (:class:`~testbed.swarm.sensing.SensingConfig`'s ``vd_coverage``) and ``detector_eval``,
+    a ``detector_eval.json`` whose camera numbers replace the assumed defaults
+    (:meth:`~testbed.swarm.sensing.CameraPerformance.from_eval`)."""
 
     uavs: tuple[int, ...] = (40, 60, 80, 100, 120, 140)
     max_speeds: tuple[float, ...] = (20.0, 40.0, 60.0)
@@ -53,6 +55,7 @@ class SweepSpec:
     methods: tuple[str, ...] = ("broadcast", "feedback", "dpi")
     seed: int = 0
     vd_coverage: str = "ring"
+    detector_eval: str | None = None
 
     def __post_init__(self):
         if not self.uavs or any(isinstance(u, bool) or int(u) != u or u < 10 for u in self.uavs):
@@ -80,15 +83,23 @@ class SweepSpec:
     def study_config(self, uavs: int, max_speed: float) -> StudyConfig:
         return StudyConfig(uavs=int(uavs), max_speed=float(max_speed),
                            duration_s=self.duration_s, methods=tuple(self.methods),
-                           sensing=SensingConfig(vd_coverage=self.vd_coverage))
+                           sensing=self.sensing_config())
+
+    def sensing_config(self) -> SensingConfig:
+        if self.detector_eval is None:
+            return SensingConfig(vd_coverage=self.vd_coverage)
+        return SensingConfig(vd_coverage=self.vd_coverage,
+                             camera=CameraPerformance.from_eval(self.detector_eval))
 
     def to_json(self) -> dict:
         d = dataclasses.asdict(self)
         d["uavs"] = [int(u) for u in self.uavs]
         d["max_speeds"] = [float(v) for v in self.max_speeds]
         d["methods"] = list(self.methods)
-        if self.vd_coverage == "ring":  # the default is left out: older folders stay valid
+        if self.vd_coverage == "ring":  # defaults are left out: older folders stay valid
             del d["vd_coverage"]
+        if self.detector_eval is None:
+            del d["detector_eval"]
         return d
 
 
