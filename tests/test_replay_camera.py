@@ -61,3 +61,26 @@ def test_replay_frame_boxes_the_target_where_it_projects():
     expected = intr.focal_px * af.span_m / r
     assert 0.6 * expected <= max(x1 - x0, y1 - y0) <= 1.25 * expected
     assert box.visible_fraction > 0.95
+
+
+def test_nearer_vehicle_occludes_the_farther_one_in_the_truth():
+    intr = CameraIntrinsics()
+    afs = {"near": load_airframe("zf_f1200"), "far": load_airframe("m300")}
+    cam = ReplayCamera(afs, intr.K, intr.width, intr.height, seed=1)
+    try:
+        pose = CameraPose.look_at([0.0, 0.0, 10.0], [10.0, 0.0, 10.0])
+        q = np.array([0.0, 0.0, 0.0, 1.0])
+        states = {"near": VehicleState("near", 0.0, np.array([8.0, 0.0, 10.0]), np.zeros(3), q,
+                                       np.zeros(3)),
+                  "far": VehicleState("far", 0.0, np.array([16.0, 0.0, 10.0]), np.zeros(3), q,
+                                      np.zeros(3))}
+        frame = cam.capture(0.0, pose, states)
+        alone = cam.capture(0.0, pose, {"far": states["far"]})
+    finally:
+        cam.close()
+    vis = {b.name: b.visible_fraction for b in frame.truth}
+    assert vis["near"] > 0.95
+    # seen edge-on along the same line of sight, the nearer hex hides most of the farther quad
+    assert vis.get("far", 0.0) < 0.5
+    (far_alone,) = alone.truth
+    assert far_alone.visible_fraction > 0.95

@@ -27,7 +27,6 @@ from detectors.synth import (
     SceneRenderer,
     SynthConfig,
     TargetSpec,
-    paste_alpha,
     paste_layer,
 )
 from testbed.airframe import Airframe
@@ -106,23 +105,54 @@ class ReplayCamera:
             paste_layer(img, u0, v0, prem, a)
             layers.append((name, u0, v0, a, float(np.linalg.norm(st.position - cam))))
         truth = []
-        transp = np.ones((H, W), np.float32)
+        nearer: list[tuple[int, int, np.ndarray]] = []  # windows of the layers in front
         for name, u0, v0, a, rng_m in reversed(layers):  # nearest first
-            full = np.zeros((H, W), np.float32)
-            paste_alpha(full, u0, v0, a)
-            vis = full * transp
-            transp = transp * (1.0 - full)
-            ys, xs = np.nonzero(vis >= LABEL_COVERAGE)
+            vis = a.copy()
+            for nu, nv, na in nearer:  # occlusion by nearer layers, where the windows overlap
+                _attenuate(vis, u0, v0, nu, nv, na)
+            nearer.append((u0, v0, a))
+            # visible coverage inside the frame
+            inside = _clip_window(vis, u0, v0, W, H)
+            if inside is None:
+                continue
+            win, du, dv = inside
+            ys, xs = np.nonzero(win >= LABEL_COVERAGE)
             if not xs.size:
                 continue
             total = float(a.sum())
-            truth.append(TruthBox(name, (float(xs.min()) - 0.5, float(ys.min()) - 0.5,
-                                         float(xs.max()) + 0.5, float(ys.max()) + 0.5),
-                                  float(vis.sum()) / total if total > 0 else 0.0, rng_m))
+            truth.append(TruthBox(name, (float(xs.min() + du) - 0.5, float(ys.min() + dv) - 0.5,
+                                         float(xs.max() + du) + 0.5, float(ys.max() + dv) + 0.5),
+                                  float(win.sum()) / total if total > 0 else 0.0, rng_m))
         noise = self.noise_rng.standard_normal(img.shape, dtype=np.float32)
-        img = img + noise * np.float32(SENSOR_NOISE_SIGMA) * np.sqrt(np.clip(img, 0.02, 1))
-        rgb = np.clip(img * 255 + 0.5, 0, 255).astype(np.uint8)
+        noise *= np.float32(SENSOR_NOISE_SIGMA)
+        noise *= np.sqrt(np.clip(img, 0.02, 1))
+        img += noise
+        np.clip(img, 0.0, 1.0, out=img)
+        img *= 255.0
+        img += 0.5
+        rgb = img.astype(np.uint8)
         return ReplayFrame(t, rgb, self.K, pose, tuple(truth))
+
+
+def _clip_window(win: np.ndarray, u0: int, v0: int, W: int, H: int
+                 ) -> tuple[np.ndarray, int, int] | None:
+    """The part of window ``win`` (top-left at frame pixel (u0, v0)) inside a W × H frame, with
+    the frame coordinates of its top-left pixel; None if it lies outside."""
+    x0, y0 = max(0, u0), max(0, v0)
+    x1, y1 = min(W, u0 + win.shape[1]), min(H, v0 + win.shape[0])
+    if x1 <= x0 or y1 <= y0:
+        return None
+    return win[y0 - v0:y1 - v0, x0 - u0:x1 - u0], x0, y0
+
+
+def _attenuate(vis: np.ndarray, u0: int, v0: int, nu: int, nv: int, na: np.ndarray) -> None:
+    """vis ← vis · (1 − na) where window ``na`` (at (nu, nv)) overlaps window ``vis`` (at (u0,
+    v0)), in place: what a nearer layer covers is not visible behind it."""
+    x0, y0 = max(u0, nu), max(v0, nv)
+    x1 = min(u0 + vis.shape[1], nu + na.shape[1])
+    y1 = min(v0 + vis.shape[0], nv + na.shape[0])
+    if x1 > x0 and y1 > y0:
+        vis[y0 - v0:y1 - v0, x0 - u0:x1 - u0] *= 1.0 - na[y0 - nv:y1 - nv, x0 - nu:x1 - nu]
 
 
 def true_range(a: VehicleState, b: VehicleState) -> float:
