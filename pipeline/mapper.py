@@ -168,12 +168,16 @@ class DPIMapper:
     ``features``: a :class:`FeatureSet` (default: position, velocity, wing type, colour).
     ``matcher``: ``f(cost, gate=...) -> Matching`` (default :func:`pipeline.bim.bim_match` with the
     config's α, ε). ``associator``: ``"mahalanobis"`` (default), ``"cosine"`` or a callable with
-    the :mod:`pipeline.association` signature.
+    the :mod:`pipeline.association` signature. ``spoof_detector``: optional
+    :class:`pipeline.spoofing.SpoofDetector` (or anything with its ``on_beacons``, ``on_epoch``,
+    ``is_flagged``, ``flagged``): it sees every accepted beacon and, after BIM, each epoch; a
+    D-ID it flags is kept out of BIM, taken off its track, not fused, and never selected.
     """
 
     def __init__(self, config: MapperConfig | None = None, features: FeatureSet | None = None,
                  matcher: Matcher | None = None, associator="mahalanobis",
-                 initiator: Initiator | None = None, deleter: Deleter | None = None):
+                 initiator: Initiator | None = None, deleter: Deleter | None = None,
+                 spoof_detector=None):
         self.config = config or MapperConfig()
         c = self.config
         self.features = features or FeatureSet.default()
@@ -189,6 +193,10 @@ class DPIMapper:
         self.associator = associator
         self.initiator = initiator or Initiator()
         self.deleter = deleter or Deleter()
+        for name in ("on_beacons", "on_epoch", "is_flagged", "flagged"):
+            if spoof_detector is not None and not hasattr(spoof_detector, name):
+                raise InputError(f"spoof_detector: needs {name} (see pipeline.spoofing)")
+        self.spoof_detector = spoof_detector
         self.bank = KalmanBank(ConstantVelocity(c.sigma_a))
         self._beacon_gate = float(chi2.ppf(c.beacon_gate_probability, 3))
         self.p_ids = np.zeros(0, np.int64)
@@ -202,7 +210,8 @@ class DPIMapper:
         self.observer: ObserverState | None = None
         self._next_id = 0
         self.counters = {"stale_beacons": 0, "gated_beacons": 0, "bim_runs": 0, "births": 0,
-                         "deaths": 0}
+                         "deaths": 0, "spoof_unmapped": 0, "spoof_vetoed": 0,
+                         "spoof_beacons": 0}
         self._tracks: list[Track] = []
 
     # -- step ---------------------------------------------------------------------------------
@@ -222,12 +231,22 @@ class DPIMapper:
             raise InputError(f"observer: expected an ObserverState, got {type(observer).__name__}")
         if self.t is not None and t < self.t:
             raise OutOfOrderError(f"step at t={t} s after a step at t={self.t} s")
+        vd_pids, beacons = list(vd_pids), list(beacons)
+        for p in vd_pids:
+            if not isinstance(p, VDPID):
+                raise InputError(f"vd_pids: expected VDPID records, got {type(p).__name__}")
         for b in beacons:
+            if not isinstance(b, ADPID):
+                raise InputError(f"beacons: expected ADPID records, got {type(b).__name__}")
             if b.t > t + 1e-9:
                 raise InputError(f"beacon {b.d_id!r} at t={b.t} s is after the step time {t} s")
+        vd, R = vd_batch(vd_pids, self.config.mucm_variant)
+        if not (np.isfinite(vd.position).all() and np.isfinite(R).all()):
+            raise InputError("vd_pids: a measurement converts to a non-finite point or "
+                             "covariance (magnitudes beyond float range)")
+        # every check is above: from here on the step changes state
         self.t, self.observer = t, observer
         o = observer.position
-        vd, R = vd_batch(vd_pids, self.config.mucm_variant)
         y = vd.position
 
         # 2. association with predictions at t
@@ -271,11 +290,16 @@ class DPIMapper:
             fresh.append(b)
         for d in [d for d, b in self.ad.items() if t - b.t > 10 * self.config.ad_max_age]:
             del self.ad[d], self._ad_rows[d]  # forget D-IDs silent for 10 × ad_max_age
+        sd = self.spoof_detector
+        if sd is not None:
+            sd.on_beacons(t, fresh)
         if len(vd) and self.ad and (fresh or self.config.bim_every_epoch):
             bim_vd = vd
             if self.config.bim_input == "track":
                 bim_vd = self._track_view(t, observer, vd, R, m, track_of)
             self._run_bim(t, observer, bim_vd, track_of)
+        if sd is not None:
+            fresh = self._consult_spoof_detector(t, observer, y + o, R, track_of, fresh)
 
         # 4. beacon fusion (own time stamps), then VD at t
         self._fuse_beacons(fresh)
@@ -308,6 +332,26 @@ class DPIMapper:
         ]
         return self._tracks
 
+    def _consult_spoof_detector(self, t, observer, z_abs, R, track_of, fresh) -> list:
+        """Hand the detector this epoch (claims, VD points, mapping, track positions), take
+        every flagged or vetoed D-ID off its track and drop flagged D-IDs' beacons from
+        fusion."""
+        sd = self.spoof_detector
+        row_vd = {int(r): i for i, r in enumerate(track_of)}
+        mapped = {d: row_vd[k] for k, d in enumerate(self.d_ids)
+                  if d is not None and k in row_vd}
+        xs, _ = self.bank.predicted(np.arange(len(self.bank)), t)
+        sd.on_epoch(t, observer, self.ad, self.config.ad_max_age, z_abs, R, mapped, xs[:, :3])
+        vetoed = getattr(sd, "vetoed", ())
+        for k, d in enumerate(self.d_ids):
+            if d is not None and (sd.is_flagged(d) or d in vetoed):
+                self.d_ids[k] = None
+                self.last_cost[k] = np.nan
+                self.counters["spoof_unmapped" if sd.is_flagged(d) else "spoof_vetoed"] += 1
+        kept = [b for b in fresh if not sd.is_flagged(b.d_id)]
+        self.counters["spoof_beacons"] += len(fresh) - len(kept)
+        return kept
+
     def _track_view(self, t, observer, vd: VDBatch, R, m: Matching, track_of) -> VDBatch:
         """``vd`` with position/velocity replaced by each measurement's track estimate at t."""
         xs, Ps = self.bank.predicted(track_of, t)
@@ -323,9 +367,12 @@ class DPIMapper:
 
     def ad_batch(self, t: float, observer: ObserverState) -> ADBatch:
         """The AD table as an :class:`ADBatch` at time ``t`` [s], relative to ``observer``:
-        entries younger than ``ad_max_age``, extrapolated with their velocity."""
+        entries younger than ``ad_max_age``, extrapolated with their velocity (without the
+        D-IDs the spoof detector flags: they never enter the D-ID ⇄ P-ID table)."""
         c = self.config
-        live = [b for b in self.ad.values() if t - b.t <= c.ad_max_age]
+        sd = self.spoof_detector
+        live = [b for b in self.ad.values() if t - b.t <= c.ad_max_age
+                and (sd is None or not sd.is_flagged(b.d_id))]
         if not live:
             e = np.zeros((0, 3))
             return ADBatch(e, np.zeros(0), e, np.zeros(0), [], [], [], [])
@@ -410,8 +457,10 @@ class DPIMapper:
         combined with :func:`all_of`."""
         if self.observer is None:
             return []
+        sd = self.spoof_detector
         return [tr.d_id for tr in self._tracks
-                if tr.d_id is not None and predicate(tr, self.observer)]
+                if tr.d_id is not None and (sd is None or not sd.is_flagged(tr.d_id))
+                and predicate(tr, self.observer)]
 
 
 Predicate = Callable[[Track, ObserverState], bool]

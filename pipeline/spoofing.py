@@ -1,0 +1,458 @@
+r"""Spoofing detection: AD P-IDs that what the observer sees does not confirm (issue 8).
+
+"Communicate with what you see": a beacon is trusted only while the observer's VD can vouch for
+it. :class:`SpoofDetector` is an optional component of :class:`~pipeline.mapper.DPIMapper`
+(``DPIMapper(spoof_detector=SpoofDetector(visibility))``). The mapper hands it every accepted
+beacon and, once per step, the claims, this epoch's VD points and the current mapping; a flagged
+D-ID is kept out of BIM (never enters the D-ID ⇄ P-ID table), is taken off any track holding it,
+its beacons are not fused, and :meth:`~pipeline.mapper.DPIMapper.select` never returns it (no EC
+unicast reaches it).
+
+Three rules, each with its threshold derived from a false-alarm budget
+(:class:`SpoofConfig`):
+
+**Unconfirmed** (ghost). Each epoch the latest beacon of a D-ID is extrapolated to ``t``
+(claim ``p + v τ``, covariance ``C + τ² C_v + (½ a_max τ²)² I``). The visibility model gives
+the probability ``Pd`` that the VD would detect a vehicle at the claim (0 outside every sensor's
+FOV and range shrunk by a 3σ margin of the claim, or behind a nearer track). The claim is
+*confirmed* when some VD point lies inside the χ²₃ gate ``confirm_probability`` of it
+(covariance claim + VD). Over a run of consecutive expected-but-unconfirmed epochs
+(``Pd > 0``; epochs with ``Pd = 0`` are neutral) an honest vehicle is missed with probability
+``Π (1 − Pd_k)``; the D-ID is flagged when that product is ``≤ α`` **and** the run holds at
+least ``n_min = ⌈min_unconfirmed_time / epoch_period⌉`` epochs. With independent misses a run
+that long starts at most once per epoch, so honest false alarms occur at most
+``α / epoch_period`` per vehicle-second in view: ``α = false_alarm_per_s · epoch_period``.
+Defaults: budget 1e-4 /s (ten times below the 1e-3 /s floor, the rest is margin for the
+gate's own misses and manoeuvres), 10 Hz → α = 1e-5; with Pd = 0.95 this takes
+N = ⌈ln α / ln 0.05⌉ = 4 misses, raised to n_min = 5 (0.5 s); with Pd = 0.7 (camera
+at 40–80 m) N = 10.
+
+**Liar** (position-shifting). For a D-ID mapped to a track that has a VD point this epoch the
+residual ``claim − VD point`` and its covariance ``S = C_claim + R_vd`` are kept for the last
+``liar_window`` seconds; the D-ID is flagged when at least ``liar_min_samples`` are held and the
+mean residual's Mahalanobis distance ``r̄ᵀ S̄⁻¹ r̄`` exceeds the χ²₃ quantile
+``liar_probability``. An honest residual is the sender's GNSS error (bias + white noise), whose
+covariance is the reported ``C``, plus VD noise: averaging can only shrink its covariance below
+``S̄``, so an honest vehicle's statistic is at most χ²₃ and exceeds the gate in at most
+``1 − liar_probability`` of the time. **Limit**: the GNSS bias is persistent (Gauss–Markov,
+τ ≈ 100 s), so a liar's constant offset ``k σ`` is indistinguishable from an honest bias of
+the same size: even the Neyman–Pearson test with a known offset direction detects at most
+``Φ(k − z_α)`` where α is the share of honest vehicles that may be flagged at a time (k = 3,
+α = 1e-3: 0.38). Offsets of ≥ 6σ are caught reliably (measured in ``dpi-testbed attack``).
+
+A mapped pair whose single-epoch residual fails the confirmation gate is not liar evidence:
+the detector *vetoes* that mapping (:attr:`SpoofDetector.vetoed`) and the mapper takes the D-ID
+off the track; a liar whose offset is that large is left without a confirming VD point where it
+claims to be and the unconfirmed rule flags it.
+
+**Jump** (D-ID thief, restamped replay). Consecutive beacons of one D-ID must be kinematically
+consistent: beacon ``b`` at ``t_b`` against the previous ``a`` at ``t_a`` predicted with its
+velocity, ``Δ = p_b − p_a − v_a (t_b − t_a)``, covariance
+``C_a + C_b + (t_b − t_a)² C_v + (½ a_jump (t_b − t_a)²)² I``; the D-ID is flagged when
+``Δᵀ S⁻¹ Δ`` exceeds the χ²₃ quantile ``jump_probability`` (1 − 1e-7: at 1 Hz beacons an honest
+vehicle trips it once in 10⁷ s). Two senders of one D-ID at different places (a thief; a
+replayer re-stamping old fixes) alternate and jump at every switch.
+
+The liar test of a D-ID that is not mapped (or flagged, hence kept out of the table) uses the
+VD point that confirms its claim (smallest NIS), so a flagged liar keeps being tested.
+
+**Clearing**. A flag clears when no rule that fired on the D-ID has fired for ``clear_after``
+seconds (doubled for each earlier flag of the same D-ID, at most ``clear_after_max``) and each
+has since seen ``clear_confirmations`` pieces of consistent evidence (VD confirmations for the
+unconfirmed rule, mean residuals inside the clearing gate for the liar rule, consistent beacons
+for the jump rule), **and** the last ``clear_confirmations`` liar tests of the D-ID, whichever
+rule flagged it, fell inside the stricter clearing gate (``clear_probability`` = 0.9,
+hysteresis: a claim that only just passes the confirmation gate does not earn trust back) —
+so an honest vehicle whose beacons were once wrong recovers, and a ghost that is never seen
+stays flagged. State of a D-ID the mapper forgets is dropped.
+
+Frames: world ENU [m, m/s], angles [rad]. Sensor angles are relative to the observer's heading
+(azimuth, counter-clockwise) and the local level (elevation).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections import deque
+from collections.abc import Callable, Mapping, Sequence
+
+import numpy as np
+from scipy.stats import chi2
+
+from .errors import InputError
+from .pids import ADPID, ObserverState
+
+RULES = ("unconfirmed", "liar", "jump")
+
+
+@dataclasses.dataclass(frozen=True)
+class SensorFOV:
+    """One VD sensor's coverage: range ``[min_range, max_range]`` [m], azimuth sector centred on
+    ``azimuth_center`` [rad, from the heading, CCW] with half width ``azimuth_half_width`` [rad]
+    (π = all round), elevation ``[elevation_min, elevation_max]`` [rad], detection probability
+    ``p_detect`` per epoch of a vehicle inside it."""
+
+    name: str
+    max_range: float
+    min_range: float = 0.0
+    azimuth_center: float = 0.0
+    azimuth_half_width: float = math.pi
+    elevation_min: float = -math.pi / 2
+    elevation_max: float = math.pi / 2
+    p_detect: float = 0.95
+
+    def __post_init__(self):
+        v = [self.max_range, self.min_range, self.azimuth_center, self.azimuth_half_width,
+             self.elevation_min, self.elevation_max, self.p_detect]
+        if not all(math.isfinite(x) for x in v):
+            raise InputError(f"sensor {self.name!r}: parameters must be finite, got {v}")
+        if not 0 <= self.min_range < self.max_range:
+            raise InputError(f"sensor {self.name!r}: need 0 <= min_range < max_range")
+        if not 0 < self.azimuth_half_width <= math.pi:
+            raise InputError(f"sensor {self.name!r}: azimuth_half_width must be in (0, π]")
+        if not -math.pi / 2 <= self.elevation_min < self.elevation_max <= math.pi / 2:
+            raise InputError(f"sensor {self.name!r}: elevation limits must be increasing "
+                             "within [-π/2, π/2]")
+        if not 0 <= self.p_detect < 1:
+            raise InputError(f"sensor {self.name!r}: p_detect must be in [0, 1)")
+
+
+@dataclasses.dataclass(frozen=True)
+class VisibilityModel:
+    """Where the observer's VD should see a vehicle: the union of ``sensors`` minus occlusion.
+
+    ``body_radius`` [m]: a nearer track hides a claim whose bearing lies within its angular
+    radius ``asin(body_radius / r_track)`` (0.6 m: the ZF-F1200's half wheelbase, the larger of
+    the paper's airframes — an assumption for every airframe). ``margin_sigma``: a claim counts
+    as inside a sensor's range/FOV only ``margin_sigma`` claim standard deviations inside its
+    edges (so an honest vehicle just outside is not expected). Tracks within that margin of the
+    claim are taken to be the claimed vehicle itself, not an occluder.
+    """
+
+    sensors: tuple[SensorFOV, ...]
+    body_radius: float = 0.6
+    margin_sigma: float = 3.0
+
+    def __post_init__(self):
+        if not self.sensors:
+            raise InputError("visibility: at least one sensor needed")
+        if not (self.body_radius >= 0 and self.margin_sigma >= 0):
+            raise InputError("visibility: body_radius and margin_sigma must be >= 0")
+
+    def __call__(self, observer: ObserverState, claims: np.ndarray, sigma: np.ndarray,
+                 occluders: np.ndarray) -> np.ndarray:
+        """Detection probability (n,) of claims (n, 3) world [m] with position std ``sigma``
+        (n,) [m], given the tracks ``occluders`` (m, 3) world [m]."""
+        rel = claims - observer.position
+        r = np.linalg.norm(rel, axis=1)
+        rs = np.maximum(r, 1e-9)
+        az = np.arctan2(rel[:, 1], rel[:, 0]) - observer.heading
+        el = np.arcsin(np.clip(rel[:, 2] / rs, -1, 1))
+        m = self.margin_sigma * sigma
+        ang_m = np.arctan2(m, rs)
+        miss = np.ones(len(claims))
+        for s in self.sensors:
+            daz = np.abs((az - s.azimuth_center + np.pi) % (2 * np.pi) - np.pi)
+            inside = (r >= s.min_range + m) & (r <= s.max_range - m) \
+                & (el >= s.elevation_min + ang_m) & (el <= s.elevation_max - ang_m)
+            if s.azimuth_half_width < math.pi:
+                inside &= daz <= s.azimuth_half_width - ang_m
+            miss = np.where(inside, miss * (1 - s.p_detect), miss)
+        pd = 1 - miss
+        if len(occluders) and len(claims):
+            orel = occluders - observer.position
+            ro = np.maximum(np.linalg.norm(orel, axis=1), 1e-9)
+            cosang = (rel @ orel.T) / (rs[:, None] * ro[None, :])
+            ang = np.arccos(np.clip(cosang, -1, 1))
+            radius = np.arcsin(np.clip(self.body_radius / ro, 0, 1))
+            itself = np.linalg.norm(claims[:, None] - occluders[None], axis=2) <= m[:, None]
+            nearer = ro[None, :] < (r - m)[:, None]
+            hidden = ((ang < radius[None, :]) & nearer & ~itself).any(axis=1)
+            pd = np.where(hidden, 0.0, pd)
+        return pd
+
+
+Visibility = Callable[[ObserverState, np.ndarray, np.ndarray, np.ndarray], np.ndarray]
+
+
+@dataclasses.dataclass(frozen=True)
+class SpoofConfig:
+    """Thresholds of :class:`SpoofDetector` (the module docstring derives them).
+
+    ``false_alarm_per_s``: design budget of the unconfirmed rule per honest vehicle-second in
+    view (1e-4, ten times below the 1e-3 floor of issue 8). ``epoch_period`` [s]: VD epoch
+    (0.1 s, the synthetic swarm's 10 Hz). ``min_unconfirmed_time`` [s]: shortest unconfirmed run
+    that flags (0.5 s, issue 8). ``confirm_probability``: χ²₃ gate of a VD confirmation
+    (0.9999, the mapper's beacon gate). ``a_max`` [m/s²]: acceleration margin of a claim's
+    extrapolation (5 m/s², an assumption above the synthetic swarm's 3 m/s²).
+    ``liar_window`` [s], ``liar_min_samples``, ``liar_probability`` (0.999: ≤ 0.1 % of the time
+    per honest vehicle). ``jump_probability`` (1 − 1e-7) and ``jump_a_max`` [m/s²] (10 m/s²: an
+    aggressive multirotor manoeuvre, an assumption). ``clear_after`` [s] (3 s) and
+    ``clear_confirmations`` (10 VD epochs = 1 s at 10 Hz; ``clear_beacons`` = 3 for the jump
+    rule) — assumptions; ``clear_probability`` (0.9): hysteresis of the liar test — a flag
+    clears only after ``clear_confirmations`` consecutive mean residuals inside this stricter
+    χ²₃ quantile (6.25 against the firing gate 16.27), applied to the mean of the window's
+    single-epoch NIS (robust to residuals of opposite sign that cancel in the mean residual
+    when an unmapped claim is confirmed by different VD points); each new flag of the same D-ID
+    doubles the wait, up to ``clear_after_max`` (60 s), so an attacker that stops lying
+    briefly is not trusted at once.
+    """
+
+    false_alarm_per_s: float = 1e-4
+    epoch_period: float = 0.1
+    min_unconfirmed_time: float = 0.5
+    confirm_probability: float = 0.9999
+    a_max: float = 5.0
+    liar_window: float = 3.0
+    liar_min_samples: int = 10
+    liar_probability: float = 0.999
+    jump_probability: float = 1 - 1e-7
+    jump_a_max: float = 10.0
+    clear_after: float = 3.0
+    clear_after_max: float = 60.0
+    clear_probability: float = 0.9
+    clear_confirmations: int = 10
+    clear_beacons: int = 3
+
+    def __post_init__(self):
+        for name in ("false_alarm_per_s", "epoch_period", "min_unconfirmed_time", "a_max",
+                     "liar_window", "jump_a_max", "clear_after", "clear_after_max"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0) or (v == 0 and name in (
+                    "false_alarm_per_s", "epoch_period")):
+                raise InputError(f"spoof config: {name} must be finite and > 0, got {v!r}")
+        for name in ("confirm_probability", "liar_probability", "jump_probability",
+                     "clear_probability"):
+            v = getattr(self, name)
+            if not 0 < v < 1:
+                raise InputError(f"spoof config: {name} must be in (0, 1), got {v!r}")
+        if self.false_alarm_per_s * self.epoch_period >= 1:
+            raise InputError("spoof config: false_alarm_per_s · epoch_period must be < 1")
+
+    @property
+    def alpha(self) -> float:
+        """Miss-run probability that flags: ``false_alarm_per_s · epoch_period``."""
+        return self.false_alarm_per_s * self.epoch_period
+
+    @property
+    def n_min(self) -> int:
+        """Shortest unconfirmed run [epochs]: ⌈min_unconfirmed_time / epoch_period⌉."""
+        return max(1, math.ceil(self.min_unconfirmed_time / self.epoch_period - 1e-9))
+
+    def misses_needed(self, p_detect: float) -> int:
+        """Epochs of misses that flag a vehicle seen with ``p_detect`` each epoch:
+        max(n_min, ⌈ln α / ln(1 − Pd)⌉)."""
+        return max(self.n_min, math.ceil(math.log(self.alpha) / math.log(1 - p_detect) - 1e-9))
+
+
+@dataclasses.dataclass
+class _State:
+    """Evidence on one D-ID."""
+
+    run_log_miss: float = 0.0
+    run_len: int = 0
+    residuals: deque = dataclasses.field(default_factory=deque)  # (t, r (3,), S (3, 3))
+    last: ADPID | None = None
+    times_flagged: int = 0
+    liar_ok: int = 0  # consecutive liar tests below the clearing gate
+    fired: dict = dataclasses.field(default_factory=dict)  # rule -> last time it fired
+    evidence: dict = dataclasses.field(default_factory=dict)  # rule -> consistent since fired
+
+
+@dataclasses.dataclass(frozen=True)
+class Flag:
+    """A flagged D-ID: the ``rule`` that raised it first and when (``t`` [s])."""
+
+    d_id: str
+    rule: str
+    t: float
+
+
+class SpoofDetector:
+    """Flags D-IDs whose beacons the observer's VD does not confirm (module docstring).
+
+    ``visibility``: a :class:`VisibilityModel` or any callable with its signature.
+    ``config``: :class:`SpoofConfig`. After each mapper step :attr:`flagged` holds the flagged
+    D-IDs, :attr:`flags` their :class:`Flag` records, :attr:`history` every flag raised and
+    cleared (``(t, d_id, rule, "raised"|"cleared")``), :attr:`counters` the rule firings.
+    :attr:`vetoed`: D-IDs whose mapping this epoch failed the confirmation gate against their
+    own track's VD point — a wrong mapping, not evidence against the sender (an honest vehicle
+    out of view can be matched to a visible track when its partner's beacon is missing); the
+    mapper takes them off their tracks for this epoch without flagging them.
+    """
+
+    def __init__(self, visibility: Visibility, config: SpoofConfig | None = None):
+        if not callable(visibility):
+            raise InputError("visibility: a VisibilityModel or a callable")
+        self.visibility = visibility
+        self.config = config or SpoofConfig()
+        c = self.config
+        self._confirm_gate = float(chi2.ppf(c.confirm_probability, 3))
+        self._liar_gate = float(chi2.ppf(c.liar_probability, 3))
+        self._jump_gate = float(chi2.ppf(c.jump_probability, 3))
+        self._clear_gate = float(chi2.ppf(c.clear_probability, 3))
+        self._log_alpha = math.log(c.alpha)
+        self._state: dict[str, _State] = {}
+        self.flags: dict[str, Flag] = {}
+        self.history: list[tuple[float, str, str, str]] = []
+        self.counters = {r: 0 for r in RULES}
+        self.vetoed: set[str] = set()
+
+    @property
+    def flagged(self) -> frozenset[str]:
+        return frozenset(self.flags)
+
+    def is_flagged(self, d_id: str) -> bool:
+        return d_id in self.flags
+
+    # -- evidence ---------------------------------------------------------------------------
+    def _fire(self, d_id: str, rule: str, t: float) -> None:
+        st = self._state[d_id]
+        st.fired[rule] = t
+        st.evidence[rule] = 0
+        self.counters[rule] += 1
+        if d_id not in self.flags:
+            st.times_flagged += 1
+            self.flags[d_id] = Flag(d_id, rule, t)
+            self.history.append((t, d_id, rule, "raised"))
+
+    def _consistent(self, d_id: str, rule: str) -> None:
+        st = self._state[d_id]
+        if rule in st.fired:
+            st.evidence[rule] += 1
+
+    def on_beacons(self, t: float, beacons: Sequence[ADPID]) -> None:
+        """Jump rule over the beacons the mapper accepted this step (in arrival order)."""
+        c = self.config
+        for b in sorted(beacons, key=lambda b: b.t):
+            st = self._state.setdefault(b.d_id, _State())
+            a = st.last
+            st.last = b
+            if a is None or b.t <= a.t:
+                continue
+            dt = b.t - a.t
+            pred = a.position + (dt * a.velocity if a.velocity is not None else 0.0)
+            S = a.position_cov + b.position_cov + (0.5 * c.jump_a_max * dt**2) ** 2 * np.eye(3)
+            if a.velocity is not None:
+                S = S + dt**2 * a.velocity_cov
+            d = b.position - pred
+            if float(d @ np.linalg.solve(S, d)) > self._jump_gate:
+                self._fire(b.d_id, "jump", t)
+            else:
+                self._consistent(b.d_id, "jump")
+
+    def _claims(self, t: float, ad: Mapping[str, ADPID], max_age: float):
+        c = self.config
+        ids, pos, cov = [], [], []
+        for d, b in ad.items():
+            tau = t - b.t
+            if tau > max_age:
+                continue
+            p, C = b.position, b.position_cov.copy()
+            if b.velocity is not None:
+                p = p + tau * b.velocity
+                C = C + tau**2 * b.velocity_cov
+            C = C + (0.5 * c.a_max * tau**2) ** 2 * np.eye(3)
+            ids.append(d)
+            pos.append(p)
+            cov.append(C)
+        if not ids:
+            return ids, np.zeros((0, 3)), np.zeros((0, 3, 3))
+        return ids, np.array(pos), np.array(cov)
+
+    def on_epoch(self, t: float, observer: ObserverState, ad: Mapping[str, ADPID],
+                 max_age: float, vd_points: np.ndarray, vd_cov: np.ndarray,
+                 mapped: Mapping[str, int], tracks: np.ndarray) -> None:
+        """Unconfirmed and liar rules at time ``t`` [s].
+
+        ``ad``: the mapper's AD table (latest beacon per D-ID; entries older than ``max_age``
+        [s] are not claims). ``vd_points`` (M, 3) world [m] with ``vd_cov`` (M, 3, 3) [m²]: this
+        epoch's VD P-IDs. ``mapped``: D-ID → index of the VD point of the track holding it.
+        ``tracks`` (n, 3) world [m]: track positions (occluders).
+        """
+        c = self.config
+        self.vetoed = set()
+        for d in [d for d in self._state if d not in ad]:  # the mapper forgot it
+            del self._state[d]
+            if self.flags.pop(d, None) is not None:
+                self.history.append((t, d, "forgotten", "cleared"))
+        ids, claims, ccov = self._claims(t, ad, max_age)
+        if ids:
+            sigma = np.sqrt(np.trace(ccov, axis1=1, axis2=2) / 3)
+            pd = np.asarray(self.visibility(observer, claims, sigma, tracks), float)
+            if pd.shape != (len(ids),):
+                raise InputError(f"visibility: returned shape {pd.shape}, expected "
+                                 f"({len(ids)},)")
+            confirmed = np.zeros(len(ids), bool)
+            best = np.full(len(ids), -1)
+            if len(vd_points):
+                diff = claims[:, None, :] - vd_points[None, :, :]
+                S = ccov[:, None] + vd_cov[None, :]
+                nis = np.einsum("nmi,nmi->nm", diff, np.linalg.solve(S, diff[..., None])[..., 0])
+                confirmed = (nis <= self._confirm_gate).any(axis=1)
+                best = np.where(confirmed, np.argmin(nis, axis=1), -1)
+            for k, d in enumerate(ids):
+                st = self._state.setdefault(d, _State())
+                if confirmed[k]:
+                    st.run_log_miss, st.run_len = 0.0, 0
+                    self._consistent(d, "unconfirmed")
+                elif pd[k] > 0:
+                    st.run_log_miss += math.log1p(-min(float(pd[k]), 1 - 1e-12))
+                    st.run_len += 1
+                    if st.run_len >= c.n_min and st.run_log_miss <= self._log_alpha:
+                        self._fire(d, "unconfirmed", t)
+            for k, d in enumerate(ids):
+                i = mapped.get(d)
+                if i is None:  # not mapped (or flagged): the VD point that confirms it
+                    if best[k] < 0:
+                        continue
+                    i = int(best[k])
+                r, S = claims[k] - vd_points[i], ccov[k] + vd_cov[i]
+                if float(r @ np.linalg.solve(S, r)) > self._confirm_gate:
+                    self.vetoed.add(d)  # the mapping, not the sender, is wrong
+                else:
+                    self._liar(d, t, r, S)
+        self._clear(t)
+
+    def _liar(self, d: str, t: float, r: np.ndarray, S: np.ndarray) -> None:
+        c = self.config
+        q = self._state[d].residuals
+        q.append((t, r, S))
+        while q and q[0][0] < t - c.liar_window:
+            q.popleft()
+        if len(q) < c.liar_min_samples:
+            return
+        rbar = np.mean([x[1] for x in q], axis=0)
+        Sbar = np.mean([x[2] for x in q], axis=0)
+        nis = float(rbar @ np.linalg.solve(Sbar, rbar))
+        mean_nis = float(np.mean([x[1] @ np.linalg.solve(x[2], x[1]) for x in q]))
+        st = self._state[d]
+        ok = mean_nis <= self._clear_gate
+        st.liar_ok = st.liar_ok + 1 if ok else 0
+        if nis > self._liar_gate:
+            self._fire(d, "liar", t)
+        elif ok:
+            self._consistent(d, "liar")
+
+    def _clear(self, t: float) -> None:
+        c = self.config
+        need = {"unconfirmed": c.clear_confirmations, "liar": c.clear_confirmations,
+                "jump": c.clear_beacons}
+        for d in list(self.flags):
+            st = self._state[d]
+            wait = min(c.clear_after * 2.0 ** (st.times_flagged - 1), c.clear_after_max)
+            if st.liar_ok >= c.clear_confirmations and all(
+                    t - tf >= wait and st.evidence[r] >= need[r] for r, tf in st.fired.items()):
+                del self.flags[d]
+                st.fired.clear()
+                st.evidence.clear()
+                self.history.append((t, d, "all", "cleared"))
+
+
+def synthetic_visibility(config, vd_range: float | None = None) -> VisibilityModel:
+    """The visibility of :mod:`pipeline.synthetic`'s observer: 360° coverage (its assumption of
+    several cameras) with detection probability ``config.p_detect`` out to ``vd_range`` [m]
+    (default: the diagonal of the box, i.e. everywhere)."""
+    reach = float(np.linalg.norm(config.box)) if vd_range is None else float(vd_range)
+    return VisibilityModel((SensorFOV("synthetic-360", reach, p_detect=config.p_detect),))
