@@ -10,14 +10,19 @@ Schemes (one interface, :data:`SCHEMES`; default :data:`DEFAULT_SCHEME` = ``"ed2
   A receiver holds only public keys, so capturing one vehicle (or reading any receiver's
   keyring) lets an attacker sign as *that* vehicle only, whose key can then be revoked; every
   beacon is attributable to one key (non-repudiation). Cost: a 64-byte tag (113-byte packet),
-  and a verification of the order of 50–150 µs per beacon (``dpi-testbed bench --only
-  trust``), i.e. ≈ 0.1–0.2 s of one core per second for a receiver that hears all of 140 UAVs
-  at 10 Hz — affordable on a companion computer, and the receiver drops stale and replayed
-  packets before the signature check.
+  and ≈ 150 µs per verification, 50 µs per signature (``dpi-testbed bench --only trust`` on
+  the 2-core development machine; 35× a plain decode), i.e. ≈ 0.2 s of one core per second
+  for a receiver that hears all of 140 UAVs at 10 Hz — affordable on a companion computer, and
+  the receiver drops stale and replayed packets before the signature check.
 - ``hmac-sha256-128`` — RFC 2104 HMAC-SHA256 truncated to 128 bits (RFC 4868) under one swarm
-  secret. Tag 16 bytes (65-byte packet), ≈ 1–2 µs per beacon; but every member holds the
-  secret, so one captured vehicle (a D-ID thief) can forge beacons for *every* D-ID. Use it only
-  where the airtime or CPU budget rules Ed25519 out and members are trusted.
+  secret. Tag 16 bytes (65-byte packet), ≈ 2 µs per MAC (≈ 10–16 µs for the whole receiver
+  check, mostly Python parsing); but every member holds the secret, so one captured vehicle (a
+  D-ID thief) can forge beacons for *every* D-ID. Use it only where the airtime or CPU budget
+  rules Ed25519 out and members are trusted.
+
+In a simulation every receiver of a broadcast checks the same bytes; a shared
+:class:`TagCache` checks each tag once (identical verdicts; :class:`~testbed.sensors.
+SensorSuite` uses one).
 
 The tag covers ``DOMAIN`` + bytes 0–44 of the version-2 packet (:mod:`testbed.beacon_wire`):
 the whole body including D-ID, sequence number and timestamp, plus scheme, key id and tag
