@@ -189,6 +189,9 @@ class SpoofConfig:
     ``liar_window`` [s], ``liar_min_samples``, ``liar_probability`` (0.999: ≤ 0.1 % of the time
     per honest vehicle). ``jump_probability`` (1 − 1e-7) and ``jump_a_max`` [m/s²] (10 m/s²: an
     aggressive multirotor manoeuvre, an assumption). ``clear_after`` [s] (3 s) and
+    ``pd_adapt_tau`` [s] (5 s) and ``pd_adapt_min`` (20 expected epochs): the model's Pd is
+    scaled down by the detection rate measured on trusted D-IDs (a degraded VD — fog, a
+    detector missing 20 % — must not turn honest misses into ghosts); 0 disables.
     ``clear_confirmations`` (10 VD epochs = 1 s at 10 Hz; ``clear_beacons`` = 3 for the jump
     rule) — assumptions; ``clear_probability`` (0.9): hysteresis of the liar test — a flag
     clears only after ``clear_confirmations`` consecutive mean residuals inside this stricter
@@ -212,6 +215,8 @@ class SpoofConfig:
     clear_after: float = 3.0
     clear_after_max: float = 60.0
     clear_probability: float = 0.9
+    pd_adapt_tau: float = 5.0
+    pd_adapt_min: float = 20.0
     clear_confirmations: int = 10
     clear_beacons: int = 3
 
@@ -298,6 +303,10 @@ class SpoofDetector:
         self.history: list[tuple[float, str, str, str]] = []
         self.counters = {r: 0 for r in RULES}
         self.vetoed: set[str] = set()
+        self.pd_scale = 1.0
+        self._pd_t: float | None = None
+        self._pd_counts = np.zeros(3)  # EWMA: expected epochs, Σ model Pd, Σ detected
+        self._prev_mapped: set[str] = set()
 
     @property
     def flagged(self) -> frozenset[str]:
@@ -384,6 +393,7 @@ class SpoofDetector:
             if pd.shape != (len(ids),):
                 raise InputError(f"visibility: returned shape {pd.shape}, expected "
                                  f"({len(ids)},)")
+            pd = self._adapt_pd(t, ids, pd, mapped)
             confirmed = np.zeros(len(ids), bool)
             best = np.full(len(ids), -1)
             if len(vd_points):
@@ -414,6 +424,27 @@ class SpoofDetector:
                 else:
                     self._liar(d, t, r, S)
         self._clear(t)
+
+    def _adapt_pd(self, t, ids, pd, mapped) -> np.ndarray:
+        """Scale the model's Pd by the detection rate measured on trusted D-IDs (mapped now or
+        last epoch, not flagged, expected visible): EWMA counts with time constant
+        ``pd_adapt_tau``; the scale min(1, measured / model) is used once ``pd_adapt_min``
+        expected epochs are held."""
+        c = self.config
+        if c.pd_adapt_tau <= 0:
+            return pd
+        dt = 0.0 if self._pd_t is None else max(t - self._pd_t, 0.0)
+        self._pd_t = t
+        self._pd_counts *= math.exp(-dt / c.pd_adapt_tau)
+        for k, d in enumerate(ids):
+            if pd[k] > 0 and d not in self.flags and (d in mapped or d in self._prev_mapped):
+                self._pd_counts += (1.0, pd[k], float(d in mapped))
+        self._prev_mapped = set(mapped)
+        n, model, seen = self._pd_counts
+        if n < c.pd_adapt_min or model <= 0:
+            return pd
+        self.pd_scale = min(1.0, seen / model)
+        return pd * self.pd_scale
 
     def _liar(self, d: str, t: float, r: np.ndarray, S: np.ndarray) -> None:
         c = self.config

@@ -1,0 +1,314 @@
+r"""Fault injection for the DPI-Mapping streams (issue 8): a frozen :class:`FaultConfig` and a
+seeded :class:`FaultInjector` whose filters a caller applies to its beacon and VD streams.
+
+Faults (each off by default):
+
+- **Packet loss** ``packet_loss``: every beacon is lost independently with this probability.
+- **Burst loss** ``burst``: a :class:`GilbertElliott` two-state chain per sender (Gilbert 1960,
+  Elliott 1963): per packet the link moves good → bad with ``p_good_to_bad`` and bad → good with
+  ``p_bad_to_good``; a packet is lost with ``loss_good`` / ``loss_bad`` in the state. Stationary
+  bad share ``π_B = p_gb / (p_gb + p_bg)``, mean loss ``π_G h_G + π_B h_B``, mean burst (bad
+  sojourn) ``1 / p_bg`` packets. :meth:`GilbertElliott.from_loss` picks the chain for a mean
+  loss and burst length (h_G = 0, h_B = 1, the "simple Gilbert" model).
+- **Detector misses** ``detector_miss``: every VD P-ID is dropped with this probability.
+- **Sensor dropout** ``sensor_dropouts``: :class:`Span` s during which every VD P-ID of the
+  named source (``"camera"``, ``"radar"``; ``None`` = all) is dropped.
+- **GNSS outage** ``gnss_outages``: spans per sender D-ID (``None`` = all). Mode ``"drop"``:
+  no fix, no beacon. Mode ``"hold"``: the beacon carries the last fix before the outage,
+  dead-reckoned with its velocity, covariance grown by ``τ² C_v + (½ a τ²)² I`` with
+  ``hold_accel`` (3 m/s², the synthetic swarm's ``a_max``; an assumption).
+- **Clock offset** ``clock_offsets``: ``(d_id, offset [s])``; the sender's time stamps are
+  shifted by its offset. A stamp later than the receiver's time is dropped by
+  :meth:`FaultInjector.beacons` and counted (``future``): a receiver must not hand the mapper a
+  beacon from the future (the mapper rejects the whole step with ``InputError``).
+- **Sudden manoeuvre** ``manoeuvres``: :class:`Manoeuvre` ``(d_id, t, delta_v)``, a step change
+  of a vehicle's velocity; :meth:`FaultConfig.manoeuvres_due` lists those due in an interval and
+  the caller applies them to its truth (e.g. ``swarm.vel``).
+
+``active``: spans during which the random faults (packet loss, burst loss, detector misses)
+apply; empty = always. Every draw comes from the injector's own ``numpy.random.Generator``, so
+the faulted and the clean stream share the simulation's draws (a paired comparison).
+
+:func:`recovery_study` runs the demonstration of issue 8 on the synthetic swarm: a clean and a
+faulted mapper side by side, mapping accuracy per time bin, during the fault and after it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from testbed.errors import ConfigError
+
+
+def _prob(name: str, p: float) -> None:
+    if not (math.isfinite(p) and 0 <= p <= 1):
+        raise ConfigError(f"faults: {name} must be a probability in [0, 1], got {p!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class GilbertElliott:
+    """Two-state burst-loss chain (module docstring). Probabilities per packet."""
+
+    p_good_to_bad: float
+    p_bad_to_good: float
+    loss_good: float = 0.0
+    loss_bad: float = 1.0
+
+    def __post_init__(self):
+        for f in dataclasses.fields(self):
+            _prob(f.name, getattr(self, f.name))
+        if self.p_good_to_bad + self.p_bad_to_good == 0:
+            raise ConfigError("faults: Gilbert–Elliott chain never changes state")
+
+    @property
+    def bad_share(self) -> float:
+        """Stationary probability of the bad state."""
+        return self.p_good_to_bad / (self.p_good_to_bad + self.p_bad_to_good)
+
+    @property
+    def mean_loss(self) -> float:
+        """Stationary packet loss probability."""
+        b = self.bad_share
+        return (1 - b) * self.loss_good + b * self.loss_bad
+
+    @property
+    def mean_burst(self) -> float:
+        """Mean sojourn in the bad state [packets]."""
+        return math.inf if self.p_bad_to_good == 0 else 1 / self.p_bad_to_good
+
+    @classmethod
+    def from_loss(cls, mean_loss: float, mean_burst: float) -> GilbertElliott:
+        """Simple Gilbert chain (h_G = 0, h_B = 1) with the given mean loss in [0, 1) and mean
+        burst length ≥ 1 [packets]: p_bg = 1/burst, p_gb = loss·p_bg / (1 − loss)."""
+        _prob("mean_loss", mean_loss)
+        if mean_loss >= 1 or not mean_burst >= 1:
+            raise ConfigError("faults: need mean_loss < 1 and mean_burst >= 1")
+        p_bg = 1 / mean_burst
+        return cls(min(mean_loss * p_bg / (1 - mean_loss), 1.0), p_bg)
+
+
+@dataclasses.dataclass(frozen=True)
+class Span:
+    """``[start, end)`` [s] for ``target`` (a D-ID or a VD source name; None = all)."""
+
+    start: float
+    end: float
+    target: str | None = None
+
+    def __post_init__(self):
+        if not (math.isfinite(self.start) and math.isfinite(self.end) and self.start < self.end):
+            raise ConfigError(f"faults: span needs finite start < end, got "
+                              f"[{self.start}, {self.end})")
+
+    def covers(self, t: float, target: str | None = None) -> bool:
+        return self.start <= t < self.end and (self.target is None or self.target == target)
+
+
+@dataclasses.dataclass(frozen=True)
+class Manoeuvre:
+    """At time ``t`` [s] vehicle ``d_id``'s velocity changes by ``delta_v`` (3,) [m/s]."""
+
+    d_id: str
+    t: float
+    delta_v: tuple[float, float, float]
+
+    def __post_init__(self):
+        if len(self.delta_v) != 3 or not all(math.isfinite(v) for v in (self.t, *self.delta_v)):
+            raise ConfigError(f"faults: manoeuvre of {self.d_id!r} needs finite t and 3 "
+                              "velocity components")
+
+
+@dataclasses.dataclass(frozen=True)
+class FaultConfig:
+    """Fault model parameters (module docstring); all off by default."""
+
+    packet_loss: float = 0.0
+    burst: GilbertElliott | None = None
+    detector_miss: float = 0.0
+    active: tuple[Span, ...] = ()
+    sensor_dropouts: tuple[Span, ...] = ()
+    gnss_outages: tuple[Span, ...] = ()
+    gnss_outage_mode: str = "drop"
+    hold_accel: float = 3.0
+    clock_offsets: tuple[tuple[str, float], ...] = ()
+    manoeuvres: tuple[Manoeuvre, ...] = ()
+
+    def __post_init__(self):
+        _prob("packet_loss", self.packet_loss)
+        _prob("detector_miss", self.detector_miss)
+        if self.gnss_outage_mode not in ("drop", "hold"):
+            raise ConfigError(f"faults: gnss_outage_mode 'drop' or 'hold', not "
+                              f"{self.gnss_outage_mode!r}")
+        if not (math.isfinite(self.hold_accel) and self.hold_accel >= 0):
+            raise ConfigError("faults: hold_accel must be >= 0")
+        for d, off in self.clock_offsets:
+            if not math.isfinite(off):
+                raise ConfigError(f"faults: clock offset of {d!r} must be finite")
+
+    def is_active(self, t: float) -> bool:
+        """Whether the random faults apply at ``t`` [s]."""
+        return not self.active or any(s.covers(t) for s in self.active)
+
+    def manoeuvres_due(self, t_prev: float, t: float) -> list[Manoeuvre]:
+        """Manoeuvres with ``t_prev < m.t <= t``."""
+        return [m for m in self.manoeuvres if t_prev < m.t <= t]
+
+
+class FaultInjector:
+    """Applies a :class:`FaultConfig` to streams; draws from ``rng``. :attr:`counters` counts
+    what each fault removed or changed."""
+
+    def __init__(self, config: FaultConfig, rng: np.random.Generator):
+        self.c, self.rng = config, rng
+        self._bad: dict[str, bool] = {}
+        self._last_fix: dict[str, object] = {}
+        self._offsets = dict(config.clock_offsets)
+        self.counters = {"lost": 0, "burst_lost": 0, "gnss_dropped": 0, "gnss_held": 0,
+                         "future": 0, "missed": 0, "sensor_dropped": 0}
+
+    def _burst_lost(self, sender: str) -> bool:
+        ge = self.c.burst
+        bad = self._bad.get(sender, bool(self.rng.uniform() < ge.bad_share))
+        bad = (self.rng.uniform() >= ge.p_bad_to_good) if bad else \
+            (self.rng.uniform() < ge.p_good_to_bad)
+        self._bad[sender] = bad
+        return bool(self.rng.uniform() < (ge.loss_bad if bad else ge.loss_good))
+
+    def beacons(self, t: float, beacons: Sequence) -> list:
+        """The beacons (records with ``d_id``, ``t``, ``position``, ``position_cov``, optional
+        ``velocity``, ``velocity_cov``) that reach a receiver at time ``t`` [s]."""
+        c, out = self.c, []
+        active = c.is_active(t)
+        for b in beacons:
+            if any(s.covers(b.t, b.d_id) for s in c.gnss_outages):
+                last = self._last_fix.get(b.d_id)
+                if c.gnss_outage_mode == "drop" or last is None:
+                    self.counters["gnss_dropped"] += 1
+                    continue
+                b = self._held(last, b.t)
+                self.counters["gnss_held"] += 1
+            else:
+                self._last_fix[b.d_id] = b
+            if active and c.burst is not None and self._burst_lost(b.d_id):
+                self.counters["burst_lost"] += 1
+                continue
+            if active and c.packet_loss and self.rng.uniform() < c.packet_loss:
+                self.counters["lost"] += 1
+                continue
+            off = self._offsets.get(b.d_id, 0.0)
+            if off:
+                b = dataclasses.replace(b, t=b.t + off)
+                if b.t > t:
+                    self.counters["future"] += 1
+                    continue
+            out.append(b)
+        return out
+
+    def _held(self, last, t_b: float):
+        tau = t_b - last.t
+        pos, cov = last.position, last.position_cov
+        if getattr(last, "velocity", None) is not None:
+            pos = pos + tau * last.velocity
+            cov = cov + tau**2 * last.velocity_cov
+        cov = cov + (0.5 * self.c.hold_accel * tau**2) ** 2 * np.eye(3)
+        return dataclasses.replace(last, t=t_b, position=pos, position_cov=cov)
+
+    def vd(self, t: float, vd_pids: Sequence, truth: Sequence | None = None):
+        """VD P-IDs (records with ``source``) left at time ``t`` [s]; with ``truth`` (one label
+        per P-ID) returns ``(vd, truth)`` filtered alike."""
+        c = self.c
+        keep = []
+        active = c.is_active(t)
+        for i, p in enumerate(vd_pids):
+            if any(s.covers(t, getattr(p, "source", None)) for s in c.sensor_dropouts):
+                self.counters["sensor_dropped"] += 1
+                continue
+            if active and c.detector_miss and self.rng.uniform() < c.detector_miss:
+                self.counters["missed"] += 1
+                continue
+            keep.append(i)
+        vd = [vd_pids[i] for i in keep]
+        if truth is None:
+            return vd
+        return vd, [truth[i] for i in keep]
+
+
+def recovery_study(seeds: Sequence[int] = range(8), k: int = 20, duration: float = 40.0,
+                   fault: tuple[float, float] = (15.0, 25.0), packet_loss: float = 0.3,
+                   detector_miss: float = 0.2, burst: GilbertElliott | None = None,
+                   bin_s: float = 0.5, warmup: float = 5.0, spoof: bool = False) -> dict:
+    """Mapping accuracy of DPI-Mapping on the synthetic swarm (``k`` neighbours, the default
+    :class:`~pipeline.synthetic.SwarmConfig` otherwise) with ``packet_loss`` and
+    ``detector_miss`` applied during ``fault`` = (start, end) [s], next to a clean mapper fed the
+    same swarm (paired: the faults draw from their own generator).
+
+    Accuracy = share of the epoch's VD P-IDs whose track carries the true D-ID (as
+    :func:`pipeline.mapping_study.mapping_study`'s ``correct``). Returns ``bins_t`` [s] (bin
+    starts), ``faulted`` and ``clean`` accuracy per bin (pooled over seeds), ``during`` (pooled
+    over the fault), ``normal`` (clean, pooled after ``warmup``), ``after`` (faulted, pooled
+    from 2 s after the fault), ``min_bin_during``, ``recovery_s`` (from the fault's end to the
+    start of the first bin from which every faulted bin is within ``tolerance`` of its clean
+    bin; ``tolerance`` = 3 binomial standard errors of a bin), counters. With ``spoof`` both
+    mappers carry a :class:`~pipeline.spoofing.SpoofDetector` (nominal Pd of the swarm, not told
+    of the fault) and ``spoof_flags`` counts the flags raised on these honest vehicles.
+    """
+    from pipeline.mapper import DPIMapper
+    from pipeline.spoofing import SpoofDetector, synthetic_visibility
+    from pipeline.synthetic import SwarmConfig, SyntheticSwarm
+
+    fc = FaultConfig(packet_loss=packet_loss, detector_miss=detector_miss, burst=burst,
+                     active=(Span(*fault),))
+    nb = math.ceil(duration / bin_s)
+    hit = np.zeros((2, nb))
+    n = np.zeros((2, nb))
+    counters: dict[str, int] = {}
+    for seed in seeds:
+        sw = SyntheticSwarm(SwarmConfig(k=k), np.random.default_rng(seed))
+        inj = FaultInjector(fc, np.random.default_rng([seed, 1]))
+        dets = [SpoofDetector(synthetic_visibility(sw.c)) if spoof else None for _ in "cf"]
+        clean, faulted = (DPIMapper(spoof_detector=d) for d in dets)
+        for _ in range(round(duration / sw.c.dt)):
+            ep = sw.step()
+            b = min(int(ep.t / bin_s), nb - 1)
+            for j, (mapper, vd, truth, beacons) in enumerate((
+                    (clean, ep.vd_pids, ep.vd_truth, ep.beacons),
+                    (faulted, *inj.vd(ep.t, ep.vd_pids, ep.vd_truth),
+                     inj.beacons(ep.t, ep.beacons)))):
+                for tr in mapper.step(ep.t, ep.observer, vd, beacons):
+                    if tr.vd_index is not None:
+                        n[j, b] += 1
+                        hit[j, b] += tr.d_id == truth[tr.vd_index]
+        for key, v in inj.counters.items():
+            counters[key] = counters.get(key, 0) + v
+        if spoof:
+            for name, d in zip(("spoof_flags_clean", "spoof_flags_faulted"), dets, strict=True):
+                counters[name] = counters.get(name, 0) + sum(
+                    h[3] == "raised" for h in d.history)
+    acc = hit / np.maximum(n, 1)
+    t0 = np.arange(nb) * bin_s
+    during = (t0 >= fault[0]) & (t0 + bin_s <= fault[1])
+    after = t0 >= fault[1] + 2.0
+    normal = t0 >= warmup
+    se = np.sqrt(np.clip(acc[1] * (1 - acc[1]), 1e-6, None) / np.maximum(n[1], 1))
+    ok = acc[1] >= acc[0] - 3 * se
+    rec = None
+    for i in np.flatnonzero(t0 >= fault[1]):
+        if ok[i:].all():
+            rec = float(t0[i] - fault[1])
+            break
+
+    def pooled(j, mask):
+        return float(hit[j, mask].sum() / max(n[j, mask].sum(), 1))
+
+    return {"bins_t": t0.tolist(), "faulted": acc[1].tolist(), "clean": acc[0].tolist(),
+            "during": pooled(1, during), "clean_during": pooled(0, during),
+            "normal": pooled(0, normal), "after": pooled(1, after),
+            "clean_after": pooled(0, after),
+            "min_bin_during": float(acc[1][during].min()), "recovery_s": rec,
+            "counters": counters, "seeds": list(seeds), "k": k, "fault_s": list(fault),
+            "packet_loss": packet_loss, "detector_miss": detector_miss,
+            "burst": None if burst is None else dataclasses.asdict(burst)}

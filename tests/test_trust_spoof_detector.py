@@ -1,0 +1,149 @@
+"""The spoof detector (pipeline.spoofing): thresholds against their formulas, the visibility
+model against hand geometry, the miss-run rule against Monte Carlo, and the mapper with it."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from pipeline.attacks import AttackConfig, run_trial
+from pipeline.errors import InputError
+from pipeline.pids import ADPID, ObserverState
+from pipeline.spoofing import SensorFOV, SpoofConfig, SpoofDetector, VisibilityModel
+
+GNSS = np.diag([5.0, 5.0, 10.0])
+OBS = ObserverState(0.0, np.zeros(3), heading=0.0)
+C20, S20 = math.cos(math.radians(20)), math.sin(math.radians(20))
+C15, S15 = math.cos(math.radians(15)), math.sin(math.radians(15))  # inside ±35° less 3σ/r
+
+
+def test_misses_needed_follows_the_false_alarm_budget():
+    # (1 − Pd)^N ≤ α = budget · epoch: Pd 0.95 → N = ⌈ln 1e-5 / ln 0.05⌉ = 4 < n_min 5 (0.5 s);
+    # Pd 0.7 → ⌈ln 1e-5 / ln 0.3⌉ = 10.
+    c = SpoofConfig()
+    assert c.alpha == pytest.approx(1e-5) and c.n_min == 5
+    assert c.misses_needed(0.95) == 5
+    assert c.misses_needed(0.7) == 10
+    assert 0.3**10 <= c.alpha < 0.3**9
+
+
+def test_visibility_fov_range_union_and_occlusion():
+    front = SensorFOV("front", 100.0, azimuth_half_width=math.radians(35), p_detect=0.9)
+    rear = SensorFOV("radar", 30.0, p_detect=0.5)
+    vis = VisibilityModel((front, rear), body_radius=0.6, margin_sigma=3.0)
+    claims = np.array([[50.0, 0, 0],      # front only
+                       [20.0 * C15, 20.0 * S15, 0],  # front and radar: 1 − 0.1·0.5
+                       [-20.0, 0, 0],     # behind, radar only
+                       [-50.0, 0, 0],     # behind, beyond the radar
+                       [98.0, 0, 0],      # inside 100 m but not by 3σ = 3 m
+                       [60.0 * C20, 60.0 * S20, 0]])  # behind a track at 30 m, same bearing
+    sigma = np.ones(len(claims))
+    # occluders: a track at 30 m on bearing 20° (0.2 m above the line), and the claimed
+    # vehicles at 50 m and 20 m themselves (within 3σ of their claims: not occluders)
+    occ = np.array([[30.0 * C20, 30.0 * S20, 0.2], [50.0, 0, 0], [20.0 * C15, 20.0 * S15, 0]])
+    pd = vis(OBS, claims, sigma, occ)
+    # The track at 30 m subtends asin(0.6/30) = 1.15°; the claim at 60 m lies 0.38° off it.
+    # (bearing 20° is inside the front sensor's ±35°, so without it the claim had Pd 0.9)
+    np.testing.assert_allclose(pd, [0.9, 0.95, 0.5, 0.0, 0.0, 0.0])
+    # 2° off the occluder's bearing is visible again
+    a2 = math.radians(22.0)
+    c2 = np.array([[60.0 * math.cos(a2), 60.0 * math.sin(a2), 0.0]])
+    assert vis(OBS, c2, np.ones(1), occ)[0] == pytest.approx(0.9)
+
+
+def _beacon(d, t, p):
+    return ADPID(d, t, np.asarray(p, float), GNSS, np.zeros(3), 0.01 * np.eye(3))
+
+
+def test_miss_run_rule_fires_at_the_rate_of_n_misses_in_a_row():
+    # Oracle: with independent misses (prob q) the last N epochs are all misses with
+    # probability q^N, so the rule fires on a share q^N of the epochs. Pd = 0.5, α = 0.13 → N = 3
+    # (0.5³ = 0.125 ≤ 0.13 < 0.25), n_min = 1: expected share 0.125. 6000 epochs; the firing
+    # indicator is correlated over ~N epochs, so its SE is ≈ √(N·p(1−p)/n) = 0.0074; ±4 SE.
+    cfg = SpoofConfig(false_alarm_per_s=1.3, epoch_period=0.1, min_unconfirmed_time=0.1,
+                      clear_after=0.0, clear_confirmations=1, liar_min_samples=10**6)
+    vis = VisibilityModel((SensorFOV("all", 500.0, p_detect=0.5),))
+    sd = SpoofDetector(vis, cfg)
+    rng = np.random.default_rng(7)
+    p = np.array([40.0, 10.0, 5.0])
+    n = 6000
+    for k in range(n):
+        t = 0.1 * k
+        seen = rng.uniform() < 0.5
+        pts = p[None] if seen else np.zeros((0, 3))
+        sd.on_epoch(t, ObserverState(t, np.zeros(3)), {"x": _beacon("x", t, p)}, 3.0, pts,
+                    np.repeat(np.eye(3)[None], len(pts), 0), {}, np.zeros((0, 3)))
+    share = sd.counters["unconfirmed"] / n
+    assert share == pytest.approx(0.125, abs=4 * 0.0074)
+
+
+def _feed(sd, t, claim, vd):
+    pts = np.asarray(vd, float).reshape(-1, 3)
+    sd.on_epoch(t, ObserverState(t, np.zeros(3)), {"x": _beacon("x", t, claim)}, 3.0, pts,
+                np.repeat(np.eye(3)[None], len(pts), 0), {}, np.zeros((0, 3)))
+
+
+def test_ghost_flag_stays_and_an_honest_flag_clears_after_confirmation():
+    vis = VisibilityModel((SensorFOV("all", 200.0, p_detect=0.95),))
+    ghost, honest = SpoofDetector(vis), SpoofDetector(vis)
+    p = np.array([50.0, 0, 0])
+    for k in range(100):  # 10 s: both unseen for 1 s, then only the honest one is confirmed
+        t = 0.1 * k
+        _feed(ghost, t, p, [])
+        _feed(honest, t, p, [] if k < 10 else [p + 0.5])
+        if k == 4:  # the 5th unconfirmed epoch: 0.05⁵ ≤ α = 1e-5 and n_min = 5 reached
+            assert ghost.is_flagged("x") and honest.is_flagged("x")
+        if k == 3:
+            assert not ghost.is_flagged("x")
+    assert ghost.is_flagged("x")
+    assert not honest.is_flagged("x")
+    # cleared once 3 s (clear_after) have passed since the last firing at t = 0.9 s
+    cleared = [h for h in honest.history if h[3] == "cleared"]
+    assert cleared and cleared[0][0] == pytest.approx(3.9, abs=1e-9)
+
+
+def test_jump_rule_flags_two_senders_of_one_d_id_but_not_gnss_noise(rng):
+    sd = SpoofDetector(VisibilityModel((SensorFOV("all", 100.0),)))
+    L = np.linalg.cholesky(GNSS)
+    v = np.array([8.0, -3.0, 1.0])
+    for k in range(2000):  # 2000 honest beacons at 1 Hz: gate 1 − 1e-7 → expect 0 jumps
+        p = v * k + L @ rng.normal(size=3)
+        sd.on_beacons(float(k), [ADPID("h", float(k), p, GNSS, v, 0.09 * np.eye(3))])
+    assert sd.counters["jump"] == 0
+    # a second sender 40 m away, 0.5 s after the last beacon: σ(Δ) per horizontal axis =
+    # √(2·5 + (½·10·0.5²)² + 0.25·0.09) = 3.4 m, 40 m / 3.4 m = 11.7 > √χ²₃(1 − 1e-7) = 5.95
+    p = v * 1999.5 + np.array([40.0, 0, 0])
+    sd.on_beacons(1999.5, [ADPID("h", 1999.5, p, GNSS, v, 0.09 * np.eye(3))])
+    assert sd.is_flagged("h") and sd.flags["h"].rule == "jump"
+
+
+def test_bad_configuration_is_a_typed_error():
+    with pytest.raises(InputError):
+        SpoofConfig(false_alarm_per_s=0.0)
+    with pytest.raises(InputError):
+        SpoofConfig(liar_probability=1.0)
+    with pytest.raises(InputError):
+        SensorFOV("x", 10.0, min_range=20.0)
+    with pytest.raises(InputError):
+        SpoofDetector("not callable")
+
+
+@pytest.mark.parametrize("scenario", ["ghost", "thief"])
+def test_mapper_flags_attackers_and_never_selects_them(scenario):
+    # Short trials (attack from 3 s, 8 s long) of the attack study: detected within 1 s of the
+    # first attack beacon; no EC to the attacked D-ID after detection; no honest flag.
+    cfg = AttackConfig(scenario=scenario, start=3.0, duration=8.0)
+    for seed in range(2):
+        r = run_trial(cfg, seed)
+        assert r["detected"] and r["time_to_detection"] <= 1.0
+        assert r["ec_to_attacker_after"] == 0
+        assert r["false_alarms"] == 0
+
+
+def test_undefended_mapper_sends_to_the_thief():
+    # The same trials without the detector: the stolen D-ID receives ECs (what the detector
+    # prevents); seeds 0–1 of the thief scenario, measured 92 and 100 messages over 15 s.
+    r = run_trial(AttackConfig(scenario="thief", start=3.0, duration=8.0), 0)
+    assert r["ec_to_attacker_undefended"] > 0
