@@ -4,8 +4,12 @@ Rotor i turns at ``omega_i`` (rad/s). It follows its command with a first-order 
 constant ``tau`` (s), discretised exactly for a command held over the step:
 ``omega <- omega + (1 - exp(-dt / tau)) * (omega_cmd - omega)``. Commands are clipped to
 ``[0, omega_limit_i]`` first, where ``omega_limit_i = omega_max * limit_factor_i`` (a weakened
-motor has a factor < 1). Thrust ``kf * omega**2`` (N) acts along body +z at the rotor; the reaction
-yaw torque on the body is ``-spin * km * omega**2`` (N·m about body z; +1 spin = CCW from above).
+motor has a factor < 1). Thrust ``efficiency_i * kf * omega**2`` (N) acts along body +z at the
+rotor, where ``efficiency_i`` (default 1) is a fault-injection factor for a rotor that makes less
+thrust than the airframe's ``kf`` says (a chipped or badly mounted propeller); the controller and
+mixer are not told about it. The reaction yaw torque on the body is ``-spin * km * omega**2``
+(N·m about body z; +1 spin = CCW from above), unaffected by the efficiency factor (assumption: the
+fault removes lift, not drag; a damaged propeller's torque coefficient is not modelled).
 Gyroscopic and blade-flapping effects are not modelled.
 """
 
@@ -28,6 +32,7 @@ class RotorBank:
         self.kf, self.km = float(kf), float(km)
         self.tau, self.omega_max = float(tau), float(omega_max)
         self.limit_factor = np.ones(self.n)
+        self.efficiency = np.ones(self.n)
         self.omega = np.full(self.n, float(omega0))
         self.command = self.omega.copy()
         self._alpha_dt = -1.0
@@ -46,6 +51,15 @@ class RotorBank:
             raise ConfigError(f"rotor limit factor must be in [0, 1], got {factor}")
         self.limit_factor[int(i)] = float(factor)
 
+    def set_efficiency(self, i: int, factor: float) -> None:
+        """Scale rotor ``i``'s thrust coefficient by ``factor`` in (0, 1] (0.7 = 30 % less thrust
+        at the same speed); 1 restores it. Nothing else (limits, commands) changes."""
+        if not 0 <= int(i) < self.n:
+            raise ConfigError(f"rotor index {i} out of range 0..{self.n - 1}")
+        if not 0.0 < float(factor) <= 1.0:
+            raise ConfigError(f"rotor efficiency factor must be in (0, 1], got {factor}")
+        self.efficiency[int(i)] = float(factor)
+
     def set_command(self, omega_cmd: np.ndarray) -> None:
         """Set the (N,) speed command (rad/s); it is clipped to ``[0, omega_limit]``."""
         self.command = np.clip(omega_cmd, 0.0, self.omega_limit)
@@ -60,7 +74,7 @@ class RotorBank:
 
     def thrusts(self) -> np.ndarray:
         """(N,) thrust of each rotor in N along body +z."""
-        return self.kf * self.omega**2
+        return self.kf * self.efficiency * self.omega**2
 
     def yaw_torque(self) -> float:
         """Summed reaction torque about body z (N·m)."""

@@ -147,6 +147,18 @@ class Vehicle:
         """
         self.rotors.set_limit(i, factor)
 
+    def set_rotor_efficiency(self, i: int, factor: float) -> None:
+        """Fault injection: rotor ``i`` makes ``factor`` × its nominal thrust ``kf ω²`` from now
+        on (0.7 = 30 % less thrust at the same speed; 1 restores it; ``factor`` in (0, 1]).
+
+        Unlike :meth:`set_rotor_limit` the controller and mixer are **not** told: they keep
+        allocating with the nominal ``kf``, so the missing thrust and roll/pitch torque appear as
+        an unknown disturbance that the velocity-loop integrator has to absorb. The reaction yaw
+        torque is unchanged (see :mod:`testbed.rotor`). Raises ``ConfigError`` for a bad index or
+        factor.
+        """
+        self.rotors.set_efficiency(i, factor)
+
     def set_rotor_command(self, omega: np.ndarray | None) -> None:
         """Open loop: hold rotor speed commands ``omega`` (N,) rad/s instead of the controller's
         (still clipped to each rotor's limit and passed through the motor lag); ``None`` hands

@@ -154,12 +154,39 @@ def test_yaw_step_turns_the_right_way_and_settles():
         assert np.linalg.norm(v.state().position - [0.0, 0.0, 10.0]) < 0.05
 
 
+def _fly_probing(world, vehicle, seconds, probe):
+    """Like :func:`_fly` for one vehicle, also collecting ``probe(vehicle)`` after every step."""
+    n = round(seconds * world.config.physics_hz)
+    times, pos, tilt, probed = np.empty(n), np.empty((n, 3)), np.empty(n), []
+    for k in range(n):
+        world.step()
+        s = vehicle.state()
+        times[k], pos[k] = world.time, s.position
+        qx, qy = s.quaternion[0], s.quaternion[1]
+        tilt[k] = math.acos(min(1.0, 1.0 - 2.0 * (qx * qx + qy * qy)))
+        probed.append(probe(vehicle))
+    return times, pos, tilt, np.array(probed)
+
+
+# The brisk climb: the SmoothClimb manoeuvre with a 1 s ramp, peak reference acceleration
+# 1.875 · 2.5 / 1 = 4.69 m/s² forward and up. Sharing thrust equally, each rotor then needs
+# ω/ω_max = 0.60 · √(|a + g e_z| / g) = 0.60 · √(15.24 / 9.81) = 0.75 (hover is 0.60), so a
+# rotor limited to 0.7 · ω_max must saturate while the ramp's thrust peak lasts.
+BRISK = SmoothClimb((0.0, 0.0, 10.0), (2.5, 0.0, 2.5), t_ramp=1.0)
+
+
 @pytest.mark.parametrize("factor", [0.7, 0.5])
-def test_hexacopter_holds_altitude_and_tracks_with_a_weakened_rotor(factor):
-    """Rotor 0's maximum speed cut by 30 % (and, harder, by 50 %: below the 60 % hover speed,
-    so it saturates and the other five must make up its thrust and torque). The mixer knows the
-    limit (as from ESC telemetry) and redistributes. Hover: altitude within 5 cm for 10 s after
-    a 2 s settle; the smooth manoeuvre stays within the 0.3 m RMS floor."""
+def test_hexacopter_holds_altitude_and_tracks_with_a_speed_limited_rotor(factor):
+    """Rotor 0's maximum speed cut by 30 % (and, harder, by 50 %). The mixer knows the limit (as
+    from ESC telemetry) and redistributes. At 0.7 the limit is above the 0.60 ω_max hover speed,
+    so hover does not touch it; the brisk climb (see ``BRISK``) is what makes it bind. At 0.5 it
+    binds in hover too (below the hover speed: the other five make up its thrust and torque).
+
+    Checked: hover altitude within 5 cm for 10 s after a 2 s settle; the brisk climb tracked
+    within the 0.3 m RMS floor (measured 0.051 m at 0.7, 0.048 m at 0.5) with tilt < 30°; and
+    the limit really binds: rotor 0's command sits at its limit for ≥ 0.25 s of the climb
+    (measured 0.52 s = 4 % of the 13 s at 0.7; all of it at 0.5), so the tracking is achieved
+    *by* redistribution, not by never needing the lost speed."""
     with World() as w:
         v = Vehicle(w, "zf_f1200", "zf", (0.0, 0.0, 10.0))
         v.set_rotor_limit(0, factor)
@@ -170,14 +197,111 @@ def test_hexacopter_holds_altitude_and_tracks_with_a_weakened_rotor(factor):
         # moves the hexacopter sideways a few cm before the integrators take the new trim
         horizontal = np.linalg.norm(pos["zf"][:, :2], axis=1)
         assert horizontal.max() < 0.10 and horizontal[-1] < 0.02
+        limit = factor * v.airframe.omega_max
         if factor < 0.6:
-            assert v.rotor_speeds[0] == pytest.approx(factor * v.airframe.omega_max, rel=1e-6)
-        ref = SmoothClimb((0.0, 0.0, 10.0), (2.5, 0.0, 2.5))
+            assert v.rotor_speeds[0] == pytest.approx(limit, rel=1e-6)
+        else:
+            assert v.rotor_speeds[0] < 0.9 * limit  # hover leaves the 0.7 limit untouched
+        v.set_reference(BRISK)
+        times, pos, tilt, cmd0 = _fly_probing(w, v, BRISK.duration,
+                                              lambda veh: veh.rotors.command[0])
+        saturated = cmd0 >= limit * (1.0 - 1e-9)
+        assert saturated.sum() * w.dt >= 0.25
+        want = np.array([BRISK.sample(t - times[0] + w.dt).position for t in times])
+        assert math.sqrt(np.mean(np.sum((pos - want) ** 2, axis=1))) < 0.3
+        assert tilt.max() < math.radians(30.0)
+
+
+def _efficiency_offset_oracle(af, rotor, factor):
+    """Predicted steady horizontal position offset (m) of a hovering vehicle whose rotor
+    ``rotor`` makes ``factor`` × its nominal thrust while the controller allocates with the
+    nominal ``kf``. Derived from the documented control equations (testbed.control), not run:
+
+    * the true allocation has rotor i's thrust rows scaled by its efficiency; at rest and level
+      the commanded wrench w must give true thrust m g and zero torque:
+      ``(A_true A⁺) w = [m g, 0, 0, 0]``;
+    * the rate loop is P-only, so a torque command τ needs a rate command τ / (J K_rate) and, the
+      body being at rest, an attitude error e_R = -ω_cmd / K_att: the desired attitude is tilted by
+      θ = asin |e_R,xy| while the body stays level;
+    * that desired tilt is a horizontal acceleration command a_h = T tan θ / m; the horizontal
+      integrator supplies at most ``vel_i_limit`` of it, the rest comes from the P-P chain,
+      ``Kv Kp Δp``: the offset is Δp = (a_h − vel_i_limit) / (Kv Kp) when a_h exceeds the limit
+      (0 otherwise: the integrator then absorbs it all).
+    """
+    from testbed.mixer import allocation_matrix
+
+    g = af.gains
+    a = allocation_matrix(af.rotor_positions, af.rotor_spin, af.kf, af.km)
+    a_true = a.copy()
+    a_true[:3, rotor] *= factor
+    wrench = np.linalg.solve(a_true @ np.linalg.pinv(a), [af.mass * G, 0.0, 0.0, 0.0])
+    e_r = -wrench[1:] / (np.diag(af.inertia) * np.array(g.rate_p)) / np.array(g.att_p)
+    a_h = wrench[0] * math.tan(math.asin(math.hypot(e_r[0], e_r[1]))) / af.mass
+    return max(a_h - g.vel_i_limit, 0.0) / (g.vel_p[0] * g.pos_p[0])
+
+
+def test_hexacopter_with_an_unknown_thrust_loss_holds_altitude_but_not_position():
+    """Plain-meaning fault: rotor 0's propeller makes 30 % less thrust (kf × 0.7) and nobody
+    tells the controller or mixer (``Vehicle.set_rotor_efficiency``). What the shipped gains do:
+
+    * Altitude: the vertical integrator (Ki 0.3 /s²) absorbs the 5 % thrust loss: after a 0.36 m
+      sag the altitude is back within 5 cm from 15 s on (measured 4.6 cm over 15-20 s, 0.1 mm at
+      the end of 60 s) and within 1 cm over the last 10 s.
+    * Position: it does **not** hold. The weak rotor's roll/pitch torque, through the P-only rate
+      loop, becomes a steady 17.7° desired-attitude tilt (the body itself is level), i.e. a
+      3.3 m/s² horizontal acceleration command; the horizontal integrator clamps at its
+      ``vel_i_limit`` of 2 m/s², so the P-P chain holds the rest with a steady offset
+      (3.32 − 2) / (Kv Kp) = 1.37 m. The test checks the measured offset against that prediction
+      (:func:`_efficiency_offset_oracle`) within 1 cm (the residual transient after 60 s is
+      < 1 mm; 1 cm covers the 17.7° small-angle-free asin/tan evaluation and PyBullet's
+      integration), and that the integrator is indeed at its clamp.
+    * Tracking the smooth paper-like climb from that state: altitude RMS stays within the
+      0.3 m floor (measured 0.13 m: the vertical integrator keeps up), but the 3-D RMS is
+      1.81 m — the 0.3 m floor is NOT met; about the steady offset it is 0.61 m, asserted < 0.8 m
+      (measured with a 30 % margin: the torque deficit grows with the climb's extra thrust and
+      the clamped integrator cannot follow, so the offset swings by up to 1.7 m).
+    """
+    ref = SmoothClimb((0.0, 0.0, 10.0), (2.5, 0.0, 2.5))
+    with World() as w:
+        v = Vehicle(w, "zf_f1200", "zf", (0.0, 0.0, 10.0))
+        v.set_rotor_efficiency(0, 0.7)
+        _, pos, _ = _fly(w, [v], 60.0)
+        z_err = np.abs(pos["zf"][:, 2] - 10.0)
+        assert z_err[15 * 240:].max() < 0.05 and z_err[-10 * 240:].max() < 0.01
+        assert v.controller.integral[2] > 0.0  # the vertical integrator carries the lost thrust
+        offset = pos["zf"][-1] - [0.0, 0.0, 10.0]
+        predicted = _efficiency_offset_oracle(v.airframe, 0, 0.7)
+        assert predicted > 1.0  # the fault is beyond what the integrator can absorb
+        assert np.hypot(offset[0], offset[1]) == pytest.approx(predicted, abs=0.01)
+        assert math.hypot(*v.controller.integral[:2]) == pytest.approx(
+            v.airframe.gains.vel_i_limit, rel=1e-6)
         v.set_reference(ref)
         times, pos, tilt = _fly(w, [v], ref.duration)
-        want = np.array([ref.sample(t - times[0] + w.dt).position for t in times])
-        assert math.sqrt(np.mean(np.sum((pos["zf"] - want) ** 2, axis=1))) < 0.3
+        err = pos["zf"] - np.array([ref.sample(t - times[0] + w.dt).position for t in times])
+        assert math.sqrt(np.mean(err[:, 2] ** 2)) < 0.3
+        assert math.sqrt(np.mean(np.sum((err - offset) ** 2, axis=1))) < 0.8
         assert tilt["zf"].max() < math.radians(30.0)
+
+
+def test_rotor_efficiency_hook_scales_only_that_rotors_thrust_and_refuses_bad_input():
+    """Open loop, rotors held at one speed: rotor 2 at efficiency 0.7 makes 0.7 × kf ω² and the
+    others the nominal kf ω² (the model's definition); the yaw torque is unchanged."""
+    from testbed.errors import ConfigError
+
+    with World() as w:
+        v = Vehicle(w, "zf_f1200", "zf", (0.0, 0.0, 10.0))
+        omega = np.full(v.airframe.n_rotors, 0.6 * v.airframe.omega_max)
+        v.set_rotor_command(omega)
+        v.rotors.omega[:] = omega
+        yaw_before = v.rotors.yaw_torque()
+        v.set_rotor_efficiency(2, 0.7)
+        want = np.full(v.airframe.n_rotors, v.airframe.kf * omega[0] ** 2)
+        want[2] *= 0.7
+        np.testing.assert_allclose(v.rotor_thrusts(), want, rtol=1e-12)
+        assert v.rotors.yaw_torque() == yaw_before
+        for i, f in ((6, 0.7), (-1, 0.7), (0, 0.0), (0, 1.2), (0, float("nan"))):
+            with pytest.raises(ConfigError, match="rotor"):
+                v.set_rotor_efficiency(i, f)
 
 
 def test_two_vehicles_fly_the_paper_formation_together():
