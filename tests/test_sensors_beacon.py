@@ -186,6 +186,35 @@ def test_enu_geodetic_round_trip_below_a_millimetre(e, n, u):
     assert np.linalg.norm(back - enu) < 1e-3
 
 
+@pytest.mark.parametrize("lat, height", [(40.0, 50.0), (47.3, 410.0), (-33.9, 0.0), (75.0, 1e3)])
+def test_enu_to_geodetic_agrees_with_the_textbook_radii_of_curvature(lat, height):
+    """Independent of pymap3d (the round trip above uses it both ways, so a consistent east/north
+    swap or sign error would pass it): 1 km north of the origin is Δφ = 1000 / (M + h), 1 km east
+    Δλ = 1000 / ((N + h) cos φ), with the WGS84 meridian radius M = a(1−e²)/(1−e² sin²φ)^1.5 and
+    prime-vertical radius N = a/√(1−e² sin²φ).
+
+    Tolerances from the neglected second-order terms over d = 1 km: north, M changes along the
+    arc (M'/M = 3e² sinφ cosφ / (1−e² sin²φ)), so using M at the origin errs by ½(M'/M)Δφ
+    relative (≤ 8e-7 at these latitudes, 0.8 mm) plus (d/M)²/3 ≈ 8e-9: bound 2e-6. East, the
+    tangent-plane point is exactly at atan(d / ((N+h) cos φ)), so the only term is
+    (d / ((N+h) cos φ))²/3 (1.2e-7 at 75°): bound 3·that + 1e-9. Both are far below the 30 %
+    a swap (M vs N cos φ) or any sign error would show."""
+    a, f = 6378137.0, 1.0 / 298.257223563  # WGS84
+    e2 = f * (2.0 - f)
+    phi = math.radians(lat)
+    w = 1.0 - e2 * math.sin(phi) ** 2
+    m, n = a * (1.0 - e2) / w**1.5, a / math.sqrt(w)
+    origin = GeodeticOrigin(lat_deg=lat, lon_deg=8.5, height_m=height)
+    north, east = origin.to_geodetic(np.array([[0.0, 1000.0, 0.0], [1000.0, 0.0, 0.0]]))
+    dphi = 1000.0 / (m + height)
+    assert math.radians(north[0] - lat) == pytest.approx(dphi, rel=2e-6)
+    assert north[1] == pytest.approx(8.5, abs=1e-12)  # due north keeps the longitude
+    p = (n + height) * math.cos(phi)
+    assert math.radians(east[1] - 8.5) == pytest.approx(1000.0 / p, rel=(1000.0 / p) ** 2 + 1e-9)
+    assert east[0] < lat if lat > 0 else east[0] > lat  # a tangent-plane east step leaves the
+    # parallel toward the equator (the parallel curves poleward)
+
+
 def test_beacon_from_fix_carries_position_and_velocity_within_quantisation():
     origin = GeodeticOrigin()
     pos, vel = np.array([123.4, -56.7, 15.0]), np.array([-2.0, 1.5, 2.5])

@@ -64,6 +64,40 @@ def test_lat_lon_alt_round_trip_below_a_millimetre(tmp_path):
     assert np.max(np.linalg.norm(got - p, axis=1)) < 1e-3
 
 
+def test_lat_lon_file_agrees_with_the_textbook_radii_of_curvature(tmp_path):
+    """Independent of pymap3d (the round trip above converts with it both ways, so a consistent
+    east/north swap would pass it): rows written by hand 1 km north (Δφ = 1000 / (M + h)) and
+    1 km east (Δλ = 1000 / ((N + h) cos φ)) of the origin at the origin's height, with the WGS84
+    radii M = a(1−e²)/(1−e² sin²φ)^1.5, N = a/√(1−e² sin²φ), must load at ENU ≈ (0, 1000) and
+    (1000, d² tan φ / (2(N + h))): a point on the parallel lies poleward of the tangent plane's
+    east axis by that sagitta (6.6 cm at 40°).
+
+    Tolerances from the neglected terms over d = 1 km: north, the change of M along the arc,
+    ½ · 3e² sinφ cosφ · Δφ relative ≈ 8e-7 → 0.8 mm, bound 2 mm; the east step's chord is
+    p sin Δλ = d (1 − Δλ²/6), 4 µm short at 40°; its sagitta's own relative error is of order
+    d/N and e² (≈ 1e-2 of 6.6 cm), bound 1 mm. The spline passes through the rows, so sampling
+    at the row times adds nothing."""
+    import math
+
+    lat, lon, h = 40.0, 116.35, 50.0
+    a, f = 6378137.0, 1.0 / 298.257223563
+    e2 = f * (2.0 - f)
+    phi = math.radians(lat)
+    w = 1.0 - e2 * math.sin(phi) ** 2
+    m, n = a * (1.0 - e2) / w**1.5, a / math.sqrt(w)
+    north_lat = lat + math.degrees(1000.0 / (m + h))
+    east_lon = lon + math.degrees(1000.0 / ((n + h) * math.cos(phi)))
+    rows = [[0, f"{lat:.12f}", f"{lon:.12f}", h], [1, f"{north_lat:.12f}", f"{lon:.12f}", h],
+            [2, f"{lat:.12f}", f"{east_lon:.12f}", h], [3, f"{lat:.12f}", f"{lon:.12f}", h]]
+    traj = load_csv_trajectory(_write(tmp_path / "r.csv", ["t", "lat", "lon", "alt"], rows),
+                               GeodeticOrigin(lat_deg=lat, lon_deg=lon, height_m=h))
+    at_north, at_east = traj.sample(1.0).position, traj.sample(2.0).position
+    assert at_north[0] == pytest.approx(0.0, abs=1e-6)
+    assert at_north[1] == pytest.approx(1000.0, abs=2e-3)
+    assert at_east[0] == pytest.approx(1000.0, abs=1e-3)
+    assert at_east[1] == pytest.approx(1000.0**2 * math.tan(phi) / (2.0 * (n + h)), abs=1e-3)
+
+
 GOOD_HEADER = ["t", "x", "y", "z"]
 GOOD_ROWS = [[0, 0, 0, 1], [1, 1, 0, 1], [2, 2, 0, 1], [3, 3, 0, 1], [4, 4, 0, 1]]
 
