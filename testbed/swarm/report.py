@@ -56,7 +56,8 @@ def summarise(rows: Sequence[dict]) -> dict:
             cell[name] = mean_ci90([r[name] for r in rs])
         cell["intended_per_message"] = float(np.mean([r["intended_per_message"] for r in rs]))
         cells.append(cell)
-    variants = sorted({c["method"] for c in cells if c["method"].startswith("dpi_")})
+    variants = sorted({c["method"] for c in cells
+                       if c["method"].startswith("dpi") and c["method"] != "dpi"})
     return {"cells": cells, "comparison": compare(cells),
             "comparison_variants": {v: compare(cells, v) for v in variants},
             "definitions": {"hit_rate": "RI/(RI+NI)", "disturbance_rate": "RU/(RU+RI)",
@@ -140,7 +141,10 @@ def _plot(cells, names, ylabels, path: Path, title: str) -> Path:
     import matplotlib.pyplot as plt
 
     speeds = sorted({c["max_speed"] for c in cells})
-    methods = [m for m in STYLE if any(c["method"] == m for c in cells)]
+    present = {c["method"] for c in cells}
+    methods = [m for m in STYLE if m in present] + sorted(present - set(STYLE))
+    extra = iter(("tab:purple", "tab:pink", "tab:gray", "tab:cyan", "black"))
+    style = dict(STYLE)
     fig, axes = plt.subplots(len(names), len(speeds), figsize=(4.2 * len(speeds),
                                                                 3.2 * len(names)),
                              squeeze=False, sharex=True)
@@ -154,7 +158,9 @@ def _plot(cells, names, ylabels, path: Path, title: str) -> Path:
                 y = np.array([c[name]["mean"] for c in cs])
                 lo = np.array([c[name]["ci90"][0] for c in cs])
                 hi = np.array([c[name]["ci90"][1] for c in cs])
-                col, mk = STYLE[m]
+                if m not in style:
+                    style[m] = (next(extra, "black"), "x")
+                col, mk = style[m]
                 ax.errorbar(x, y, yerr=[y - lo, hi - y], color=col, marker=mk, capsize=3,
                             label=m)
             ax.set_title(f"{title}, max speed {v:g} m/s", fontsize=9)
