@@ -157,8 +157,22 @@ class GnssReceiver:
         self._t: float | None = None
 
     def measure(self, state: VehicleState) -> GnssFix:
-        """Fix for the true ``state``; ``state.t`` must not precede the previous fix."""
+        """Fix for the true ``state``; ``state.t`` must not precede the previous fix.
+
+        ``state.t`` (s) must be finite and ``state.position`` / ``state.velocity`` finite (3,)
+        ENU arrays (m, m/s); otherwise :class:`GnssInputError` is raised before any state
+        changes (a NaN truth would otherwise pass straight into the fix).
+        """
         t = float(state.t)
+        if not math.isfinite(t):
+            raise GnssInputError(f"gnss {state.name}: fix time t must be finite, got {state.t}")
+        truth = {}
+        for label in ("position", "velocity"):
+            value = np.asarray(getattr(state, label), dtype=float)
+            if value.shape != (3,) or not np.isfinite(value).all():
+                raise GnssInputError(f"gnss {state.name}: true {label} must be 3 finite ENU "
+                                     f"values, got {getattr(state, label)!r}")
+            truth[label] = value
         if self._t is not None:
             if t < self._t:
                 raise GnssInputError(
@@ -168,6 +182,6 @@ class GnssReceiver:
         self._t = t
         m = self.model
         bias = self._bias.value.copy()
-        pos = np.asarray(state.position, float) + bias + m.white_sigma * self.rng.standard_normal(3)
-        vel = np.asarray(state.velocity, float) + m.velocity_sigma * self.rng.standard_normal(3)
+        pos = truth["position"] + bias + m.white_sigma * self.rng.standard_normal(3)
+        vel = truth["velocity"] + m.velocity_sigma * self.rng.standard_normal(3)
         return GnssFix(name=state.name, t=t, position=pos, velocity=vel, bias=bias)

@@ -76,17 +76,24 @@ def test_receiver_white_noise_and_velocity_sigma():
         assert np.all(np.abs(err.std(0, ddof=1) - sig) < Z999 * sig / math.sqrt(2 * (n - 1)))
 
 
-def test_rtk_is_centimetre_level_and_standalone_metres():
+@pytest.mark.parametrize("model", [RTK, STANDALONE], ids=["rtk", "sps"])
+def test_95_percent_horizontal_radius_matches_the_rayleigh_quantile(model):
+    """Each receiver's first fix has a fresh stationary bias (the bias is correlated in time, so
+    one receiver's successive fixes are not independent samples; n independent receivers are).
+    Its horizontal error is then a circular 2-D Gaussian with per-axis σ = √(σ_b² + σ_w²), whose
+    radius is Rayleigh: the 95 % radius is σ √(−2 ln 0.05) = 2.448 σ (RTK 2.4 cm, SPS 3.7 m:
+    "several metres"). The sample 95th percentile of n draws has s.e. √(p(1−p)/n) / f(r₉₅) with
+    the Rayleigh pdf f(r) = r/σ² e^{−r²/2σ²} = 0.05 · r₉₅/σ² at r₉₅, i.e. 1.1 % of r₉₅ for
+    n = 4000; the tolerance is 3.3 s.e. (two-sided 99.9 %)."""
     rng = np.random.default_rng(5)
-    errs = {}
-    for name, model in (("rtk", RTK), ("sps", STANDALONE)):
-        e = []
-        for _ in range(400):  # independent receivers: fresh stationary bias each
-            f = GnssReceiver(model, rng).measure(_state(0.0))
-            e.append(np.linalg.norm(f.position[:2] - [0, 0]))
-        errs[name] = np.percentile(e, 95)
-    assert errs["rtk"] < 0.03  # 95 % horizontal radius ≈ 2.45·√(σ_b²+σ_w²) ≈ 2.4 cm
-    assert 2.0 < errs["sps"] < 6.0  # "several metres"
+    n, p = 4000, 0.95
+    e = [np.linalg.norm(GnssReceiver(model, rng).measure(_state(0.0)).position[:2])
+         for _ in range(n)]
+    sigma = math.hypot(model.horizontal_bias_sigma_m, model.horizontal_white_sigma_m)
+    r95 = sigma * math.sqrt(-2.0 * math.log(1.0 - p))
+    pdf = r95 / sigma**2 * math.exp(-(r95**2) / (2.0 * sigma**2))
+    se = math.sqrt(p * (1.0 - p) / n) / pdf
+    assert abs(np.percentile(e, 95) - r95) < Z999 * se
 
 
 def test_bad_inputs_raise_typed_errors():
@@ -94,6 +101,13 @@ def test_bad_inputs_raise_typed_errors():
     rx.measure(_state(1.0))
     with pytest.raises(GnssInputError, match="precedes"):
         rx.measure(_state(0.5))
+    draws_before = rx.rng.bit_generator.state
+    for bad in (_state(2.0, pos=(0.0, float("nan"), 10.0)), _state(2.0, vel=(0.0, math.inf, 0.0)),
+                _state(float("nan")), _state(2.0, pos=(0.0, 10.0))):
+        with pytest.raises(GnssInputError, match="finite"):
+            rx.measure(bad)
+    assert rx.rng.bit_generator.state == draws_before  # refused before any draw or bias step
+    assert rx.measure(_state(2.0)).t == 2.0
     with pytest.raises(ConfigError, match="bias_time_constant_s"):
         GnssErrorModel(bias_time_constant_s=0.0)
     with pytest.raises(ConfigError, match="horizontal_white_sigma_m"):

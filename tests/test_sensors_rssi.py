@@ -61,7 +61,12 @@ def test_ranging_error_is_lognormal_with_the_predicted_sigma():
     assert abs(log_ratio.mean()) < 3.3 * se_mean
     assert abs(log_ratio.std(ddof=1) - sigma_ln) < 3.3 * sigma_ln / math.sqrt(2 * d.size)
     assert stats.kstest(log_ratio, stats.norm(0.0, sigma_ln).cdf).pvalue > 1e-3
-    assert fit.sigma_ln == pytest.approx(sigma_ln, rel=0.05)
+    # fitted σ_ln = s·ln10/(10 n̂): with Gaussian residuals s and n̂ are independent; the
+    # relative s.e. of s is 1/√(2(N−2)) (chi distribution, N − 2 degrees of freedom), that of n̂
+    # its own s.e./n̂, so rel s.e.(σ̂_ln) = √(1/(2(N−2)) + (se_n/n̂)²) ≈ 0.5 % for N = 20 000;
+    # tolerance 3.3 s.e. (two-sided 99.9 %; the old 5 % was ~10 s.e.).
+    rel_se = math.sqrt(1 / (2 * (fit.n_samples - 2)) + (fit.exponent_se / fit.exponent) ** 2)
+    assert fit.sigma_ln == pytest.approx(sigma_ln, rel=3.3 * rel_se)
 
 
 def test_delta_method_range_se_matches_monte_carlo():
