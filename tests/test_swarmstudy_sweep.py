@@ -60,6 +60,14 @@ def test_folder_of_another_sweep_is_refused(tmp_path):
                             methods=("broadcast",), seed=1), tmp_path, progress=False)
     with pytest.raises(SweepError):
         SweepSpec(methods=("flood",))
+    # swarm-report merges sweeps, renaming a sweep's methods with its suffix.
+    from testbed.cli import main
+    assert main(["swarm-report", "--out", str(tmp_path / "rep"), "--sweep",
+                 f"{tmp_path}=v2"]) == 0
+    cells = json.loads((tmp_path / "rep" / "summary.json").read_text())["cells"]
+    assert {c["method"] for c in cells} == {"broadcast@v2"}
+    assert main(["swarm-report", "--out", str(tmp_path / "rep"), "--sweep",
+                 str(tmp_path / "nope")]) == 2
 
 
 def test_mean_ci90_matches_scipy_t_interval():

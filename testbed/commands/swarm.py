@@ -55,3 +55,27 @@ def swarm(
         typer.echo(f"  {k}: {v:.4f}")
     for k, v in floors.items():
         typer.echo(f"  floor {k}: {'met' if v else 'NOT met'}")
+
+
+@app.command("swarm-report")
+def swarm_report(
+    out: Path = typer.Option(..., help="Folder for summary.json, latency.png, rates.png."),
+    sweep: list[str] = typer.Option(..., help="A sweep folder, optionally DIR=SUFFIX: its "
+                                              "methods are renamed METHOD@SUFFIX (repeat)."),
+) -> None:
+    """One summary of several sweeps of the same grid (e.g. variants run separately)."""
+    from testbed.swarm.report import write_report
+    from testbed.swarm.sweep import SweepError, read_parquet_rows
+
+    rows = []
+    for item in sweep:
+        folder, _, suffix = item.partition("=")
+        path = Path(folder) / "runs.parquet"
+        if not path.exists():
+            raise SweepError(f"--sweep {folder}: no runs.parquet (run the sweep first)")
+        for r in read_parquet_rows(path):
+            if suffix:
+                r["method"] = f"{r['method']}@{suffix}"
+            rows.append(r)
+    write_report(rows, out)
+    typer.echo(f"wrote {out / 'summary.json'}, latency.png, rates.png from {len(rows)} rows")
