@@ -48,6 +48,23 @@ class RadarConfigError(DetectorError):
     """A radar setting is out of range or a target record is malformed."""
 
 
+class RadarInputError(RadarConfigError):
+    """A scan's input is malformed: time not finite, observer or target position/velocity not a
+    finite (3,) ENU vector. (A subclass of :class:`RadarConfigError`, which code that already
+    catches malformed target records relies on.)"""
+
+
+def _finite_vector(value: object, what: str) -> np.ndarray:
+    """``value`` as a finite (3,) float array, else :class:`RadarInputError` naming ``what``."""
+    try:
+        v = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        v = None  # not numeric: reported below
+    if v is None or v.shape != (3,) or not np.isfinite(v).all():
+        raise RadarInputError(f"radar scan: {what} must be 3 finite numbers, got {value!r}")
+    return v
+
+
 @dataclasses.dataclass(frozen=True)
 class RadarConfig:
     """CSM radar parameters (degrees in the config, radians inside; all assumptions)."""
@@ -225,17 +242,23 @@ class CsmRadar:
         """One scan at time ``t`` (s) from observer ENU ``position`` (3,) m / ``velocity`` (3,)
         m/s. With a PyBullet ``client`` the targets are ray-tested for occlusion (the observer's
         own ``observer_body`` never occludes); without one every target in the FOV is visible.
-        Returns the detections in random order."""
+        Returns the detections in random order.
+
+        Raises :class:`RadarInputError` (before any draw or schedule change) when ``t`` is not
+        finite or the observer's or a target's position/velocity is not a finite (3,) vector: a
+        NaN would otherwise fail every FOV test and silently give no detection."""
         cfg, rng = self.config, self.rng
+        if not math.isfinite(float(t)):
+            raise RadarInputError(f"radar scan: time t must be finite, got {t}")
+        pos = _finite_vector(position, "observer position")
+        vel = _finite_vector(velocity, "observer velocity")
+        tp = np.array([_finite_vector(tg.position, f"target {tg.name!r} position")
+                       for tg in targets]).reshape(-1, 3)
+        tv = np.array([_finite_vector(tg.velocity, f"target {tg.name!r} velocity")
+                       for tg in targets]).reshape(-1, 3)
         self._next_scan = (math.floor(t * cfg.update_hz + 1e-9) + 1) / cfg.update_hz
-        pos = np.asarray(position, dtype=float)
-        vel = np.asarray(velocity, dtype=float)
         dets: list[RadarDetection] = []
         if targets:
-            tp = np.array([tg.position for tg in targets], dtype=float)
-            tv = np.array([tg.velocity for tg in targets], dtype=float)
-            if tp.shape != (len(targets), 3) or tv.shape != tp.shape:
-                raise RadarConfigError("radar targets: positions and velocities must be (3,)")
             rel = tp - pos
             ok = np.linalg.norm(rel, axis=1) > 0
             meas = np.zeros((len(targets), 4))

@@ -85,12 +85,18 @@ class LaserRangeFinder:
 
     def measure_along(self, world: World, t: float, origin: np.ndarray, direction: np.ndarray,
                       target: str | None = None) -> LrfMeasurement:
-        """Shoot from ENU ``origin`` (3,) m along ``direction`` (3,) (any length > 0)."""
+        """Shoot from ENU ``origin`` (3,) m along ``direction`` (3,) (any length > 0).
+
+        Raises ``ConfigError`` naming the input when ``origin`` or ``direction`` is not a finite
+        (3,) vector or the direction has zero length."""
         o = np.asarray(origin, dtype=float)
         u = np.asarray(direction, dtype=float)
-        n = float(np.linalg.norm(u))
-        if not (o.shape == (3,) and u.shape == (3,) and math.isfinite(n) and n > 0):
-            raise ConfigError("lrf: origin and direction must be finite (3,) vectors, |dir| > 0")
+        if o.shape != (3,) or not np.isfinite(o).all():
+            raise ConfigError(f"lrf: origin must be a finite (3,) ENU vector, got {origin!r}")
+        n = float(np.linalg.norm(u)) if u.shape == (3,) else math.nan
+        if not (math.isfinite(n) and n > 0):
+            raise ConfigError(f"lrf: direction must be a finite (3,) vector with |dir| > 0, "
+                              f"got {direction!r}")
         u = u / n
         skip = [] if self.observer_body is None else [self.observer_body]
         body, dist = first_hits(world.client, o[None], (o + self.config.max_range_m * u)[None],
@@ -106,6 +112,13 @@ class LaserRangeFinder:
     def measure_towards(self, world: World, t: float, origin: np.ndarray,
                         target_position: np.ndarray, target: str) -> LrfMeasurement:
         """Shoot from ``origin`` towards ``target_position`` (ENU m): the gimbal tracks
-        ``target``. ``hit`` tells whether the beam reached it or something in between."""
-        d = np.asarray(target_position, dtype=float) - np.asarray(origin, dtype=float)
-        return self.measure_along(world, t, origin, d, target)
+        ``target``. ``hit`` tells whether the beam reached it or something in between.
+        Raises ``ConfigError`` for a ``target_position`` that is not a finite (3,) vector, and
+        as :meth:`measure_along` does for the origin and the resulting direction."""
+        p = np.asarray(target_position, dtype=float)
+        if p.shape != (3,) or not np.isfinite(p).all():
+            raise ConfigError(f"lrf: target_position of {target!r} must be a finite (3,) ENU "
+                              f"vector, got {target_position!r}")
+        o = np.asarray(origin, dtype=float)
+        d = p - o if o.shape == (3,) else np.full(3, math.nan)
+        return self.measure_along(world, t, o, d, target)

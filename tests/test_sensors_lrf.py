@@ -65,3 +65,21 @@ def test_config_errors():
         LrfConfig(min_range_m=5000.0)
     with pytest.raises(ConfigError, match="bound_sigma_factor"):
         LrfConfig(bound_sigma_factor=0.0)
+
+
+@pytest.mark.parametrize("origin, direction, what", [
+    ((0.0, math.nan, 15.0), (1.0, 0.0, 0.0), "origin"),
+    ((0.0, 0.0, math.inf), (1.0, 0.0, 0.0), "origin"),
+    ((0.0, 0.0), (1.0, 0.0, 0.0), "origin"),
+    ((0.0, 0.0, 15.0), (math.nan, 0.0, 0.0), "direction"),
+    ((0.0, 0.0, 15.0), (0.0, 0.0, 0.0), "direction"),
+    ((0.0, 0.0, 15.0), (1.0, 0.0), "direction"),
+])
+def test_measure_along_refuses_a_bad_origin_or_direction(world, origin, direction, what):
+    """Both inputs are checked (the origin used to be named in the message but never checked:
+    a NaN origin reached the ray test)."""
+    lrf = LaserRangeFinder(LrfConfig(), "m300", None, np.random.default_rng(0))
+    with pytest.raises(ConfigError, match=what):
+        lrf.measure_along(world, 0.0, np.array(origin), np.array(direction))
+    with pytest.raises(ConfigError, match=r"origin|direction|target_position"):
+        lrf.measure_towards(world, 0.0, np.array([0.0, 0.0, 15.0]), np.array(origin), "zf1200")

@@ -10,7 +10,14 @@ import pybullet as pb
 import pytest
 from scipy import stats
 
-from detectors.radar import CsmRadar, RadarConfig, RadarConfigError, RadarTarget, first_hits
+from detectors.radar import (
+    CsmRadar,
+    RadarConfig,
+    RadarConfigError,
+    RadarInputError,
+    RadarTarget,
+    first_hits,
+)
 from testbed.world import World, WorldConfig
 
 Z99 = stats.norm.ppf(0.995)
@@ -131,3 +138,29 @@ def test_scan_schedule_and_config_errors():
         RadarConfig(min_range_m=40.0)
     with pytest.raises(RadarConfigError, match="pd_max"):
         dataclasses.replace(RadarConfig(), pd_max=1.5)
+
+
+NAN3 = np.array([0.0, math.nan, 0.0])
+
+
+@pytest.mark.parametrize("t, pos, vel, tgt_pos, tgt_vel, what", [
+    (0.0, NAN3, np.zeros(3), np.ones(3) * 10, np.zeros(3), "observer position"),
+    (0.0, np.zeros(3), np.array([math.inf, 0, 0]), np.ones(3) * 10, np.zeros(3),
+     "observer velocity"),
+    (0.0, np.zeros((1, 3)), np.zeros(3), np.ones(3) * 10, np.zeros(3), "observer position"),
+    (0.0, np.zeros(3), np.zeros(3), np.array([10.0, 0.0, math.nan]), np.zeros(3),
+     "target 'zf1200' position"),
+    (0.0, np.zeros(3), np.zeros(3), np.ones(3) * 10, np.zeros(2), "target 'zf1200' velocity"),
+    (math.nan, np.zeros(3), np.zeros(3), np.ones(3) * 10, np.zeros(3), "time"),
+])
+def test_scan_refuses_non_finite_or_misshapen_input_before_any_change(t, pos, vel, tgt_pos,
+                                                                      tgt_vel, what):
+    """A NaN used to fail every FOV comparison and silently give no detection; now it is the
+    radar's typed error (a RadarConfigError subclass) naming the input, and neither the scan
+    schedule nor the random stream moves."""
+    radar = CsmRadar(RadarConfig(), "m300", np.random.default_rng(0))
+    draws = radar.rng.bit_generator.state
+    with pytest.raises(RadarInputError, match=what) as exc:
+        radar.scan(t, pos, vel, [RadarTarget("zf1200", tgt_pos, tgt_vel)])
+    assert isinstance(exc.value, RadarConfigError) and isinstance(exc.value, ValueError)
+    assert radar.due(0.0) and radar.rng.bit_generator.state == draws
