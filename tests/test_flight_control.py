@@ -374,9 +374,12 @@ def test_controller_scalar_code_matches_a_numpy_transcription_of_its_equations(n
 def test_paper_scenario_all_ten_trials_are_tracked():
     """The real paper scenario (testbed.trajectories.paper): 10 trials, M300 and ZF-F1200 in one
     world from drawn initial locations and headings. Each vehicle tracks its reference within the
-    0.3 m RMS floor and 0.3 m worst case (measured: ≤ 0.05 m RMS, ≤ 0.12 m worst), never
-    tilts past 30° (peak reference acceleration 3.3 m/s² needs ~19°), keeps its heading within
-    2°, and ends within 5 cm of the final hover point after 2 s."""
+    0.3 m RMS floor and 0.3 m worst case (measured: ≤ 0.05 m RMS, ≤ 0.12 m worst; 0.3 m is well
+    under the paper's 0.68 m 90th-percentile ranging error, so tracking error cannot dominate the
+    ranging experiments built on this scenario), never tilts past 30° (peak reference
+    acceleration 3.3 m/s² needs ~19°), keeps its heading within 0.02 rad (1.1°; the references
+    fly straight along the heading and the yaw loop holds it: measured < 1e-4 rad in every
+    trial), and ends within 5 cm of the final hover point after 2 s."""
     from testbed.trajectories import paper_scenario
 
     for trial in paper_scenario(10, seed=0):
@@ -391,7 +394,7 @@ def test_paper_scenario_all_ten_trials_are_tracked():
                 assert err.max() < 0.3, (trial.index, sv.name)
                 assert tilt[sv.name].max() < math.radians(30.0)
                 yaw_err = (v.state().yaw - sv.yaw + math.pi) % (2 * math.pi) - math.pi
-                assert abs(yaw_err) < math.radians(2.0)
+                assert abs(yaw_err) < 0.02
                 assert np.linalg.norm(pos[sv.name][-1] - sv.reference.end) < 0.05
 
 

@@ -106,24 +106,6 @@ def test_ramped_reference_rejects_bad_timing():
         PaperScenarioConfig(ramp_time=11.0)
 
 
-def test_the_real_flight_controller_flies_the_scenario():
-    # Integration with testbed.vehicle: both airframes track their references through hover,
-    # ramps, cruise and stop. Bound 0.3 m: well under the paper's 0.68 m 90th-percentile ranging
-    # error, so tracking error cannot dominate the ranging experiments built on this scenario.
-    from testbed.vehicle import Vehicle
-    from testbed.world import World, WorldConfig
-
-    trial = paper_trial(2, seed=0)
-    with World(WorldConfig(ground_plane=False)) as world:
-        vehicles = [Vehicle(world, v.airframe, v.name, v.position, v.yaw, v.reference)
-                    for v in trial.vehicles]
-        worst = dict.fromkeys([v.name for v in vehicles], 0.0)
-        while world.time < trial.duration + 1.0:
-            world.run_until(world.time + 0.1)
-            for v in vehicles:
-                err = np.linalg.norm(v.state().position - v.reference.sample(world.time).position)
-                worst[v.name] = max(worst[v.name], err)
-        assert max(worst.values()) < 0.3, worst
-        for v in vehicles:
-            yaw_err = np.angle(np.exp(1j * (v.state().yaw - trial.heading)))
-            assert yaw_err == pytest.approx(0, abs=0.02)
+# The closed-loop flight of the scenario (all ten trials, both airframes, tracking, tilt, heading
+# and end point) is tested in tests/test_flight_control.py::test_paper_scenario_all_ten_trials_
+# are_tracked; this file tests the references themselves.
