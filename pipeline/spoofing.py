@@ -38,7 +38,9 @@ covariance is the reported ``C``, plus VD noise: averaging can only shrink its c
 τ ≈ 100 s), so a liar's constant offset ``k σ`` is indistinguishable from an honest bias of
 the same size: even the Neyman–Pearson test with a known offset direction detects at most
 ``Φ(k − z_α)`` where α is the share of honest vehicles that may be flagged at a time (k = 3,
-α = 1e-3: 0.38). Offsets of ≥ 6σ are caught reliably (measured in ``dpi-testbed attack``).
+α = 1e-3: 0.46; 95 % needs k ≥ 4.7). This χ²₃ test (direction unknown) detects with
+probability ``ncx2.sf(χ²₃(0.999), 3, k²)`` when the VD point is precise: 0.23 at 3σ, 0.59 at
+4σ, 0.88 at 5σ, 0.985 at 6σ (less where VD noise adds to ``S``).
 
 A mapped pair whose single-epoch residual fails the confirmation gate is not liar evidence:
 the detector *vetoes* that mapping (:attr:`SpoofDetector.vetoed`) and the mapper takes the D-ID

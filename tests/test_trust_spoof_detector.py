@@ -147,3 +147,34 @@ def test_undefended_mapper_sends_to_the_thief():
     # prevents); seeds 0–1 of the thief scenario, measured 92 and 100 messages over 15 s.
     r = run_trial(AttackConfig(scenario="thief", start=3.0, duration=8.0), 0)
     assert r["ec_to_attacker_undefended"] > 0
+
+
+@pytest.mark.parametrize("k", [0.0, 3.0, 6.0])
+def test_liar_rule_power_matches_the_noncentral_chi2(k):
+    # Oracle: with a precise VD point (cov 0.01 m² I) the residual is offset + bias, the bias
+    # ~ N(0, C) constant over the window (GNSS τ ≫ 3 s), so the mean residual's NIS is
+    # noncentral χ²₃ with λ = k² and the rule (gate χ²₃(0.999) = 16.27) fires with probability
+    # ncx2.sf(16.27, 3, k²): 0.001, 0.229, 0.985. A claim beyond the confirmation gate
+    # (χ²₃(0.9999) = 21.1) is vetoed as a mapping instead and flagged by the unconfirmed rule
+    # (no VD point confirms it; 12 epochs ≥ n_min), so any flag counts. 400 trials: binomial
+    # SE ≤ 0.021; ±4 SE.
+    from scipy.stats import chi2, ncx2
+
+    rng = np.random.default_rng(int(10 * k) + 1)
+    L = np.linalg.cholesky(GNSS)
+    vis = VisibilityModel((SensorFOV("all", 500.0, p_detect=0.95),))
+    n, fired = 400, 0
+    for _ in range(n):
+        sd = SpoofDetector(vis)
+        u = rng.normal(size=3)
+        claim_err = k * L @ (u / np.linalg.norm(u)) + L @ rng.normal(size=3)
+        truth = np.array([40.0, 5.0, 3.0])
+        for e in range(12):
+            t = 0.1 * e
+            b = ADPID("x", t, truth + claim_err, GNSS)
+            sd.on_epoch(t, ObserverState(t, np.zeros(3)), {"x": b}, 3.0, truth[None],
+                        0.01 * np.eye(3)[None], {"x": 0}, np.zeros((0, 3)))
+        fired += bool(sd.history)
+    p = ncx2.sf(chi2.ppf(0.999, 3), 3, k * k) if k else 0.001
+    se = max(np.sqrt(p * (1 - p) / n), 1 / n)
+    assert fired / n == pytest.approx(p, abs=4 * se + 1e-9)
