@@ -45,12 +45,26 @@ def check_positive(name: str, value: float) -> float:
 
 
 def check_covariance(name: str, cov: np.ndarray, dim: int) -> np.ndarray:
-    """``cov`` of shape (..., dim, dim): finite, symmetric, with a non-negative diagonal."""
+    """``cov`` of shape (..., dim, dim): finite, symmetric and positive semi-definite.
+
+    PSD test: the Cholesky factorisation of ``cov + δ·I`` must exist, with the jitter
+    ``δ = 1e-9 · (max |diagonal| + 1e-300)`` per matrix — a PSD matrix plus a positive jitter is
+    positive definite (singular covariances, e.g. an exactly known position, pass), while a
+    matrix with an eigenvalue below −δ fails. Cost ≈ 1 µs per 3×3 matrix in a batch: validate at
+    the public boundary, not inside inner loops.
+    """
     cov = as_float_array(name, cov)
-    if cov.shape[-2:] != (dim, dim):
+    if cov.ndim < 2 or cov.shape[-2:] != (dim, dim):
         raise InputError(f"{name}: expected shape (..., {dim}, {dim}), got {cov.shape}")
     if not np.allclose(cov, np.swapaxes(cov, -1, -2), rtol=1e-9, atol=1e-12):
         raise InputError(f"{name}: covariance is not symmetric")
     if (np.diagonal(cov, axis1=-2, axis2=-1) < 0).any():
         raise InputError(f"{name}: covariance has a negative variance")
+    if cov.size:
+        scale = np.abs(np.diagonal(cov, axis1=-2, axis2=-1)).max(axis=-1) + 1e-300
+        try:
+            np.linalg.cholesky(cov + (1e-9 * scale)[..., None, None] * np.eye(dim))
+        except np.linalg.LinAlgError:
+            raise InputError(f"{name}: covariance is not positive semi-definite "
+                             f"(an eigenvalue is negative)") from None
     return cov

@@ -1,6 +1,8 @@
 r"""Batched constant-velocity Kalman filter (paper §III-C), one row per track.
 
-State ``x = [p_E, p_N, p_U, v_E, v_N, v_U]`` in world ENU [m, m/s], covariance ``P`` (6×6).
+State ``x = [p_E, p_N, p_U, v_E, v_N, v_U]`` in world ENU [m, m/s], covariance ``P`` (6×6);
+with a :class:`GaussMarkovBias` the state is augmented by the sender's GNSS bias
+``b = [b_E, b_N, b_U]`` [m] (9 states, ``P`` 9×9).
 The maths is filterpy's ``KalmanFilter`` (the reference in the tests), vectorised over N tracks:
 
 predict (per-track interval ``dt`` [s])::
@@ -8,16 +10,25 @@ predict (per-track interval ``dt`` [s])::
     F = [[I, dt·I], [0, I]],   x ← F x,   P ← F P Fᵀ + Q(dt)
     Q(dt) = σ_a² [[dt⁴/4·I, dt³/2·I], [dt³/2·I, dt²·I]]   (filterpy ``Q_discrete_white_noise``,
             dim=2, block_size=3: piecewise-constant white acceleration of std σ_a [m/s²])
+    bias (first-order Gauss–Markov, time constant τ, stationary std σ_b per axis and row):
+    b ← a b,  a = e^{−dt/τ},  Q_b = (1 − a²) σ_b²   (exact discretisation)
 
 update with ``z = H x + v``, ``v ~ N(0, R)``::
 
     ν = z − H x,   S = H P Hᵀ + R,   K = P Hᵀ S⁻¹,   x ← x + K ν,
     P ← (I − K H) P (I − K H)ᵀ + K R Kᵀ          (Joseph form, as filterpy)
 
-:class:`KalmanBank` keeps x, P and the time of each track's state and rejects out-of-order
-measurements (time earlier than the state's time by more than ``tolerance``): by default it
-counts them in ``rejected`` and leaves the track untouched; with ``strict=True`` it raises
-:class:`pipeline.errors.OutOfOrderError`. (A retrodiction step is not implemented.)
+A beacon position is ``z = p + b + w`` (``H = [I 0 I]``, :data:`H_BEACON_POSITION`), a VD point
+``z = p + v`` (``H = [I 0 0]``).
+
+:class:`KalmanBank` keeps x, P and the time of each track's state. A measurement older than the
+state by more than ``tolerance`` is *late*: if it is at most ``max_lag`` [s] older it is fused
+out of sequence by measurement retrodiction (``H' = H F(−Δ)``, ``R' = R + H F(−Δ) Q(Δ) F(−Δ)ᵀ
+Hᵀ`` with Δ the lag: the process noise over the lag is treated as measurement noise; its
+correlation with the current estimate, which Bar-Shalom's exact one-lag algorithm A1 keeps, is
+neglected — small while σ_a²Δ⁴/4 ≪ the measurement variance) and counted in ``late``; older
+ones are counted in ``rejected`` and leave the track untouched (``strict=True`` raises
+:class:`pipeline.errors.OutOfOrderError` instead). ``max_lag`` is 0 by default.
 """
 
 from __future__ import annotations
@@ -33,6 +44,25 @@ H_POSITION = np.hstack([np.eye(3), np.zeros((3, 3))])
 """Measurement matrix of a position measurement (VD converted point, beacon GNSS position)."""
 H_STATE = np.eye(6)
 """Measurement matrix of a position + velocity measurement (beacon with speed and course)."""
+H_VD_BIASED = np.hstack([np.eye(3), np.zeros((3, 6))])
+"""(3, 9) VD position on the bias-augmented state: ``z = p + v`` (the bias is the sender's)."""
+H_BEACON_POSITION = np.hstack([np.eye(3), np.zeros((3, 3)), np.eye(3)])
+"""(3, 9) beacon GNSS position on the bias-augmented state: ``z = p + b + w``."""
+H_BEACON_STATE = np.vstack([H_BEACON_POSITION, np.hstack([np.zeros((3, 3)), np.eye(3),
+                                                          np.zeros((3, 3))])])
+"""(6, 9) beacon position + velocity on the bias-augmented state (velocity unbiased)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class GaussMarkovBias:
+    """First-order Gauss–Markov GNSS bias appended to the state (3 states per track):
+    ``b_{k+1} = e^{−Δt/τ} b_k + q``, ``q ~ N(0, (1 − e^{−2Δt/τ}) σ_b²)``. ``tau`` [s] > 0;
+    the stationary std σ_b [m] per axis is per track (``KalmanBank.bias_var``)."""
+
+    tau: float
+
+    def __post_init__(self):
+        check_positive("tau", self.tau)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -64,119 +94,243 @@ class ConstantVelocity:
             -1, 6, 6)
 
 
-def predict(x: np.ndarray, P: np.ndarray, dt: np.ndarray, model: ConstantVelocity):
-    """Predict states ``x`` (N, 6) and covariances ``P`` (N, 6, 6) by ``dt`` (N,) [s] ≥ 0."""
+def predict(x: np.ndarray, P: np.ndarray, dt: np.ndarray, model: ConstantVelocity,
+            bias: GaussMarkovBias | None = None, bias_var: np.ndarray | None = None):
+    """Predict states ``x`` (N, 6) or, with ``bias``, (N, 9) and covariances ``P`` (N, n, n) by
+    ``dt`` (N,) [s] ≥ 0; ``bias_var`` (N, 3) [m²] the bias rows' stationary variances."""
     # CV structure: x_p += dt·x_v (= F x)
     dt = np.asarray(dt, float)
     x = x.copy()
-    x[:, :3] += dt[:, None] * x[:, 3:]
+    x[:, :3] += dt[:, None] * x[:, 3:6]
     # F P Fᵀ by blocks, F = [[I, dt I], [0, I]]:
     # Ppp + dt(Ppv + Pvp) + dt² Pvv,  Ppv + dt Pvv,  Pvp + dt Pvv,  Pvv
     d = dt[:, None, None]
     Pn = P.copy()
-    Pvv = P[:, 3:, 3:]
-    Pn[:, :3, 3:] += d * Pvv
-    Pn[:, 3:, :3] += d * Pvv
-    Pn[:, :3, :3] += d * (P[:, :3, 3:] + P[:, 3:, :3]) + d**2 * Pvv
-    return x, Pn + model.noise(dt)
+    Pvv = P[:, 3:6, 3:6]
+    Pn[:, :3, 3:6] += d * Pvv
+    Pn[:, 3:6, :3] += d * Pvv
+    Pn[:, :3, :3] += d * (P[:, :3, 3:6] + P[:, 3:6, :3]) + d**2 * Pvv
+    Pn[:, :6, :6] += model.noise(dt)
+    if x.shape[1] == 9:
+        # F = [[I, dt I, 0], [0, I, 0], [0, 0, a I]]: cross blocks a·(Ppb + dt Pvb), a·Pvb
+        a = np.exp(-dt / bias.tau)
+        x[:, 6:] *= a[:, None]
+        A = a[:, None, None]
+        Pn[:, :3, 6:] = A * (P[:, :3, 6:] + d * P[:, 3:6, 6:])
+        Pn[:, 3:6, 6:] = A * P[:, 3:6, 6:]
+        Pn[:, 6:, :6] = np.swapaxes(Pn[:, :6, 6:], 1, 2)
+        Pn[:, 6:, 6:] = A**2 * P[:, 6:, 6:]
+        q = -np.expm1(-2.0 * dt / bias.tau)[:, None] * bias_var  # (N, 3)
+        Pn[:, 6, 6] += q[:, 0]
+        Pn[:, 7, 7] += q[:, 1]
+        Pn[:, 8, 8] += q[:, 2]
+    return x, Pn
 
 
 def update(x: np.ndarray, P: np.ndarray, z: np.ndarray, R: np.ndarray, H: np.ndarray):
     """Kalman update of N tracks with measurements ``z`` (N, m) of covariance ``R`` (N, m, m).
 
-    ``H`` (m, 6) is shared. Returns ``(x, P, nu, S)``: updated state (N, 6) and covariance
-    (N, 6, 6), innovation ν (N, m) and its covariance S (N, m, m) (for gating and NIS).
+    ``H`` (m, n) shared or (N, m, n) per row, n = the state size. Returns ``(x, P, nu, S)``:
+    updated state (N, n) and covariance (N, n, n), innovation ν (N, m) and its covariance S
+    (N, m, m) (for gating and NIS).
     """
-    nu = z - np.einsum("ij,nj->ni", H, x)  # not x @ H.T: a 2-D BLAS call stalls when busy
-    HP = H @ P  # (N, m, 6)
-    S = HP @ H.T + R
+    if H.ndim == 2:
+        nu = z - np.einsum("ij,nj->ni", H, x)  # not x @ H.T: a 2-D BLAS call stalls when busy
+        Ht = H.T
+    else:
+        nu = z - np.einsum("nij,nj->ni", H, x)
+        Ht = np.swapaxes(H, 1, 2)
+    HP = H @ P  # (N, m, n)
+    S = HP @ Ht + R
     K = np.swapaxes(np.linalg.solve(S, HP), 1, 2)  # P Hᵀ S⁻¹, S symmetric
     x = x + np.einsum("nij,nj->ni", K, nu)
-    IKH = np.eye(6) - K @ H
+    IKH = np.eye(P.shape[-1]) - K @ H
     P = IKH @ P @ np.swapaxes(IKH, 1, 2) + K @ R @ np.swapaxes(K, 1, 2)
     return x, P, nu, S
+
+
+def _rounds(idx: np.ndarray, t: np.ndarray) -> list[np.ndarray]:
+    """Positions of ``idx`` split into rounds of distinct rows, each row's entries in time order
+    (round r holds every row's r-th measurement by time; ties keep the input order)."""
+    if np.unique(idx).size == idx.size:
+        return [np.arange(idx.size)]
+    order = np.lexsort((np.arange(idx.size), t, idx))  # by row, then time, then input order
+    srt = idx[order]
+    start = np.r_[0, np.flatnonzero(srt[1:] != srt[:-1]) + 1]
+    rank = np.arange(idx.size) - np.repeat(start, np.diff(np.r_[start, idx.size]))
+    return [order[rank == r] for r in range(int(rank.max()) + 1)]
 
 
 class KalmanBank:
     """States of many tracks, each with its own time; predict and update subsets by index.
 
-    ``x`` (N, 6) [m, m/s], ``P`` (N, 6, 6), ``t`` (N,) [s]. Rows are added with :meth:`add` and
-    removed with :meth:`remove`; indices are row positions (the mapper keeps its own ids).
+    ``x`` (N, n) [m, m/s (, m)], ``P`` (N, n, n), ``t`` (N,) [s]; n = 6, or 9 with ``bias`` (a
+    :class:`GaussMarkovBias`; ``bias_var`` (N, 3) [m²] holds each row's stationary bias
+    variance). Rows are added with :meth:`add` and removed with :meth:`remove`; indices are row
+    positions (the mapper keeps its own ids). ``max_lag`` [s]: late measurements up to this much
+    older than the state are fused out of sequence (module docstring), counted in ``late``.
     """
 
     def __init__(self, model: ConstantVelocity | None = None, tolerance: float = 1e-9,
-                 strict: bool = False):
+                 strict: bool = False, bias: GaussMarkovBias | None = None,
+                 max_lag: float = 0.0):
         self.model = model or ConstantVelocity()
         self.tolerance = float(tolerance)
         self.strict = strict
-        self.x = np.zeros((0, 6))
-        self.P = np.zeros((0, 6, 6))
+        self.bias = bias
+        self.max_lag = float(max_lag)
+        if not (np.isfinite(self.max_lag) and self.max_lag >= 0):
+            raise InputError(f"max_lag: must be a finite number >= 0, got {max_lag!r}")
+        self.dim = 6 if bias is None else 9
+        self.x = np.zeros((0, self.dim))
+        self.P = np.zeros((0, self.dim, self.dim))
         self.t = np.zeros(0)
+        self.bias_var = np.zeros((0, 3))
         self.rejected = 0  # out-of-order measurements dropped (non-strict mode)
+        self.late = 0  # late measurements fused out of sequence (within max_lag)
 
     def __len__(self) -> int:
         return self.t.shape[0]
 
-    def add(self, x0, P0, t0) -> None:
-        """Append tracks: ``x0`` (M, 6), ``P0`` (M, 6, 6), ``t0`` (M,) [s]."""
+    def add(self, x0, P0, t0, bias_var=None) -> None:
+        """Append tracks: ``x0`` (M, 6), ``P0`` (M, 6, 6), ``t0`` (M,) [s]. With a bias model
+        the bias starts at 0 with covariance diag(``bias_var``) ((M, 3) [m²], default 0),
+        uncorrelated with the rest (or give ``x0``/``P0`` of the full size 9)."""
         x0 = as_float_array("x0", x0, ndim=2)
-        P0 = check_covariance("P0", P0, 6)
+        n = x0.shape[1]
+        if n not in (6, self.dim):
+            raise InputError(f"add: x0 has {n} columns, expected 6 or {self.dim}")
+        P0 = check_covariance("P0", P0, n)
         t0 = np.atleast_1d(as_float_array("t0", t0))
-        if x0.shape[1] != 6 or P0.shape != (x0.shape[0], 6, 6) or t0.shape != (x0.shape[0],):
+        m = x0.shape[0]
+        if P0.shape != (m, n, n) or t0.shape != (m,):
             raise InputError(f"add: shapes x0 {x0.shape}, P0 {P0.shape}, t0 {t0.shape} differ")
+        bv = np.zeros((m, 3)) if bias_var is None else as_float_array("bias_var", bias_var)
+        if bv.shape != (m, 3) or (bv < 0).any():
+            raise InputError(f"add: bias_var must be (M, 3) >= 0, got {bv.shape}")
+        if n < self.dim:
+            x0 = np.hstack([x0, np.zeros((m, 3))])
+            full = np.zeros((m, 9, 9))
+            full[:, :6, :6] = P0
+            full[:, 6:, 6:] = bv[:, :, None] * np.eye(3)
+            P0 = full
         self.x = np.concatenate([self.x, x0])
         self.P = np.concatenate([self.P, P0])
         self.t = np.concatenate([self.t, t0])
+        self.bias_var = np.concatenate([self.bias_var, bv])
+
+    def reset_bias(self, idx, bias_var) -> None:
+        """Restart the bias of rows ``idx`` (M,) at 0 with covariance diag(``bias_var``) (M, 3)
+        [m²], uncorrelated with position and velocity (a new sender: its bias is unknown)."""
+        if self.bias is None:
+            raise InputError("reset_bias: this bank has no bias model")
+        idx = np.asarray(idx, np.intp)
+        bv = np.asarray(bias_var, float).reshape(idx.size, 3)
+        self.x[idx, 6:] = 0.0
+        self.P[idx, 6:, :] = 0.0
+        self.P[idx, :, 6:] = 0.0
+        self.P[idx, 6:, 6:] = bv[:, :, None] * np.eye(3)
+        self.bias_var[idx] = bv
 
     def remove(self, keep: np.ndarray) -> None:
         """Keep only rows where the boolean mask ``keep`` (N,) is true."""
         self.x, self.P, self.t = self.x[keep], self.P[keep], self.t[keep]
+        self.bias_var = self.bias_var[keep]
 
-    def _in_order(self, idx: np.ndarray, t: np.ndarray) -> np.ndarray:
-        late = t < self.t[idx] - self.tolerance
-        if late.any():
+    def _predict(self, i: np.ndarray, dt: np.ndarray):
+        return predict(self.x[i], self.P[i], dt, self.model, self.bias, self.bias_var[i])
+
+    def _in_order(self, idx: np.ndarray, t: np.ndarray, lag: float = 0.0):
+        """Masks ``(ok, late)``: measurements usable (in order, or late by at most ``lag``) and
+        the late ones among them; the rest are rejected (counted, or raised if strict)."""
+        behind = self.t[idx] - t
+        late = behind > self.tolerance
+        bad = behind > max(lag, self.tolerance)
+        if bad.any():
             if self.strict:
-                k = int(np.flatnonzero(late)[0])
+                k = int(np.flatnonzero(bad)[0])
                 raise OutOfOrderError(
                     f"measurement at t={t[k]!r} s is older than track row {idx[k]} "
                     f"(state at t={self.t[idx[k]]!r} s)")
-            self.rejected += int(late.sum())
-        return ~late
+            self.rejected += int(bad.sum())
+        late &= ~bad
+        self.late += int(late.sum())
+        return ~bad, late
 
     def predicted(self, idx: np.ndarray, t: float | np.ndarray):
         """Predicted ``(x, P)`` of rows ``idx`` at time(s) ``t`` [s] without changing the bank
         (rows whose state is newer than ``t`` are returned as they are)."""
         t = np.broadcast_to(np.asarray(t, float), idx.shape)
         dt = np.maximum(t - self.t[idx], 0.0)
-        return predict(self.x[idx], self.P[idx], dt, self.model)
+        return self._predict(idx, dt)
 
     def predict_to(self, idx: np.ndarray, t: float | np.ndarray) -> np.ndarray:
         """Advance rows ``idx`` to time(s) ``t`` [s]; returns the mask of rows advanced."""
         idx = np.asarray(idx, np.intp)
         t = np.broadcast_to(np.asarray(t, float), idx.shape)
-        ok = self._in_order(idx, t)
+        ok, _ = self._in_order(idx, t)
         i, ti = idx[ok], t[ok]
         dt = np.maximum(ti - self.t[i], 0.0)
-        self.x[i], self.P[i] = predict(self.x[i], self.P[i], dt, self.model)
+        self.x[i], self.P[i] = self._predict(i, dt)
         self.t[i] = np.maximum(ti, self.t[i])
         return ok
 
-    def update_gated(self, idx, t, z, R, H: np.ndarray, gate: float, gate_dims: int = 3):
-        """Like :meth:`update`, but a row whose normalised innovation squared over its first
-        ``gate_dims`` measurement components exceeds ``gate`` is left as it is. Returns the
-        masks ``(accepted, gated)`` (M,); out-of-order rows are in neither (counted in
-        ``rejected``)."""
-        idx = np.asarray(idx, np.intp)
-        t = np.asarray(t, float)
-        ok = self._in_order(idx, t)
-        i, ti = idx[ok], t[ok]
+    def _retrodicted(self, i: np.ndarray, lag: np.ndarray, R: np.ndarray, H: np.ndarray):
+        """Per-row ``H F(−Δ)`` (M, m, n) and ``R + H F(−Δ) Q(Δ) F(−Δ)ᵀ Hᵀ`` for rows ``i``
+        whose measurement is ``lag`` (M,) [s] older than the state (module docstring)."""
+        n = self.dim
+        F = np.broadcast_to(np.eye(n), (i.size, n, n)).copy()
+        for k in range(3):
+            F[:, k, k + 3] = -lag
+        Q = np.zeros((i.size, n, n))
+        Q[:, :6, :6] = self.model.noise(lag)
+        if self.bias is not None:
+            a = np.exp(-lag / self.bias.tau)
+            for k in range(3):
+                F[:, 6 + k, 6 + k] = 1.0 / a
+                Q[:, 6 + k, 6 + k] = -np.expm1(-2.0 * lag / self.bias.tau) * self.bias_var[i, k]
+        HF = H @ F
+        return HF, R + HF @ Q @ np.swapaxes(HF, 1, 2)
+
+    def _validate(self, idx, t, z, R, H, distinct: bool):
+        if not isinstance(H, np.ndarray) or H.ndim != 2 or H.shape[1] != self.dim or \
+                not np.isfinite(H).all():
+            raise InputError(f"H: expected a finite (m, {self.dim}) array, got "
+                             f"{getattr(H, 'shape', type(H).__name__)}")
+        m = H.shape[0]
+        idx = np.asarray(idx)
+        if idx.ndim != 1 or (idx.size and (not np.issubdtype(idx.dtype, np.integer) or
+                                           idx.min() < 0 or idx.max() >= len(self))):
+            raise InputError(f"idx: expected row indices in [0, {len(self)}), got {idx!r}")
+        z = as_float_array("z", z, ndim=2)
+        R = check_covariance("R", R, m)
+        t = np.broadcast_to(as_float_array("t", t), idx.shape)
+        if z.shape != (idx.shape[0], m) or R.shape != (idx.shape[0], m, m):
+            raise InputError(f"update: z {z.shape} / R {R.shape} do not fit {idx.shape[0]} rows "
+                             f"and H {H.shape}")
+        if distinct and len(np.unique(idx)) != len(idx):
+            raise InputError("update: a track row appears twice in one batch")
+        return idx.astype(np.intp), t, z, R
+
+    def _fuse(self, idx, t, z, R, H, gate=None, gate_dims=3):
+        """One round (distinct rows): predict, retrodict late rows, update, gate."""
+        ok, late = self._in_order(idx, t, self.max_lag)
+        i, ti, zi, Ri = idx[ok], t[ok], z[ok], R[ok]
         dt = np.maximum(ti - self.t[i], 0.0)
-        xp, Pp = predict(self.x[i], self.P[i], dt, self.model)
-        xu, Pu, nu, S = update(xp, Pp, z[ok], R[ok], H)
-        g = gate_dims
-        w = np.linalg.solve(S[:, :g, :g], nu[:, :g, None])[:, :, 0]
-        nis = np.einsum("ni,ni->n", nu[:, :g], w)
-        keep = nis <= gate
+        xp, Pp = self._predict(i, dt)
+        Hi = H
+        lt = late[ok]
+        if lt.any():
+            Hi = np.broadcast_to(H, (i.size, *H.shape)).copy()
+            Ri = Ri.copy()
+            Hi[lt], Ri[lt] = self._retrodicted(i[lt], self.t[i[lt]] - ti[lt], Ri[lt], H)
+        xu, Pu, nu, S = update(xp, Pp, zi, Ri, Hi)
+        if gate is None:
+            keep = np.ones(i.size, bool)
+        else:
+            g = gate_dims
+            w = np.linalg.solve(S[:, :g, :g], nu[:, :g, None])[:, :, 0]
+            keep = np.einsum("ni,ni->n", nu[:, :g], w) <= gate
         self.x[i[keep]], self.P[i[keep]] = xu[keep], Pu[keep]
         self.t[i[keep]] = np.maximum(ti[keep], self.t[i[keep]])
         accepted = np.zeros(idx.shape, bool)
@@ -185,24 +339,33 @@ class KalmanBank:
         gated[np.flatnonzero(ok)[~keep]] = True
         return accepted, gated
 
+    def update_gated(self, idx, t, z, R, H: np.ndarray, gate: float, gate_dims: int = 3,
+                     check: bool = True):
+        """Like :meth:`update`, but a row whose normalised innovation squared over its first
+        ``gate_dims`` measurement components exceeds ``gate`` is left as it is. A row may
+        appear several times: its measurements are fused one after the other in time order
+        (rounds of distinct rows; a gated one leaves the state for the next). Returns the masks
+        ``(accepted, gated)`` (M,); rejected out-of-order rows are in neither (counted in
+        ``rejected``). ``check=False`` skips the input validation."""
+        if check:
+            idx, t, z, R = self._validate(idx, t, z, R, H, distinct=False)
+            gate = check_positive("gate", gate)
+        else:
+            idx = np.asarray(idx, np.intp)
+            t = np.broadcast_to(np.asarray(t, float), idx.shape)
+        accepted = np.zeros(idx.shape, bool)
+        gated = np.zeros(idx.shape, bool)
+        for r in _rounds(idx, t):
+            accepted[r], gated[r] = self._fuse(idx[r], t[r], z[r], R[r], H, gate, gate_dims)
+        return accepted, gated
+
     def update(self, idx, t, z, R, H: np.ndarray = H_POSITION, check: bool = True) -> np.ndarray:
         """Predict rows ``idx`` (M,) to times ``t`` (M,) [s] and update them with ``z`` (M, m),
-        ``R`` (M, m, m); ``H`` (m, 6). Rows must be distinct. Returns the accepted mask (M,).
+        ``R`` (M, m, m); ``H`` (m, n). Rows must be distinct. Returns the accepted mask (M,).
         ``check=False`` skips the input validation (for callers whose inputs are built valid)."""
-        idx = np.asarray(idx, np.intp)
-        m = H.shape[0]
         if check:
-            z = as_float_array("z", z, ndim=2)
-            R = check_covariance("R", R, m)
-            t = np.broadcast_to(as_float_array("t", t), idx.shape)
-            if z.shape != (idx.shape[0], m) or R.shape[0] != idx.shape[0]:
-                raise InputError(
-                    f"update: z {z.shape} / R {R.shape} do not fit {idx.shape[0]} rows")
-            if len(np.unique(idx)) != len(idx):
-                raise InputError("update: a track row appears twice in one batch")
-        t = np.broadcast_to(np.asarray(t, float), idx.shape)
-        ok = self.predict_to(idx, t)
-        i = idx[ok]
-        if i.size:
-            self.x[i], self.P[i], _, _ = update(self.x[i], self.P[i], z[ok], R[ok], H)
-        return ok
+            idx, t, z, R = self._validate(idx, t, z, R, H, distinct=True)
+        else:
+            idx = np.asarray(idx, np.intp)
+            t = np.broadcast_to(np.asarray(t, float), idx.shape)
+        return self._fuse(idx, t, z, R, H)[0]

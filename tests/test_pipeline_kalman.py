@@ -9,7 +9,15 @@ from filterpy.kalman import KalmanFilter
 from scipy.stats import chi2
 
 from pipeline.errors import InputError, OutOfOrderError
-from pipeline.kalman import H_POSITION, H_STATE, ConstantVelocity, KalmanBank
+from pipeline.kalman import (
+    H_BEACON_POSITION,
+    H_POSITION,
+    H_STATE,
+    H_VD_BIASED,
+    ConstantVelocity,
+    GaussMarkovBias,
+    KalmanBank,
+)
 from pipeline.mucm import convert, to_polar
 
 
@@ -150,3 +158,145 @@ def test_update_gated_leaves_outliers_alone():
     assert acc.tolist() == [True, False, False] and gated.tolist() == [False, True, False]
     assert bank.rejected == 1
     assert np.allclose(bank.x[1], 0) and bank.x[0, 0] > 0.4
+
+
+def _fp9(x0, P0):
+    kf = KalmanFilter(dim_x=9, dim_z=3)
+    kf.x, kf.P = x0.copy(), P0.copy()
+    return kf
+
+
+def _fp9_predict(kf, dt, sigma_a, tau, bvar):
+    # independent oracle: the augmented F and Q written out in full
+    F = np.eye(9)
+    F[:3, 3:6] = dt * np.eye(3)
+    a = np.exp(-dt / tau)
+    F[6:, 6:] = a * np.eye(3)
+    Q = np.zeros((9, 9))
+    Q[:6, :6] = Q_discrete_white_noise(dim=2, dt=dt, var=sigma_a**2, block_size=3,
+                                       order_by_dim=False)
+    Q[6:, 6:] = np.diag((1 - a**2) * bvar)
+    kf.predict(F=F, Q=Q)
+
+
+def test_repeated_rows_and_bias_state_match_sequential_filterpy():
+    """update_gated with a row repeated (two beacons of one D-ID in one step, given out of time
+    order) must equal filterpy fusing them one after the other in time order; the bias-augmented
+    model (z = p + b + w for beacons, z = p + v for VD) against filterpy with F, Q in full."""
+    rng = np.random.default_rng(11)
+    sa, tau = 1.5, 120.0
+    bank = KalmanBank(ConstantVelocity(sa), bias=GaussMarkovBias(tau))
+    n = 4
+    bvar = np.tile([4.0, 4.0, 9.0], (n, 1))
+    x0 = rng.normal(0, 5, (n, 6))
+    P0 = np.broadcast_to(np.diag([4.0, 4, 4, 9, 9, 9]), (n, 6, 6)).copy()
+    bank.add(x0, P0, np.zeros(n), bvar)
+    full_P0 = np.zeros((n, 9, 9))
+    full_P0[:, :6, :6] = P0
+    full_P0[:, 6:, 6:] = bvar[:, :, None] * np.eye(3)
+    ref = [_fp9(np.r_[x0[k], np.zeros(3)], full_P0[k]) for k in range(n)]
+    t_ref = np.zeros(n)
+    idx = np.array([2, 0, 2, 1, 2])  # row 2 three times
+    t = np.array([0.9, 0.5, 0.3, 0.6, 0.6])
+    z = rng.normal(0, 5, (5, 3))
+    R = np.broadcast_to(0.25 * np.eye(3), (5, 3, 3)).copy()
+    acc, gated = bank.update_gated(idx, t, z, R, H_BEACON_POSITION, gate=1e9)
+    assert acc.all() and not gated.any()
+    for k in np.lexsort((np.arange(5), t)):
+        r = idx[k]
+        _fp9_predict(ref[r], t[k] - t_ref[r], sa, tau, bvar[r])
+        ref[r].update(z[k], R=R[k], H=H_BEACON_POSITION)
+        t_ref[r] = t[k]
+    # then a VD update at t = 1 of every row
+    zv = rng.normal(0, 5, (n, 3))
+    bank.update(np.arange(n), np.ones(n), zv, np.broadcast_to(np.eye(3), (n, 3, 3)), H_VD_BIASED)
+    for r in range(n):
+        _fp9_predict(ref[r], 1.0 - t_ref[r], sa, tau, bvar[r])
+        ref[r].update(zv[r], R=np.eye(3), H=H_VD_BIASED)
+    np.testing.assert_allclose(bank.x, np.array([kf.x.ravel() for kf in ref]), atol=1e-9)
+    np.testing.assert_allclose(bank.P, np.array([kf.P for kf in ref]), atol=1e-9)
+
+
+def test_late_measurement_is_retrodicted_exactly_without_process_noise():
+    # With Q = 0 (σ_a → 0, τ → ∞) retrodiction x(t_b) = F(−Δ) x(t) is exact, so fusing a late
+    # measurement must give the in-order posterior (linear-Gaussian: order does not matter).
+    z1, z2 = np.array([[1.0, 2.0, 3.0]]), np.array([[1.5, 2.0, 2.0]])
+    R = np.eye(3)[None]
+    banks = [KalmanBank(ConstantVelocity(1e-9), max_lag=0.5) for _ in range(2)]
+    for b in banks:
+        b.add(np.zeros((1, 6)), 10 * np.eye(6)[None], np.array([0.0]))
+    banks[0].update(np.array([0]), np.array([0.7]), z1, R)
+    banks[0].update(np.array([0]), np.array([1.0]), z2, R)
+    banks[1].update(np.array([0]), np.array([1.0]), z2, R)
+    assert banks[1].update(np.array([0]), np.array([0.7]), z1, R).all()  # 0.3 s late
+    assert banks[1].late == 1 and banks[1].rejected == 0
+    np.testing.assert_allclose(banks[1].x, banks[0].x, atol=1e-6)
+    np.testing.assert_allclose(banks[1].P, banks[0].P, atol=1e-6)
+    assert not banks[1].update(np.array([0]), np.array([0.2]), z1, R).any()  # beyond max_lag
+    assert banks[1].rejected == 1
+
+
+def test_update_validates_inputs_and_add_rejects_indefinite_covariances():
+    bank = KalmanBank()
+    bank.add(np.zeros((1, 6)), np.eye(6)[None], np.array([0.0]))
+    z, R = np.zeros((1, 3)), np.eye(3)[None]
+    with pytest.raises(InputError, match="z"):
+        bank.update_gated(np.array([0]), np.array([1.0]), np.full((1, 3), np.nan), R,
+                          H_POSITION, 10.0)
+    with pytest.raises(InputError, match="H"):
+        bank.update(np.array([0]), np.array([1.0]), z, R, np.eye(3))
+    with pytest.raises(InputError, match="H"):
+        bank.update(np.array([0]), np.array([1.0]), z, R, np.full((3, 6), np.nan))
+    with pytest.raises(InputError, match="idx"):
+        bank.update(np.array([3]), np.array([1.0]), z, R)
+    with pytest.raises(InputError, match="gate"):
+        bank.update_gated(np.array([0]), np.array([1.0]), z, R, H_POSITION, np.nan)
+    indefinite = np.eye(6)
+    indefinite[0, 1] = indefinite[1, 0] = 2.0  # diagonal positive, eigenvalue −1
+    with pytest.raises(InputError, match="semi-definite"):
+        bank.add(np.zeros((1, 6)), indefinite[None], np.array([0.0]))
+    bank.add(np.zeros((1, 6)), np.zeros((1, 6, 6)), np.array([0.0]))  # singular PSD is fine
+
+
+def test_nees_with_a_gauss_markov_gnss_bias():
+    """M runs of a CV target observed only by 1 Hz GNSS beacons whose error is a first-order
+    Gauss–Markov bias (σ 2/2/3 m, τ = 100 s, drawn from its stationary law) plus white noise
+    (0.5 m). The truth follows the filter's model, so for the bias-augmented bank the
+    run-averaged NEES of (p, v) is χ²(6M)/M at every step: its mean over steps must lie in the
+    two-sided 95 % interval of χ²(6M)/M. Fusing the same beacons as white with R = bias² +
+    white² (the old mapper) is overconfident: its mean NEES lies above the interval."""
+    rng = np.random.default_rng(5)
+    M, steps, dt, sa, tau = 300, 300, 0.1, 0.5, 100.0
+    bs, ws = np.array([2.0, 2.0, 3.0]), 0.5
+    model = ConstantVelocity(sa)
+    truth = np.hstack([rng.normal(0, 50, (M, 3)), rng.normal(0, 3, (M, 3))])
+    b = rng.normal(0, 1, (M, 3)) * bs
+    P0 = np.broadcast_to(np.diag([100.0] * 3 + [9.0] * 3), (M, 6, 6)).copy()
+    x0 = truth + rng.normal(0, 1, (M, 6)) * np.sqrt(np.diag(P0[0]))
+    aug = KalmanBank(model, bias=GaussMarkovBias(tau))
+    aug.add(x0, P0, np.zeros(M), np.tile(bs**2, (M, 1)))
+    white = KalmanBank(model)
+    white.add(x0, P0, np.zeros(M))
+    G = np.vstack([dt**2 / 2 * np.eye(3), dt * np.eye(3)])
+    a = np.exp(-dt / tau)
+    idx = np.arange(M)
+    nees = {"aug": [], "white": []}
+    for k in range(1, steps + 1):
+        t = k * dt
+        truth = truth @ model.transition(np.array([dt]))[0].T + rng.normal(0, sa, (M, 3)) @ G.T
+        b = a * b + np.sqrt(1 - a**2) * rng.normal(0, 1, (M, 3)) * bs
+        if k % 10 == 0:
+            z = truth[:, :3] + b + rng.normal(0, ws, (M, 3))
+            aug.update(idx, t, z, np.broadcast_to(ws**2 * np.eye(3), (M, 3, 3)),
+                       H_BEACON_POSITION)
+            white.update(idx, t, z, np.broadcast_to(np.diag(bs**2 + ws**2), (M, 3, 3)))
+        aug.predict_to(idx, t)
+        white.predict_to(idx, t)
+        for name, bank in (("aug", aug), ("white", white)):
+            e = bank.x[:, :6] - truth
+            P = bank.P[:, :6, :6]
+            nees[name].append(np.einsum("ni,nij,nj->n", e, np.linalg.inv(P), e).mean())
+    lo, hi = chi2.ppf([0.025, 0.975], 6 * M) / M
+    aug_mean, white_mean = np.mean(nees["aug"][50:]), np.mean(nees["white"][50:])
+    assert lo < aug_mean < hi, (aug_mean, lo, hi)
+    assert white_mean > hi, white_mean
