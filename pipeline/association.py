@@ -10,11 +10,17 @@ measurement rows to track columns; unmatched measurements start tracks.
   conflicts (two measurements choosing one track, which the paper leaves open) are settled
   greedily, most similar pair first. It looks at bearing only (DESIGN.md).
 * :class:`MahalanobisAssociator` — the improvement: ``d² = νᵀ S⁻¹ ν`` with ``ν = y − h`` and
-  ``S = Ph + R``, gated at the χ²₃ quantile ``gate_probability`` (0.99 → 11.34), and a global
-  minimum-sum assignment of d² (``linear_sum_assignment``), as a GNN tracker in Stone Soup or
-  DeepSORT's gated matching cascade without the appearance term.
-  Pairs are pre-screened with the bound ``d² ≥ |ν|² / (tr Ph + tr R)`` so S is inverted only for
-  pairs that can pass the gate.
+  ``S = Ph + R``, gated at the χ²₃ quantile ``gate_probability`` (default 0.99999 → 25.90; the
+  wide gate and the cost below were chosen by measurement in :mod:`pipeline.mapping_study`),
+  and a global minimum-sum assignment (``linear_sum_assignment``) of the negative Gaussian
+  log-likelihood ``d² + ln det S`` (up to constants) over the gated pairs — a GNN tracker as
+  in Stone Soup, DeepSORT's gated matching without the appearance term. (Plain Σ d² favours
+  tracks with a large S; the ln det S term is the likelihood's normalisation.)
+  Pairs are pre-screened with the bound ``d² ≥ |ν|² / (tr Ph + tr R)`` so S is factorised only
+  for pairs that can pass the gate.
+
+Inputs must be finite (NaN or ±inf raise :class:`~pipeline.errors.InputError`), and S of every
+pair inside the pre-screen must be positive definite (else InputError naming the pair).
 """
 
 from __future__ import annotations
@@ -25,16 +31,20 @@ import numba
 import numpy as np
 from scipy.stats import chi2
 
+from ._checks import as_float_array
 from .assignment import Matching, greedy, hungarian
 from .errors import InputError
 from .features import outer_dot
 
 
 def _check(y, R, h, Ph):
+    y, R, h, Ph = (as_float_array(name, v) for name, v in
+                   (("y", y), ("R", R), ("h", h), ("Ph", Ph)))
     if y.ndim != 2 or y.shape[1] != 3 or R.shape != (y.shape[0], 3, 3):
         raise InputError(f"association: y {y.shape} / R {R.shape} must be (M, 3) / (M, 3, 3)")
     if h.ndim != 2 or h.shape[1] != 3 or Ph.shape != (h.shape[0], 3, 3):
         raise InputError(f"association: h {h.shape} / Ph {Ph.shape} must be (N, 3) / (N, 3, 3)")
+    return y, R, h, Ph
 
 
 def _empty() -> Matching:
@@ -55,7 +65,7 @@ class CosineAssociator:
         return np.clip(1.0 - outer_dot(yn, hn), 0.0, 2.0)
 
     def __call__(self, y, R, h, Ph) -> Matching:
-        _check(y, R, h, Ph)
+        y, R, h, Ph = _check(y, R, h, Ph)
         if 0 in (y.shape[0], h.shape[0]):
             return _empty()
         return greedy(self.cost(y, R, h, Ph), gate=self.gate)
@@ -67,6 +77,7 @@ def _mahalanobis(y, R, h, Ph, gate):  # pragma: no cover - compiled
     M, N = y.shape[0], h.shape[0]
     d2 = np.full((M, N), np.inf)
     nll = np.full((M, N), np.inf)
+    bad = -1  # first pair (k·N + j) whose S is not positive definite
     trR = R[:, 0, 0] + R[:, 1, 1] + R[:, 2, 2]
     trP = Ph[:, 0, 0] + Ph[:, 1, 1] + Ph[:, 2, 2]
     S = np.empty((3, 3))
@@ -78,19 +89,27 @@ def _mahalanobis(y, R, h, Ph, gate):  # pragma: no cover - compiled
             for a in range(3):
                 for b in range(3):
                     S[a, b] = R[k, a, b] + Ph[j, a, b]
+            if not S[0, 0] > 0.0:
+                return d2, nll, k * N + j
             l00 = np.sqrt(S[0, 0])
             l10 = S[1, 0] / l00
             l20 = S[2, 0] / l00
-            l11 = np.sqrt(S[1, 1] - l10 * l10)
+            p11 = S[1, 1] - l10 * l10
+            if not p11 > 0.0:
+                return d2, nll, k * N + j
+            l11 = np.sqrt(p11)
             l21 = (S[2, 1] - l20 * l10) / l11
-            l22 = np.sqrt(S[2, 2] - l20 * l20 - l21 * l21)
+            p22 = S[2, 2] - l20 * l20 - l21 * l21
+            if not p22 > 0.0:
+                return d2, nll, k * N + j
+            l22 = np.sqrt(p22)
             w0 = v0 / l00  # solve L w = ν; d² = |w|²
             w1 = (v1 - l10 * w0) / l11
             w2 = (v2 - l20 * w0 - l21 * w1) / l22
             q = w0 * w0 + w1 * w1 + w2 * w2
             d2[k, j] = q
             nll[k, j] = q + 2.0 * (np.log(l00) + np.log(l11) + np.log(l22))
-    return d2, nll
+    return d2, nll, bad
 
 
 @dataclasses.dataclass
@@ -106,15 +125,21 @@ class MahalanobisAssociator:
 
     def cost(self, y, R, h, Ph) -> np.ndarray:
         """Squared Mahalanobis distances d² (M, N); pairs that cannot pass the gate are inf."""
-        return self._cost(y, R, h, Ph)[0]
+        return self._cost(*_check(y, R, h, Ph))[0]
 
     def _cost(self, y, R, h, Ph):
-        return _mahalanobis(np.ascontiguousarray(y, float), np.ascontiguousarray(R, float),
-                            np.ascontiguousarray(h, float), np.ascontiguousarray(Ph, float),
-                            self.gate)
+        d2, nll, bad = _mahalanobis(np.ascontiguousarray(y, float),
+                                    np.ascontiguousarray(R, float),
+                                    np.ascontiguousarray(h, float),
+                                    np.ascontiguousarray(Ph, float), self.gate)
+        if bad >= 0:
+            k, j = divmod(bad, h.shape[0])
+            raise InputError(f"association: S = R[{k}] + Ph[{j}] is not positive definite "
+                             f"(singular or indefinite covariance)")
+        return d2, nll
 
     def __call__(self, y, R, h, Ph) -> Matching:
-        _check(y, R, h, Ph)
+        y, R, h, Ph = _check(y, R, h, Ph)
         if 0 in (y.shape[0], h.shape[0]):
             return _empty()
         d2, nll = self._cost(y, R, h, Ph)

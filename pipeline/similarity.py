@@ -94,11 +94,14 @@ def feature_weights(D_vv, rule: str = "paper") -> np.ndarray:
 
 
 def cost_matrix(D_va, weights) -> np.ndarray:
-    """Matching cost ``c = Σ_k w'_k / D_k`` (K_v, K_a) from ``D_va`` (K_f, K_v, K_a) in (0, 1]."""
+    """Matching cost ``c = Σ_k w'_k / D_k`` (K_v, K_a) from ``D_va`` (K_f, K_v, K_a) in (0, 1]
+    and ``weights`` (K_f,): finite, >= 0, not all 0 (:func:`feature_weights` gives them)."""
     D_va = np.asarray(D_va, float)
     w = np.asarray(weights, float)
     if D_va.ndim != 3 or w.shape != (D_va.shape[0],):
         raise InputError(f"cost_matrix: D_va {D_va.shape} and weights {w.shape} do not fit")
+    if not np.isfinite(w).all() or (w < 0).any() or not w.sum() > 0:
+        raise InputError(f"weights: must be finite, >= 0 and not all 0, got {w.tolist()}")
     if (D_va <= 0).any() or (D_va > 1).any() or np.isnan(D_va).any():
         raise InputError("D_va: entries must be in (0, 1]")
     out = np.zeros(D_va.shape[1:])

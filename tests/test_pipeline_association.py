@@ -61,3 +61,15 @@ def test_empty_and_bad_shapes():
             a(np.zeros((1, 2)), I, np.ones((1, 3)), I)
     with pytest.raises(InputError):
         MahalanobisAssociator(1.5)
+
+
+def test_non_finite_inputs_and_singular_innovation_covariances_raise():
+    I = np.eye(3)[None]
+    for a in (CosineAssociator(), MahalanobisAssociator()):
+        with pytest.raises(InputError, match="y"):
+            a(np.full((1, 3), np.nan), I, np.ones((1, 3)), I)
+        with pytest.raises(InputError, match="Ph"):
+            a(np.ones((1, 3)), I, np.ones((1, 3)), np.full((1, 3, 3), np.inf))
+    zero = np.zeros((1, 3, 3))  # S = 0: no Mahalanobis distance exists
+    with pytest.raises(InputError, match="positive definite"):
+        MahalanobisAssociator()(np.zeros((1, 3)), zero, np.zeros((1, 3)), zero)

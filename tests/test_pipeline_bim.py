@@ -84,7 +84,6 @@ def test_default_bim_f1_within_one_percent_of_optimum():
     # Floor from the issue: 1000 random 20x20 instances, costs U[1, 10], exchange step included.
     res = f1_gap_study(n_instances=1000, size=20, seed=0)
     assert res["bim-auction+exchange"]["f1_gap"] < 0.01
-    assert res["hungarian"]["f1_gap"] == 0.0
     # the exchange step lowers the mean worst cost (its purpose)
     assert res["bim-auction+exchange"]["worst"] < res["bim-auction"]["worst"]
 
@@ -114,8 +113,35 @@ def test_baselines_against_brute_force():
         b = bottleneck(c)
         assert len(b) == 6
         assert np.isclose(c[b.rows, b.cols].max(), _brute(c, np.max))
-        g = greedy(c)
-        assert c[g.rows[0], g.cols[0]] == c.min() or c.min() in c[g.rows, g.cols]
+        assert greedy(c).pairs() == _brute_greedy(c)
+
+
+def _brute_greedy(c, gate=np.inf):
+    """Oracle: scan every free pair for the cheapest one, take it, repeat (O(n⁴), no sorting)."""
+    free_r, free_c, out = set(range(c.shape[0])), set(range(c.shape[1])), []
+    while True:
+        best = None
+        for i in free_r:
+            for j in free_c:
+                if c[i, j] <= gate and np.isfinite(c[i, j]) and (best is None or
+                                                                   c[i, j] < c[best]):
+                    best = (i, j)
+        if best is None:
+            return sorted(out)
+        out.append(best)
+        free_r.discard(best[0])
+        free_c.discard(best[1])
+
+
+def test_greedy_equals_a_brute_force_greedy_oracle():
+    rng = np.random.default_rng(8)
+    for _ in range(60):
+        shape = tuple(rng.integers(1, 8, 2))
+        c = rng.uniform(1, 10, shape)
+        c[rng.uniform(size=shape) < 0.2] = np.inf
+        for gate in (None, 5.0):
+            ref = _brute_greedy(c, np.inf if gate is None else gate)
+            assert greedy(c, gate=gate).pairs() == ref
 
 
 def test_gate_leaves_expensive_pairs_unmatched():

@@ -155,3 +155,9 @@ def test_registered_rssi_range_feature():
     D = fs.vd_ad(vd, ad)[1]
     assert D[1, 0] > D[0, 0]  # 100 m RSSI range fits the VD P-ID at 100 m better
     assert (D[:, 1] == 1).all()
+
+
+@pytest.mark.parametrize("w", [[np.nan, 1.0], [-0.5, 1.5], [0.0, 0.0], [np.inf, 0.0]])
+def test_cost_matrix_rejects_bad_weights(w):
+    with pytest.raises(InputError, match="weights"):
+        cost_matrix(np.full((2, 3, 3), 0.5), np.array(w))
