@@ -259,7 +259,9 @@ class _State:
 
     run_log_miss: float = 0.0
     run_len: int = 0
-    residuals: deque = dataclasses.field(default_factory=deque)  # (t, r (3,), S (3, 3))
+    residuals: deque = dataclasses.field(default_factory=deque)  # (t, r, S, NIS)
+    sums: tuple = (np.zeros(3), np.zeros((3, 3)), 0.0)  # running sums of r, S, NIS
+    appends: int = 0
     last: ADPID | None = None
     times_flagged: int = 0
     liar_ok: int = 0  # consecutive liar tests below the clearing gate
@@ -414,17 +416,25 @@ class SpoofDetector:
                     st.run_len += 1
                     if st.run_len >= c.n_min and st.run_log_miss <= self._log_alpha:
                         self._fire(d, "unconfirmed", t)
+            pairs = []
             for k, d in enumerate(ids):
                 i = mapped.get(d)
                 if i is None:  # not mapped (or flagged): the VD point that confirms it
-                    if best[k] < 0:
-                        continue
                     i = int(best[k])
-                r, S = claims[k] - vd_points[i], ccov[k] + vd_cov[i]
-                if float(r @ np.linalg.solve(S, r)) > self._confirm_gate:
-                    self.vetoed.add(d)  # the mapping, not the sender, is wrong
-                else:
-                    self._liar(d, t, r, S)
+                if i >= 0:
+                    pairs.append((k, i))
+            if pairs:
+                kk, ii = np.array(pairs).T
+                r, S = claims[kk] - vd_points[ii], ccov[kk] + vd_cov[ii]
+                nis1 = np.einsum("ni,ni->n", r, np.linalg.solve(S, r[..., None])[..., 0])
+                tested = []
+                for n, k in enumerate(kk):
+                    if nis1[n] > self._confirm_gate:
+                        self.vetoed.add(ids[k])  # the mapping, not the sender, is wrong
+                    elif self._liar_push(ids[k], t, r[n], S[n], float(nis1[n])):
+                        tested.append(ids[k])
+                if tested:
+                    self._liar_test(t, tested)
         self._clear(t)
 
     def _adapt_pd(self, t, ids, pd, mapped) -> np.ndarray:
@@ -448,25 +458,38 @@ class SpoofDetector:
         self.pd_scale = min(1.0, seen / model)
         return pd * self.pd_scale
 
-    def _liar(self, d: str, t: float, r: np.ndarray, S: np.ndarray) -> None:
+    def _liar_push(self, d: str, t: float, r: np.ndarray, S: np.ndarray, nis1: float) -> bool:
+        """Add (t, r, S, single-epoch NIS) to the D-ID's window (running sums); True once the
+        window holds ``liar_min_samples``."""
         c = self.config
-        q = self._state[d].residuals
-        q.append((t, r, S))
-        while q and q[0][0] < t - c.liar_window:
-            q.popleft()
-        if len(q) < c.liar_min_samples:
-            return
-        rbar = np.mean([x[1] for x in q], axis=0)
-        Sbar = np.mean([x[2] for x in q], axis=0)
-        nis = float(rbar @ np.linalg.solve(Sbar, rbar))
-        mean_nis = float(np.mean([x[1] @ np.linalg.solve(x[2], x[1]) for x in q]))
         st = self._state[d]
-        ok = mean_nis <= self._clear_gate
-        st.liar_ok = st.liar_ok + 1 if ok else 0
-        if nis > self._liar_gate:
-            self._fire(d, "liar", t)
-        elif ok:
-            self._consistent(d, "liar")
+        q = st.residuals
+        q.append((t, r, S, nis1))
+        st.sums = (st.sums[0] + r, st.sums[1] + S, st.sums[2] + nis1)
+        while q and q[0][0] < t - c.liar_window:
+            _, r0, S0, n0 = q.popleft()
+            st.sums = (st.sums[0] - r0, st.sums[1] - S0, st.sums[2] - n0)
+        st.appends += 1
+        if st.appends % 64 == 0:  # re-sum now and then: no drift from add/subtract
+            st.sums = (np.sum([x[1] for x in q], axis=0), np.sum([x[2] for x in q], axis=0),
+                       float(sum(x[3] for x in q)))
+        return len(q) >= c.liar_min_samples
+
+    def _liar_test(self, t: float, ids: list[str]) -> None:
+        """The two window statistics of each D-ID (one batched solve) and their decisions."""
+        sts = [self._state[d] for d in ids]
+        n = np.array([len(st.residuals) for st in sts], float)
+        rbar = np.array([st.sums[0] for st in sts]) / n[:, None]
+        Sbar = np.array([st.sums[1] for st in sts]) / n[:, None, None]
+        nis = np.einsum("ni,ni->n", rbar, np.linalg.solve(Sbar, rbar[..., None])[..., 0])
+        mean_nis = np.array([st.sums[2] for st in sts]) / n
+        for d, st, x, mx in zip(ids, sts, nis, mean_nis, strict=True):
+            ok = mx <= self._clear_gate
+            st.liar_ok = st.liar_ok + 1 if ok else 0
+            if x > self._liar_gate:
+                self._fire(d, "liar", t)
+            elif ok:
+                self._consistent(d, "liar")
 
     def _clear(self, t: float) -> None:
         c = self.config
