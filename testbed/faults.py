@@ -18,9 +18,11 @@ Faults (each off by default):
   dead-reckoned with its velocity, covariance grown by ``τ² C_v + (½ a τ²)² I`` with
   ``hold_accel`` (3 m/s², the synthetic swarm's ``a_max``; an assumption).
 - **Clock offset** ``clock_offsets``: ``(d_id, offset [s])``; the sender's time stamps are
-  shifted by its offset. A stamp later than the receiver's time is dropped by
-  :meth:`FaultInjector.beacons` and counted (``future``): a receiver must not hand the mapper a
-  beacon from the future (the mapper rejects the whole step with ``InputError``).
+  shifted by its offset. A receiver must not hand the mapper a beacon from the future (the
+  mapper rejects the whole step with ``InputError``): :meth:`FaultInjector.beacons` clamps a
+  stamp at most ``future_tolerance`` ahead of the receiver's time to that time (counted
+  ``clamped``; 0.5 s, an assumption: half a beacon period) and drops one further ahead
+  (``future``).
 - **Sudden manoeuvre** ``manoeuvres``: :class:`Manoeuvre` ``(d_id, t, delta_v)``, a step change
   of a vehicle's velocity; :meth:`FaultConfig.manoeuvres_due` lists those due in an interval and
   the caller applies them to its truth (e.g. ``swarm.vel``).
@@ -135,6 +137,7 @@ class FaultConfig:
     gnss_outage_mode: str = "drop"
     hold_accel: float = 3.0
     clock_offsets: tuple[tuple[str, float], ...] = ()
+    future_tolerance: float = 0.5
     manoeuvres: tuple[Manoeuvre, ...] = ()
 
     def __post_init__(self):
@@ -145,6 +148,8 @@ class FaultConfig:
                               f"{self.gnss_outage_mode!r}")
         if not (math.isfinite(self.hold_accel) and self.hold_accel >= 0):
             raise ConfigError("faults: hold_accel must be >= 0")
+        if not (math.isfinite(self.future_tolerance) and self.future_tolerance >= 0):
+            raise ConfigError("faults: future_tolerance must be >= 0")
         for d, off in self.clock_offsets:
             if not math.isfinite(off):
                 raise ConfigError(f"faults: clock offset of {d!r} must be finite")
@@ -168,7 +173,7 @@ class FaultInjector:
         self._last_fix: dict[str, object] = {}
         self._offsets = dict(config.clock_offsets)
         self.counters = {"lost": 0, "burst_lost": 0, "gnss_dropped": 0, "gnss_held": 0,
-                         "future": 0, "missed": 0, "sensor_dropped": 0}
+                         "future": 0, "clamped": 0, "missed": 0, "sensor_dropped": 0}
 
     def _burst_lost(self, sender: str) -> bool:
         ge = self.c.burst
@@ -202,9 +207,12 @@ class FaultInjector:
             off = self._offsets.get(b.d_id, 0.0)
             if off:
                 b = dataclasses.replace(b, t=b.t + off)
-                if b.t > t:
+            if b.t > t:
+                if b.t > t + c.future_tolerance:
                     self.counters["future"] += 1
                     continue
+                b = dataclasses.replace(b, t=t)
+                self.counters["clamped"] += 1
             out.append(b)
         return out
 

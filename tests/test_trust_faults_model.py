@@ -77,10 +77,15 @@ def test_spans_sensor_dropout_gnss_outage_and_clock_offset(rng):
     np.testing.assert_allclose(np.diag(held.position_cov), np.diag(COV) + 0.81 + 13.5**2)
     drop = FaultInjector(dataclasses.replace(cfg, gnss_outage_mode="drop"), rng)
     assert drop.beacons(32.0, [_beacon(t=32.0)]) == []
-    # clock offset +0.5 s: a beacon stamped 31.6 s reads 32.1 s, after the receiver's 32.0 s
-    assert inj.beacons(32.0, [_beacon("b", 31.6)]) == []
-    assert inj.counters["future"] == 1
+    # clock offset +0.5 s: a stamp of 31.4 s reads 31.9 s; 31.6 s reads 32.1 s, 0.1 s after the
+    # receiver's 32.0 s (within the 0.5 s tolerance): clamped to 32.0 s; with a +2 s offset
+    # (2 s ahead > 0.5 s) the beacon is dropped
     assert inj.beacons(32.0, [_beacon("b", 31.4)])[0].t == pytest.approx(31.9)
+    assert inj.beacons(32.0, [_beacon("b", 31.6)])[0].t == 32.0
+    assert inj.counters["clamped"] == 1
+    ahead = FaultInjector(FaultConfig(clock_offsets=(("b", 2.0),)), rng)
+    assert ahead.beacons(32.0, [_beacon("b", 31.6)]) == []
+    assert ahead.counters["future"] == 1
 
 
 def test_manoeuvres_due_and_bad_configs():
@@ -107,3 +112,42 @@ def test_mapping_survives_30pct_loss_and_20pct_misses_and_recovers_within_2s():
     assert r["during"] >= 0.90 and r["min_bin_during"] >= 0.90
     assert r["recovery_s"] is not None and r["recovery_s"] <= 2.0
     assert r["counters"]["lost"] > 0 and r["counters"]["missed"] > 0
+
+
+def test_every_fault_at_once_degrades_and_recovers_without_a_crash():
+    # All faults together on a 10-neighbour swarm (mapper with the spoof detector): bursts
+    # (mean loss 0.3, bursts of 3 beacons), 20 % misses, radar dropout, a GNSS outage with held
+    # fixes, clock offsets of ±0.3 s, a 6 m/s sudden manoeuvre; faults during 5–12 s. The
+    # pipeline must not raise, and from 3 s after the faults the mapping is right on ≥ 90 % of
+    # the VD P-IDs (the clean mapper measures 0.99+ here). A flag on an honest vehicle may
+    # happen under these faults; the mapping must recover regardless.
+    from pipeline.mapper import DPIMapper
+    from pipeline.spoofing import SpoofDetector, synthetic_visibility
+    from pipeline.synthetic import SwarmConfig, SyntheticSwarm
+
+    cfg = SwarmConfig(k=10)
+    sw = SyntheticSwarm(cfg, np.random.default_rng(11))
+    ids = sw.d_ids
+    fc = FaultConfig(burst=GilbertElliott.from_loss(0.3, 3.0), detector_miss=0.2,
+                     active=(Span(5.0, 12.0),), sensor_dropouts=(Span(6.0, 8.0, "radar"),),
+                     gnss_outages=(Span(7.0, 10.0, ids[3]),), gnss_outage_mode="hold",
+                     clock_offsets=((ids[4], 0.3), (ids[5], -0.3)),
+                     manoeuvres=(Manoeuvre(ids[2], 8.0, (6.0, 0.0, 0.0)),))
+    inj = FaultInjector(fc, np.random.default_rng(12))
+    m = DPIMapper(spoof_detector=SpoofDetector(synthetic_visibility(cfg)))
+    hit = n = 0
+    t_prev = 0.0
+    for _ in range(200):
+        ep = sw.step()
+        for mv in fc.manoeuvres_due(t_prev, ep.t):
+            sw.vel[ids.index(mv.d_id)] += np.array(mv.delta_v)
+        t_prev = ep.t
+        vd, truth = inj.vd(ep.t, ep.vd_pids, ep.vd_truth)
+        tracks = m.step(ep.t, ep.observer, vd, inj.beacons(ep.t, ep.beacons))
+        if ep.t >= 15.0:
+            for tr in tracks:
+                if tr.vd_index is not None:
+                    n += 1
+                    hit += tr.d_id == truth[tr.vd_index]
+    assert n > 0 and hit / n >= 0.90
+    assert inj.counters["burst_lost"] and inj.counters["gnss_held"] and inj.counters["missed"]
