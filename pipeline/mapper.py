@@ -22,8 +22,32 @@ and received beacons:
 4. Beacons of mapped D-IDs are fused into their tracks at their own time stamps (prediction
    between beacons: the paper's Asynchrony), then the VD points at ``t``. A beacon whose NIS
    exceeds the χ²₃ quantile ``beacon_gate_probability`` is not fused (counted): a wrong mapping
-   must not pull the track. Out-of-order measurements are rejected and counted (KalmanBank).
+   must not pull the track. A beacon older than its track's state (e.g. the track was born at
+   ``t`` from this epoch's VD point, or the beacon arrived late) is fused out of sequence by
+   retrodiction if at most ``beacon_max_lag`` older (``counters["late_beacons"]``), else
+   dropped (``counters["late_beacons_dropped"]``); see :mod:`pipeline.kalman`.
 5. :class:`Deleter`: a track dies when it had no VD point for ``max_coast`` seconds.
+
+VD P-IDs must be stamped within ``vd_time_tolerance`` of ``t`` (else :class:`InputError`).
+
+Own position and GNSS bias
+--------------------------
+The observer's position is its own GNSS fix, with error ``e_o = b_o + w_o`` (a slowly varying
+bias and white noise, :class:`ObserverState` ``position_cov`` and its split); a beacon's is
+``e_s = b_s + w_s``. Each track's state is kept in the frame of the observer's fix,
+``q = p + b_o`` (= world ENU when the own position is exact), so a VD point ``y + o`` measures
+``q`` with the white covariance ``R + Σ_wo``; association runs in the observer-relative frame
+(predicted ``x̂ − o``, ``S = H P Hᵀ + R + Σ_wo``), and births start with ``R + Σ_wo``.
+A beacon measures ``q + β + w_s`` with ``β = b_s − b_o``: with ``gnss_bias_model`` each track
+carries β as a 3-state first-order Gauss–Markov process (τ = ``gnss_tau``), restarted at 0 with
+variance ``σ_bs² + σ_bo²`` whenever the track's D-ID changes, estimated jointly with the track
+(:class:`~pipeline.kalman.GaussMarkovBias`); the beacon's white part is its R. Relative
+quantities (what the EC predicates use: ``track − observer``) are then right, and a world
+position is off by the own bias ``b_o``, which one observer cannot separate. Approximations:
+``b_o`` is common to every track and ``w_o`` to every VD point of an epoch; both are treated
+per track (cross-track correlation neglected), and β is modelled as one Gauss–Markov process
+with the config's τ. Without ``gnss_bias_model`` GNSS errors are fused as white (R = the whole
+``position_cov``, the own one added to VD in full).
 
 Outputs: :class:`Track` records; queries :meth:`d_id_of`, :meth:`p_id_of`, :meth:`select`.
 """
@@ -42,7 +66,17 @@ from .association import CosineAssociator, MahalanobisAssociator
 from .bim import bim_match
 from .errors import InputError, OutOfOrderError
 from .features import ADBatch, FeatureSet, VDBatch
-from .kalman import H_POSITION, H_STATE, ConstantVelocity, KalmanBank, update
+from .kalman import (
+    H_BEACON_POSITION,
+    H_BEACON_STATE,
+    H_POSITION,
+    H_STATE,
+    H_VD_BIASED,
+    ConstantVelocity,
+    GaussMarkovBias,
+    KalmanBank,
+    update,
+)
 from .mucm import convert
 from .pids import ADPID, VDPID, ObserverState
 from .similarity import cost_matrix, feature_weights
@@ -117,6 +151,18 @@ class MapperConfig:
     (the paper: this epoch's converted point, velocity only if the sensor measured it) or
     ``"track"`` (default, chosen by measurement: the track's VD-updated estimate at ``t``, its
     position and velocity with their covariances; it carries earlier beacons of its D-ID too).
+
+    GNSS error model (module docstring, "Own position and GNSS bias"): ``gnss_bias_model``
+    (default True) estimates a Gauss–Markov bias per mapped D-ID jointly with its track;
+    ``gnss_tau`` [s], ``gnss_bias_sigma`` and ``gnss_white_sigma`` (E, N, U) [m] describe a GNSS
+    fix whose record does not give its own ``bias_sigma``/``white_sigma``: its ``position_cov``
+    is split per axis in the ratio bias² : white². Defaults = the testbed's standalone GNSS
+    (``testbed.gnss.GnssErrorModel``, standalone: bias 1.5 m horizontal, 3.0 m vertical per axis,
+    τ = 300 s, white 0.3 m / 0.5 m). ``beacon_max_lag`` [s]: a beacon older than its track's
+    state by at most this is fused out of sequence (retrodiction, :mod:`pipeline.kalman`),
+    older ones are dropped (1 s, an assumption: one beacon period). ``vd_time_tolerance`` [s]:
+    the largest |VDPID.t − t| accepted; a VD point is used as measured at ``t`` (5 ms: at a
+    40 m/s closing speed the position error stays below the radar's σ_r = 0.2 m).
     """
 
     bim_alpha: float = 1.0
@@ -129,10 +175,44 @@ class MapperConfig:
     sigma_a: float = 2.0
     bim_every_epoch: bool = False
     bim_input: str = "track"
+    gnss_bias_model: bool = True
+    gnss_tau: float = 300.0
+    gnss_bias_sigma: tuple[float, float, float] = (1.5, 1.5, 3.0)
+    gnss_white_sigma: tuple[float, float, float] = (0.3, 0.3, 0.5)
+    beacon_max_lag: float = 1.0
+    vd_time_tolerance: float = 0.005
 
     def __post_init__(self):
         if self.bim_input not in ("track", "measurement"):
             raise InputError(f"bim_input: 'track' or 'measurement', not {self.bim_input!r}")
+        for name in ("gnss_tau", "beacon_max_lag", "vd_time_tolerance"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0) or (
+                    name == "gnss_tau" and v <= 0):
+                bound = "> 0" if name == "gnss_tau" else ">= 0"
+                raise InputError(f"{name}: must be a finite number {bound}, got {v!r}")
+        for name in ("gnss_bias_sigma", "gnss_white_sigma"):
+            v = np.asarray(getattr(self, name), float)
+            if v.shape != (3,) or not np.isfinite(v).all() or (v < 0).any():
+                raise InputError(f"{name}: three finite stds >= 0 (E, N, U) [m], got "
+                                 f"{getattr(self, name)!r}")
+        b2, w2 = np.square(self.gnss_bias_sigma), np.square(self.gnss_white_sigma)
+        self._bias_fraction = np.divide(b2, b2 + w2, out=np.zeros(3), where=b2 + w2 > 0)
+
+    def gnss_split(self, record) -> tuple[np.ndarray, np.ndarray]:
+        """``(bias_var (3,) [m²], white_cov (3, 3) [m²])`` of a GNSS fix: an
+        :class:`ADPID` (its ``position_cov``) or an :class:`ObserverState`. The record's own
+        ``bias_sigma``/``white_sigma`` where given, else ``position_cov`` split per axis by the
+        config's bias² : white² ratio (white = D cov D with D = diag(√(1 − f)), bias variance
+        f·diag(cov)); without the bias model everything is white."""
+        cov = record.position_cov
+        if not self.gnss_bias_model:
+            return np.zeros(3), cov
+        if record.bias_sigma is not None:
+            return record.bias_sigma**2, np.diag(record.white_sigma**2)
+        f = self._bias_fraction
+        d = np.sqrt(1.0 - f)
+        return f * np.diagonal(cov), d[:, None] * cov * d[None, :]
 
 
 def vd_batch(pids: Sequence[VDPID], variant: str = "mucm"):
@@ -197,7 +277,9 @@ class DPIMapper:
             if spoof_detector is not None and not hasattr(spoof_detector, name):
                 raise InputError(f"spoof_detector: needs {name} (see pipeline.spoofing)")
         self.spoof_detector = spoof_detector
-        self.bank = KalmanBank(ConstantVelocity(c.sigma_a))
+        self.bank = KalmanBank(ConstantVelocity(c.sigma_a), max_lag=c.beacon_max_lag,
+                               bias=GaussMarkovBias(c.gnss_tau) if c.gnss_bias_model else None)
+        self._H_vd = H_VD_BIASED if c.gnss_bias_model else H_POSITION
         self._beacon_gate = float(chi2.ppf(c.beacon_gate_probability, 3))
         self.p_ids = np.zeros(0, np.int64)
         self.d_ids: list[str | None] = []
@@ -211,7 +293,7 @@ class DPIMapper:
         self._next_id = 0
         self.counters = {"stale_beacons": 0, "gated_beacons": 0, "bim_runs": 0, "births": 0,
                          "deaths": 0, "spoof_unmapped": 0, "spoof_vetoed": 0,
-                         "spoof_beacons": 0}
+                         "spoof_beacons": 0, "late_beacons": 0, "late_beacons_dropped": 0}
         self._tracks: list[Track] = []
 
     # -- step ---------------------------------------------------------------------------------
@@ -232,9 +314,13 @@ class DPIMapper:
         if self.t is not None and t < self.t:
             raise OutOfOrderError(f"step at t={t} s after a step at t={self.t} s")
         vd_pids, beacons = list(vd_pids), list(beacons)
+        tol = self.config.vd_time_tolerance
         for p in vd_pids:
             if not isinstance(p, VDPID):
                 raise InputError(f"vd_pids: expected VDPID records, got {type(p).__name__}")
+            if abs(p.t - t) > tol:
+                raise InputError(f"vd_pids: a VD P-ID at t={p.t} s is {p.t - t:+.4g} s off the "
+                                 f"step time {t} s (tolerance vd_time_tolerance = {tol} s)")
         for b in beacons:
             if not isinstance(b, ADPID):
                 raise InputError(f"beacons: expected ADPID records, got {type(b).__name__}")
@@ -245,16 +331,23 @@ class DPIMapper:
             raise InputError("vd_pids: a measurement converts to a non-finite point or "
                              "covariance (magnitudes beyond float range)")
         # every check is above: from here on the step changes state
+        t_prev = self.t if self.t is not None else t
         self.t, self.observer = t, observer
         o = observer.position
         y = vd.position
+        # own position error: the white part enters every VD point's world covariance, the bias
+        # part each mapped D-ID's bias state (module docstring, "Own position and GNSS bias")
+        self._obs_bias_var, obs_white = self.config.gnss_split(observer)
+        self._obs_white = obs_white
+        Rw = R + obs_white if obs_white.any() else R
+        self._own_bias_drift(t - t_prev)
 
-        # 2. association with predictions at t
+        # 2. association in the observer-relative frame: h = x̂ − o, S = H P Hᵀ + R + Σ_obs
         n = len(self.bank)
         idx_all = np.arange(n)
         if n and len(vd):
             xp, Pp = self.bank.predicted(idx_all, t)
-            m = self.associator(y, R, xp[:, :3] - o, Pp[:, :3, :3])
+            m = self.associator(y, R, xp[:, :3] - o, Pp[:, :3, :3] + obs_white)
         else:
             m = Matching(np.zeros(0, np.intp), np.zeros(0, np.intp))
         track_of = np.full(len(vd), -1, np.int64)
@@ -262,7 +355,7 @@ class DPIMapper:
         new = np.flatnonzero(track_of < 0)
         if new.size:
             rel_v = np.where(np.isnan(vd.velocity[new]), 0.0, vd.velocity[new])
-            x0, P0 = self.initiator.initial(y[new] + o, R[new], rel_v + observer.velocity)
+            x0, P0 = self.initiator.initial(y[new] + o, Rw[new], rel_v + observer.velocity)
             self.bank.add(x0, P0, np.full(new.size, t))
             ids = np.arange(self._next_id, self._next_id + new.size)
             self._next_id += new.size
@@ -296,7 +389,7 @@ class DPIMapper:
         if len(vd) and self.ad and (fresh or self.config.bim_every_epoch):
             bim_vd = vd
             if self.config.bim_input == "track":
-                bim_vd = self._track_view(t, observer, vd, R, m, track_of)
+                bim_vd = self._track_view(t, observer, vd, Rw, m, track_of)
             self._run_bim(t, observer, bim_vd, track_of)
         if sd is not None:
             fresh = self._consult_spoof_detector(t, observer, y + o, R, track_of, fresh)
@@ -305,7 +398,8 @@ class DPIMapper:
         self._fuse_beacons(fresh)
         old = track_of[m.rows] if m.rows.size else np.zeros(0, np.int64)
         if old.size:
-            self.bank.update(old, np.full(old.size, t), y[m.rows] + o, R[m.rows], check=False)
+            self.bank.update(old, np.full(old.size, t), y[m.rows] + o, Rw[m.rows], self._H_vd,
+                             check=False)
             self.hits[old] += 1
         self.last_vd_t[track_of] = t
         coasting = np.flatnonzero(self.bank.t < t)  # the others are at t already
@@ -323,7 +417,8 @@ class DPIMapper:
             self.last_cost, self.hits = self.last_cost[keep], self.hits[keep]
             self.d_ids = [d for d, k in zip(self.d_ids, keep, strict=True) if k]
             vd_index = vd_index[keep]
-        xs, Ps = self.bank.x.copy(), self.bank.P.copy()  # records must not see later steps
+        # records must not see later steps (copies; the bias states are not part of a Track)
+        xs, Ps = self.bank.x[:, :6].copy(), self.bank.P[:, :6, :6].copy()
         self._tracks = [
             Track(int(self.p_ids[k]), self.d_ids[k], float(self.bank.t[k]), xs[k], Ps[k],
                   float(self.last_cost[k]),
@@ -331,6 +426,21 @@ class DPIMapper:
             for k in range(len(self.bank))
         ]
         return self._tracks
+
+    def _own_bias_drift(self, dt: float) -> None:
+        """The own bias moves the frame of every track: over ``dt`` [s] ``b_o`` changes by a
+        Gauss–Markov increment of variance ``(1 − e^{−2dt/τ}) σ_bo²`` that adds to ``q`` and
+        subtracts from ``β`` (module docstring)."""
+        if self.bank.bias is None or not len(self.bank) or not dt > 0 or \
+                not self._obs_bias_var.any():
+            return
+        d = -np.expm1(-2.0 * dt / self.config.gnss_tau) * self._obs_bias_var
+        D = np.diag(d)
+        P = self.bank.P
+        P[:, :3, :3] += D
+        P[:, 6:, 6:] += D
+        P[:, :3, 6:] -= D
+        P[:, 6:, :3] -= D
 
     def _consult_spoof_detector(self, t, observer, z_abs, R, track_of, fresh) -> list:
         """Hand the detector this epoch (claims, VD points, mapping, track positions), take
@@ -358,17 +468,21 @@ class DPIMapper:
         if m.rows.size:
             xs[m.rows], Ps[m.rows], _, _ = update(xs[m.rows], Ps[m.rows],
                                                   vd.position[m.rows] + observer.position,
-                                                  R[m.rows], H_POSITION)
+                                                  R[m.rows], self._H_vd)
+        # relative to the measured own position: its white error adds to the variance
         return dataclasses.replace(
             vd, position=xs[:, :3] - observer.position,
-            position_var=np.trace(Ps[:, :3, :3], axis1=1, axis2=2) / 3,
-            velocity=xs[:, 3:] - observer.velocity,
-            velocity_var=np.trace(Ps[:, 3:, 3:], axis1=1, axis2=2) / 3)
+            position_var=np.trace(Ps[:, :3, :3], axis1=1, axis2=2) / 3
+            + np.trace(self._obs_white) / 3,
+            velocity=xs[:, 3:6] - observer.velocity,
+            velocity_var=np.trace(Ps[:, 3:6, 3:6], axis1=1, axis2=2) / 3)
 
     def ad_batch(self, t: float, observer: ObserverState) -> ADBatch:
         """The AD table as an :class:`ADBatch` at time ``t`` [s], relative to ``observer``:
         entries younger than ``ad_max_age``, extrapolated with their velocity (without the
-        D-IDs the spoof detector flags: they never enter the D-ID ⇄ P-ID table)."""
+        D-IDs the spoof detector flags: they never enter the D-ID ⇄ P-ID table). The position
+        variance includes the observer's own (``observer.position_cov``): the AD P-ID is made
+        relative by subtracting the measured own position."""
         c = self.config
         sd = self.spoof_detector
         live = [b for b in self.ad.values() if t - b.t <= c.ad_max_age
@@ -381,7 +495,7 @@ class DPIMapper:
         tau = t - tb
         has_v = ~np.isnan(vel[:, 0])
         pos = pos + np.where(has_v, tau, 0.0)[:, None] * np.nan_to_num(vel)
-        pvar = pvar + np.where(has_v, tau**2 * vvar, 0.0)
+        pvar = pvar + np.where(has_v, tau**2 * vvar, 0.0) + np.trace(observer.position_cov) / 3
         return ADBatch(pos - observer.position, pvar, vel - observer.velocity, vvar,
                        [b.airframe for b in live], [b.colour for b in live],
                        [b.d_id for b in live], live)
@@ -395,6 +509,7 @@ class DPIMapper:
         cost = cost_matrix(self.features.vd_ad(vd, ad), w)
         m = self.matcher(cost, gate=self.config.match_gate)
         holder = {d: k for k, d in enumerate(self.d_ids) if d is not None}
+        renewed: dict[int, str] = {}
         for i, j in zip(m.rows, m.cols, strict=True):
             row = int(track_of[i])
             d = ad.d_ids[j]
@@ -404,9 +519,16 @@ class DPIMapper:
             old = self.d_ids[row]
             if old is not None and holder.get(old) == row:
                 del holder[old]
+            if old != d:
+                renewed[row] = d
             self.d_ids[row] = d
             holder[d] = row
             self.last_cost[row] = cost[i, j]
+        if renewed and self.bank.bias is not None:
+            # a new sender: its bias (minus the observer's, module docstring) starts unknown
+            rows = np.fromiter(renewed, np.intp, len(renewed))
+            var = np.array([self.config.gnss_split(self.ad[d])[0] for d in renewed.values()])
+            self.bank.reset_bias(rows, var + self._obs_bias_var)
 
     def _fuse_beacons(self, fresh: Sequence[ADPID]) -> None:
         if not fresh:
@@ -419,17 +541,24 @@ class DPIMapper:
                 continue
             rows = np.array([r for r, _ in sel], np.intp)
             tb = np.array([b.t for _, b in sel])
-            H = H_STATE if with_vel else H_POSITION
+            biased = self.bank.bias is not None
             if with_vel:
+                H = H_BEACON_STATE if biased else H_STATE
                 z = np.array([np.r_[b.position, b.velocity] for _, b in sel])
                 Rb = np.zeros((len(sel), 6, 6))
                 for k, (_, b) in enumerate(sel):
-                    Rb[k, :3, :3], Rb[k, 3:, 3:] = b.position_cov, b.velocity_cov
+                    Rb[k, :3, :3] = self.config.gnss_split(b)[1]
+                    Rb[k, 3:, 3:] = b.velocity_cov
             else:
+                H = H_BEACON_POSITION if biased else H_POSITION
                 z = np.array([b.position for _, b in sel])
-                Rb = np.array([b.position_cov for _, b in sel])
-            _, gated = self.bank.update_gated(rows, tb, z, Rb, H, self._beacon_gate)
+                Rb = np.array([self.config.gnss_split(b)[1] for _, b in sel])
+            late0, rej0 = self.bank.late, self.bank.rejected
+            _, gated = self.bank.update_gated(rows, tb, z, Rb, H, self._beacon_gate,
+                                              check=False)
             self.counters["gated_beacons"] += int(gated.sum())
+            self.counters["late_beacons"] += self.bank.late - late0
+            self.counters["late_beacons_dropped"] += self.bank.rejected - rej0
 
     # -- queries ------------------------------------------------------------------------------
     @property

@@ -78,6 +78,8 @@ def mapping_table(k_values: Sequence[int] = (5, 20, 40, 80, 140), n_epochs: int 
     For every K and BIM input (:class:`~pipeline.mapper.MapperConfig` ``bim_input``): each
     matcher with the Mahalanobis association, and BIM (auction) with the paper's cosine
     association. The same swarm (seed + K) for every method at one K; ``n_epochs`` at 10 Hz.
+    The mapper's GNSS bias time constant is the swarm's (``SwarmConfig.gnss_tau``; the beacons
+    carry their bias/white split).
     """
     rows = []
     for k in k_values:
@@ -85,9 +87,10 @@ def mapping_table(k_values: Sequence[int] = (5, 20, 40, 80, 140), n_epochs: int 
             runs = [(name, "mahalanobis") for name in matchers] + [("bim-auction", "cosine")]
             for name, assoc in runs:
                 fn = MATCHERS[name]
-                res = mapping_study(lambda fn=fn, assoc=assoc, bi=bim_input: DPIMapper(
-                    MapperConfig(bim_input=bi), matcher=fn, associator=assoc),
-                    SwarmConfig(k=k), n_epochs, seed + k)
+                sc = SwarmConfig(k=k)
+                res = mapping_study(lambda fn=fn, assoc=assoc, bi=bim_input, sc=sc: DPIMapper(
+                    MapperConfig(bim_input=bi, gnss_tau=sc.gnss_tau), matcher=fn,
+                    associator=assoc), sc, n_epochs, seed + k)
                 rows.append({"k": k, "bim_input": bim_input, "matcher": name,
                              "association": assoc, **res})
                 if progress:

@@ -34,21 +34,46 @@ def _conf(name: str, c: float) -> float:
     return c
 
 
+def _gnss_split(obj, name: str) -> None:
+    """Validate the optional GNSS error split ``bias_sigma``/``white_sigma`` (both or neither)."""
+    b, w = obj.bias_sigma, obj.white_sigma
+    if (b is None) != (w is None):
+        raise InputError(f"{name}: give both bias_sigma and white_sigma or neither")
+    if b is not None:
+        for attr, v in (("bias_sigma", b), ("white_sigma", w)):
+            a = _vec(f"{name}.{attr}", v)
+            if (a < 0).any():
+                raise InputError(f"{name}.{attr}: stds must be >= 0, got {a.tolist()}")
+            object.__setattr__(obj, attr, a)
+
+
 @dataclasses.dataclass(frozen=True)
 class ObserverState:
     """The UAV running DPI-Mapping: time ``t`` [s], ``position``, ``velocity`` (3,) in world ENU
-    [m, m/s], ``heading`` [rad] = yaw of its forward axis, counter-clockwise from east."""
+    [m, m/s], ``heading`` [rad] = yaw of its forward axis, counter-clockwise from east.
+
+    ``position_cov`` (3, 3) [m²]: the error covariance of ``position`` (its own GNSS fix; default
+    zeros = known exactly). ``bias_sigma``, ``white_sigma`` (3,) [m] (optional, both or neither):
+    how that error splits per axis into a slowly varying (Gauss–Markov) bias and white noise;
+    without them the mapper splits ``position_cov`` by its config (``MapperConfig.gnss_*``)."""
 
     t: float
     position: np.ndarray
     velocity: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(3))
     heading: float = 0.0
+    position_cov: np.ndarray | None = None
+    bias_sigma: np.ndarray | None = None
+    white_sigma: np.ndarray | None = None
 
     def __post_init__(self):
         object.__setattr__(self, "position", _vec("observer.position", self.position))
         object.__setattr__(self, "velocity", _vec("observer.velocity", self.velocity))
         if not np.isfinite([self.t, self.heading]).all():
             raise InputError("observer: t and heading must be finite")
+        cov = np.zeros((3, 3)) if self.position_cov is None else self.position_cov
+        object.__setattr__(self, "position_cov",
+                           check_covariance("observer.position_cov", cov, 3))
+        _gnss_split(self, "observer")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -120,6 +145,10 @@ class ADPID:
     ``position_cov`` (3, 3) [m²]; ``velocity`` (3,) world ENU [m/s] (speed and course) with
     ``velocity_cov``; ``airframe`` (wing type label), ``colour``; ``rssi_range`` [m] and its
     std if the receiver estimated a range from RSSI (carried, not used by the default features).
+    ``bias_sigma``, ``white_sigma`` (3,) [m] (optional, both or neither): the sender's GNSS
+    error per axis split into its Gauss–Markov bias and white noise (``position_cov`` is then
+    their sum, the stationary covariance); without them the mapper splits ``position_cov`` by
+    its config (``MapperConfig.gnss_*``).
     """
 
     d_id: str
@@ -133,10 +162,13 @@ class ADPID:
     rssi_range: float | None = None
     rssi_range_sigma: float | None = None
     extra: dict[str, Any] = dataclasses.field(default_factory=dict)
+    bias_sigma: np.ndarray | None = None
+    white_sigma: np.ndarray | None = None
 
     def __post_init__(self):
         if not np.isfinite(self.t):
             raise InputError(f"beacon {self.d_id!r}: t must be finite")
+        _gnss_split(self, f"beacon {self.d_id!r}")
         object.__setattr__(self, "position", _vec("beacon position", self.position))
         object.__setattr__(self, "position_cov",
                            check_covariance("beacon position_cov", self.position_cov, 3))

@@ -14,11 +14,14 @@ Every epoch (``dt`` = 0.1 s, a 10 Hz VD) the observer gets:
 * **Beacons** every ``beacon_period`` (1 s) per neighbour at a random phase, lost with
   probability ``beacon_loss`` (0.05): GNSS position = truth + a Gauss–Markov bias (σ 2 m
   horizontal, 3 m vertical, τ = 100 s) + white noise (σ 1 m), reported covariance the sum
-  (``gnss_cov``); velocity with σ 0.3 m/s; airframe, colour; RSSI range = range·exp(N(0, σ_ln)),
+  (``gnss_cov``) and its split (``bias_sigma``, ``white_sigma``: the generator knows its own
+  error model); velocity with σ 0.3 m/s; airframe, colour; RSSI range = range·exp(N(0, σ_ln)),
   σ_ln = σ_dB ln10 / (10 n) with σ_dB = 5/√10 dB (paper) and n = 2.
 
 The observer's own position is known exactly by default (``observer_gnss=False``) — an
-assumption; with ``True`` it carries its own GNSS error, common to every AD P-ID.
+assumption; with ``True`` it carries its own GNSS error (the same model: its Gauss–Markov bias
+plus white noise), common to every VD point of an epoch, and reports it in
+``ObserverState.position_cov`` with its split.
 :mod:`pipeline.mapping_study` runs mapper configurations over such swarms and scores them.
 """
 
@@ -63,6 +66,16 @@ class SwarmConfig:
     rssi_sigma_db: float = float(5 / np.sqrt(10))
     path_loss_exponent: float = 2.0
     observer_gnss: bool = False
+
+    @property
+    def gnss_bias_sigma(self) -> np.ndarray:
+        """(3,) [m] per-axis std of the Gauss–Markov bias (E, N, U)."""
+        return np.array([self.gnss_bias_h, self.gnss_bias_h, self.gnss_bias_v])
+
+    @property
+    def gnss_white_sigma(self) -> np.ndarray:
+        """(3,) [m] per-axis std of the white GNSS noise."""
+        return np.full(3, self.gnss_white)
 
     @property
     def gnss_cov(self) -> np.ndarray:
@@ -138,7 +151,11 @@ class SyntheticSwarm:
         t = self.t
         o_pos = self._gnss(0) if c.observer_gnss else self.pos[0].copy()
         heading = float(np.arctan2(self.vel[0, 1], self.vel[0, 0]))
-        observer = ObserverState(t, o_pos, self.vel[0].copy(), heading)
+        if c.observer_gnss:
+            observer = ObserverState(t, o_pos, self.vel[0].copy(), heading, c.gnss_cov,
+                                     c.gnss_bias_sigma, c.gnss_white_sigma)
+        else:
+            observer = ObserverState(t, o_pos, self.vel[0].copy(), heading)
         vd, truth = [], []
         rel = self.pos[1:] - self.pos[0]
         rng_ = np.linalg.norm(rel, axis=1)
@@ -179,7 +196,8 @@ class SyntheticSwarm:
             beacons.append(ADPID(self.d_ids[i], float(tb[i]), pos, c.gnss_cov,
                                  self.vel[i] + rng.normal(0, c.beacon_sigma_v, 3),
                                  c.beacon_sigma_v**2 * np.eye(3), self.wing[i], self.colour[i],
-                                 r * float(np.exp(rng.normal(0, s_ln))), r * s_ln))
+                                 r * float(np.exp(rng.normal(0, s_ln))), r * s_ln,
+                                 bias_sigma=c.gnss_bias_sigma, white_sigma=c.gnss_white_sigma))
         truth_state = np.hstack([self.pos[1:], self.vel[1:]])
         return SwarmEpoch(t, observer, vd, truth, beacons, truth_state, self.d_ids[1:])
 
