@@ -16,6 +16,16 @@ from pathlib import Path
 from typing import Any
 
 
+def default_mode() -> int:
+    """File mode a plain ``open(..., "w")`` would give under the current umask."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
+_DEFAULT_MODE = default_mode()
+
+
 @contextlib.contextmanager
 def atomic_path(target: str | os.PathLike[str], suffix: str | None = None) -> Iterator[Path]:
     """Yield a temporary path beside ``target``; on success rename it onto ``target``.
@@ -31,6 +41,7 @@ def atomic_path(target: str | os.PathLike[str], suffix: str | None = None) -> It
     )
     os.close(fd)
     tmp_path = Path(tmp)
+    os.chmod(tmp_path, _DEFAULT_MODE)  # mkstemp makes 0600; outputs get the usual umask mode
     try:
         yield tmp_path
         os.replace(tmp_path, target)

@@ -29,6 +29,8 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from testbed.atomic import default_mode as atomic_mode
+
 TIMELINE = "sim"
 
 
@@ -76,6 +78,7 @@ class Recorder:
                                    dir=self.path.parent)
         os.close(fd)
         self._tmp = Path(tmp)
+        os.chmod(self._tmp, atomic_mode())
         self.rec = rr.RecordingStream(application_id, recording_id=recording_id)
         self.rec.set_log_time_enabled(False)
         self.rec.set_log_tick_enabled(False)

@@ -85,3 +85,13 @@ def test_cli_error_is_one_line():
     lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and "no-such-group" in lines[0]
     assert "Traceback" not in proc.stderr
+
+
+def test_atomic_outputs_get_the_umask_mode(tmp_path):
+    import os
+    import stat
+
+    target = atomic.write_text(tmp_path / "a.txt", "x")
+    mask = os.umask(0)
+    os.umask(mask)
+    assert stat.S_IMODE(target.stat().st_mode) == 0o666 & ~mask

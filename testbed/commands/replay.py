@@ -24,6 +24,8 @@ def replay(
     no_calibration_error: bool = typer.Option(
         False, "--no-calibration-error", help="Perfect camera calibration (ablation)."),
     sensors: Path = typer.Option(None, help="Sensor config TOML (default configs/sensors.toml)."),
+    weights: Path = typer.Option(None, help="Detector weights (default: the shipped model)."),
+    range_model: Path = typer.Option(None, help="Range-from-box model JSON (default: shipped)."),
 ) -> None:
     """Replay the M300/ZF-F1200 experiment: ranging-error CDFs of AD, VD, radar and DPI."""
     from testbed.experiments.replay import ReplayConfig, run_replay
@@ -33,5 +35,7 @@ def replay(
     cfg = ReplayConfig(trials=trials, seed=seed, camera_hz=camera_hz, width=width,
                        height=height, record=not no_rrd, workers=workers, trajectory=traj,
                        sensors=load_sensors_config(sensors),
-                       calibration_error=not no_calibration_error)
+                       calibration_error=not no_calibration_error,
+                       weights=None if weights is None else str(weights),
+                       range_model=None if range_model is None else str(range_model))
     run_replay(cfg, out)

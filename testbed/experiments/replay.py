@@ -63,6 +63,8 @@ class ReplayConfig:
     trajectory: tuple[str, str] | None = None
     sensors: SensorsConfig = dataclasses.field(default_factory=SensorsConfig)
     calibration_error: bool = True
+    weights: str | None = None  # detector weights (default: the shipped assets/detectors file)
+    range_model: str | None = None  # range-from-box constants (default: the shipped file)
 
     def __post_init__(self) -> None:
         if self.trials < 1:
@@ -95,7 +97,7 @@ def plan_trials(cfg: ReplayConfig) -> list[ScenarioTrial]:
 _WORKER: dict = {}
 
 
-def _init_worker(progress_q) -> None:
+def _init_worker(progress_q, weights: str | None, range_model: str | None) -> None:
     import signal
 
     import torch
@@ -106,8 +108,9 @@ def _init_worker(progress_q) -> None:
     from detectors.yolo.infer import UavDetector
 
     torch.set_num_threads(1)
-    _WORKER["detector"] = UavDetector.load()
-    _WORKER["range_model"] = RangeModel.load()
+    _WORKER["detector"] = UavDetector.load(weights)
+    _WORKER["range_model"] = RangeModel.load() if range_model is None else RangeModel.load(
+        range_model)
     _WORKER["q"] = progress_q
 
 
@@ -220,7 +223,6 @@ def write_recording(outcomes: list[TrialOutcome], path: Path, seed: int) -> Path
 
     slot = math.ceil(max(o.sim_s for o in outcomes)) + 1.0
     with Recorder(path, recording_id=f"dpi-replay-seed{seed}") as rec:
-        rec.log_ground(150.0)
         for name in ("m300", "zf_f1200"):
             af = load_airframe(name)
             rec.log_airframe(name, af.rotor_positions, 0.5 * af.geometry.prop_diameter,
@@ -320,7 +322,8 @@ def run_replay(cfg: ReplayConfig, out: Path, console=None) -> dict:
     previous = signal.signal(signal.SIGTERM, _raise_interrupt)
     try:
         if todo:
-            with ctx.Pool(workers, initializer=_init_worker, initargs=(progress_q,)) as pool:
+            with ctx.Pool(workers, initializer=_init_worker,
+                         initargs=(progress_q, cfg.weights, cfg.range_model)) as pool:
                 for outcome in pool.imap_unordered(_work, [(t, settings, fit) for t in todo]):
                     cache.save(outcome)  # a finished trial survives an interruption
                     outcomes.append(outcome)
