@@ -23,7 +23,8 @@ cut at ``vd_range`` (a sensor reach; the synthetic swarm itself sees everything)
 ``select(within(ec_range))``; :func:`summarise` aggregates trials. Time to detection is counted
 from the first attack beacon the observer accepted while the attack's claimed position was in
 view (inside ``vd_range``); an EC "reaches the attacker" when it is addressed to an attacked
-D-ID (the ghost's, the liar's, or the D-ID a thief or replayer also answers to).
+D-ID (the ghost's, the liar's, or the D-ID a thief or replayer also answers to), counted from
+the first attack beacon the observer accepted (before it the attacker has claimed nothing).
 """
 
 from __future__ import annotations
@@ -222,11 +223,12 @@ def run_trial(config: AttackConfig, seed: int) -> dict:
     for _ in range(round(config.duration / dt)):
         ae = att.step()
         ep = ae.epoch
+        held = {b.d_id: defended.ad[b.d_id].t for b in ae.attack_beacons if b.d_id in defended.ad}
         defended.step(ep.t, ep.observer, ep.vd_pids, ep.beacons)
         plain.step(ep.t, ep.observer, ep.vd_pids, ep.beacons)
         ids = ae.attack_d_ids
-        if ae.attack_beacons and first_beacon is None and any(
-                b.d_id in defended.ad and defended.ad[b.d_id].t == b.t for b in ae.attack_beacons):
+        if ae.attack_beacons and first_beacon is None and any(  # accepted: newer than held
+                b.t > held.get(b.d_id, -np.inf) for b in ae.attack_beacons):
             first_beacon, in_view = ep.t, ae.attack_in_view
         if first_flag is None and first_beacon is not None and any(
                 sd.is_flagged(d) for d in ids):
@@ -243,12 +245,13 @@ def run_trial(config: AttackConfig, seed: int) -> dict:
                              if r <= config.vd_range and d not in ids) * dt
         sel = defended.select(pred)
         ec_total += len(sel)
-        hit = sum(d in ids for d in sel)
+        hit = sum(d in ids for d in sel) if first_beacon is not None else 0
         if first_flag is None:
             ec_before += hit
         else:
             ec_after += hit
-        ec_plain += sum(d in ids for d in plain.select(pred))
+        if first_beacon is not None:
+            ec_plain += sum(d in ids for d in plain.select(pred))
     ttd = float(first_flag - first_beacon) if first_flag is not None else float("nan")
     return {"seed": seed, "detected": first_flag is not None, "time_to_detection": ttd,
             "in_view": in_view, "attack_beacon_accepted": first_beacon is not None,

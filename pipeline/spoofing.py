@@ -59,14 +59,16 @@ The liar test of a D-ID that is not mapped (or flagged, hence kept out of the ta
 VD point that confirms its claim (smallest NIS), so a flagged liar keeps being tested.
 
 **Clearing**. A flag clears when no rule that fired on the D-ID has fired for ``clear_after``
-seconds (doubled for each earlier flag of the same D-ID, at most ``clear_after_max``) and each
-has since seen ``clear_confirmations`` pieces of consistent evidence (VD confirmations for the
-unconfirmed rule, mean residuals inside the clearing gate for the liar rule, consistent beacons
-for the jump rule), **and** the last ``clear_confirmations`` liar tests of the D-ID, whichever
-rule flagged it, fell inside the stricter clearing gate (``clear_probability`` = 0.9,
-hysteresis: a claim that only just passes the confirmation gate does not earn trust back) —
-so an honest vehicle whose beacons were once wrong recovers, and a ghost that is never seen
-stays flagged. State of a D-ID the mapper forgets is dropped.
+seconds (``jump_clear_after`` for the jump rule; doubled for each earlier flag of the same
+D-ID, at most ``clear_after_max``) and each has since seen ``clear_confirmations`` pieces of
+consistent evidence (VD confirmations for the unconfirmed rule, mean residuals inside the
+clearing gate for the liar rule, consecutive beacons inside the clearing gate for the jump
+rule: a near thief whose switches fall between the two gates restarts the count), **and** the
+last ``clear_confirmations`` liar tests of the D-ID, whichever rule flagged it, fell inside
+the stricter clearing gate (``clear_probability`` = 0.9; hysteresis: a claim that only just
+passes the confirmation gate does not earn trust back). So an honest vehicle whose beacons
+were once wrong recovers, and a ghost that is never seen stays flagged. State of a D-ID the
+mapper forgets is dropped.
 
 Frames: world ENU [m, m/s], angles [rad]. Sensor angles are relative to the observer's heading
 (azimuth, counter-clockwise) and the local level (elevation).
@@ -191,9 +193,13 @@ class SpoofConfig:
     ``liar_window`` [s], ``liar_min_samples``, ``liar_probability`` (0.999: ≤ 0.1 % of the time
     per honest vehicle). ``jump_probability`` (1 − 1e-7) and ``jump_a_max`` [m/s²] (10 m/s²: an
     aggressive multirotor manoeuvre, an assumption). ``clear_after`` [s] (3 s) and
-    ``pd_adapt_tau`` [s] (5 s) and ``pd_adapt_min`` (20 expected epochs): the model's Pd is
-    scaled down by the detection rate measured on trusted D-IDs (a degraded VD — fog, a
-    detector missing 20 % — must not turn honest misses into ghosts); 0 disables.
+    ``jump_clear_after`` [s] (30 s, an assumption): the wait of a jump flag — an honest
+    vehicle trips the jump gate once in 10⁷ beacons, so a slow recovery costs it nothing,
+    while a thief that comes within the gate of its victim (its switches then look honest)
+    is not trusted again after a few seconds. ``pd_adapt_tau`` [s] (5 s) and
+    ``pd_adapt_min`` (20 expected epochs): the model's Pd is scaled down by the detection rate
+    measured on trusted D-IDs (a degraded VD — fog, a detector missing 20 % — must not turn
+    honest misses into ghosts); 0 disables.
     ``clear_confirmations`` (10 VD epochs = 1 s at 10 Hz; ``clear_beacons`` = 3 for the jump
     rule) — assumptions; ``clear_probability`` (0.9): hysteresis of the liar test — a flag
     clears only after ``clear_confirmations`` consecutive mean residuals inside this stricter
@@ -216,6 +222,7 @@ class SpoofConfig:
     jump_a_max: float = 10.0
     clear_after: float = 3.0
     clear_after_max: float = 60.0
+    jump_clear_after: float = 30.0
     clear_probability: float = 0.9
     pd_adapt_tau: float = 5.0
     pd_adapt_min: float = 20.0
@@ -224,7 +231,8 @@ class SpoofConfig:
 
     def __post_init__(self):
         for name in ("false_alarm_per_s", "epoch_period", "min_unconfirmed_time", "a_max",
-                     "liar_window", "jump_a_max", "clear_after", "clear_after_max"):
+                     "liar_window", "jump_a_max", "clear_after", "clear_after_max",
+                     "jump_clear_after"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0) or (v == 0 and name in (
                     "false_alarm_per_s", "epoch_period")):
@@ -350,10 +358,13 @@ class SpoofDetector:
             if a.velocity is not None:
                 S = S + dt**2 * a.velocity_cov
             d = b.position - pred
-            if float(d @ np.linalg.solve(S, d)) > self._jump_gate:
+            nis = float(d @ np.linalg.solve(S, d))
+            if nis > self._jump_gate:
                 self._fire(b.d_id, "jump", t)
-            else:
+            elif nis <= self._clear_gate:
                 self._consistent(b.d_id, "jump")
+            elif "jump" in st.fired:  # between the gates: no evidence either way, restart
+                st.evidence["jump"] = 0
 
     def _claims(self, t: float, ad: Mapping[str, ADPID], max_age: float):
         c = self.config
@@ -497,9 +508,12 @@ class SpoofDetector:
                 "jump": c.clear_beacons}
         for d in list(self.flags):
             st = self._state[d]
-            wait = min(c.clear_after * 2.0 ** (st.times_flagged - 1), c.clear_after_max)
+            scale = 2.0 ** (st.times_flagged - 1)
+            wait = {r: min((c.jump_clear_after if r == "jump" else c.clear_after) * scale,
+                           c.clear_after_max) for r in st.fired}
             if st.liar_ok >= c.clear_confirmations and all(
-                    t - tf >= wait and st.evidence[r] >= need[r] for r, tf in st.fired.items()):
+                    t - tf >= wait[r] and st.evidence[r] >= need[r]
+                    for r, tf in st.fired.items()):
                 del self.flags[d]
                 st.fired.clear()
                 st.evidence.clear()
