@@ -61,6 +61,7 @@ from typing import NamedTuple
 import numpy as np
 from scipy.stats import chi2
 
+from ._checks import check_covariance
 from .assignment import Matching
 from .association import CosineAssociator, MahalanobisAssociator
 from .bim import bim_match
@@ -330,6 +331,8 @@ class DPIMapper:
         if not (np.isfinite(vd.position).all() and np.isfinite(R).all()):
             raise InputError("vd_pids: a measurement converts to a non-finite point or "
                              "covariance (magnitudes beyond float range)")
+        if len(vd):  # e.g. all σ = 0: round-off makes R indefinite, S could not be inverted
+            check_covariance("vd_pids (converted position covariance)", R, 3)
         # every check is above: from here on the step changes state
         t_prev = self.t if self.t is not None else t
         self.t, self.observer = t, observer

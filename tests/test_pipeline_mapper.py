@@ -305,3 +305,17 @@ def test_gnss_split_follows_the_config_ratio_or_the_record():
     off = mp.MapperConfig(gnss_bias_model=False).gnss_split(b)
     np.testing.assert_allclose(off[0], 0.0)
     np.testing.assert_allclose(off[1], cov)
+
+
+def test_degenerate_vd_covariance_is_refused_before_any_state_change():
+    # σ = 0 everywhere: MUCM's R is 0 up to round-off (eigenvalue −9e-17 here), so no
+    # innovation covariance could be factorised later; the step refuses it up front.
+    obs0, truth = _scene()
+    m = mp.DPIMapper()
+    o, vd, bc, _ = _epoch(0.0, obs0, truth, True)
+    m.step(0.0, o, vd, bc)
+    n, t = len(m.bank), m.t
+    zero = VDPID(0.1, polar=PolarMeasurement(1.0, 0.0, 1.0, 0.0, 0.0, 0.0))
+    with pytest.raises(InputError, match="converted position covariance"):
+        m.step(0.1, o, [zero], [])
+    assert len(m.bank) == n and m.t == t
