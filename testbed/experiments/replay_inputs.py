@@ -55,15 +55,31 @@ def gnss_velocity_cov(model: GnssErrorModel) -> np.ndarray:
     return np.diag([h * h, h * h, v * v])
 
 
-def observer_state(fix: GnssFix, heading: float) -> ObserverState:
-    """The observer's own state at the fix time from its GNSS fix and heading (rad, CCW from E)."""
-    return ObserverState(t=fix.t, position=fix.position, velocity=fix.velocity, heading=heading)
+def gnss_sigmas(model: GnssErrorModel) -> tuple[np.ndarray, np.ndarray]:
+    """Per-axis (E, N, U) bias and white-noise σ of a GNSS error model, m."""
+    h, v = model.horizontal_bias_sigma_m, model.vertical_bias_sigma_m
+    hw, vw = model.horizontal_white_sigma_m, model.vertical_white_sigma_m
+    return np.array([h, h, v]), np.array([hw, hw, vw])
+
+
+def observer_state(fix: GnssFix, heading: float, own_gnss: GnssErrorModel | None = None
+                   ) -> ObserverState:
+    """The observer's own state at the fix time from its GNSS fix (error model ``own_gnss``; None:
+    known exactly) and heading (rad, CCW from east)."""
+    if own_gnss is None:
+        return ObserverState(t=fix.t, position=fix.position, velocity=fix.velocity,
+                             heading=heading)
+    bias, white = gnss_sigmas(own_gnss)
+    return ObserverState(t=fix.t, position=fix.position, velocity=fix.velocity, heading=heading,
+                         position_cov=gnss_position_cov(own_gnss), bias_sigma=bias,
+                         white_sigma=white)
 
 
 def beacon_adpid(rx: BeaconReception, origin: GeodeticOrigin, sender_gnss: GnssErrorModel,
                  rssi_fit: RssiFit | None = None) -> ADPID:
     """AD P-ID of a received beacon (world ENU; time = the beacon's own fix time)."""
     b = rx.beacon
+    bias, white = gnss_sigmas(sender_gnss)
     rssi_range = sigma = None
     if rssi_fit is not None:
         rssi_range = float(rssi_fit.range_m(rx.rssi_dbm))
@@ -72,7 +88,8 @@ def beacon_adpid(rx: BeaconReception, origin: GeodeticOrigin, sender_gnss: GnssE
         d_id=b.d_id, t=float(b.t), position=beacon_position_enu(b, origin),
         position_cov=gnss_position_cov(sender_gnss), velocity=b.velocity_enu(),
         velocity_cov=gnss_velocity_cov(sender_gnss), airframe=b.airframe,
-        colour=colour_name(b.colour), rssi_range=rssi_range, rssi_range_sigma=sigma)
+        colour=colour_name(b.colour), rssi_range=rssi_range, rssi_range_sigma=sigma,
+        bias_sigma=bias, white_sigma=white)
 
 
 def radar_vdpids(detections: Iterable[RadarDetection], config: RadarConfig) -> list[VDPID]:

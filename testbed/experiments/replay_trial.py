@@ -185,9 +185,10 @@ def run_trial(trial: ScenarioTrial, settings: TrialSettings, rssi_fit: RssiFit,
             fix = obs.gnss[OBSERVER]
             heading = heading_of(obs_state)
             own = fix.position
+            rtk = settings.sensors.gnss_rtk
             cam_obs = observer_state(dataclasses.replace(
-                fix, position=fix.position + obs_state.rotation.apply(mount)), heading)
-            radar_obs = observer_state(fix, heading)
+                fix, position=fix.position + obs_state.rotation.apply(mount)), heading, rtk)
+            radar_obs = observer_state(fix, heading, rtk)
             cam_pids, feats = _camera_vdpids(dets, frame.rgb, frame.K, pose.rotation,
                                              range_model, cal, settings.calibration, t)
             rx = [r for r in obs.beacons if r.receiver == OBSERVER]
