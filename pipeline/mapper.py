@@ -388,7 +388,7 @@ class DPIMapper:
             del self.ad[d], self._ad_rows[d]  # forget D-IDs silent for 10 × ad_max_age
         sd = self.spoof_detector
         if sd is not None:
-            sd.on_beacons(t, fresh)
+            sd.on_beacons(t, beacons)  # stale ones too: a hidden second sender
         if len(vd) and self.ad and (fresh or self.config.bim_every_epoch):
             bim_vd = vd
             if self.config.bim_input == "track":

@@ -50,7 +50,11 @@ claims to be and the unconfirmed rule flags it.
 **Jump** (D-ID thief, restamped replay). Consecutive beacons of one D-ID must be kinematically
 consistent: beacon ``b`` at ``t_b`` against the previous ``a`` at ``t_a`` predicted with its
 velocity, ``Δ = p_b − p_a − v_a (t_b − t_a)``, covariance
-``C_a + C_b + (t_b − t_a)² C_v + (½ a_jump (t_b − t_a)²)² I``; the D-ID is flagged when
+``G + (t_b − t_a)² C_v + (½ a_jump (t_b − t_a)²)² I`` with ``G = C_a + C_b``, or — when both
+beacons carry the GNSS bias/white split (``bias_sigma``, ``white_sigma``) — only the parts that
+do not cancel between two fixes of one receiver, ``W_a + W_b + 2 σ_b² (1 − e^{−Δt/τ})``
+(``jump_bias_tau`` = 30 s, shorter than any GNSS bias correlation time we model, so the drift
+is over- rather than under-stated); the D-ID is flagged when
 ``Δᵀ S⁻¹ Δ`` exceeds the χ²₃ quantile ``jump_probability`` (1 − 1e-7: at 1 Hz beacons an honest
 vehicle trips it once in 10⁷ s). Two senders of one D-ID at different places (a thief; a
 replayer re-stamping old fixes) alternate and jump at every switch.
@@ -193,6 +197,8 @@ class SpoofConfig:
     ``liar_window`` [s], ``liar_min_samples``, ``liar_probability`` (0.999: ≤ 0.1 % of the time
     per honest vehicle). ``jump_probability`` (1 − 1e-7) and ``jump_a_max`` [m/s²] (10 m/s²: an
     aggressive multirotor manoeuvre, an assumption). ``clear_after`` [s] (3 s) and
+    ``jump_bias_tau`` [s] (30 s: the shortest GNSS bias correlation time assumed; the
+    synthetic swarm's is 100 s, the testbed's standalone preset 300 s).
     ``jump_clear_after`` [s] (30 s, an assumption): the wait of a jump flag — an honest
     vehicle trips the jump gate once in 10⁷ beacons, so a slow recovery costs it nothing,
     while a thief that comes within the gate of its victim (its switches then look honest)
@@ -223,6 +229,7 @@ class SpoofConfig:
     clear_after: float = 3.0
     clear_after_max: float = 60.0
     jump_clear_after: float = 30.0
+    jump_bias_tau: float = 30.0
     clear_probability: float = 0.9
     pd_adapt_tau: float = 5.0
     pd_adapt_min: float = 20.0
@@ -232,7 +239,7 @@ class SpoofConfig:
     def __post_init__(self):
         for name in ("false_alarm_per_s", "epoch_period", "min_unconfirmed_time", "a_max",
                      "liar_window", "jump_a_max", "clear_after", "clear_after_max",
-                     "jump_clear_after"):
+                     "jump_clear_after", "jump_bias_tau"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0) or (v == 0 and name in (
                     "false_alarm_per_s", "epoch_period")):
@@ -344,17 +351,24 @@ class SpoofDetector:
             st.evidence[rule] += 1
 
     def on_beacons(self, t: float, beacons: Sequence[ADPID]) -> None:
-        """Jump rule over the beacons the mapper accepted this step (in arrival order)."""
+        """Jump rule over this step's received beacons (the mapper hands them all, stale ones
+        included): each against the newest beacon of its D-ID held (forwards or backwards)."""
         c = self.config
         for b in sorted(beacons, key=lambda b: b.t):
             st = self._state.setdefault(b.d_id, _State())
             a = st.last
-            st.last = b
-            if a is None or b.t <= a.t:
+            if a is None:
+                st.last = b
                 continue
-            dt = b.t - a.t
-            pred = a.position + (dt * a.velocity if a.velocity is not None else 0.0)
-            S = a.position_cov + b.position_cov + (0.5 * c.jump_a_max * dt**2) ** 2 * np.eye(3)
+            if b.t > a.t:
+                st.last = b
+            elif b.t == a.t and np.array_equal(b.position, a.position):
+                continue  # a duplicate
+            # an older (stale) beacon is tested backwards from the newest: a second sender
+            # whose fixes always arrive just before the owner's would otherwise stay hidden
+            dt = abs(b.t - a.t)
+            pred = a.position + ((b.t - a.t) * a.velocity if a.velocity is not None else 0.0)
+            S = self._jump_noise(a, b, dt) + (0.5 * c.jump_a_max * dt**2) ** 2 * np.eye(3)
             if a.velocity is not None:
                 S = S + dt**2 * a.velocity_cov
             d = b.position - pred
@@ -365,6 +379,17 @@ class SpoofDetector:
                 self._consistent(b.d_id, "jump")
             elif "jump" in st.fired:  # between the gates: no evidence either way, restart
                 st.evidence["jump"] = 0
+
+    def _jump_noise(self, a: ADPID, b: ADPID, dt: float) -> np.ndarray:
+        """Covariance of the GNSS part of ``p_b − p_a`` [m²]: with both fixes' bias/white
+        split the bias cancels but for its drift, ``W_a + W_b + 2 σ_b² (1 − exp(−Δt/τ))``
+        (τ = ``jump_bias_tau``); without it the full covariances ``C_a + C_b``."""
+        wa, wb = getattr(a, "white_sigma", None), getattr(b, "white_sigma", None)
+        ba, bb = getattr(a, "bias_sigma", None), getattr(b, "bias_sigma", None)
+        if wa is None or wb is None or ba is None or bb is None:
+            return a.position_cov + b.position_cov
+        drift = 2 * np.maximum(ba, bb) ** 2 * (1 - math.exp(-dt / self.config.jump_bias_tau))
+        return np.diag(np.square(wa) + np.square(wb) + drift)
 
     def _claims(self, t: float, ad: Mapping[str, ADPID], max_age: float):
         c = self.config
