@@ -178,3 +178,33 @@ def test_liar_rule_power_matches_the_noncentral_chi2(k):
     p = ncx2.sf(chi2.ppf(0.999, 3), 3, k * k) if k else 0.001
     se = max(np.sqrt(p * (1 - p) / n), 1 / n)
     assert fired / n == pytest.approx(p, abs=4 * se + 1e-9)
+
+
+def test_jump_rule_with_the_gnss_split_and_stale_second_sender(rng):
+    # Beacons carrying bias σ (2, 2, 3) m and white σ 1 m: between two fixes of one sender only
+    # the white noise and the bias drift remain, σ(Δ) per axis = √(2·1 + 2·4·(1 − e^{−0.5/30})
+    # + (½·10·0.5²)² + …) ≈ 1.8 m; a second sender 14 m away (7.8 σ > 5.95) is caught, while
+    # without the split (C = bias² + white²: σ(Δ) ≈ 3.4 m, 4.1 σ) it is not.
+    bias_s, white_s = np.array([2.0, 2.0, 3.0]), np.ones(3)
+    C = np.diag(bias_s**2 + white_s**2)
+    v = np.array([5.0, 0.0, 0.0])
+
+    def beacon(t, p, split):
+        kw = {"bias_sigma": bias_s, "white_sigma": white_s} if split else {}
+        return ADPID("h", t, p, C, v, 0.09 * np.eye(3), **kw)
+
+    for split, caught in ((True, True), (False, False)):
+        sd = SpoofDetector(VisibilityModel((SensorFOV("all", 100.0),)))
+        bias = bias_s * rng.normal(size=3)
+        for k in range(300):  # 300 honest beacons, a common bias: no jump either way
+            p = v * k + bias + white_s * rng.normal(size=3)
+            sd.on_beacons(float(k), [beacon(float(k), p, split)])
+        assert sd.counters["jump"] == 0
+        p = v * 299.5 + bias + np.array([0.0, 14.0, 0.0])
+        sd.on_beacons(299.5, [beacon(299.5, p, split)])
+        assert sd.is_flagged("h") == caught
+    # a stale beacon (older than the newest held) far from its back-prediction also counts
+    sd = SpoofDetector(VisibilityModel((SensorFOV("all", 100.0),)))
+    sd.on_beacons(10.0, [beacon(10.0, v * 10, True)])
+    sd.on_beacons(10.1, [beacon(9.95, v * 9.95 + np.array([30.0, 0, 0]), True)])
+    assert sd.is_flagged("h")
