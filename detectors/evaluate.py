@@ -8,6 +8,7 @@ Definitions (all at IoU ≥ 0.5 unless named otherwise):
 - ``recall_by_range``: per distance bin, the share of required truths matched (class-agnostic,
   greedy by score) by a detection with score ≥ the operating threshold; ``n`` and ``n_ignored``
   (truths of the bin flagged ignore: tiny or mostly hidden) are given with it.
+- ``ap50_agnostic`` (and ``_3_40m``): AP with both classes merged (detection alone).
 - ``class_accuracy``: among those matched truths, the share whose detection has the truth's
   class (the wing-type P-ID feature).
 """
@@ -69,6 +70,14 @@ def evaluate_detections(
         out = (rng_m < 3.0) | (rng_m > 40.0)
         near.append(ImageTruth(t.boxes, t.classes, t.ignore_mask() | out))
     summary_near = evaluate_ap(dets, near, len(CLASS_NAMES))
+    # class-agnostic AP: detection alone, the wing type not required to be right
+    one = [ImageDetections(d.boxes, d.scores, np.zeros(len(d.scores), np.int64)) for d in dets]
+    summary_agn = evaluate_ap(
+        one, [ImageTruth(t.boxes, np.zeros(len(t.classes), np.int64), t.ignore) for t in truths], 1
+    )
+    summary_agn_near = evaluate_ap(
+        one, [ImageTruth(t.boxes, np.zeros(len(t.classes), np.int64), t.ignore) for t in near], 1
+    )
     matches: list[TruthMatch] = []
     for k, (d, t) in enumerate(zip(dets, truths, strict=True)):
         m = match_agnostic(d, t, 0.5, operating_score)
@@ -121,6 +130,9 @@ def evaluate_detections(
         "ap50_95": summary["ap50_95"],
         "per_class_ap50": dict(zip(CLASS_NAMES, summary["per_class_ap50"], strict=True)),
         "per_class_ap50_95": dict(zip(CLASS_NAMES, summary["per_class_ap50_95"], strict=True)),
+        "ap50_agnostic": summary_agn["ap50"],
+        "ap50_95_agnostic": summary_agn["ap50_95"],
+        "ap50_agnostic_3_40m": summary_agn_near["ap50"],
         "ap50_3_40m": summary_near["ap50"],
         "ap50_95_3_40m": summary_near["ap50_95"],
         "operating_score": operating_score,

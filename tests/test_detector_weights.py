@@ -1,0 +1,88 @@
+"""The shipped weights on frames rendered here, the inference API, and the CLI end to end."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from detectors.dataset import DetectionDataset, write_dataset
+from detectors.errors import ImageError, WeightsError
+from detectors.evaluate import evaluate
+from detectors.yolo.infer import DEFAULT_WEIGHTS, Detection, UavDetector, load_weights
+from detectors.yolo.model import num_parameters
+from testbed.cli import main
+
+TEST_SEED = 4242  # not a training (101), validation (202) or evaluation (909) seed
+
+
+@pytest.fixture(scope="module")
+def small_set(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("det") / "ds"
+    write_dataset(folder, 48, TEST_SEED, progress=False)
+    return DetectionDataset(folder)
+
+
+def test_shipped_weights_fit_the_budget():
+    assert DEFAULT_WEIGHTS.exists()
+    assert DEFAULT_WEIGHTS.stat().st_size <= 10 * 1024 * 1024
+    assert num_parameters(load_weights()) <= 1_500_000
+
+
+def test_shipped_weights_reach_ap50_on_fresh_frames(small_set):
+    """48 fresh frames (≈ 50 required targets at 3–80 m). On 800 held-out frames (MODEL_CARD.md)
+    the shipped weights reach AP50 0.78 (class-agnostic 0.88) and 0.91 wing-type accuracy —
+    *below* the issue's 0.9 floor, which is reported as missed. This test guards against
+    regressions: 48 frames have a sampling spread of about ±0.06 in AP, so the bounds sit ≈ 2σ
+    under the held-out values."""
+    metrics, matches = evaluate(UavDetector.load(), small_set, progress=False)
+    assert metrics["truths_required"] >= 30
+    assert metrics["ap50"] >= 0.65, metrics
+    assert metrics["ap50_agnostic"] >= 0.75, metrics
+    tp = [m for m in matches if m.matched and not m.ignore]
+    assert sum(m.det_class == m.class_id for m in tp) / len(tp) >= 0.8
+
+
+def test_detect_api_and_input_errors(small_set, tmp_path):
+    det = UavDetector.load()
+    k = next(k for k in range(len(small_set)) if len(small_set.annotations[k]))
+    out = det.detect(small_set.image(k))
+    assert all(isinstance(d, Detection) for d in out)
+    assert all(0 <= d.score <= 1 and d.box[2] > d.box[0] for d in out)
+    assert [d.score for d in out] == sorted((d.score for d in out), reverse=True)
+    odd = small_set.image(k)[:470, :630]  # not a multiple of 32: padded, boxes still in frame
+    for d in det.detect(odd):
+        assert 0 <= d.box[0] < d.box[2] <= 630 and 0 <= d.box[1] < d.box[3] <= 470
+    with pytest.raises(ImageError):
+        det.detect(np.zeros((480, 640), np.uint8))
+    with pytest.raises(ImageError):
+        det.detect(np.zeros((480, 640, 3), np.float32))
+    with pytest.raises(WeightsError):
+        load_weights(tmp_path / "missing.pt")
+    bad = tmp_path / "bad.pt"
+    torch.save({"format": "something else"}, bad)
+    with pytest.raises(WeightsError):
+        load_weights(bad)
+
+
+def test_cli_train_resume_and_eval(tmp_path, capsys):
+    run = tmp_path / "run"
+    args = ["detector", "train", "--out", str(run), "--epochs", "1", "--train-frames", "32",
+            "--val-frames", "8"]
+    assert main(args) == 0
+    hist = (run / "history.csv").read_text().splitlines()
+    assert len(hist) == 2 and (run / "curves.png").exists() and (run / "weights.pt").exists()
+    assert main([*args[:5], "2", *args[6:], "--resume"]) == 0  # one more epoch from the checkpoint
+    assert len((run / "history.csv").read_text().splitlines()) == 3
+    ev = tmp_path / "eval"
+    assert main(["detector", "eval", "--out", str(ev), "--frames", "12", "--seed", "4243"]) == 0
+    doc = json.loads((ev / "detector_eval.json").read_text())
+    for key in ("ap50", "ap50_95", "per_class_ap50", "recall_by_range", "class_accuracy",
+                "vd_errors_perfect_calibration", "vd_errors_with_calibration_error"):
+        assert key in doc
+    assert [b["range_m"] for b in doc["recall_by_range"]] == [[3, 10], [10, 20], [20, 40], [40, 80]]
+    assert (ev / "recall_vs_range.png").exists()
+    assert main(["detector", "eval", "--out", str(ev), "--frames", "5", "--seed", "101"]) == 2
+    assert "training/validation seed" in capsys.readouterr().err
