@@ -95,3 +95,16 @@ def test_atomic_outputs_get_the_umask_mode(tmp_path):
     mask = os.umask(0)
     os.umask(mask)
     assert stat.S_IMODE(target.stat().st_mode) == 0o666 & ~mask
+
+
+def test_remove_temporaries_deletes_only_atomic_leftovers(tmp_path):
+    import os
+    import tempfile
+
+    keep = atomic.write_text(tmp_path / "run.json", "{}")
+    fd, leftover = tempfile.mkstemp(prefix=".run.json.", suffix=".json", dir=tmp_path)
+    os.close(fd)
+    (tmp_path / ".hidden_config").write_text("x")
+    removed = atomic.remove_temporaries(tmp_path)
+    assert [p.name for p in removed] == [os.path.basename(leftover)]
+    assert keep.exists() and (tmp_path / ".hidden_config").exists()

@@ -41,8 +41,10 @@ def test_killed_sweep_resumes_with_every_run_once(tmp_path):
     proc.wait()
     left = len(list((killed / "runs").glob("*.json")))
     assert 3 <= left < 16, "the sweep must be killed midway for this test to mean anything"
-    assert not list((killed / "runs").glob(".*"))  # no half-written files survive a kill
+    for f in (killed / "runs").glob("u*.json"):  # every run file that exists is complete
+        json.loads(f.read_text())
     assert subprocess.run(_cmd(killed), capture_output=True).returncode == 0
+    assert not list((killed / "runs").glob(".*"))  # a kill's temporaries are cleaned on resume
     rows = read_parquet_rows(killed / "runs.parquet")
     keys = [(r["uavs"], r["run"], r["method"]) for r in rows]
     assert len(keys) == len(set(keys)) == 2 * 8 * 2

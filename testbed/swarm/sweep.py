@@ -170,6 +170,7 @@ def run_sweep(spec: SweepSpec, out: str | Path, workers: int = 1, scheduler: str
     if isinstance(workers, bool) or int(workers) != workers or workers < 1:
         raise SweepError(f"workers must be an integer >= 1, got {workers!r}")
     _check_folder(spec, out)
+    atomic.remove_temporaries(out / "runs")  # left by a killed sweep; finished runs are whole
     todo = pending(spec, out)
     if limit is not None:
         todo = todo[:limit]
