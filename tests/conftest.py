@@ -23,3 +23,14 @@ def _register_fuzz_profiles() -> None:
 
 
 _register_fuzz_profiles()
+
+
+def pytest_configure(config):
+    """One torch thread per test process: under ``pytest -n 2`` several processes share the two
+    cores, and torch's default of one OpenMP thread per core oversubscribes them (a 2 s detector
+    test was measured at 457 s that way)."""
+    try:
+        import torch
+    except ImportError:  # pragma: no cover - torch is a dependency
+        return
+    torch.set_num_threads(1)
