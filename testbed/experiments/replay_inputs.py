@@ -84,8 +84,11 @@ def beacon_adpid(rx: BeaconReception, origin: GeodeticOrigin, sender_gnss: GnssE
     if rssi_fit is not None:
         rssi_range = float(rssi_fit.range_m(rx.rssi_dbm))
         sigma = float(rssi_range * rssi_fit.sigma_ln)
+    # the wire carries the fix time in whole µs: a beacon sent and received in one epoch can read
+    # up to 0.5 µs after its reception; it cannot be from the future, so clamp to the reception
+    t_fix = min(float(b.t), float(rx.t))
     return ADPID(
-        d_id=b.d_id, t=float(b.t), position=beacon_position_enu(b, origin),
+        d_id=b.d_id, t=t_fix, position=beacon_position_enu(b, origin),
         position_cov=gnss_position_cov(sender_gnss), velocity=b.velocity_enu(),
         velocity_cov=gnss_velocity_cov(sender_gnss), airframe=b.airframe,
         colour=colour_name(b.colour), rssi_range=rssi_range, rssi_range_sigma=sigma,
