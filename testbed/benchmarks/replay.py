@@ -1,0 +1,38 @@
+"""The replay's cost: real-time factor and wall time per camera frame, split by stage.
+
+One paper trial (14 simulated seconds, 640×480 at 30 Hz, shipped detector, no recording) in this
+process on one core; the stage split comes from the trial's own timers (physics = world stepping,
+render = frame synthesis, detect = the detector, sensors = GNSS/beacons/radar/LRF, pipeline = VD
+features + the three mappers). ``dpi-testbed replay`` runs two such trials at once on two cores.
+"""
+
+from __future__ import annotations
+
+from testbed.bench import BenchContext, BenchRow, register
+
+
+@register("replay")
+def one_trial(ctx: BenchContext) -> list[BenchRow]:
+    """Real-time factor of one trial on one core, and ms per frame of each stage."""
+    import torch
+
+    from detectors.vd_features import RangeModel
+    from detectors.yolo.infer import UavDetector
+    from testbed.experiments.replay import calibrate_rssi
+    from testbed.experiments.replay_trial import STAGES, TrialSettings, run_trial
+    from testbed.trajectories import paper_trial
+
+    torch.set_num_threads(1)
+    settings = TrialSettings(camera_hz=10.0 if ctx.quick else 30.0)
+    fit = calibrate_rssi(settings.sensors, ctx.seed)
+    out = run_trial(paper_trial(0, ctx.seed), settings, fit, UavDetector.load(),
+                    RangeModel.load())
+    frames = round(out.sim_s * settings.camera_hz) + 1
+    rows = [BenchRow("replay", "trial_realtime_factor_1_core", out.sim_s / out.wall_s, "x",
+                     note=f"{out.sim_s:.0f} sim s in {out.wall_s:.1f} s wall, one process",
+                     extra={"camera_hz": settings.camera_hz, "frames": frames})]
+    rows.append(BenchRow("replay", "trial_wall_s", out.wall_s, "s"))
+    for stage in STAGES:
+        rows.append(BenchRow("replay", f"stage_{stage}_ms_per_frame",
+                             1000 * out.stage_s[stage] / frames, "ms/frame"))
+    return rows
