@@ -24,6 +24,15 @@ def replay(
     no_calibration_error: bool = typer.Option(
         False, "--no-calibration-error", help="Perfect camera calibration (ablation)."),
     sensors: Path = typer.Option(None, help="Sensor config TOML (default configs/sensors.toml)."),
+    packet_loss: float = typer.Option(0.0, help="Fault: beacon loss probability (i.i.d.)."),
+    burst_length: float = typer.Option(0.0, help="Fault: mean burst length in beacons "
+                                       "(Gilbert–Elliott at --packet-loss mean loss)."),
+    detector_miss: float = typer.Option(0.0, help="Fault: probability a camera detection is lost."),
+    fault_span: str = typer.Option("", help="Fault: when loss/misses apply, START:END s "
+                                   "(default: always)."),
+    sensor_dropout: list[str] = typer.Option(None, help="Fault: SENSOR:START:END (camera|radar)."),
+    gnss_outage: list[str] = typer.Option(None, help="Fault: the ZF's GNSS out, START:END s."),
+    clock_offset: float = typer.Option(0.0, help="Fault: ZF clock offset (s) in its beacons."),
     weights: Path = typer.Option(None, help="Detector weights (default: the shipped model)."),
     range_model: Path = typer.Option(None, help="Range-from-box model JSON (default: shipped)."),
 ) -> None:
@@ -31,11 +40,52 @@ def replay(
     from testbed.experiments.replay import ReplayConfig, run_replay
     from testbed.sensors import load_sensors_config
 
+    faults = _faults(packet_loss, burst_length, detector_miss, fault_span, sensor_dropout or [],
+                     gnss_outage or [], clock_offset)
     traj = None if not trajectory or trajectory[0] is None else tuple(str(p) for p in trajectory)
     cfg = ReplayConfig(trials=trials, seed=seed, camera_hz=camera_hz, width=width,
                        height=height, record=not no_rrd, workers=workers, trajectory=traj,
                        sensors=load_sensors_config(sensors),
-                       calibration_error=not no_calibration_error,
+                       calibration_error=not no_calibration_error, faults=faults,
                        weights=None if weights is None else str(weights),
                        range_model=None if range_model is None else str(range_model))
     run_replay(cfg, out)
+
+
+def _span(text: str, option: str, target: str | None = None):
+    from testbed.errors import ConfigError
+    from testbed.faults import Span
+
+    try:
+        a, b = (float(x) for x in text.split(":"))
+    except ValueError:
+        raise ConfigError(f"{option} {text!r}: expected START:END in seconds") from None
+    return Span(a, b, target)
+
+
+def _faults(packet_loss, burst_length, detector_miss, fault_span, dropouts, outages, offset):
+    """The fault model of the CLI options, or None when every option is off."""
+    from testbed.errors import ConfigError
+    from testbed.experiments.fly_run import PAPER_D_IDS, TARGET
+    from testbed.faults import FaultConfig, GilbertElliott
+
+    if not (packet_loss or burst_length or detector_miss or dropouts or outages or offset):
+        return None
+    burst = None
+    if burst_length:
+        if not packet_loss:
+            raise ConfigError("--burst-length needs --packet-loss (the mean loss of the bursts)")
+        burst, packet_loss = GilbertElliott.from_loss(packet_loss, burst_length), 0.0
+    drops = []
+    for d in dropouts:
+        sensor, _, rest = d.partition(":")
+        if sensor not in ("camera", "radar"):
+            raise ConfigError(f"--sensor-dropout {d!r}: sensor must be camera or radar")
+        drops.append(_span(rest, "--sensor-dropout", sensor))
+    zf = PAPER_D_IDS[TARGET]
+    return FaultConfig(
+        packet_loss=packet_loss, burst=burst, detector_miss=detector_miss,
+        active=(_span(fault_span, "--fault-span"),) if fault_span else (),
+        sensor_dropouts=tuple(drops),
+        gnss_outages=tuple(_span(o, "--gnss-outage", zf) for o in outages),
+        clock_offsets=((zf, offset),) if offset else ())

@@ -31,6 +31,7 @@ import numpy as np
 from testbed import atomic
 from testbed.errors import ConfigError
 from testbed.experiments.replay_trial import METHODS, STAGES, TrialOutcome, TrialSettings
+from testbed.faults import FaultConfig
 from testbed.rssi_ranging import RssiFit, fit_log_distance, simulate_calibration
 from testbed.sensors import SensorsConfig
 from testbed.trajectories import ScenarioTrial, paper_scenario
@@ -63,6 +64,7 @@ class ReplayConfig:
     trajectory: tuple[str, str] | None = None
     sensors: SensorsConfig = dataclasses.field(default_factory=SensorsConfig)
     calibration_error: bool = True
+    faults: FaultConfig | None = None  # fault injection on the observer's inputs
     weights: str | None = None  # detector weights (default: the shipped assets/detectors file)
     range_model: str | None = None  # range-from-box constants (default: the shipped file)
 
@@ -170,6 +172,7 @@ def summarise(outcomes: list[TrialOutcome], cfg: ReplayConfig, wall_s: float) ->
         "realtime_factor": sim_s / wall_s if wall_s > 0 else None,
         "workers": cfg.workers,
         "stage_cpu_s": stages,
+        "faults": None if cfg.faults is None else dataclasses.asdict(cfg.faults),
         "calibration_errors": {o.index: dataclasses.asdict(o.calibration) for o in outcomes},
         "counters": {o.index: o.counters for o in outcomes},
     }
@@ -292,7 +295,8 @@ def run_replay(cfg: ReplayConfig, out: Path, console=None) -> dict:
     fit = calibrate_rssi(cfg.sensors, cfg.seed)
     settings = TrialSettings(camera_hz=cfg.camera_hz, width=cfg.width, height=cfg.height,
                              sensors=cfg.sensors, calibration_error=cfg.calibration_error,
-                             record=cfg.record, record_image_hz=cfg.record_image_hz)
+                             record=cfg.record, record_image_hz=cfg.record_image_hz,
+                             faults=cfg.faults)
     cache = TrialCache(out, cfg)
     done = cache.load()
     todo = [t for t in trials if t.index not in done]

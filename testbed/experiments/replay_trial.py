@@ -49,6 +49,7 @@ from testbed.experiments.replay_inputs import (
     observer_state,
     radar_vdpids,
 )
+from testbed.faults import FaultConfig, FaultInjector
 from testbed.gimbal import GimbalCamera, GimbalConfig
 from testbed.rssi_ranging import RssiFit
 from testbed.sensors import SensorsConfig
@@ -71,6 +72,7 @@ class TrialSettings:
     radar_confirm_hits: int = 5
     record: bool = False
     record_image_hz: float = 5.0
+    faults: FaultConfig | None = None  # fault injection on the M300's inputs (testbed.faults)
 
 
 @dataclasses.dataclass
@@ -141,6 +143,8 @@ def run_trial(trial: ScenarioTrial, settings: TrialSettings, rssi_fit: RssiFit,
         cal = (CalibrationError.draw(cal_rng, settings.calibration)
                if settings.calibration_error else CalibrationError())
         mount = np.asarray(gimbal.config.mount_offset, float)
+        faults = (FaultInjector(settings.faults, np.random.default_rng([world.seed, 11]))
+                  if settings.faults is not None else None)
         dpi, dpi_radar, radar_trk = DPIMapper(), DPIMapper(), DPIMapper()
         zf_d_id = PAPER_D_IDS[TARGET]
         rows: list[tuple[int, float, str, float, float]] = []
@@ -195,6 +199,12 @@ def run_trial(trial: ScenarioTrial, settings: TrialSettings, rssi_fit: RssiFit,
             ad = [beacon_adpid(r, origin, settings.sensors.gnss, rssi_fit) for r in rx]
             radar_pids = radar_vdpids([d for d in obs.radar if d.observer == OBSERVER],
                                       settings.sensors.radar)
+            if faults is not None:  # what reaches the M300's pipeline under the fault model
+                ad = faults.beacons(t, ad)
+                if cam_pids:
+                    cam_pids, feats = faults.vd(t, cam_pids, feats)
+                radar_pids = [p for p in radar_pids if not any(
+                    s.covers(t, "radar") for s in settings.faults.sensor_dropouts)]
             tracks = dpi.step(t, cam_obs, cam_pids, ad)
             tracks_r = dpi_radar.step(t, cam_obs, cam_pids, ad)
             if radar_pids:
@@ -231,8 +241,10 @@ def run_trial(trial: ScenarioTrial, settings: TrialSettings, rssi_fit: RssiFit,
                     ok, buf = cv2.imencode(".jpg", cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2BGR),
                                            [cv2.IMWRITE_JPEG_QUALITY, 80])
                     jpeg = buf.tobytes() if ok else None
-                claimed = np.array([a.position for a in ad]).reshape(-1, 3)
-                true_pos = np.array([states[r.truth_sender].position for r in rx]).reshape(-1, 3)
+                owner = {d: n for n, d in PAPER_D_IDS.items()}
+                true_pos = np.array([states[owner[a.d_id]].position for a in ad
+                                     if a.d_id in owner]).reshape(-1, 3)
+                claimed = np.array([a.position for a in ad if a.d_id in owner]).reshape(-1, 3)
                 radar_pts = np.array([
                     radar_obs.position + d.range_m * np.array([
                         np.cos(d.elevation_rad) * np.cos(d.azimuth_rad),
@@ -248,7 +260,7 @@ def run_trial(trial: ScenarioTrial, settings: TrialSettings, rssi_fit: RssiFit,
                     truth_boxes=[(b.box, f"{b.name} vis {b.visible_fraction:.2f}")
                                  for b in frame.truth],
                     radar_points=radar_pts, beacon_claimed=claimed, beacon_true=true_pos,
-                    beacon_labels=[r.beacon.d_id for r in rx],
+                    beacon_labels=[a.d_id for a in ad if a.d_id in owner],
                     tracks=[(tr.d_id or f"p{tr.p_id}", tr.position.copy(),
                              tr.P[:3, :3].copy()) for tr in tracks],
                     errors=errors))
@@ -264,6 +276,8 @@ def run_trial(trial: ScenarioTrial, settings: TrialSettings, rssi_fit: RssiFit,
         stage["physics"] = clock.physics_s
         counters = {f"dpi.{k}": v for k, v in dpi.counters.items()}
         counters.update({f"dpi_radar.{k}": v for k, v in dpi_radar.counters.items()})
+        if faults is not None:
+            counters.update({f"faults.{k}": v for k, v in faults.counters.items()})
         return TrialOutcome(trial.index, rows, lrf_rows, stage, world.time,
                             time.perf_counter() - wall0, cal, log, counters)
     finally:
