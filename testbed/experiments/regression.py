@@ -142,7 +142,6 @@ def run_config(name: str, out: Path, **overrides):
     from rich.console import Console
 
     from testbed.experiments.replay import ReplayConfig, run_replay
-    from testbed.experiments.replay_trial import TrialOutcome  # noqa: F401  (pickle target)
 
     cfg = ReplayConfig(record=False, **{**CONFIGS[name], **overrides})
     run_replay(cfg, out, console=Console(quiet=True))

@@ -44,22 +44,12 @@ def colour_name(rgb: Sequence[float]) -> str:
 
 def gnss_position_cov(model: GnssErrorModel) -> np.ndarray:
     """(3, 3) stationary GNSS position covariance (bias + white noise, per axis), m²."""
-    h = model.horizontal_bias_sigma_m**2 + model.horizontal_white_sigma_m**2
-    v = model.vertical_bias_sigma_m**2 + model.vertical_white_sigma_m**2
-    return np.diag([h, h, v])
+    return np.diag(model.bias_sigma**2 + model.white_sigma**2)
 
 
 def gnss_velocity_cov(model: GnssErrorModel) -> np.ndarray:
     """(3, 3) GNSS velocity covariance, (m/s)²."""
-    h, v = model.horizontal_velocity_sigma_m_s, model.vertical_velocity_sigma_m_s
-    return np.diag([h * h, h * h, v * v])
-
-
-def gnss_sigmas(model: GnssErrorModel) -> tuple[np.ndarray, np.ndarray]:
-    """Per-axis (E, N, U) bias and white-noise σ of a GNSS error model, m."""
-    h, v = model.horizontal_bias_sigma_m, model.vertical_bias_sigma_m
-    hw, vw = model.horizontal_white_sigma_m, model.vertical_white_sigma_m
-    return np.array([h, h, v]), np.array([hw, hw, vw])
+    return np.diag(model.velocity_sigma**2)
 
 
 def observer_state(fix: GnssFix, heading: float, own_gnss: GnssErrorModel | None = None
@@ -69,17 +59,15 @@ def observer_state(fix: GnssFix, heading: float, own_gnss: GnssErrorModel | None
     if own_gnss is None:
         return ObserverState(t=fix.t, position=fix.position, velocity=fix.velocity,
                              heading=heading)
-    bias, white = gnss_sigmas(own_gnss)
     return ObserverState(t=fix.t, position=fix.position, velocity=fix.velocity, heading=heading,
-                         position_cov=gnss_position_cov(own_gnss), bias_sigma=bias,
-                         white_sigma=white)
+                         position_cov=gnss_position_cov(own_gnss),
+                         bias_sigma=own_gnss.bias_sigma, white_sigma=own_gnss.white_sigma)
 
 
 def beacon_adpid(rx: BeaconReception, origin: GeodeticOrigin, sender_gnss: GnssErrorModel,
                  rssi_fit: RssiFit | None = None) -> ADPID:
     """AD P-ID of a received beacon (world ENU; time = the beacon's own fix time)."""
     b = rx.beacon
-    bias, white = gnss_sigmas(sender_gnss)
     rssi_range = sigma = None
     if rssi_fit is not None:
         rssi_range = float(rssi_fit.range_m(rx.rssi_dbm))
@@ -92,7 +80,7 @@ def beacon_adpid(rx: BeaconReception, origin: GeodeticOrigin, sender_gnss: GnssE
         position_cov=gnss_position_cov(sender_gnss), velocity=b.velocity_enu(),
         velocity_cov=gnss_velocity_cov(sender_gnss), airframe=b.airframe,
         colour=colour_name(b.colour), rssi_range=rssi_range, rssi_range_sigma=sigma,
-        bias_sigma=bias, white_sigma=white)
+        bias_sigma=sender_gnss.bias_sigma, white_sigma=sender_gnss.white_sigma)
 
 
 def radar_vdpids(detections: Iterable[RadarDetection], config: RadarConfig) -> list[VDPID]:

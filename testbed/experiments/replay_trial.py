@@ -147,6 +147,7 @@ def run_trial(trial: ScenarioTrial, settings: TrialSettings, rssi_fit: RssiFit,
                   if settings.faults is not None else None)
         dpi, dpi_radar, radar_trk = DPIMapper(), DPIMapper(), DPIMapper()
         zf_d_id = PAPER_D_IDS[TARGET]
+        owner = {d: n for n, d in PAPER_D_IDS.items()}  # D-ID → vehicle, for the recording
         rows: list[tuple[int, float, str, float, float]] = []
         lrf_rows: list[tuple[int, float, float, float]] = []
         log: list[EpochLog] = []
@@ -241,7 +242,6 @@ def run_trial(trial: ScenarioTrial, settings: TrialSettings, rssi_fit: RssiFit,
                     ok, buf = cv2.imencode(".jpg", cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2BGR),
                                            [cv2.IMWRITE_JPEG_QUALITY, 80])
                     jpeg = buf.tobytes() if ok else None
-                owner = {d: n for n, d in PAPER_D_IDS.items()}
                 true_pos = np.array([states[owner[a.d_id]].position for a in ad
                                      if a.d_id in owner]).reshape(-1, 3)
                 claimed = np.array([a.position for a in ad if a.d_id in owner]).reshape(-1, 3)
