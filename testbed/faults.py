@@ -17,15 +17,23 @@ Faults (each off by default):
   no fix, no beacon. Mode ``"hold"``: the beacon carries the last fix before the outage,
   dead-reckoned with its velocity, covariance grown by ``τ² C_v + (½ a τ²)² I`` with
   ``hold_accel`` (3 m/s², the synthetic swarm's ``a_max``; an assumption).
-- **Clock offset** ``clock_offsets``: ``(d_id, offset [s])``; the sender's time stamps are
-  shifted by its offset. A receiver must not hand the mapper a beacon from the future (the
-  mapper rejects the whole step with ``InputError``): :meth:`FaultInjector.beacons` clamps a
-  stamp at most ``future_tolerance`` ahead of the receiver's time to that time (counted
-  ``clamped``; 0.5 s, an assumption: half a beacon period) and drops one further ahead
-  (``future``).
-- **Sudden manoeuvre** ``manoeuvres``: :class:`Manoeuvre` ``(d_id, t, delta_v)``, a step change
-  of a vehicle's velocity; :meth:`FaultConfig.manoeuvres_due` lists those due in an interval and
-  the caller applies them to its truth (e.g. ``swarm.vel``).
+- **Clock offset** ``clock_offsets``: ``(d_id, offset [s])`` (d_id None: every sender without
+  an entry of its own); the sender's time stamps are shifted by its offset. A receiver must not
+  hand the mapper a beacon from the future (the mapper rejects the whole step with
+  ``InputError``): :meth:`FaultInjector.beacons` clamps a stamp at most ``future_tolerance``
+  ahead of the receiver's time to that time (counted ``clamped``; 0.5 s, an assumption: half a
+  beacon period) and drops one further ahead (``future``).
+- **Sudden manoeuvre** ``manoeuvres``: :class:`Manoeuvre` ``(d_id, t, delta_v, duration)``, a
+  step change of a vehicle's velocity (for ``duration`` s, or for good when None);
+  :meth:`FaultConfig.manoeuvres_due` lists those due in an interval and the caller applies them
+  to its truth (e.g. ``swarm.vel``); :meth:`Manoeuvre.offset` gives the displacement it has
+  caused by a time (for precomputed paths).
+
+Where a stream has many receivers (the swarm study), :meth:`FaultInjector.link_lost` draws the
+packet and burst loss per (sender, receiver) link, one Gilbert–Elliott chain per link, vectorised
+over the receivers of one broadcast; :meth:`FaultInjector.sender_fix` applies the sender-side
+faults (GNSS outage, clock offset) to one fix before it is sent, and
+:meth:`FaultInjector.at_receiver` the future-stamp rule at a receiver.
 
 ``active``: spans during which the random faults (packet loss, burst loss, detector misses)
 apply; empty = always. Every draw comes from the injector's own ``numpy.random.Generator``, so
@@ -112,16 +120,35 @@ class Span:
 
 @dataclasses.dataclass(frozen=True)
 class Manoeuvre:
-    """At time ``t`` [s] vehicle ``d_id``'s velocity changes by ``delta_v`` (3,) [m/s]."""
+    """At time ``t`` [s] vehicle ``d_id``'s velocity changes by ``delta_v`` (3,) [m/s], for
+    ``duration`` [s] (None: for good)."""
 
     d_id: str
     t: float
     delta_v: tuple[float, float, float]
+    duration: float | None = None
 
     def __post_init__(self):
         if len(self.delta_v) != 3 or not all(math.isfinite(v) for v in (self.t, *self.delta_v)):
             raise ConfigError(f"faults: manoeuvre of {self.d_id!r} needs finite t and 3 "
                               "velocity components")
+        if self.duration is not None and not (math.isfinite(self.duration)
+                                              and self.duration > 0):
+            raise ConfigError(f"faults: manoeuvre of {self.d_id!r} needs a duration > 0 s "
+                              f"or none, got {self.duration!r}")
+
+    def offset(self, t: np.ndarray) -> np.ndarray:
+        """Displacement (k, 3) [m] the manoeuvre has added by times ``t`` (k,) [s]:
+        ``clip(t − t_m, 0, duration) · delta_v``."""
+        hi = math.inf if self.duration is None else self.duration
+        tau = np.clip(np.asarray(t, float) - self.t, 0.0, hi)
+        return tau[:, None] * np.asarray(self.delta_v, float)[None, :]
+
+    def active(self, t: np.ndarray) -> np.ndarray:
+        """(k,) bool: whether the velocity step applies at times ``t`` (k,) [s]."""
+        t = np.asarray(t, float)
+        hi = math.inf if self.duration is None else self.t + self.duration
+        return (t >= self.t) & (t < hi)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -136,7 +163,7 @@ class FaultConfig:
     gnss_outages: tuple[Span, ...] = ()
     gnss_outage_mode: str = "drop"
     hold_accel: float = 3.0
-    clock_offsets: tuple[tuple[str, float], ...] = ()
+    clock_offsets: tuple[tuple[str | None, float], ...] = ()
     future_tolerance: float = 0.5
     manoeuvres: tuple[Manoeuvre, ...] = ()
 
@@ -172,6 +199,7 @@ class FaultInjector:
         self._bad: dict[str, bool] = {}
         self._last_fix: dict[str, object] = {}
         self._offsets = dict(config.clock_offsets)
+        self._links: dict[str, np.ndarray] = {}  # per sender: GE state per receiver (−1: new)
         self.counters = {"lost": 0, "burst_lost": 0, "gnss_dropped": 0, "gnss_held": 0,
                          "future": 0, "clamped": 0, "missed": 0, "sensor_dropped": 0}
 
@@ -189,32 +217,89 @@ class FaultInjector:
         c, out = self.c, []
         active = c.is_active(t)
         for b in beacons:
-            if any(s.covers(b.t, b.d_id) for s in c.gnss_outages):
-                last = self._last_fix.get(b.d_id)
-                if c.gnss_outage_mode == "drop" or last is None:
-                    self.counters["gnss_dropped"] += 1
-                    continue
-                b = self._held(last, b.t)
-                self.counters["gnss_held"] += 1
-            else:
-                self._last_fix[b.d_id] = b
+            b = self._outage(b)
+            if b is None:
+                continue
             if active and c.burst is not None and self._burst_lost(b.d_id):
                 self.counters["burst_lost"] += 1
                 continue
             if active and c.packet_loss and self.rng.uniform() < c.packet_loss:
                 self.counters["lost"] += 1
                 continue
-            off = self._offsets.get(b.d_id, 0.0)
-            if off:
-                b = dataclasses.replace(b, t=b.t + off)
-            if b.t > t:
-                if b.t > t + c.future_tolerance:
-                    self.counters["future"] += 1
-                    continue
-                b = dataclasses.replace(b, t=t)
-                self.counters["clamped"] += 1
-            out.append(b)
+            b = self.at_receiver(t, self._offset(b))
+            if b is not None:
+                out.append(b)
         return out
+
+    def _outage(self, b):
+        """``b`` under the GNSS-outage fault: itself, the held fix, or None (no fix)."""
+        c = self.c
+        if any(s.covers(b.t, b.d_id) for s in c.gnss_outages):
+            last = self._last_fix.get(b.d_id)
+            if c.gnss_outage_mode == "drop" or last is None:
+                self.counters["gnss_dropped"] += 1
+                return None
+            self.counters["gnss_held"] += 1
+            return self._held(last, b.t)
+        self._last_fix[b.d_id] = b
+        return b
+
+    def _offset(self, b):
+        off = self._offsets.get(b.d_id, self._offsets.get(None, 0.0))
+        return dataclasses.replace(b, t=b.t + off) if off else b
+
+    def sender_fix(self, b):
+        """The sender-side faults on one fix ``b`` (record as in :meth:`beacons`) about to be
+        sent: GNSS outage (None: no fix, so no beacon; or the held fix) and the sender's clock
+        offset on its time stamp. Fixes of one sender must come in time order."""
+        b = self._outage(b)
+        return None if b is None else self._offset(b)
+
+    def at_receiver(self, t: float, b):
+        """A beacon ``b`` handed on at receiver time ``t`` [s]: a stamp up to
+        ``future_tolerance`` ahead is clamped to ``t`` (``clamped``), one further ahead dropped
+        (``future``, returns None)."""
+        if b.t > t:
+            if b.t > t + self.c.future_tolerance:
+                self.counters["future"] += 1
+                return None
+            b = dataclasses.replace(b, t=t)
+            self.counters["clamped"] += 1
+        return b
+
+    def link_lost(self, t: float, sender: str, receivers: np.ndarray) -> np.ndarray:
+        """(k,) bool: which of the ``receivers`` (k,) non-negative integer ids lose the packet
+        ``sender`` broadcast at ``t`` [s], drawn per link (module docstring): the link's
+        Gilbert–Elliott chain (if ``burst``; counted ``burst_lost``), then i.i.d.
+        ``packet_loss`` (``lost``). All False outside the ``active`` spans."""
+        rx = np.asarray(receivers, np.intp)
+        lost = np.zeros(rx.shape, bool)
+        c = self.c
+        if rx.size == 0 or not c.is_active(t):
+            return lost
+        ge = c.burst
+        if ge is not None:
+            state = self._links.get(sender)
+            need = int(rx.max()) + 1
+            if state is None or state.size < need:
+                grown = np.full(max(need, 0 if state is None else state.size), -1, np.int8)
+                if state is not None:
+                    grown[:state.size] = state
+                self._links[sender] = state = grown
+            s = state[rx]
+            new = s < 0
+            if new.any():
+                s[new] = self.rng.uniform(size=int(new.sum())) < ge.bad_share
+            u = self.rng.uniform(size=(2, rx.size))
+            bad = np.where(s == 1, u[0] >= ge.p_bad_to_good, u[0] < ge.p_good_to_bad)
+            state[rx] = bad
+            lost = u[1] < np.where(bad, ge.loss_bad, ge.loss_good)
+            self.counters["burst_lost"] += int(lost.sum())
+        if c.packet_loss:
+            iid = (self.rng.uniform(size=rx.size) < c.packet_loss) & ~lost
+            self.counters["lost"] += int(iid.sum())
+            lost |= iid
+        return lost
 
     def _held(self, last, t_b: float):
         tau = t_b - last.t
@@ -320,3 +405,86 @@ def recovery_study(seeds: Sequence[int] = range(8), k: int = 20, duration: float
             "counters": counters, "seeds": list(seeds), "k": k, "fault_s": list(fault),
             "packet_loss": packet_loss, "detector_miss": detector_miss,
             "burst": None if burst is None else dataclasses.asdict(burst)}
+
+
+def parse_span(text: str, option: str, target: str | None = None) -> Span:
+    """``"START:END"`` [s] → :class:`Span` for ``target``; a :class:`ConfigError` naming
+    ``option`` otherwise."""
+    try:
+        a, b = (float(x) for x in text.split(":"))
+    except ValueError:
+        raise ConfigError(f"{option} {text!r}: expected START:END in seconds") from None
+    return Span(a, b, target)
+
+
+def _targeted(text: str, option: str, fields: int) -> tuple[str | None, list[str]]:
+    """``[D_ID:]F1:…:Fk`` → (D-ID or None, the k fields)."""
+    parts = text.split(":")
+    if len(parts) == fields + 1:
+        return parts[0], parts[1:]
+    if len(parts) == fields:
+        return None, parts
+    raise ConfigError(f"{option} {text!r}: expected [D_ID:]{':'.join(['…'] * fields)}")
+
+
+def faults_from_options(packet_loss: float = 0.0, burst_length: float = 0.0,
+                        detector_miss: float = 0.0, fault_span: str = "",
+                        sensor_dropouts: Sequence[str] = (), gnss_outages: Sequence[str] = (),
+                        gnss_outage_mode: str = "drop", clock_offsets: Sequence[str] = (),
+                        manoeuvres: Sequence[str] = ()) -> FaultConfig | None:
+    """The :class:`FaultConfig` of CLI options (None when every one is off).
+
+    ``burst_length`` > 0: Gilbert–Elliott bursts of that mean length [packets] at the mean loss
+    ``packet_loss`` (:meth:`GilbertElliott.from_loss`); ``fault_span`` ``START:END`` [s]: when
+    loss and misses apply; ``sensor_dropouts`` ``SENSOR:START:END`` (camera|radar);
+    ``gnss_outages`` ``[D_ID:]START:END`` (no D-ID: every vehicle); ``clock_offsets``
+    ``[D_ID:]SECONDS`` (no D-ID: every vehicle); ``manoeuvres``
+    ``D_ID:T:DVE,DVN,DVU[:DURATION]`` [s, m/s]. Bad text raises :class:`ConfigError` naming
+    the option."""
+    if not (packet_loss or burst_length or detector_miss or sensor_dropouts or gnss_outages
+            or clock_offsets or manoeuvres):
+        return None
+    burst = None
+    if burst_length:
+        if not packet_loss:
+            raise ConfigError("--burst-length needs --packet-loss (the mean loss of the bursts)")
+        burst, packet_loss = GilbertElliott.from_loss(packet_loss, burst_length), 0.0
+    drops = []
+    for d in sensor_dropouts:
+        sensor, _, rest = d.partition(":")
+        if sensor not in ("camera", "radar"):
+            raise ConfigError(f"--sensor-dropout {d!r}: sensor must be camera or radar")
+        drops.append(parse_span(rest, "--sensor-dropout", sensor))
+    outages = []
+    for o in gnss_outages:
+        who, span = _targeted(o, "--gnss-outage", 2)
+        outages.append(parse_span(":".join(span), "--gnss-outage", who))
+    offsets = []
+    for c in clock_offsets:
+        who, (sec,) = _targeted(c, "--clock-offset", 1)
+        try:
+            offsets.append((who, float(sec)))
+        except ValueError:
+            raise ConfigError(f"--clock-offset {c!r}: SECONDS must be a number") from None
+    moves = []
+    for m in manoeuvres:
+        parts = m.split(":")
+        try:
+            if len(parts) not in (3, 4):
+                raise ValueError
+            dv = tuple(float(x) for x in parts[2].split(","))
+            if len(dv) != 3:
+                raise ValueError
+            moves.append(Manoeuvre(parts[0], float(parts[1]), dv,
+                                   float(parts[3]) if len(parts) == 4 else None))
+        except ValueError as exc:
+            if isinstance(exc, ConfigError):
+                raise
+            raise ConfigError(f"--manoeuvre {m!r}: expected D_ID:T:DVE,DVN,DVU[:DURATION]"
+                              ) from None
+    return FaultConfig(
+        packet_loss=packet_loss, burst=burst, detector_miss=detector_miss,
+        active=(parse_span(fault_span, "--fault-span"),) if fault_span else (),
+        sensor_dropouts=tuple(drops), gnss_outages=tuple(outages),
+        gnss_outage_mode=gnss_outage_mode, clock_offsets=tuple(offsets),
+        manoeuvres=tuple(moves))

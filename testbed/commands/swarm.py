@@ -36,16 +36,41 @@ def swarm(
     detector_eval: Path = typer.Option(None, help="detector_eval.json whose camera recall, "
                                                   "false positives and errors replace the "
                                                   "assumed defaults."),
+    packet_loss: float = typer.Option(0.0, help="Fault: beacon loss probability per link "
+                                      "(i.i.d.) at the DPI receivers."),
+    burst_length: float = typer.Option(0.0, help="Fault: mean burst length in beacons "
+                                       "(Gilbert–Elliott per link at --packet-loss mean loss)."),
+    detector_miss: float = typer.Option(0.0, help="Fault: probability a VD detection is lost."),
+    fault_span: str = typer.Option("", help="Fault: when loss/misses apply, START:END s "
+                                   "(default: always)."),
+    sensor_dropout: list[str] = typer.Option(None, help="Fault: SENSOR:START:END (camera|radar), "
+                                             "every UAV."),
+    gnss_outage: list[str] = typer.Option(None, help="Fault: [D_ID:]START:END s, a sender's "
+                                          "GNSS out (no D-ID: every UAV)."),
+    gnss_outage_mode: str = typer.Option("drop", help="GNSS outage: drop (no beacon) or hold "
+                                         "(last fix dead-reckoned)."),
+    clock_offset: list[str] = typer.Option(None, help="Fault: [D_ID:]SECONDS offset of a "
+                                           "sender's beacon stamps (no D-ID: every UAV)."),
+    manoeuvre: list[str] = typer.Option(None, help="Fault: D_ID:T:DVE,DVN,DVU[:DURATION], a "
+                                        "velocity step [m/s] at T s."),
+    auth: str = typer.Option("none", help="Beacon authentication: none, ed25519 or hmac "
+                                          "(signed at the sender, verified at every DPI "
+                                          "receiver)."),
 ) -> None:
     """Sweep the EC study (latency, hit rate, disturbance rate) on Dask; resumable."""
+    from testbed.faults import faults_from_options
     from testbed.swarm.report import write_report
     from testbed.swarm.sweep import SweepSpec, parse_list, read_parquet_rows, run_sweep
 
+    faults = faults_from_options(packet_loss, burst_length, detector_miss, fault_span,
+                                 sensor_dropout or [], gnss_outage or [], gnss_outage_mode,
+                                 clock_offset or [], manoeuvre or [])
     spec = SweepSpec(uavs=parse_list(uavs, int, "uavs"),
                      max_speeds=parse_list(max_speed, float, "max-speed"), runs=runs,
                      duration_s=duration, methods=parse_list(methods, str, "methods"), seed=seed,
                      vd_coverage=vd_coverage,
-                     detector_eval=str(detector_eval) if detector_eval else None)
+                     detector_eval=str(detector_eval) if detector_eval else None,
+                     faults=faults, auth=auth)
     path = run_sweep(spec, out, workers=workers, scheduler=scheduler or None,
                      processes=processes, progress=progress)
     s = write_report(read_parquet_rows(path), out)

@@ -47,7 +47,8 @@ class BeaconService:
     """Schedules every node's beacons on ``net`` and keeps each node's neighbour table.
 
     ``payload_fn(node, seq, t_s, position, velocity)`` builds a beacon's payload (default
-    :class:`SwarmBeacon`); the payload must expose ``velocity`` for the adaptive interval.
+    :class:`SwarmBeacon`); the payload must expose ``velocity`` for the adaptive interval; a
+    payload of None skips this beacon (the next one is scheduled as usual).
     ``heard_t[i, j]``: time (s) node i last decoded a beacon of node j (−inf: never);
     ``heard_velocity[i, j]``: the velocity (m/s) in it; ``heard_rssi[i, j]``: its RSSI (dBm).
     """
@@ -86,8 +87,9 @@ class BeaconService:
         seq = int(self.seq[node])
         self.seq[node] = (seq + 1) % 2**32
         payload = self.payload_fn(node, seq, t, pos, vel)
-        self.net.send(node, BROADCAST, self.size_bytes, payload=payload, kind="beacon")
-        self.sent += 1
+        if payload is not None:  # None: the payload function has nothing to send (no fix)
+            self.net.send(node, BROADCAST, self.size_bytes, payload=payload, kind="beacon")
+            self.sent += 1
         interval = beacon_interval(self.cfg, self.relative_speed(node, t, vel))
         self.net.call_at(now + round(interval * SECOND), self._beacon, node)
 

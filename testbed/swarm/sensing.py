@@ -405,13 +405,17 @@ class SwarmGnss:
 @dataclasses.dataclass(frozen=True, slots=True)
 class GnssBeacon:
     """Beacon content on the wire: sender ``node``, ``seq``, fix time ``t_s`` [s], GNSS
-    ``position`` (3,) [m] and ``velocity`` (3,) [m/s]."""
+    ``position`` (3,) [m] and ``velocity`` (3,) [m/s]; ``position_cov`` (3, 3) [m²] the fix's
+    reported covariance (None: the GNSS model's nominal one); ``packet`` the signed wire bytes
+    when beacons are authenticated (:mod:`testbed.swarm.trust`)."""
 
     node: int
     seq: int
     t_s: float
     position: np.ndarray
     velocity: np.ndarray
+    position_cov: np.ndarray | None = None
+    packet: bytes | None = None
 
 
 def d_id(node: int) -> str:
@@ -466,7 +470,8 @@ class BeaconInbox:
         a = self._base.get(key)
         if a is None:
             b = self._beacons[key]
-            a = ADPID(self._ids[j], float(b.t_s), b.position, self.gnss.position_cov,
+            cov = self.gnss.position_cov if b.position_cov is None else b.position_cov
+            a = ADPID(self._ids[j], float(b.t_s), b.position, cov,
                       b.velocity, self.gnss.velocity_cov, self.wings[j], self.colours[j])
             self._base[key] = a
         return a

@@ -57,6 +57,7 @@ from pipeline.ec import (
 from pipeline.mapper import DPIMapper, all_of, approaching, behind, within
 from pipeline.pids import ObserverState
 from testbed.errors import ConfigError
+from testbed.faults import FaultConfig, Manoeuvre
 from testbed.radio import LogDistanceChannel
 from testbed.swarm.beacons import UDP_IPV4_HEADER_BYTES, BeaconService
 from testbed.swarm.mobility import RandomWaypoint, RandomWaypointConfig
@@ -74,6 +75,7 @@ from testbed.swarm.sensing import (
     node_of,
 )
 from testbed.swarm.timing import SECOND, ack_rate
+from testbed.swarm.trust import AUTH, SwarmTrust, apply_manoeuvres, beacon_msdu_bytes, check_targets
 
 METHODS = ("broadcast", "feedback", "feedback_rssi", "dpi", "dpi_confirmed", "dpi_fallback")
 EC_MSDU_BYTES = 264
@@ -89,7 +91,9 @@ class StudyConfig:
     600 × 600 × 150 m box: the paper's. ``duration_s`` 10 s of EC traffic after ``warmup_s`` 1 s
     (assumption: the mappers start empty; one beacon period at T_max fills them) and before
     ``drain_s`` 1 s (assumption: late deliveries still count). ``path_dt_s``: the paths' sample
-    step (:class:`SampledPaths`).
+    step (:class:`SampledPaths`). ``faults`` (:class:`testbed.faults.FaultConfig`, None: none)
+    and ``auth`` (``none``, ``ed25519``, ``hmac``; ``auth_shared_tag_cache``): fault injection and
+    authenticated beacons (:mod:`testbed.swarm.trust`).
     """
 
     uavs: int = 40
@@ -107,6 +111,9 @@ class StudyConfig:
     network: NetworkConfig = dataclasses.field(default_factory=NetworkConfig)
     path_dt_s: float = 0.01
     confirm_hits: int = 3
+    faults: FaultConfig | None = None
+    auth: str = "none"
+    auth_shared_tag_cache: bool = True
 
     def __post_init__(self):
         if isinstance(self.uavs, bool) or not isinstance(self.uavs, int) or self.uavs < 2:
@@ -127,6 +134,10 @@ class StudyConfig:
             raise ConfigError(f"study.methods: unknown {bad}, choose from {METHODS}")
         if not 0 < self.path_dt_s <= 0.1:
             raise ConfigError(f"study.path_dt_s must be in (0, 0.1] s, got {self.path_dt_s}")
+        if self.auth not in AUTH:
+            raise ConfigError(f"study.auth must be one of {', '.join(AUTH)}, got {self.auth!r}")
+        if self.faults is not None:
+            check_targets(self.faults, self.uavs, "study.faults")
 
     @property
     def end_s(self) -> float:
@@ -175,6 +186,13 @@ class SampledPaths:
         q, _ = self._index(t)
         return self._v[q]
 
+    def apply_manoeuvre(self, node: int, m: Manoeuvre) -> None:
+        """Add manoeuvre ``m`` (a velocity step) to node ``node``'s sampled path."""
+        t = np.arange(self._p.shape[0]) * self.dt
+        self._p[:, node] += m.offset(t)
+        self._v[:, node] += m.active(t)[:, None] * np.asarray(m.delta_v, float)
+        self._cache_t = self._cache_p = None
+
 
 @dataclasses.dataclass(frozen=True)
 class Swarm:
@@ -185,15 +203,18 @@ class Swarm:
     colours: list[str]
     schedule: list[tuple[float, int]]  # (t_generated [s], sender), time-ordered
     seeds: tuple[np.random.SeedSequence, ...]
+    trust_seed: np.random.SeedSequence | None = None  # faults and keys (testbed.swarm.trust)
 
 
 def make_swarm(cfg: StudyConfig, seed_seq: np.random.SeedSequence) -> Swarm:
     """Draw the run's shared swarm from ``seed_seq``."""
-    s_mob, s_lab, s_ec, s_net, s_bcn, s_gnss, s_vd = seed_seq.spawn(7)
+    s_mob, s_lab, s_ec, s_net, s_bcn, s_gnss, s_vd, s_trust = seed_seq.spawn(8)
     mob = RandomWaypoint(cfg.uavs, RandomWaypointConfig(box_m=cfg.box_m, v_min=cfg.min_speed,
                                                         v_max=cfg.max_speed),
                          np.random.default_rng(s_mob))
     paths = SampledPaths(mob, cfg.end_s, cfg.path_dt_s)
+    if cfg.faults is not None:
+        apply_manoeuvres(paths, cfg.faults)
     r = np.random.default_rng(s_lab)
     wings = [WINGS[i] for i in r.choice(len(WINGS), cfg.uavs, p=WING_P)]
     colours = [COLOURS[i] for i in r.integers(0, len(COLOURS), cfg.uavs)]
@@ -207,7 +228,7 @@ def make_swarm(cfg: StudyConfig, seed_seq: np.random.SeedSequence) -> Swarm:
         times = t0 + span * r.random(k)
         schedule += list(zip(times.tolist(), senders.tolist(), strict=True))
     schedule.sort()
-    return Swarm(paths, wings, colours, schedule, (s_net, s_bcn, s_gnss, s_vd))
+    return Swarm(paths, wings, colours, schedule, (s_net, s_bcn, s_gnss, s_vd), s_trust)
 
 
 def run_seed(seed: int, uavs: int, max_speed: float, run: int) -> np.random.SeedSequence:
@@ -228,7 +249,16 @@ class MethodSim:
                            keep_packets=False)
         self.gnss = SwarmGnss(n, cfg.sensing.gnss, np.random.default_rng(s_gnss))
         self.beacons = BeaconService(self.net, np.random.default_rng(s_bcn),
+                                     size_bytes=beacon_msdu_bytes(cfg.auth),
                                      payload_fn=self._beacon_payload)
+        self.trust = None
+        if cfg.faults is not None or cfg.auth != "none":
+            ts = swarm.trust_seed
+            self.trust = SwarmTrust(n, cfg.faults, cfg.auth, self.gnss, swarm.wings,
+                                    swarm.colours,
+                                    np.random.SeedSequence(ts.entropy, spawn_key=ts.spawn_key),
+                                    method.startswith("dpi"), cfg.auth_shared_tag_cache,
+                                    cfg.sensing.gate_m)
         self.vd_rng = np.random.default_rng(s_vd)
         self.received: list[dict[int, float]] = []
         self.intended: list[np.ndarray] = []
@@ -263,7 +293,8 @@ class MethodSim:
     # -- beacons and VD -----------------------------------------------------------------------
     def _beacon_payload(self, node, seq, t_s, position, velocity):
         p, v = self.gnss.fix([node], t_s, position, velocity)
-        return GnssBeacon(node, seq, t_s, p[0], v[0])
+        b = GnssBeacon(node, seq, t_s, p[0], v[0])
+        return b if self.trust is None else self.trust.outgoing(b)
 
     def _vd_tick(self, now: int) -> None:
         t = now / SECOND
@@ -273,8 +304,12 @@ class MethodSim:
         scoring = t >= self.cfg.warmup_s
         st = self.stats
         for i, mapper in enumerate(self.mappers):
+            if self.trust is not None:
+                det.pids[i], det.truth[i] = self.trust.vd(t, det.pids[i], det.truth[i])
             vd = det.pids[i]
             ad = self.inbox.take(i, own_p[i])
+            if self.trust is not None:
+                ad = self.trust.ad(t, ad)
             if not vd and not ad and not mapper.tracks:
                 continue
             heading = float(np.arctan2(own_v[i, 1], own_v[i, 0]))
@@ -357,7 +392,12 @@ class MethodSim:
         kind = d.packet.kind
         if kind == "beacon":
             if self.method.startswith("dpi"):
-                self.inbox.on_beacon(d.receivers, d.rssi_dbm, d.packet.payload)
+                rx, rssi, b = d.receivers, d.rssi_dbm, d.packet.payload
+                if self.trust is not None:
+                    rx, rssi, b = self.trust.incoming(d.t_s, rx, rssi, b,
+                                                      self.paths.positions(d.t_s))
+                if b is not None:
+                    self.inbox.on_beacon(rx, rssi, b)
         elif kind == "ec":
             got = self.received[d.packet.payload]
             for r in d.receivers.tolist():
@@ -415,6 +455,8 @@ class MethodSim:
             "fallback_broadcasts": st["fallback_broadcasts"],
             "unmapped_skipped": st["unmapped_skipped"],
         }
+        if self.trust is not None:
+            row.update(self.trust.row())
         return row
 
 

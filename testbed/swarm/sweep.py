@@ -31,9 +31,11 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from testbed import atomic
+from testbed.faults import FaultConfig
 from testbed.swarm.errors import SwarmError
 from testbed.swarm.sensing import CameraPerformance, SensingConfig
 from testbed.swarm.study import METHODS, StudyConfig, run_study
+from testbed.swarm.trust import AUTH, check_targets
 
 
 class SweepError(SwarmError):
@@ -46,7 +48,9 @@ class SweepSpec:
     of EC traffic per run, the ``methods``, the sweep ``seed`` and the VD coverage
     (:class:`~testbed.swarm.sensing.SensingConfig`'s ``vd_coverage``) and ``detector_eval``,
     a ``detector_eval.json`` whose camera numbers replace the assumed defaults
-    (:meth:`~testbed.swarm.sensing.CameraPerformance.from_eval`)."""
+    (:meth:`~testbed.swarm.sensing.CameraPerformance.from_eval`); ``faults`` and ``auth``
+    (:class:`~testbed.swarm.study.StudyConfig`'s, :mod:`testbed.swarm.trust`), part of the sweep's
+    identity in ``sweep.json`` like every other field."""
 
     uavs: tuple[int, ...] = (40, 60, 80, 100, 120, 140)
     max_speeds: tuple[float, ...] = (20.0, 40.0, 60.0)
@@ -56,6 +60,8 @@ class SweepSpec:
     seed: int = 0
     vd_coverage: str = "ring"
     detector_eval: str | None = None
+    faults: FaultConfig | None = None
+    auth: str = "none"
 
     def __post_init__(self):
         if not self.uavs or any(isinstance(u, bool) or int(u) != u or u < 10 for u in self.uavs):
@@ -74,6 +80,10 @@ class SweepSpec:
         if self.vd_coverage not in ("ring", "sphere"):
             raise SweepError(f"sweep.vd_coverage must be 'ring' or 'sphere', got "
                              f"{self.vd_coverage!r}")
+        if self.auth not in AUTH:
+            raise SweepError(f"sweep.auth must be one of {', '.join(AUTH)}, got {self.auth!r}")
+        if self.faults is not None:
+            check_targets(self.faults, min(int(u) for u in self.uavs), "sweep.faults")
 
     def keys(self) -> list[tuple[int, float, int]]:
         """Every run as (uavs, max_speed, run), in grid order."""
@@ -83,7 +93,7 @@ class SweepSpec:
     def study_config(self, uavs: int, max_speed: float) -> StudyConfig:
         return StudyConfig(uavs=int(uavs), max_speed=float(max_speed),
                            duration_s=self.duration_s, methods=tuple(self.methods),
-                           sensing=self.sensing_config())
+                           sensing=self.sensing_config(), faults=self.faults, auth=self.auth)
 
     def sensing_config(self) -> SensingConfig:
         if self.detector_eval is None:
@@ -100,6 +110,12 @@ class SweepSpec:
             del d["vd_coverage"]
         if self.detector_eval is None:
             del d["detector_eval"]
+        if self.faults is None:
+            del d["faults"]
+        else:  # tuples → lists, as the JSON read back has them
+            d["faults"] = json.loads(json.dumps(d["faults"]))
+        if self.auth == "none":
+            del d["auth"]
         return d
 
 
