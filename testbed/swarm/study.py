@@ -253,7 +253,10 @@ class MethodSim:
                                      payload_fn=self._beacon_payload)
         self.trust = None
         if cfg.faults is not None or cfg.auth != "none":
-            ts = swarm.trust_seed
+            ts = swarm.trust_seed  # a hand-built Swarm without one: a child key of its first
+            if ts is None:
+                ts = np.random.SeedSequence(swarm.seeds[0].entropy,
+                                            spawn_key=(*swarm.seeds[0].spawn_key, 2**31))
             self.trust = SwarmTrust(n, cfg.faults, cfg.auth, self.gnss, swarm.wings,
                                     swarm.colours,
                                     np.random.SeedSequence(ts.entropy, spawn_key=ts.spawn_key),
