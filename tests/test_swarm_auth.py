@@ -38,7 +38,7 @@ def test_msdu_sizes_are_the_wire_formats_plus_udp_ipv4():
         StudyConfig(auth="rsa")
 
 
-@pytest.mark.parametrize("auth", ["ed25519", "hmac"])
+@pytest.mark.parametrize("auth", ["ed25519", "hmac", "unsigned"])
 def test_receivers_read_the_sent_fix_to_the_wire_quantisation(auth):
     tr = _trust(auth)
     pos, vel = np.array([250.0, -120.0, 80.0]), np.array([12.0, -7.0, 1.5])
@@ -53,7 +53,10 @@ def test_receivers_read_the_sent_fix_to_the_wire_quantisation(auth):
     assert abs(got.position[2] - pos[2]) < 0.6e-3
     assert np.linalg.norm(got.velocity - vel) < math.sqrt(2 * 5e-3**2 + 2.5e-3**2 + 5e-3**2)
     assert abs(got.t_s - 3.25) <= 0.5e-6 and got.seq == 11 and got.node == 2
-    assert tr.row()["auth_accepted"] == 3
+    if auth != "unsigned":
+        assert tr.row()["auth_accepted"] == 3
+    else:
+        assert len(sent.packet) == PACKET_SIZE and beacon_msdu_bytes(auth) == 74
 
 
 def test_forged_replayed_and_stale_packets_are_rejected_at_every_receiver():

@@ -55,7 +55,7 @@ def swarm(
                                         "velocity step [m/s] at T s."),
     auth: str = typer.Option("none", help="Beacon authentication: none, ed25519 or hmac "
                                           "(signed at the sender, verified at every DPI "
-                                          "receiver)."),
+                                          "receiver); unsigned: v1 wire packets, no tag."),
 ) -> None:
     """Sweep the EC study (latency, hit rate, disturbance rate) on Dask; resumable."""
     from testbed.faults import faults_from_options

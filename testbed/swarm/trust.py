@@ -42,6 +42,11 @@ The simulation keyring is derived from the run's seed (:func:`~testbed.beacon_au
 generate_keyring` with a seed: simulations only). The wire format has no fixed-wing airframe
 code: a ``fixed`` UAV is sent as ``multirotor`` (the mapper takes the labels from the inbox's
 table, so this changes nothing it sees).
+
+``auth`` = ``unsigned`` sends the same wire packets in version 1 (no tag; every receiver inside
+the gate parses the packet): the baseline that isolates what the signatures cost from what the
+wire format (ENU ⇄ WGS84, quantisation, packing) costs. ``none`` (default) hands the fix over
+as an object, as the study did before authentication existed.
 """
 
 from __future__ import annotations
@@ -65,7 +70,9 @@ from testbed.beacon_wire import (
     Beacon,
     BeaconFormatError,
     course_from_velocity,
+    decode,
     decode_signed,
+    encode,
 )
 from testbed.errors import ConfigError
 from testbed.faults import FaultConfig, FaultInjector
@@ -73,8 +80,9 @@ from testbed.geodesy import GeodeticOrigin
 from testbed.swarm.beacons import UDP_IPV4_HEADER_BYTES
 from testbed.swarm.sensing import GnssBeacon, SwarmGnss, d_id, node_of
 
-#: ``--auth`` names → :mod:`testbed.beacon_auth` schemes (None: unsigned beacons)
-AUTH = {"none": None, "ed25519": "ed25519", "hmac": "hmac-sha256-128"}
+#: ``--auth`` names → :mod:`testbed.beacon_auth` schemes (None: unsigned beacons; ``unsigned``
+#: sends version-1 wire packets, ``none`` passes the fix as an object, as before)
+AUTH = {"none": None, "unsigned": None, "ed25519": "ed25519", "hmac": "hmac-sha256-128"}
 #: swarm wing labels → wire airframe names (module docstring: no fixed-wing code on the wire)
 WIRE_AIRFRAME = {"quad": "quadrotor", "hex": "hexacopter", "fixed": "multirotor"}
 #: swarm colour labels → sRGB 0–255
@@ -145,15 +153,18 @@ class SwarmTrust:
         self.gnss, self.wings, self.colours = gnss, wings, colours
         self._ids = [d_id(i) for i in range(n)]
         self.scheme = AUTH[auth]
+        self.wire = auth != "none"
+        self.consume = verify
         self.signers: list[BeaconSigner] = []
         self.verifiers: list[BeaconVerifier] = []
         self.suppressed = 0
         self.gated = 0
         self.gate_m = gate_m
+        if self.wire:
+            self.origin = GeodeticOrigin()
         if self.scheme is not None:
             key_seed = int(s_keys.generate_state(1, np.uint64)[0])
             ring = generate_keyring(self._ids, self.scheme, seed=key_seed)
-            self.origin = GeodeticOrigin()
             self.signers = [BeaconSigner(ring, d) for d in self._ids]
             if verify:
                 public, policy = ring.public(), FreshnessPolicy()
@@ -172,8 +183,10 @@ class SwarmTrust:
                 return None
             b = GnssBeacon(b.node, b.seq, fix.t, fix.position, fix.velocity,
                            position_cov=fix.position_cov)
-        if self.signers:
-            b = dataclasses.replace(b, packet=self.signers[b.node].sign(self._wire(b)))
+        if self.wire:
+            w = self._wire(b)
+            b = dataclasses.replace(b, packet=self.signers[b.node].sign(w) if self.signers
+                                    else encode(w))
         return b
 
     def _wire(self, b: GnssBeacon) -> Beacon:
@@ -198,7 +211,7 @@ class SwarmTrust:
         if self.faults is not None:
             keep = ~self.faults.link_lost(t_s, self._ids[b.node], receivers)
             receivers, rssi_dbm = receivers[keep], rssi_dbm[keep]
-        if not self.verifiers or receivers.size == 0:
+        if not (self.wire and self.consume) or receivers.size == 0:
             return receivers, rssi_dbm, b if receivers.size else None
         read = self._read(b.node, b.packet)
         if read is not None and positions is not None:
@@ -206,8 +219,13 @@ class SwarmTrust:
             receivers, rssi_dbm = receivers[near], rssi_dbm[near]
             self.gated += int(near.size - near.sum())
         keep = np.zeros(receivers.size, bool)
-        for q, r in enumerate(receivers.tolist()):
-            keep[q] = self.verifiers[r].verify(b.packet, t_s).accepted
+        if self.verifiers:
+            for q, r in enumerate(receivers.tolist()):
+                keep[q] = self.verifiers[r].verify(b.packet, t_s).accepted
+        elif read is not None:  # unsigned: every receiver parses the packet itself, as a
+            for q in range(receivers.size):  # verifier does (same bytes, same content)
+                decode(b.packet)
+                keep[q] = True
         if not keep.any():
             return receivers[keep], rssi_dbm[keep], None
         return receivers[keep], rssi_dbm[keep], read
@@ -216,7 +234,7 @@ class SwarmTrust:
         """The packet's content in ENU as any receiver reads it (same bytes, same content;
         None if it does not decode: every verifier then counts it malformed)."""
         try:
-            w = decode_signed(packet).beacon
+            w = decode_signed(packet).beacon if self.scheme else decode(packet)
         except BeaconFormatError:
             return None
         return GnssBeacon(node, w.seq, w.t, self.origin.to_enu(w.geodetic()), w.velocity_enu())
@@ -248,11 +266,12 @@ class SwarmTrust:
         if self.faults is not None:
             row.update({f"fault_{k}": int(v) for k, v in self.faults.counters.items()})
             row["fault_no_fix_beacons"] = self.suppressed
+        if self.wire:
+            row["auth_gated_unverified"] = self.gated
         if self.scheme is not None:
             tot = {}
             for v in self.verifiers:
                 for k, c in v.counters.as_dict().items():
                     tot[k] = tot.get(k, 0) + c
             row.update({f"auth_{k}": tot.get(k, 0) for k in VERDICTS})
-            row["auth_gated_unverified"] = self.gated
         return row
