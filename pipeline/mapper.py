@@ -164,6 +164,15 @@ class MapperConfig:
     older ones are dropped (1 s, an assumption: one beacon period). ``vd_time_tolerance`` [s]:
     the largest |VDPID.t − t| accepted; a VD point is used as measured at ``t`` (5 ms: at a
     40 m/s closing speed the position error stays below the radar's σ_r = 0.2 m).
+
+    ``bim_position_gate``: None (default: no gate, the paper's BIM) or a probability ``p``: a
+    VD/AD pair whose position difference ``Δ`` is implausible, ``|Δ|² / (σ²_vd + σ²_ad) >
+    χ²₃⁻¹(p)`` (σ² the per-axis position variances BIM's position feature uses, the AD's with
+    its GNSS error, extrapolation and the own fix's), is not offered to BIM (standard
+    validation gating before assignment: Bar-Shalom, Willett & Tian, *Tracking and Data
+    Fusion*, 2011, §3.2). The similarity alone does not keep such pairs out when the dynamic
+    weights give the position feature ~0 weight (the paper's weight rule does so whenever every
+    VD P-ID's position differs from all others).
     """
 
     bim_alpha: float = 1.0
@@ -182,10 +191,14 @@ class MapperConfig:
     gnss_white_sigma: tuple[float, float, float] = (0.3, 0.3, 0.5)
     beacon_max_lag: float = 1.0
     vd_time_tolerance: float = 0.005
+    bim_position_gate: float | None = None
 
     def __post_init__(self):
         if self.bim_input not in ("track", "measurement"):
             raise InputError(f"bim_input: 'track' or 'measurement', not {self.bim_input!r}")
+        g = self.bim_position_gate
+        if g is not None and not (isinstance(g, (int, float)) and 0 < g < 1):
+            raise InputError(f"bim_position_gate: None or a probability in (0, 1), got {g!r}")
         for name in ("gnss_tau", "beacon_max_lag", "vd_time_tolerance"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0) or (
@@ -282,6 +295,8 @@ class DPIMapper:
                                bias=GaussMarkovBias(c.gnss_tau) if c.gnss_bias_model else None)
         self._H_vd = H_VD_BIASED if c.gnss_bias_model else H_POSITION
         self._beacon_gate = float(chi2.ppf(c.beacon_gate_probability, 3))
+        self._bim_gate = (None if c.bim_position_gate is None
+                          else float(chi2.ppf(c.bim_position_gate, 3)))
         self.p_ids = np.zeros(0, np.int64)
         self.d_ids: list[str | None] = []
         self.last_vd_t = np.zeros(0)
@@ -294,7 +309,8 @@ class DPIMapper:
         self._next_id = 0
         self.counters = {"stale_beacons": 0, "gated_beacons": 0, "bim_runs": 0, "births": 0,
                          "deaths": 0, "spoof_unmapped": 0, "spoof_vetoed": 0,
-                         "spoof_beacons": 0, "late_beacons": 0, "late_beacons_dropped": 0}
+                         "spoof_beacons": 0, "late_beacons": 0, "late_beacons_dropped": 0,
+                         "bim_gated_pairs": 0}
         self._tracks: list[Track] = []
 
     # -- step ---------------------------------------------------------------------------------
@@ -510,6 +526,13 @@ class DPIMapper:
         self.counters["bim_runs"] += 1
         w = feature_weights(self.features.vd_vd(vd), self.config.weight_rule)
         cost = cost_matrix(self.features.vd_ad(vd, ad), w)
+        if self._bim_gate is not None:
+            d = vd.position[:, None, :] - ad.position[None, :, :]
+            var = vd.position_var[:, None] + ad.position_var[None, :]
+            out = np.einsum("ijk,ijk->ij", d, d) > self._bim_gate * var
+            if out.any():
+                cost = np.where(out, np.inf, cost)
+                self.counters["bim_gated_pairs"] += int(out.sum())
         m = self.matcher(cost, gate=self.config.match_gate)
         holder = {d: k for k, d in enumerate(self.d_ids) if d is not None}
         renewed: dict[int, str] = {}

@@ -26,7 +26,14 @@ traffic must not load each other's channel), with the same network, beacon and G
   VD (:mod:`testbed.swarm.sensing`) and the beacons it decoded, with its own GNSS fix as the
   observer state; the sender selects ``all_of(behind(), approaching(), within(R))`` from its
   latest tracks and unicasts at once to their D-IDs; an unmapped track that satisfies the
-  rule is skipped. ``dpi_fallback`` instead adds one EC broadcast when there is such a track.
+  rule is skipped. The mappers' BIM gates VD/AD pairs by position (``StudyConfig.mapper``:
+  ``bim_position_gate`` = 0.9999, the χ²₃ probability of the mapper's beacon-fusion gate
+  ``beacon_gate_probability``): without it the paper's weight rule gives the position feature
+  ≈ 0 weight whenever the VD P-IDs of an epoch lie apart (measured: median weight 0.001, < 0.05
+  in 92 % of BIM runs with ≥ 2 VD P-IDs, 40 UAVs), so a false alarm's track took the D-ID of a
+  UAV 60–140 m away (cost 1.4–2, below the gate of 50) and ≈ 90 % of DPI's disturbances were
+  such tracks (:mod:`testbed.swarm.diagnose`). ``dpi_fallback`` instead adds one EC broadcast
+  when there is an unmapped track that satisfies the rule.
   ``dpi_confirmed`` selects only confirmed tracks, those with at least ``confirm_hits`` = 3 VD
   updates (the usual M-of-N track confirmation before a track is acted on; assumption: 3
   detections = 0.3 s at 10 Hz): a tentative track born from a false alarm may have been handed
@@ -54,7 +61,14 @@ from pipeline.ec import (
     intended_mask,
     intended_receivers,
 )
-from pipeline.mapper import DPIMapper, all_of, approaching, behind, within
+from pipeline.mapper import (
+    DPIMapper,
+    MapperConfig,
+    all_of,
+    approaching,
+    behind,
+    within,
+)
 from pipeline.pids import ObserverState
 from testbed.errors import ConfigError
 from testbed.faults import FaultConfig, Manoeuvre
@@ -81,6 +95,7 @@ METHODS = ("broadcast", "feedback", "feedback_rssi", "dpi", "dpi_confirmed", "dp
 EC_MSDU_BYTES = 264
 QUERY_MSDU_BYTES = UDP_IPV4_HEADER_BYTES + 20
 REPLY_MSDU_BYTES = UDP_IPV4_HEADER_BYTES + 46
+DPI_BIM_POSITION_GATE = 0.9999  # = MapperConfig.beacon_gate_probability (module docstring)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -111,6 +126,8 @@ class StudyConfig:
     network: NetworkConfig = dataclasses.field(default_factory=NetworkConfig)
     path_dt_s: float = 0.01
     confirm_hits: int = 3
+    mapper: MapperConfig = dataclasses.field(
+        default_factory=lambda: MapperConfig(bim_position_gate=DPI_BIM_POSITION_GATE))
     faults: FaultConfig | None = None
     auth: str = "none"
     auth_shared_tag_cache: bool = True
@@ -239,8 +256,11 @@ def run_seed(seed: int, uavs: int, max_speed: float, run: int) -> np.random.Seed
 class MethodSim:
     """One method's network simulation on a run's swarm (module docstring)."""
 
-    def __init__(self, cfg: StudyConfig, swarm: Swarm, method: str):
+    def __init__(self, cfg: StudyConfig, swarm: Swarm, method: str, probe=None):
         self.cfg, self.swarm, self.method = cfg, swarm, method
+        # optional observer of the dpi path (testbed.swarm.diagnose.Probe): on_tracks after every
+        # mapper step, on_select after every dpi selection; it never changes the simulation
+        self.probe = probe
         n = cfg.uavs
         s_net, s_bcn, s_gnss, s_vd = (np.random.SeedSequence(s.entropy, spawn_key=s.spawn_key)
                                       for s in swarm.seeds)
@@ -276,7 +296,7 @@ class MethodSim:
             self.inbox = BeaconInbox(n, self.gnss, cfg.channel, swarm.wings, swarm.colours,
                                      cfg.sensing.gate_m)
             self.sensing = VDSensing(cfg.sensing, swarm.wings, swarm.colours)
-            self.mappers = [DPIMapper() for _ in range(n)]
+            self.mappers = [DPIMapper(cfg.mapper) for _ in range(n)]
             r = cfg.rule.radius_m
             self.predicate = all_of(behind(cfg.rule.half_angle_rad), approaching(), within(r))
             if method == "dpi_confirmed":
@@ -318,6 +338,8 @@ class MethodSim:
             heading = float(np.arctan2(own_v[i, 1], own_v[i, 0]))
             obs = ObserverState(t, own_p[i], own_v[i], heading)
             tracks = mapper.step(t, obs, vd, ad)
+            if self.probe is not None:
+                self.probe.on_tracks(t, i, tracks, det.truth[i])
             st["mapper_steps"] += 1
             st["vd_detections"] += len(vd)
             if scoring:
@@ -347,10 +369,14 @@ class MethodSim:
                      on_done=lambda pkt, k=k: self._query_done(pkt, k))
         else:
             mapper = self.mappers[s]
-            for d in mapper.select(self.predicate):
+            chosen = mapper.select(self.predicate)
+            for d in chosen:
                 net.send(s, node_of(d), EC_MSDU_BYTES, payload=k, kind="ec")
             unmapped = [tr for tr in mapper.tracks if tr.d_id is None
                         and mapper.observer is not None and self.predicate(tr, mapper.observer)]
+            if self.probe is not None:
+                self.probe.on_select(k, s, t, mapper, chosen,
+                                     bool(unmapped) and self.method == "dpi_fallback")
             if unmapped:
                 if self.method == "dpi_fallback":
                     self.stats["fallback_broadcasts"] += 1

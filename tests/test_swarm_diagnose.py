@@ -1,0 +1,82 @@
+"""testbed.swarm.diagnose: the coverage geometry against VDSensing's detections, the cause
+breakdown against the run's own scores, and the flaw the BIM position gate fixes."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from detectors.radar import RadarConfig
+from pipeline.mapper import MapperConfig
+from testbed.swarm.diagnose import Probe, classify, diagnose_run, in_vd_coverage
+from testbed.swarm.sensing import CameraPerformance, SensingConfig, VDSensing
+from testbed.swarm.study import MethodSim, StudyConfig, Swarm
+
+
+def test_coverage_is_exactly_where_a_perfect_camera_detects():
+    # Oracle: VDSensing itself with recall 1 in every bin, no false alarms and a radar that
+    # covers only 1–2 m (targets are >= 3 m away): a target is detected iff it is covered.
+    cam = CameraPerformance(recall=(1.0, 1.0, 1.0, 1.0), false_positives_per_frame=0.0)
+    radar = RadarConfig(min_range_m=1.0, max_range_m=2.0, clutter_rate_per_scan=0.0)
+    rng = np.random.default_rng(4)
+    for coverage in ("ring", "sphere"):
+        cfg = SensingConfig(camera=cam, radar=radar, vd_coverage=coverage)
+        sens = VDSensing(cfg, ["quad"] * 400, ["red"] * 400)
+        p = rng.uniform(-90, 90, (400, 3))
+        p[0] = 0.0
+        r = np.linalg.norm(p[1:], axis=1)
+        p = np.vstack([p[0], p[1:][r >= 3.0]])
+        v = np.zeros_like(p)
+        v[0] = [3.0, 4.0, 0.0]
+        det = sens.sense(0.0, p, v, rng)
+        seen = set(det.truth[0])
+        cover = {j for j in range(1, len(p)) if in_vd_coverage(cfg, p[0], v[0], p[j])}
+        assert seen == cover, coverage
+        assert 20 < len(cover) < len(p) - 1  # both cases occur
+
+
+class _Linear:
+    def __init__(self, p0, v):
+        self.p0, self.v = np.asarray(p0, float), np.asarray(v, float)
+        self.n = len(self.p0)
+
+    def positions(self, t):
+        return self.p0 + self.v * t
+
+    def velocities(self, t):
+        return self.v
+
+
+def test_intended_receiver_above_the_camera_band_is_outside_vd():
+    # Sender 0 flies east; node 1 is 20 m behind and 25 m above (elevation 51°: above the
+    # ring's ±27.9° and the radar's ±15°), closing in: intended, never seen, so never reached.
+    p0 = np.array([[300, 300, 50], [280, 300, 75], [330, 300, 50]], float)
+    v = np.array([[10, 0, 0], [12, 0, 0], [10, 0, 0]], float)
+    cfg = StudyConfig(uavs=3, duration_s=1.0, warmup_s=2.0, drain_s=0.5, methods=("dpi",),
+                      ec_per_s=1)
+    sw = Swarm(_Linear(p0, v), ["quad", "hex", "quad"], ["black", "white", "red"], [(2.5, 0)],
+               tuple(np.random.SeedSequence(7).spawn(4)))
+    probe = Probe(3)
+    sim = MethodSim(cfg, sw, "dpi", probe=probe)
+    row = sim.run()
+    b = classify(sim, probe)
+    assert (row["ri"], row["ni"]) == (0, 1)
+    assert dict(b.missed) == {"outside_vd": 1}
+
+
+def test_breakdown_accounts_for_every_miss_and_disturbance_and_gate_removes_clutter():
+    base = StudyConfig(uavs=40, max_speed=20.0, duration_s=4.0, methods=("dpi",))
+    paper = dataclasses.replace(base, mapper=MapperConfig())  # the paper's BIM, no gate
+    b0, row0 = diagnose_run(paper, 0, 0)
+    b1, row1 = diagnose_run(base, 0, 0)
+    for b, row in ((b0, row0), (b1, row1)):
+        # independent count: the run's own ECCounts
+        assert (b.ri, b.ni, b.ru) == (row["ri"], row["ni"], row["ru"])
+        assert sum(b.missed.values()) == b.ni and sum(b.disturbed.values()) == b.ru
+    # Without the gate most disturbances are false-alarm tracks holding a far UAV's D-ID
+    # (measured on this run: 5 of 6, no intended receiver in its 40 messages); with it they
+    # vanish and the mapping improves (0.923 → 0.943 on this run).
+    assert b0.disturbed["clutter_track"] >= 0.7 * b0.ru > 0
+    assert b1.disturbed["clutter_track"] <= 0.1 * max(b0.disturbed["clutter_track"], 1)
+    assert row1["mapping_accuracy"] > row0["mapping_accuracy"]
