@@ -167,6 +167,82 @@ __all__ = [
 ]
 
 
+def _vd_rows(
+    ds: DetectionDataset,
+    items: list[tuple[int, int, np.ndarray, float, int]],
+    range_model,
+    calibration_seed: int | None,
+    sigma,
+) -> np.ndarray:
+    """Rows (range m, relative range error, bearing error deg, clean, ln(r̂/r)/σ_ln) of ``items``
+    = (image, truth, box xyxy, score, class), in image order."""
+    from detectors.vd_features import CalibrationError, vd_features
+    from detectors.yolo.infer import Detection
+
+    rows = []
+    frames: dict[int, np.ndarray] = {}
+    for k, g, box, score, cls in items:
+        K, R_wc, cam = ds.camera(k)
+        ann = ds.annotations[k][g]
+        cal = (
+            CalibrationError.draw(np.random.default_rng([calibration_seed, k]), sigma)
+            if calibration_seed is not None
+            else None
+        )
+        if k not in frames:
+            frames = {k: ds.image(k)}
+        det = Detection(tuple(float(v) for v in box), float(score), int(cls))
+        f = vd_features(det, frames[k], K, R_wc, range_model, cal, sigma)
+        rel = ann.position - cam
+        true_dir = rel / np.linalg.norm(rel)
+        ce = np.cos(f.elevation)
+        meas = np.array([ce * np.cos(f.azimuth), ce * np.sin(f.azimuth), np.sin(f.elevation)])
+        ang = float(np.degrees(np.arccos(np.clip(meas @ true_dir, -1.0, 1.0))))
+        clean = ann.visible_fraction >= 0.95 and not f.truncated
+        z = np.log(f.range_m / ann.range_m) / (f.sigma_range / f.range_m)
+        rows.append((ann.range_m, (f.range_m - ann.range_m) / ann.range_m, ang, clean, z))
+    return np.array(rows, float).reshape(-1, 5)
+
+
+def _vd_summary(arr: np.ndarray, sel: np.ndarray) -> dict:
+    if not sel.any():
+        return {
+            "n": 0,
+            "range_rel_error_median": None,
+            "range_rel_bias_median": None,
+            "bearing_error_deg_median": None,
+        }
+    z = np.abs(arr[sel, 4])
+    return {
+        "n": int(sel.sum()),
+        "range_rel_error_median": float(np.median(np.abs(arr[sel, 1]))),
+        "range_rel_error_p90": float(np.percentile(np.abs(arr[sel, 1]), 90)),
+        "range_rel_bias_median": float(np.median(arr[sel, 1])),
+        "bearing_error_deg_median": float(np.median(arr[sel, 2])),
+        "bearing_error_deg_p90": float(np.percentile(arr[sel, 2], 90)),
+        "range_within_1sigma": float(np.mean(z <= 1.0)),
+        "range_within_2sigma": float(np.mean(z <= 2.0)),
+    }
+
+
+def _vd_table(arr: np.ndarray) -> dict:
+    clean = arr[:, 3] > 0
+    r = arr[:, 0]
+    return {
+        "by_range": [
+            {
+                "range_m": [lo, hi],
+                **_vd_summary(arr, clean & ((r >= lo) & (r < hi) if hi < 80 else (r >= lo))),
+            }
+            for lo, hi in RANGE_BINS_M
+        ],
+        "range_3_20m": _vd_summary(arr, clean & (r >= 3) & (r < 20)),
+        "all": _vd_summary(arr, clean),
+        "range_3_20m_including_cut_or_occluded": _vd_summary(arr, (r >= 3) & (r < 20)),
+        "all_including_cut_or_occluded": _vd_summary(arr, np.ones(len(r), bool)),
+    }
+
+
 def vd_errors(
     ds: DetectionDataset,
     matches: list[TruthMatch],
@@ -180,73 +256,47 @@ def vd_errors(
     origin. Range error: (r̂ − r)/r. With ``calibration_seed`` a calibration error is drawn per
     frame (one trial per frame) from ``numpy.random.default_rng([calibration_seed, frame])``.
     Returns per distance bin the median |relative range error|, median bearing error (deg),
-    median signed relative range error (bias) and counts, plus the same over 3–20 m and over all:
-    over *clean* targets (visible fraction ≥ 0.95, box not touching the frame edge: the range
-    estimator's domain; a truncated box is flagged by :func:`vd_features`), and over all matched
-    targets (``*_including_cut_or_occluded``).
+    median signed relative range error (bias), the share of |ln(r̂/r)| within 1σ and 2σ of the
+    reported σ_r/r̂ (``range_within_1sigma``/``_2sigma``; 0.683/0.954 if calibrated) and counts,
+    plus the same over 3–20 m and over all: over *clean* targets (visible fraction ≥ 0.95, box
+    not touching the frame edge: the range estimator's domain; a truncated box is flagged by
+    :func:`vd_features`), and over all matched targets (``*_including_cut_or_occluded``).
+
+    The top-level tables are those of ``range_model`` as given (``estimator``: ``"learned"``
+    when it carries the range head, else ``"box_size"``). ``estimators`` repeats them per
+    estimator (the learned head if present, and always the box-size model), each with
+    ``detector_boxes`` (the matched detections, the detector's class) and ``truth_boxes``
+    (every required truth's own box and class: the range estimator alone).
     """
-    from detectors.vd_features import CalibrationError, vd_features
-    from detectors.yolo.infer import Detection
-
-    rows = []
-    frames: dict[int, np.ndarray] = {}
-    for m in matches:
-        if not m.matched or m.ignore or m.det_class is None:
-            continue
-        K, R_wc, cam = ds.camera(m.image)
-        ann = ds.annotations[m.image][m.truth]
-        cal = (
-            CalibrationError.draw(np.random.default_rng([calibration_seed, m.image]), sigma)
-            if calibration_seed is not None
-            else None
-        )
-        if m.image not in frames:
-            frames = {m.image: ds.image(m.image)}
-        det = Detection(tuple(float(v) for v in m.det_box), float(m.det_score), int(m.det_class))
-        f = vd_features(det, frames[m.image], K, R_wc, range_model, cal, sigma)
-        rel = ann.position - cam
-        true_dir = rel / np.linalg.norm(rel)
-        ce = np.cos(f.elevation)
-        meas = np.array([ce * np.cos(f.azimuth), ce * np.sin(f.azimuth), np.sin(f.elevation)])
-        ang = float(np.degrees(np.arccos(np.clip(meas @ true_dir, -1.0, 1.0))))
-        clean = ann.visible_fraction >= 0.95 and not f.truncated
-        rows.append((ann.range_m, (f.range_m - ann.range_m) / ann.range_m, ang, clean))
-    arr = np.array(rows, float).reshape(-1, 4)
-    clean = arr[:, 3] > 0
-
-    def summary(sel: np.ndarray) -> dict:
-        if not sel.any():
-            return {
-                "n": 0,
-                "range_rel_error_median": None,
-                "range_rel_bias_median": None,
-                "bearing_error_deg_median": None,
-            }
-        return {
-            "n": int(sel.sum()),
-            "range_rel_error_median": float(np.median(np.abs(arr[sel, 1]))),
-            "range_rel_error_p90": float(np.percentile(np.abs(arr[sel, 1]), 90)),
-            "range_rel_bias_median": float(np.median(arr[sel, 1])),
-            "bearing_error_deg_median": float(np.median(arr[sel, 2])),
-            "bearing_error_deg_p90": float(np.percentile(arr[sel, 2], 90)),
+    det_items = [
+        (m.image, m.truth, m.det_box, m.det_score, m.det_class)
+        for m in matches
+        if m.matched and not m.ignore and m.det_class is not None
+    ]
+    truth_items = [
+        (k, g, a.box, 1.0, a.class_id)
+        for k in range(len(ds))
+        for g, a in enumerate(ds.annotations[k])
+        if not a.ignore and a.box[2] - a.box[0] >= 1 and a.box[3] - a.box[1] >= 1
+    ]
+    main = _vd_table(_vd_rows(ds, det_items, range_model, calibration_seed, sigma))
+    models = {range_model.estimator: range_model}
+    if range_model.estimator != "box_size":
+        models["box_size"] = range_model.box_only()
+    estimators = {}
+    for name, model in models.items():
+        estimators[name] = {
+            "detector_boxes": main
+            if model is range_model
+            else _vd_table(_vd_rows(ds, det_items, model, calibration_seed, sigma)),
+            "truth_boxes": _vd_table(_vd_rows(ds, truth_items, model, calibration_seed, sigma)),
         }
-
-    r = arr[:, 0]
-    out = {
+    return {
         "calibration_seed": calibration_seed,
-        "by_range": [
-            {
-                "range_m": [lo, hi],
-                **summary(clean & ((r >= lo) & (r < hi) if hi < 80 else (r >= lo))),
-            }
-            for lo, hi in RANGE_BINS_M
-        ],
-        "range_3_20m": summary(clean & (r >= 3) & (r < 20)),
-        "all": summary(clean),
-        "range_3_20m_including_cut_or_occluded": summary((r >= 3) & (r < 20)),
-        "all_including_cut_or_occluded": summary(np.ones(len(r), bool)),
+        "estimator": range_model.estimator,
+        **main,
+        "estimators": estimators,
     }
-    return out
 
 
 def best_f1_threshold(

@@ -58,6 +58,7 @@ import dataclasses
 import json
 import math
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
@@ -68,6 +69,9 @@ from detectors.yolo.model import CLASS_NAMES
 from testbed import atomic
 from testbed.camera import azimuth_elevation
 from testbed.paths import DETECTORS_DIR
+
+if TYPE_CHECKING:
+    from detectors.range_head import RangeHead
 
 RANGE_MODEL_PATH = DETECTORS_DIR / "range_model.json"
 
@@ -121,7 +125,12 @@ class CalibrationError:
 @dataclasses.dataclass(frozen=True)
 class RangeModel:
     """Per-class range-from-box constants (see the module docstring): shape factor ``c``,
-    px offset ``b``, log-spread ``sigma_ln`` of r̂/r, and the box-centre σ ``centre_px``."""
+    px offset ``b``, log-spread ``sigma_ln`` of r̂/r, and the box-centre σ ``centre_px``.
+
+    ``head``: the learned range estimator (:class:`detectors.range_head.RangeHead`); when set,
+    :func:`vd_features` takes range and σ from it, else from the box-size constants (the
+    fallback). :meth:`load` attaches the shipped head by default; :meth:`box_only` selects the
+    box-size model."""
 
     c: tuple[float, ...]
     b: tuple[float, ...]
@@ -129,16 +138,36 @@ class RangeModel:
     centre_px: float
     spans_m: tuple[float, ...]
     source: str = ""
+    head: RangeHead | None = dataclasses.field(default=None, compare=False, repr=False)
+
+    @property
+    def estimator(self) -> str:
+        """``"learned"`` (the range head) or ``"box_size"``."""
+        return "box_size" if self.head is None else "learned"
+
+    def box_only(self) -> RangeModel:
+        """This model without the learned head (range from the box size)."""
+        return dataclasses.replace(self, head=None)
+
+    def with_head(self, head: RangeHead | None) -> RangeModel:
+        return dataclasses.replace(self, head=head)
 
     def save(self, path: str | Path = RANGE_MODEL_PATH) -> Path:
-        return atomic.write_json(path, dataclasses.asdict(self))
+        """The box-size constants as JSON (the head has its own file)."""
+        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "head"}
+        return atomic.write_json(path, d)
 
     @classmethod
-    def load(cls, path: str | Path = RANGE_MODEL_PATH) -> RangeModel:
+    def load(
+        cls, path: str | Path = RANGE_MODEL_PATH, head: str | Path | None = "auto"
+    ) -> RangeModel:
+        """Constants from ``path``; ``head``: ``"auto"`` attaches the shipped range head
+        (:data:`detectors.range_head.RANGE_HEAD_PATH`) when that file exists, a path attaches
+        that head (WeightsError if it is missing or unreadable), None: box-size model only."""
         path = Path(path)
         try:
             d = json.loads(path.read_text())
-            return cls(
+            model = cls(
                 tuple(d["c"]),
                 tuple(d["b"]),
                 tuple(d["sigma_ln"]),
@@ -148,6 +177,15 @@ class RangeModel:
             )
         except (OSError, KeyError, json.JSONDecodeError, TypeError) as exc:
             raise DatasetError(f"range model {path}: unreadable ({exc})") from None
+        if head is None:
+            return model
+        from detectors.range_head import RANGE_HEAD_PATH, RangeHead
+
+        if isinstance(head, str) and head == "auto":
+            if not RANGE_HEAD_PATH.exists():
+                return model
+            head = RANGE_HEAD_PATH
+        return model.with_head(RangeHead.load(head))
 
 
 def box_extent(box: np.ndarray) -> float:
@@ -303,8 +341,13 @@ def vd_features(
     ray = np.array([(u - Kb[0, 2]) / Kb[0, 0], (v - Kb[1, 2]) / Kb[1, 1], 1.0])
     az, el = azimuth_elevation((Rb @ ray)[None])[0]
     f = 0.5 * (Kb[0, 0] + Kb[1, 1])
-    r, sr = range_from_box(box, det.class_id, f, model)
-    sr = r * math.hypot(model.sigma_ln[det.class_id], s.focal_rel)
+    if model.head is not None:  # learned: crop + geometry with the believed K̂, R̂
+        est = model.head.estimate(frame, box, det.class_id, Kb, Rb)
+        r, s_ln = est.range_m, est.sigma_ln
+    else:
+        r, _ = range_from_box(box, det.class_id, f, model)
+        s_ln = model.sigma_ln[det.class_id]
+    sr = r * math.hypot(s_ln, s.focal_rel)
     H, W = frame.shape[:2]
     truncated = bool(box[0] <= 0.5 or box[1] <= 0.5 or box[2] >= W - 1.5 or box[3] >= H - 1.5)
     if truncated:  # part of the body is outside the frame: the box under-measures its extent

@@ -4,6 +4,9 @@
 - ``train --out DIR [--seed] [--epochs] [--resume]``: ``checkpoint.pt`` each epoch, ``history.csv``,
   ``curves.png``, ``weights.pt``, ``train_summary.json``.
 - ``fit-range --out DIR [--weights]``: validation-split detector boxes → ``range_model.json``.
+- ``train-range --out DIR [--weights] [--data] [--seed] [--epochs]``: the learned range head
+  (:mod:`detectors.range_train`) → ``range_head.pt``, ``range_history.csv``,
+  ``range_train_summary.json``.
 - ``eval --out DIR [--weights] [--frames] [--seed]``: a fresh held-out set (seed never used in
   training) → ``DIR/detector_eval.json`` and ``DIR/recall_vs_range.png``.
 """
@@ -64,6 +67,38 @@ def fit_range(
 
     model, path = fit_range_on_split(out, weights, frames)
     typer.echo(f"c={model.c} b={model.b} sigma_ln={model.sigma_ln}; wrote {path}")
+
+
+@detector_app.command("train-range")
+def train_range(
+    out: Path = typer.Option(..., help="Run folder (range_head.pt, history, summary)."),
+    weights: Path = typer.Option(None, help="Detector weights whose box noise is measured "
+                                 "(default: the shipped weights)."),
+    data: Path = typer.Option(None, help="Dataset cache folder (default DIR/data); the "
+                              "detector's train/ val splits are reused when present."),
+    seed: int = typer.Option(0, help="Seed of the initial weights, jitter and batches."),
+    epochs: int = typer.Option(None, min=1, help="Epochs (default: the recipe's)."),
+    train_frames: int = typer.Option(8000, min=1, help="Training frames (seed 101)."),
+    val_frames: int = typer.Option(600, min=50, help="Validation frames (seed 202)."),
+) -> None:
+    """Train the learned range head on crops of training-split truth boxes (detector-like
+    jitter measured on the validation split)."""
+    import dataclasses
+
+    import torch
+
+    from detectors.range_train import RangeTrainConfig, train_range_on_splits
+
+    torch.set_num_threads(1)  # the recipe's reproducibility holds for one thread
+    cfg = RangeTrainConfig()
+    if epochs is not None:
+        cfg = dataclasses.replace(cfg, epochs=epochs)
+    head, path = train_range_on_splits(out, weights, data, seed, cfg, train_frames, val_frames)
+    v = head.info["val_after_sigma_scale"]
+    typer.echo(
+        f"validation (detector boxes): median |ln r̂/r| 3-20 m {v['val_med_abs_ln_3_20m']:.4f}, "
+        f"within 1σ {v['val_within_1sigma']:.3f}, 2σ {v['val_within_2sigma']:.3f}; wrote {path}"
+    )
 
 
 @detector_app.command("eval")

@@ -1,0 +1,24 @@
+"""``dpi-testbed detector train-range`` end to end on a tiny rendered split."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+from detectors.range_head import RangeHead
+from testbed.cli import main
+
+
+def test_cli_train_range_writes_a_loadable_head(tmp_path):
+    out = tmp_path / "rh"
+    args = ["detector", "train-range", "--out", str(out), "--epochs", "1", "--train-frames", "16",
+            "--val-frames", "50"]
+    assert main(args) == 0
+    head = RangeHead.load(out / "range_head.pt")
+    assert head.n_parameters() < 100_000 and head.sigma_scale > 0
+    with open(out / "range_history.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 1 and float(rows[0]["train_nll"]) == float(rows[0]["train_nll"])
+    summary = json.loads((out / "range_train_summary.json").read_text())
+    assert summary["box_noise"]["matched_boxes"] >= 10 and summary["train_samples"] > 0
+    assert main([*args[:-1], "10"]) == 2  # fewer validation frames than the minimum of 50
