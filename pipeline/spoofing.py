@@ -48,9 +48,15 @@ off the track; a liar whose offset is that large is left without a confirming VD
 claims to be and the unconfirmed rule flags it.
 
 **Jump** (D-ID thief, restamped replay). Consecutive beacons of one D-ID must be kinematically
-consistent: beacon ``b`` at ``t_b`` against the previous ``a`` at ``t_a`` predicted with its
-velocity, ``Δ = p_b − p_a − v_a (t_b − t_a)``, covariance
-``G + (t_b − t_a)² C_v + (½ a_jump (t_b − t_a)²)² I`` with ``G = C_a + C_b``, or — when both
+consistent: beacon ``b`` at ``t_b`` against the previous ``a`` at ``t_a``. When both carry a
+velocity, the trapezoid prediction ``Δ = p_b − p_a − ½ (v_a + v_b)(t_b − t_a)``, covariance
+``G + ¼ (t_b − t_a)² (C_va + C_vb) + (¼ a_jump (t_b − t_a)²)² I``: for any path with
+``|accel| ≤ a_jump`` the trapezoid rule is off by at most ``a_jump Δt² / 4`` (the worst case
+accelerates for half the gap and brakes for the other half), half the constant-velocity
+bound, and a second sender's own velocity enters the prediction (a thief tested against a
+fix a lost beacon left 2 s old is caught at its first beacon); otherwise with ``a``'s velocity,
+``Δ = p_b − p_a − v_a (t_b − t_a)``, covariance
+``G + (t_b − t_a)² C_v + (½ a_jump (t_b − t_a)²)² I``. ``G = C_a + C_b``, or — when both
 beacons carry the GNSS bias/white split (``bias_sigma``, ``white_sigma``) — only the parts that
 do not cancel between two fixes of one receiver, ``W_a + W_b + 2 σ_b² (1 − e^{−Δt/τ})``
 (``jump_bias_tau`` = 30 s, shorter than any GNSS bias correlation time we model, so the drift
@@ -367,10 +373,19 @@ class SpoofDetector:
             # an older (stale) beacon is tested backwards from the newest: a second sender
             # whose fixes always arrive just before the owner's would otherwise stay hidden
             dt = abs(b.t - a.t)
-            pred = a.position + ((b.t - a.t) * a.velocity if a.velocity is not None else 0.0)
-            S = self._jump_noise(a, b, dt) + (0.5 * c.jump_a_max * dt**2) ** 2 * np.eye(3)
-            if a.velocity is not None:
-                S = S + dt**2 * a.velocity_cov
+            S = self._jump_noise(a, b, dt)
+            if a.velocity is not None and b.velocity is not None:
+                # trapezoid: both ends' velocities; |accel| ≤ a_jump bounds its error by
+                # a_jump Δt² / 4 (module docstring)
+                pred = a.position + 0.5 * (b.t - a.t) * (a.velocity + b.velocity)
+                S = S + (0.25 * c.jump_a_max * dt**2) ** 2 * np.eye(3) + \
+                    0.25 * dt**2 * (a.velocity_cov + b.velocity_cov)
+            else:
+                pred = a.position + ((b.t - a.t) * a.velocity if a.velocity is not None
+                                     else 0.0)
+                S = S + (0.5 * c.jump_a_max * dt**2) ** 2 * np.eye(3)
+                if a.velocity is not None:
+                    S = S + dt**2 * a.velocity_cov
             d = b.position - pred
             nis = float(d @ np.linalg.solve(S, d))
             if nis > self._jump_gate:

@@ -112,11 +112,34 @@ def test_jump_rule_flags_two_senders_of_one_d_id_but_not_gnss_noise(rng):
         p = v * k + L @ rng.normal(size=3)
         sd.on_beacons(float(k), [ADPID("h", float(k), p, GNSS, v, 0.09 * np.eye(3))])
     assert sd.counters["jump"] == 0
-    # a second sender 40 m away, 0.5 s after the last beacon: σ(Δ) per horizontal axis =
-    # √(2·5 + (½·10·0.5²)² + 0.25·0.09) = 3.4 m, 40 m / 3.4 m = 11.7 > √χ²₃(1 − 1e-7) = 5.95
+    # a second sender 40 m away, 0.5 s after the last beacon: σ(Δ) per horizontal axis (the
+    # trapezoid rule) = √(2·5 + (¼·10·0.5²)² + ¼·0.5²·0.18) = 3.2 m, 40 m / 3.2 m = 12.4 >
+    # √χ²₃(1 − 1e-7) = 5.95
     p = v * 1999.5 + np.array([40.0, 0, 0])
     sd.on_beacons(1999.5, [ADPID("h", 1999.5, p, GNSS, v, 0.09 * np.eye(3))])
     assert sd.is_flagged("h") and sd.flags["h"].rule == "jump"
+
+
+def test_jump_rule_trapezoid_bound_holds_for_bang_bang_and_catches_a_thief_after_a_gap(rng):
+    # honest worst case for the trapezoid rule: |a| = a_jump = 10 m/s² forward for half of each
+    # 2 s gap and backward for the other half (velocity back to v at every beacon): the
+    # displacement beyond ½(v_a + v_b)Δt is exactly a Δt²/4 = 10 m, the rule's 1σ allowance
+    sd = SpoofDetector(VisibilityModel((SensorFOV("all", 100.0),)))
+    w = np.diag([1.0, 1.0, 1.0])  # white GNSS noise only (tight: the bound must carry it)
+    v = np.array([10.0, 0.0, 0.0])
+    for k in range(300):
+        p = (v * 2 * k + np.array([10.0 * k, 0, 0])) + rng.normal(size=3)
+        sd.on_beacons(2.0 * k, [ADPID("h", 2.0 * k, p, w, v, 0.09 * np.eye(3))])
+    assert sd.counters["jump"] == 0
+    # a thief 50 m ahead flying the other way, first heard 1.9 s after the owner's last fix:
+    # constant-velocity test σ_x = √(2 + (½·10·1.9²)² + 1.9²·0.09) = 18.1 m → (50/18.1)² = 7.6
+    # < χ²₃(1 − 1e-7) = 35.4, missed; trapezoid: prediction p_a + ½(v_a + v_b)Δt = p_a, so
+    # Δ_x = 19 + 50 = 69 m, σ_x = √(2 + (¼·10·1.9²)² + ¼·1.9²·0.18) = 9.1 m → 57 > 35.4
+    a = ADPID("t", 0.0, np.zeros(3), w, v, 0.09 * np.eye(3))
+    b = ADPID("t", 1.9, np.array([69.0, 0, 0]), w, -v, 0.09 * np.eye(3))
+    sd.on_beacons(0.0, [a])
+    sd.on_beacons(1.9, [b])
+    assert sd.is_flagged("t") and sd.flags["t"].rule == "jump"
 
 
 def test_bad_configuration_is_a_typed_error():
