@@ -80,3 +80,42 @@ def test_breakdown_accounts_for_every_miss_and_disturbance_and_gate_removes_clut
     assert b0.disturbed["clutter_track"] >= 0.7 * b0.ru > 0
     assert b1.disturbed["clutter_track"] <= 0.1 * max(b0.disturbed["clutter_track"], 1)
     assert row1["mapping_accuracy"] > row0["mapping_accuracy"]
+
+
+def _scripted_run(p0, v, method, t_msg=2.5, **kw):
+    cfg = StudyConfig(uavs=len(p0), duration_s=1.0, warmup_s=2.0, drain_s=0.5,
+                      methods=(method,), ec_per_s=1, **kw)
+    n = len(p0)
+    sw = Swarm(_Linear(p0, v), ["quad", "hex", "quad", "hex"][:n],
+               ["black", "white", "red", "grey"][:n], [(t_msg, 0)],
+               tuple(np.random.SeedSequence(7).spawn(4)))
+    probe = Probe(n)
+    sim = MethodSim(cfg, sw, method, probe=probe)
+    return sim.run(), classify(sim, probe)
+
+
+def test_dpi_ad_reaches_the_neighbour_its_vd_cannot_see_from_its_beacon():
+    # The scene of test_intended_receiver_above_the_camera_band_is_outside_vd: its beacons
+    # say where node 1 is, so dpi_ad addresses it; node 2 (ahead) is not addressed.
+    p0 = np.array([[300, 300, 50], [280, 300, 75], [330, 300, 50]], float)
+    v = np.array([[10, 0, 0], [12, 0, 0], [10, 0, 0]], float)
+    row, b = _scripted_run(p0, v, "dpi_ad")
+    assert (row["ri"], row["ni"], row["ru"]) == (1, 0, 0)
+    assert not b.missed and not b.disturbed
+
+
+def test_selection_sees_the_geometry_at_generation_not_at_the_last_vd_epoch():
+    # Rule radius 25 m (inside the radar's reach: σ_r 0.1 m). Node 1 closes in from behind at
+    # 40 m/s relative: 27 m behind at the last VD epoch (2.5 s), 23.4 m at the message
+    # (2.59 s). Evaluated on the epoch's tracks it would be outside R (2 m margin, the track's
+    # relative error is the radar's and the own fix's white 0.3 m); predicted, it is inside.
+    from pipeline.ec import IntendedRule
+
+    v = np.array([[10, 0, 0], [50, 0, 0]], float)
+    p_epoch = np.array([[300, 300, 75], [273, 300, 75]], float)
+    p0 = p_epoch - v * 2.5
+    # max_speed 50 m/s: node 1's speed (the birth velocity prior follows it, σ = 25 m/s)
+    row, b = _scripted_run(p0, v, "dpi", t_msg=2.59, rule=IntendedRule(radius_m=25.0),
+                           max_speed=50.0)
+    assert np.linalg.norm(p_epoch[1] - p_epoch[0]) > 25.0
+    assert (row["ri"], row["ni"], row["ru"]) == (1, 0, 0), dict(b.missed)

@@ -15,7 +15,9 @@ Missed intended receiver j of sender s (counted in NI), first matching cause:
   elevation);
 - ``missed_detection``: inside coverage, but s's VD did not detect j in the last ``max_coast``;
 - ``no_track``: detected recently, yet no live track follows j (its points updated another
-  track);
+  track); with ``dpi_ad`` these three get a suffix: ``+ad_no_beacon`` (s holds no beacon of j
+  younger than ``ad_max_age``) or ``+ad_predicate_error`` (the rule on j's beacon rejected it),
+  or become ``d_id_elsewhere`` (below);
 - ``unmapped_no_beacon`` / ``unmapped``: j's track has no D-ID, and s holds no beacon of j
   younger than ``ad_max_age`` / it does;
 - ``d_id_elsewhere``: j's track has no D-ID or another one, and ``d_id(j)`` sits on another
@@ -33,7 +35,10 @@ fallback broadcast only), else by the selected track holding ``d_id(r)``: ``clut
 (it follows a false alarm), ``wrong_d_id`` (it follows another UAV), ``predicate_stale`` (it
 follows r and the truth rule at the track's time accepts r), ``predicate_track_error:<which>``
 (it follows r; the first part of the truth rule that rejects r at generation: ``within``,
-``behind``, ``approaching``).
+``behind``, ``approaching``); ``ad_only_error`` (``dpi_ad``: chosen from its beacon alone).
+
+The predicates are judged on the tracks and observer state the sender evaluated them on
+(:meth:`Probe.on_select`); "the track's time" is its last VD epoch.
 
 Positions [m], velocities [m/s], times [s], world ENU.
 """
@@ -68,6 +73,7 @@ class Selection:
     ad_live: frozenset[str]
     chosen: tuple[str, ...]
     fallback: bool
+    epoch_t: float  # [s] the mapper's last step (the tracks' VD epoch)
 
 
 class Probe:
@@ -92,14 +98,17 @@ class Probe:
         if seen:
             self.last_detected[i, seen] = t
 
-    def on_select(self, k: int, s: int, t: float, mapper: DPIMapper, chosen, fallback: bool
-                  ) -> None:
-        """At message ``k`` from ``s`` at ``t``: the sender's ``mapper`` and its choice."""
+    def on_select(self, k: int, s: int, t: float, mapper: DPIMapper, chosen, fallback: bool,
+                  observer: ObserverState | None = None, tracks=None) -> None:
+        """At message ``k`` from ``s`` at ``t``: the sender's ``mapper``, its choice, and the
+        ``observer`` state and ``tracks`` the predicates were evaluated on (default: the
+        mapper's last step's)."""
         age = mapper.config.ad_max_age
         live = frozenset(d for d, b in mapper.ad.items() if t - b.t <= age)
-        self.selections[k] = Selection(k, s, t, mapper.observer, tuple(mapper.tracks),
-                                       dict(self.truth_of[s]), live, tuple(chosen),
-                                       bool(fallback))
+        self.selections[k] = Selection(
+            k, s, t, mapper.observer if observer is None else observer,
+            tuple(mapper.tracks if tracks is None else tracks), dict(self.truth_of[s]), live,
+            tuple(chosen), bool(fallback), mapper.t if mapper.t is not None else t)
 
 
 def in_vd_coverage(cfg: SensingConfig, p_s: np.ndarray, v_s: np.ndarray,
@@ -194,14 +203,17 @@ def classify(sim, probe: Probe) -> Breakdown:
             if d_id(r) not in chosen:
                 disturbed["fallback_broadcast"] += 1
                 continue
-            tr = holder[d_id(r)]
+            tr = holder.get(d_id(r))
+            if tr is None:  # dpi_ad: chosen from its beacon alone
+                disturbed["ad_only_error"] += 1
+                continue
             u = sel.truth_of.get(tr.p_id, -1)
             if u < 0:
                 disturbed["clutter_track"] += 1
             elif u != r:
                 disturbed["wrong_d_id"] += 1
             else:
-                Pt, Vt = paths.positions(tr.t), paths.velocities(tr.t)
+                Pt, Vt = paths.positions(sel.epoch_t), paths.velocities(sel.epoch_t)
                 if intended_mask(Pt[sel.s], Vt[sel.s], Pt[r][None], Vt[r][None], rule)[0]:
                     disturbed["predicate_stale"] += 1
                 else:
@@ -217,14 +229,20 @@ def _miss_cause(sim, probe: Probe, sel: Selection, j: int, chosen, holder, P, V)
     mine = [tr for tr in sel.tracks if sel.truth_of.get(tr.p_id, -1) == j]
     if not mine:
         if not in_vd_coverage(sim.cfg.sensing, P[s], V[s], P[j]):
-            return "outside_vd"
-        if probe.last_detected[s, j] < sel.t - probe.max_coast:
-            return "missed_detection"
-        return "no_track"
+            vd = "outside_vd"
+        elif probe.last_detected[s, j] < sel.t - probe.max_coast:
+            vd = "missed_detection"
+        else:
+            vd = "no_track"
+        if sim.method != "dpi_ad":
+            return vd
+        if dj in holder:
+            return "d_id_elsewhere"
+        return f"{vd}+" + ("ad_predicate_error" if dj in sel.ad_live else "ad_no_beacon")
     right = [tr for tr in mine if tr.d_id == dj]
     if right:
         tr = right[0]
-        Pt, Vt = sim.paths.positions(tr.t), sim.paths.velocities(tr.t)
+        Pt, Vt = sim.paths.positions(sel.epoch_t), sim.paths.velocities(sel.epoch_t)
         if not intended_mask(Pt[s], Vt[s], Pt[j][None], Vt[j][None], sim.cfg.rule)[0]:
             return "predicate_stale"
         return f"predicate_track_error:{_first_failing(tr, sel.observer, sim.cfg.rule)}"

@@ -24,20 +24,38 @@ traffic must not load each other's channel), with the same network, beacon and G
   instead of from the GNSS positions; direction and approach still come from the reports;
 - ``dpi``: every UAV runs a :class:`~pipeline.mapper.DPIMapper` at the VD rate (10 Hz) on its
   VD (:mod:`testbed.swarm.sensing`) and the beacons it decoded, with its own GNSS fix as the
-  observer state; the sender selects ``all_of(behind(), approaching(), within(R))`` from its
-  latest tracks and unicasts at once to their D-IDs; an unmapped track that satisfies the
-  rule is skipped. The mappers' BIM gates VD/AD pairs by position (``StudyConfig.mapper``:
-  ``bim_position_gate`` = 0.9999, the χ²₃ probability of the mapper's beacon-fusion gate
-  ``beacon_gate_probability``): without it the paper's weight rule gives the position feature
-  ≈ 0 weight whenever the VD P-IDs of an epoch lie apart (measured: median weight 0.001, < 0.05
-  in 92 % of BIM runs with ≥ 2 VD P-IDs, 40 UAVs), so a false alarm's track took the D-ID of a
-  UAV 60–140 m away (cost 1.4–2, below the gate of 50) and ≈ 90 % of DPI's disturbances were
-  such tracks (:mod:`testbed.swarm.diagnose`). ``dpi_fallback`` instead adds one EC broadcast
+  observer state, its error (covariance and bias/white split of the standalone model) given
+  to the mapper (without it the mapper took the own fix as exact, and BIM's position gate
+  rejected true pairs whose difference held the observer's 1.5/3 m bias); at a message's
+  generation the sender evaluates
+  ``all_of(behind(), approaching(), within(R))`` on its tracks predicted with their velocity
+  from the last VD epoch to the generation time, relative to its own GNSS fix at that time
+  (not the epoch's: the predicates must see the geometry at the moment the receivers are
+  fixed), and unicasts at once to the D-IDs of those that satisfy it; an unmapped track that
+  satisfies the rule is skipped. The mappers' BIM gates VD/AD pairs by position
+  (``StudyConfig.mapper``: ``bim_position_gate`` = 0.9999, the χ²₃ probability of the
+  mapper's beacon-fusion gate ``beacon_gate_probability``): without it the paper's weight
+  rule gives the position feature ≈ 0 weight whenever the VD P-IDs of an epoch lie apart
+  (measured: median weight 0.001, < 0.05 in 92 % of BIM runs with ≥ 2 VD P-IDs, 40 UAVs), so
+  a false alarm's track took the D-ID of a UAV 60–140 m away (cost 1.4–2, below the gate of
+  50) and ≈ 90 % of DPI's disturbances were such tracks (:mod:`testbed.swarm.diagnose`).
+  A track's birth velocity prior has σ = ``max_speed`` / 2 per axis (the
+  :class:`~pipeline.mapper.Initiator`'s documented rule, "about half the swarm's top speed";
+  its default 10 m/s is that rule for the 20 m/s synthetic swarm): with 10 m/s at 60 m/s the
+  second detection of a fast neighbour fell outside the association gate (a new track) and
+  its unmeasured velocity kept BIM from mapping it (mapping accuracy 0.87 → 0.96, 40 UAVs,
+  60 m/s, diagnose run).
+  ``dpi_fallback`` instead adds one EC broadcast
   when there is an unmapped track that satisfies the rule.
   ``dpi_confirmed`` selects only confirmed tracks, those with at least ``confirm_hits`` = 3 VD
   updates (the usual M-of-N track confirmation before a track is acted on; assumption: 3
   detections = 0.3 s at 10 Hz): a tentative track born from a false alarm may have been handed
   a far UAV's D-ID by BIM in its first epochs.
+- ``dpi_ad``: ``dpi`` plus the AD-only neighbours: the D-IDs in the sender's AD table that no
+  track holds (neighbours its VD does not see — above the cameras' elevation band, beyond the
+  radar — or has not mapped), chosen by the same rule applied to their latest beacon
+  (younger than ``ad_max_age``) extrapolated to the generation time. It uses only what the
+  mapper already holds (no exchange); an AD-only neighbour's GNSS error is not reduced by VD.
 
 Message sizes: EC message 264-byte MSDU (assumption: DESIGN.md's 802.11a example frame; the
 paper gives none), query 28 + 20 bytes (UDP/IPv4 + sender id, position, sequence), reply
@@ -63,6 +81,7 @@ from pipeline.ec import (
 )
 from pipeline.mapper import (
     DPIMapper,
+    Initiator,
     MapperConfig,
     all_of,
     approaching,
@@ -91,7 +110,8 @@ from testbed.swarm.sensing import (
 from testbed.swarm.timing import SECOND, ack_rate
 from testbed.swarm.trust import AUTH, SwarmTrust, apply_manoeuvres, beacon_msdu_bytes, check_targets
 
-METHODS = ("broadcast", "feedback", "feedback_rssi", "dpi", "dpi_confirmed", "dpi_fallback")
+METHODS = ("broadcast", "feedback", "feedback_rssi", "dpi", "dpi_confirmed", "dpi_fallback",
+           "dpi_ad")
 EC_MSDU_BYTES = 264
 QUERY_MSDU_BYTES = UDP_IPV4_HEADER_BYTES + 20
 REPLY_MSDU_BYTES = UDP_IPV4_HEADER_BYTES + 46
@@ -296,7 +316,8 @@ class MethodSim:
             self.inbox = BeaconInbox(n, self.gnss, cfg.channel, swarm.wings, swarm.colours,
                                      cfg.sensing.gate_m)
             self.sensing = VDSensing(cfg.sensing, swarm.wings, swarm.colours)
-            self.mappers = [DPIMapper(cfg.mapper) for _ in range(n)]
+            birth = Initiator(sigma_v0=cfg.max_speed / 2)  # the Initiator's documented rule
+            self.mappers = [DPIMapper(cfg.mapper, initiator=birth) for _ in range(n)]
             r = cfg.rule.radius_m
             self.predicate = all_of(behind(cfg.rule.half_angle_rad), approaching(), within(r))
             if method == "dpi_confirmed":
@@ -324,6 +345,7 @@ class MethodSim:
         P, V = self.paths.positions(t), self.paths.velocities(t)
         det = self.sensing.sense(t, P, V, self.vd_rng)
         own_p, own_v = self.gnss.fix(np.arange(self.cfg.uavs), t, P, V)
+        own_cov = self.gnss.position_cov  # the fix's own error: the mapper must know it
         scoring = t >= self.cfg.warmup_s
         st = self.stats
         for i, mapper in enumerate(self.mappers):
@@ -336,7 +358,8 @@ class MethodSim:
             if not vd and not ad and not mapper.tracks:
                 continue
             heading = float(np.arctan2(own_v[i, 1], own_v[i, 0]))
-            obs = ObserverState(t, own_p[i], own_v[i], heading)
+            obs = ObserverState(t, own_p[i], own_v[i], heading, own_cov,
+                                self.gnss.model.bias_sigma, self.gnss.model.white_sigma)
             tracks = mapper.step(t, obs, vd, ad)
             if self.probe is not None:
                 self.probe.on_tracks(t, i, tracks, det.truth[i])
@@ -369,20 +392,52 @@ class MethodSim:
                      on_done=lambda pkt, k=k: self._query_done(pkt, k))
         else:
             mapper = self.mappers[s]
-            chosen = mapper.select(self.predicate)
+            obs, view = self._dpi_view(s, t, mapper)
+            sd = mapper.spoof_detector
+            chosen = [tr.d_id for tr in view if tr.d_id is not None
+                      and (sd is None or not sd.is_flagged(tr.d_id)) and self.predicate(tr, obs)]
+            if self.method == "dpi_ad":
+                chosen += self._ad_only(mapper, obs, t)
             for d in chosen:
                 net.send(s, node_of(d), EC_MSDU_BYTES, payload=k, kind="ec")
-            unmapped = [tr for tr in mapper.tracks if tr.d_id is None
-                        and mapper.observer is not None and self.predicate(tr, mapper.observer)]
+            unmapped = [tr for tr in view if tr.d_id is None and self.predicate(tr, obs)]
             if self.probe is not None:
                 self.probe.on_select(k, s, t, mapper, chosen,
-                                     bool(unmapped) and self.method == "dpi_fallback")
+                                     bool(unmapped) and self.method == "dpi_fallback", obs, view)
             if unmapped:
                 if self.method == "dpi_fallback":
                     self.stats["fallback_broadcasts"] += 1
                     net.send(s, BROADCAST, EC_MSDU_BYTES, payload=k, kind="ec")
                 else:
                     self.stats["unmapped_skipped"] += len(unmapped)
+
+    def _dpi_view(self, s: int, t: float, mapper: DPIMapper):
+        """Sender ``s``'s view at generation time ``t`` [s] (module docstring): its own GNSS fix
+        at ``t`` as the observer state and its tracks predicted with their velocity from the
+        last VD epoch (up to one VD period earlier) to ``t``."""
+        p, v = self.gnss.fix([s], t, self.paths.positions(t)[s], self.paths.velocities(t)[s])
+        obs = ObserverState(t, p[0], v[0], float(np.arctan2(v[0, 1], v[0, 0])))
+        view = [tr._replace(t=t, x=np.concatenate([tr.x[:3] + (t - tr.t) * tr.x[3:],
+                                                   tr.x[3:]]))
+                for tr in mapper.tracks]
+        return obs, view
+
+    def _ad_only(self, mapper: DPIMapper, obs: ObserverState, t: float) -> list[str]:
+        """``dpi_ad``: D-IDs of the AD P-IDs no track holds (younger than ``ad_max_age``, with
+        a velocity, not flagged) whose beacon state, extrapolated to ``t``, satisfies the rule
+        relative to ``obs``."""
+        held = {tr.d_id for tr in mapper.tracks if tr.d_id is not None}
+        sd = mapper.spoof_detector
+        live = [b for d, b in mapper.ad.items() if d not in held and b.velocity is not None
+                and t - b.t <= mapper.config.ad_max_age
+                and (sd is None or not sd.is_flagged(d))]
+        if not live:
+            return []
+        vel = np.array([b.velocity for b in live])
+        pos = np.array([b.position for b in live]) + \
+            np.array([t - b.t for b in live])[:, None] * vel
+        mask = intended_mask(obs.position, obs.velocity, pos, vel, self.cfg.rule)
+        return [b.d_id for b, m in zip(live, mask, strict=True) if m]
 
     def _query_done(self, pkt, k: int) -> None:
         p = self._pending[k]
