@@ -48,6 +48,16 @@ The background is the median of a ring of pixels just outside the box; the body'
 the box are those farther from that colour than an Otsu threshold (at least 12/255); the colour
 is their median RGB (and its HSV), σ the robust spread (1.4826·MAD) per channel.
 
+Learned range (default when shipped)
+-----------------------------------
+When the :class:`RangeModel` carries a head (:class:`detectors.range_head.RangeHead`, attached by
+:meth:`RangeModel.load` from ``assets/detectors/range_head.pt``), r̂ and σ_ln come from it: a
+small CNN on a crop of the box rectified to the line of sight, with the box geometry, predicts
+ln g of the *angular* box extent (exact off the optical axis) and its σ; r̂ = ĝ·S/L_ang
+(:mod:`detectors.range_head`). It uses the believed K̂ and R̂, so the focal error enters as for
+the box-size model. σ_r = r̂·√(σ_ln² + σ_f²) in both cases. :meth:`RangeModel.box_only` (or
+``RangeModel.load(head=None)``) selects the box-size model, which stays the fallback.
+
 A box touching the frame edge is flagged ``truncated``: its extent is a lower bound, so r̂ is an
 upper bound; its σ_r is raised to at least r̂/2.
 """
