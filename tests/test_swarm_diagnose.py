@@ -75,8 +75,8 @@ def test_breakdown_accounts_for_every_miss_and_disturbance_and_gate_removes_clut
         assert (b.ri, b.ni, b.ru) == (row["ri"], row["ni"], row["ru"])
         assert sum(b.missed.values()) == b.ni and sum(b.disturbed.values()) == b.ru
     # Without the gate most disturbances are false-alarm tracks holding a far UAV's D-ID
-    # (measured on this run: 5 of 6, no intended receiver in its 40 messages); with it they
-    # vanish and the mapping improves (0.923 → 0.943 on this run).
+    # (measured on this run: 5 of 5, no intended receiver in its 40 messages); with it they
+    # vanish and the mapping improves (0.954 → 0.994 on this run).
     assert b0.disturbed["clutter_track"] >= 0.7 * b0.ru > 0
     assert b1.disturbed["clutter_track"] <= 0.1 * max(b0.disturbed["clutter_track"], 1)
     assert row1["mapping_accuracy"] > row0["mapping_accuracy"]
