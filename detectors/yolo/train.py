@@ -39,7 +39,7 @@ EVAL_SEED = 909  # never used in training
 
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
-    epochs: int = 12
+    epochs: int = 22  # the shipped recipe: ≈ 50 min on the 2-core CPU (MODEL_CARD.md)
     batch_size: int = 32
     lr: float = 3e-3
     weight_decay: float = 5e-4

@@ -42,7 +42,7 @@ def render(
 def train_cmd(
     out: Path = typer.Option(..., help="Run folder (checkpoint, logs, weights, data)."),
     seed: int = typer.Option(0, help="Seed of the initial weights and of the crops."),
-    epochs: int = typer.Option(12, min=1, help="Number of epochs."),
+    epochs: int = typer.Option(22, min=1, help="Number of epochs (the shipped recipe: 22)."),
     resume: bool = typer.Option(False, help="Continue from DIR/checkpoint.pt."),
     train_frames: int = typer.Option(8000, min=1, help="Training frames (seed 101)."),
     val_frames: int = typer.Option(300, min=1, help="Validation frames (seed 202)."),
