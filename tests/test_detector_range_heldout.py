@@ -38,8 +38,8 @@ MIN_N = 40  # clean 3–20 m targets needed per box type (≈ 0.68 per frame are
 # |relative range error|, and the bootstrap SD of the medians and of their difference for a
 # sample of N_SD targets drawn from those held-out targets:
 HELDOUT = {
-    "truth": {"learned": 0.0220, "box": 0.0775, "sd_learned": 0.0050, "sd_diff": 0.0128},
-    "detector": {"learned": 0.0264, "box": 0.0962, "sd_learned": 0.0052, "sd_diff": 0.0125},
+    "truth": {"learned": 0.0202, "box": 0.0780, "sd_learned": 0.0045, "sd_diff": 0.0135},
+    "detector": {"learned": 0.0248, "box": 0.0859, "sd_learned": 0.0052, "sd_diff": 0.0157},
 }
 N_SD = 60
 Z = 3.3  # one-sided 99.95 %: a correct model fails about once in 2000 runs per assertion
