@@ -165,6 +165,10 @@ def summarise(outcomes: list[TrialOutcome], cfg: ReplayConfig, wall_s: float) ->
                                                     methods["ad_only"]["p90"]),
         "dpi_radar_p90_reduction_vs_vd": _reduction(methods["dpi_radar"]["p90"],
                                                     methods["vd_only"]["p90"]),
+        "dpi_learned_p90_reduction_vs_vd_learned": _reduction(methods["dpi_learned"]["p90"],
+                                                              methods["vd_learned"]["p90"]),
+        "vd_learned_p90_reduction_vs_vd": _reduction(methods["vd_learned"]["p90"],
+                                                     methods["vd_only"]["p90"]),
         "reference": {"lrf_minus_truth": method_stats(lrf)},
         "paper": PAPER,
         "sim_s": sim_s,
@@ -189,7 +193,8 @@ def plot_cdf(outcomes: list[TrialOutcome], summary: dict, path: Path) -> None:
     rows = [r for o in outcomes for r in o.rows]
     fig, ax = plt.subplots(figsize=(7, 4.5), dpi=120)
     colours = {"ad_only": "tab:red", "vd_only": "tab:orange", "radar_only": "tab:purple",
-               "dpi": "tab:blue", "dpi_radar": "tab:green"}
+               "dpi": "tab:blue", "dpi_radar": "tab:green", "vd_learned": "tab:brown",
+               "dpi_learned": "tab:cyan"}
     xmax = 0.0
     for m in METHODS:
         a = np.sort(np.abs([est - true for (_, _, mm, true, est) in rows if mm == m]))
@@ -277,6 +282,9 @@ def print_table(summary: dict, console) -> None:
     console.print(f"dpi p90 reduction vs ad_only: {pct(summary['p90_reduction_vs_ad'])} "
                   f"(paper 51.18 %); vs vd_only: {pct(summary['p90_reduction_vs_vd'])} "
                   f"(paper 25.49 %)")
+    console.print(f"learned range (ours): vd_learned p90 reduction vs vd_only: "
+                  f"{pct(summary['vd_learned_p90_reduction_vs_vd'])}; dpi_learned vs vd_learned: "
+                  f"{pct(summary['dpi_learned_p90_reduction_vs_vd_learned'])}")
     rtf = summary["realtime_factor"]
     console.print(f"{summary['sim_s']:.1f} sim s, {summary['wall_s']:.1f} s wall: real-time "
                   f"factor {'—' if rtf is None else f'{rtf:.2f}'} with {summary['workers']} "

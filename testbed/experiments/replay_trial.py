@@ -11,7 +11,9 @@ Range estimates, each against the physics truth |p_ZF − p_M300| at the estimat
 
 - ``ad_only``: RSSI ranging of every beacon the M300 receives from the ZF (the calibration fit).
 - ``vd_only``: the range from the box size of the highest-scoring detection, per frame (the
-  paper's YOLOv5 method; no filtering).
+  paper's YOLOv5 method; no filtering), taken along the detection's bearing from the camera's
+  optical centre and measured from the M300's reference point like every other method (the
+  camera hangs 0.25 m under it, so the raw camera range is not the inter-vehicle range).
 - ``radar_only``: a tracker on radar detections alone (the DPI tracker with no beacons), the
   range of its confirmed track with the most updates (≥ ``radar_confirm_hits``; radar carries no
   identity).
@@ -19,6 +21,13 @@ Range estimates, each against the physics truth |p_ZF − p_M300| at the estimat
   MUCM-KF fuses and predicts; the range of the track that holds the ZF's D-ID.
 - ``dpi_radar``: the same with the radar's VD P-IDs too (a second sequential update at the radar
   epochs).
+- ``vd_learned`` and ``dpi_learned`` (ours, beyond the paper): ``vd_only`` and ``dpi`` with the
+  range of each detection from the learned range head (:mod:`detectors.range_head`: box angular
+  extent + crop appearance, per-detection σ) instead of the box-size model. Only when the range
+  model carries the head.
+
+The paper's methods (``vd_only``, ``dpi``, ``dpi_radar``) take the range from the box size
+(:class:`detectors.vd_features.RangeModel` without its head), as the paper's YOLOv5 method does.
 
 Ranges are from the M300's own position (its RTK fix); camera measurements are taken from the
 camera's optical centre, which the observer knows (its RTK fix + the gimbal mount offset rotated by
@@ -55,7 +64,8 @@ from testbed.rssi_ranging import RssiFit
 from testbed.sensors import SensorsConfig
 from testbed.trajectories import ScenarioTrial
 
-METHODS = ("ad_only", "vd_only", "radar_only", "dpi", "dpi_radar")
+METHODS = ("ad_only", "vd_only", "radar_only", "dpi", "dpi_radar", "vd_learned", "dpi_learned")
+PAPER_METHODS = METHODS[:5]
 STAGES = ("physics", "render", "detect", "sensors", "pipeline", "recording")
 
 
@@ -146,6 +156,9 @@ def run_trial(trial: ScenarioTrial, settings: TrialSettings, rssi_fit: RssiFit,
         faults = (FaultInjector(settings.faults, np.random.default_rng([world.seed, 11]))
                   if settings.faults is not None else None)
         dpi, dpi_radar, radar_trk = DPIMapper(), DPIMapper(), DPIMapper()
+        box_model = range_model.box_only()  # the paper's range from the box size
+        learned = range_model if range_model.estimator == "learned" else None
+        dpi_learned = DPIMapper() if learned is not None else None
         zf_d_id = PAPER_D_IDS[TARGET]
         owner = {d: n for n, d in PAPER_D_IDS.items()}  # D-ID → vehicle, for the recording
         rows: list[tuple[int, float, str, float, float]] = []
@@ -195,18 +208,25 @@ def run_trial(trial: ScenarioTrial, settings: TrialSettings, rssi_fit: RssiFit,
                 fix, position=fix.position + obs_state.rotation.apply(mount)), heading, rtk)
             radar_obs = observer_state(fix, heading, rtk)
             cam_pids, feats = _camera_vdpids(dets, frame.rgb, frame.K, pose.rotation,
-                                             range_model, cal, settings.calibration, t)
+                                             box_model, cal, settings.calibration, t)
+            if learned is not None:
+                pids_l, feats_l = _camera_vdpids(dets, frame.rgb, frame.K, pose.rotation,
+                                                 learned, cal, settings.calibration, t)
             rx = [r for r in obs.beacons if r.receiver == OBSERVER]
             ad = [beacon_adpid(r, origin, settings.sensors.gnss, rssi_fit) for r in rx]
             radar_pids = radar_vdpids([d for d in obs.radar if d.observer == OBSERVER],
                                       settings.sensors.radar)
             if faults is not None:  # what reaches the M300's pipeline under the fault model
                 ad = faults.beacons(t, ad)
-                if cam_pids:
-                    cam_pids, feats = faults.vd(t, cam_pids, feats)
+                if cam_pids:  # one miss decision per detection, for both range estimators
+                    cam_pids, keep = faults.vd(t, cam_pids, list(range(len(cam_pids))))
+                    feats = [feats[i] for i in keep]
+                    if learned is not None:
+                        pids_l, feats_l = [pids_l[i] for i in keep], [feats_l[i] for i in keep]
                 radar_pids = [p for p in radar_pids if not any(
                     s.covers(t, "radar") for s in settings.faults.sensor_dropouts)]
             tracks = dpi.step(t, cam_obs, cam_pids, ad)
+            tracks_l = dpi_learned.step(t, cam_obs, pids_l, ad) if learned is not None else []
             tracks_r = dpi_radar.step(t, cam_obs, cam_pids, ad)
             if radar_pids:
                 tracks_r = dpi_radar.step(t, radar_obs, radar_pids)
@@ -219,11 +239,16 @@ def run_trial(trial: ScenarioTrial, settings: TrialSettings, rssi_fit: RssiFit,
                 if a.d_id == zf_d_id and a.rssi_range is not None:
                     add(t, "ad_only", truth, a.rssi_range)
                     errors["ad_only"] = a.rssi_range - truth
-            if feats:
-                add(t, "vd_only", truth, feats[0].range_m)
-                errors["vd_only"] = feats[0].range_m - truth
+            vd_sets = (("vd_only", feats), ("vd_learned", feats_l if learned is not None else []))
+            for name, fs in vd_sets:
+                if fs:  # the camera-to-target range moved to the M300's reference point
+                    vd_range = float(np.linalg.norm(
+                        cam_obs.position + fs[0].relative_position - own))
+                    add(t, name, truth, vd_range)
+                    errors[name] = vd_range - truth
             for name, trks, d_id, hits in (("dpi", tracks, zf_d_id, 1),
-                                           ("dpi_radar", tracks_r, zf_d_id, 1)):
+                                           ("dpi_radar", tracks_r, zf_d_id, 1),
+                                           ("dpi_learned", tracks_l, zf_d_id, 1)):
                 got = track_range(trks, own, d_id, hits)
                 if got is not None:
                     add(t, name, truth, got[1])
@@ -276,6 +301,8 @@ def run_trial(trial: ScenarioTrial, settings: TrialSettings, rssi_fit: RssiFit,
         stage["physics"] = clock.physics_s
         counters = {f"dpi.{k}": v for k, v in dpi.counters.items()}
         counters.update({f"dpi_radar.{k}": v for k, v in dpi_radar.counters.items()})
+        if dpi_learned is not None:
+            counters.update({f"dpi_learned.{k}": v for k, v in dpi_learned.counters.items()})
         if faults is not None:
             counters.update({f"faults.{k}": v for k, v in faults.counters.items()})
         return TrialOutcome(trial.index, rows, lrf_rows, stage, world.time,
