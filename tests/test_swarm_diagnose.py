@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+from test_swarmstudy_study import LinearMotion  # constant-velocity nodes
 
 from detectors.radar import RadarConfig
 from pipeline.mapper import MapperConfig
@@ -36,31 +37,12 @@ def test_coverage_is_exactly_where_a_perfect_camera_detects():
         assert 20 < len(cover) < len(p) - 1  # both cases occur
 
 
-class _Linear:
-    def __init__(self, p0, v):
-        self.p0, self.v = np.asarray(p0, float), np.asarray(v, float)
-        self.n = len(self.p0)
-
-    def positions(self, t):
-        return self.p0 + self.v * t
-
-    def velocities(self, t):
-        return self.v
-
-
 def test_intended_receiver_above_the_camera_band_is_outside_vd():
     # Sender 0 flies east; node 1 is 20 m behind and 25 m above (elevation 51°: above the
     # ring's ±27.9° and the radar's ±15°), closing in: intended, never seen, so never reached.
     p0 = np.array([[300, 300, 50], [280, 300, 75], [330, 300, 50]], float)
     v = np.array([[10, 0, 0], [12, 0, 0], [10, 0, 0]], float)
-    cfg = StudyConfig(uavs=3, duration_s=1.0, warmup_s=2.0, drain_s=0.5, methods=("dpi",),
-                      ec_per_s=1)
-    sw = Swarm(_Linear(p0, v), ["quad", "hex", "quad"], ["black", "white", "red"], [(2.5, 0)],
-               tuple(np.random.SeedSequence(7).spawn(4)))
-    probe = Probe(3)
-    sim = MethodSim(cfg, sw, "dpi", probe=probe)
-    row = sim.run()
-    b = classify(sim, probe)
+    row, b = _scripted_run(p0, v, "dpi")
     assert (row["ri"], row["ni"]) == (0, 1)
     assert dict(b.missed) == {"outside_vd": 1}
 
@@ -86,7 +68,7 @@ def _scripted_run(p0, v, method, t_msg=2.5, **kw):
     cfg = StudyConfig(uavs=len(p0), duration_s=1.0, warmup_s=2.0, drain_s=0.5,
                       methods=(method,), ec_per_s=1, **kw)
     n = len(p0)
-    sw = Swarm(_Linear(p0, v), ["quad", "hex", "quad", "hex"][:n],
+    sw = Swarm(LinearMotion(p0, v), ["quad", "hex", "quad", "hex"][:n],
                ["black", "white", "red", "grey"][:n], [(t_msg, 0)],
                tuple(np.random.SeedSequence(7).spawn(4)))
     probe = Probe(n)
