@@ -23,7 +23,8 @@ def swarm(
     runs: int = typer.Option(200, help="Runs per (uavs, max_speed) cell."),
     duration: float = typer.Option(10.0, help="Seconds of EC traffic per run."),
     methods: str = typer.Option("broadcast,feedback,dpi",
-                                help="EC methods: broadcast, feedback, dpi, dpi_fallback."),
+                                help="EC methods: broadcast, feedback, feedback_rssi, dpi, "
+                                     "dpi_confirmed, dpi_fallback, dpi_ad."),
     seed: int = typer.Option(0, help="Sweep seed (a run's seed: seed, uavs, max_speed, run)."),
     workers: int = typer.Option(1, help="LocalCluster workers (ignored with --scheduler)."),
     scheduler: str = typer.Option("", help="Dask scheduler address, e.g. tcp://HOST:8786."),
