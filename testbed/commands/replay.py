@@ -52,40 +52,16 @@ def replay(
     run_replay(cfg, out)
 
 
-def _span(text: str, option: str, target: str | None = None):
-    from testbed.errors import ConfigError
-    from testbed.faults import Span
-
-    try:
-        a, b = (float(x) for x in text.split(":"))
-    except ValueError:
-        raise ConfigError(f"{option} {text!r}: expected START:END in seconds") from None
-    return Span(a, b, target)
-
-
 def _faults(packet_loss, burst_length, detector_miss, fault_span, dropouts, outages, offset):
-    """The fault model of the CLI options, or None when every option is off."""
-    from testbed.errors import ConfigError
+    """The fault model of the CLI options (None when every option is off): the shared parser of
+    :func:`testbed.faults.faults_from_options`, with the GNSS outages and the clock offset on the
+    ZF-F1200 (the only beacon sender the M300 hears)."""
     from testbed.experiments.fly_run import PAPER_D_IDS, TARGET
-    from testbed.faults import FaultConfig, GilbertElliott
+    from testbed.faults import faults_from_options
 
-    if not (packet_loss or burst_length or detector_miss or dropouts or outages or offset):
-        return None
-    burst = None
-    if burst_length:
-        if not packet_loss:
-            raise ConfigError("--burst-length needs --packet-loss (the mean loss of the bursts)")
-        burst, packet_loss = GilbertElliott.from_loss(packet_loss, burst_length), 0.0
-    drops = []
-    for d in dropouts:
-        sensor, _, rest = d.partition(":")
-        if sensor not in ("camera", "radar"):
-            raise ConfigError(f"--sensor-dropout {d!r}: sensor must be camera or radar")
-        drops.append(_span(rest, "--sensor-dropout", sensor))
     zf = PAPER_D_IDS[TARGET]
-    return FaultConfig(
-        packet_loss=packet_loss, burst=burst, detector_miss=detector_miss,
-        active=(_span(fault_span, "--fault-span"),) if fault_span else (),
-        sensor_dropouts=tuple(drops),
-        gnss_outages=tuple(_span(o, "--gnss-outage", zf) for o in outages),
-        clock_offsets=((zf, offset),) if offset else ())
+    return faults_from_options(
+        packet_loss=packet_loss, burst_length=burst_length, detector_miss=detector_miss,
+        fault_span=fault_span, sensor_dropouts=dropouts,
+        gnss_outages=[f"{zf}:{o}" for o in outages],
+        clock_offsets=[f"{zf}:{offset}"] if offset else [])
