@@ -50,6 +50,7 @@ import torch
 from torch import nn
 
 from detectors.errors import BoxError, ImageError, ModelConfigError, WeightsError
+from detectors.yolo.infer import read_weights_doc
 from detectors.yolo.model import CLASS_NAMES
 from testbed.paths import DETECTORS_DIR
 
@@ -375,16 +376,7 @@ class RangeHead:
     @classmethod
     def load(cls, path: str | Path = RANGE_HEAD_PATH) -> RangeHead:
         path = Path(path)
-        if not path.exists():
-            raise WeightsError(f"range head {path}: file not found")
-        try:
-            doc = torch.load(path, map_location="cpu", weights_only=True)
-        except Exception as exc:
-            raise WeightsError(f"range head {path}: unreadable ({type(exc).__name__})") from None
-        if not isinstance(doc, dict) or doc.get("format") != HEAD_FORMAT:
-            raise WeightsError(f"range head {path}: not a {HEAD_FORMAT} file")
-        if list(doc.get("class_names", [])) != list(CLASS_NAMES):
-            raise WeightsError(f"range head {path}: classes {doc.get('class_names')}")
+        doc = read_weights_doc(path, HEAD_FORMAT, "range head")
         try:
             cfg = HeadConfig(
                 tuple(int(w) for w in doc["widths"]),

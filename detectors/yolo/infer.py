@@ -56,21 +56,29 @@ def save_weights(path: str | Path, model: YoloDetector, extra: dict | None = Non
     return Path(path)
 
 
-def load_weights(path: str | Path | None = None) -> YoloDetector:
-    """Model from a weights file (default: the shipped ``assets/detectors/uav_yolo_pico.pt``)."""
-    path = Path(path) if path is not None else DEFAULT_WEIGHTS
+def read_weights_doc(path: Path, fmt: str, what: str = "weights") -> dict:
+    """The checked torch document of a shipped-model file: it exists, loads with
+    ``weights_only``, carries ``format == fmt`` and our ``CLASS_NAMES``; else
+    :class:`WeightsError` naming ``what`` and the path."""
     if not path.exists():
-        raise WeightsError(f"weights {path}: file not found")
+        raise WeightsError(f"{what} {path}: file not found")
     try:
         doc = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:
-        raise WeightsError(f"weights {path}: unreadable ({type(exc).__name__}: {exc})") from None
-    if not isinstance(doc, dict) or doc.get("format") != WEIGHTS_FORMAT:
-        raise WeightsError(f"weights {path}: not a {WEIGHTS_FORMAT} file")
+        raise WeightsError(f"{what} {path}: unreadable ({type(exc).__name__}: {exc})") from None
+    if not isinstance(doc, dict) or doc.get("format") != fmt:
+        raise WeightsError(f"{what} {path}: not a {fmt} file")
     if list(doc.get("class_names", [])) != list(CLASS_NAMES):
         raise WeightsError(
-            f"weights {path}: classes {doc.get('class_names')} != {list(CLASS_NAMES)}"
+            f"{what} {path}: classes {doc.get('class_names')} != {list(CLASS_NAMES)}"
         )
+    return doc
+
+
+def load_weights(path: str | Path | None = None) -> YoloDetector:
+    """Model from a weights file (default: the shipped ``assets/detectors/uav_yolo_pico.pt``)."""
+    path = Path(path) if path is not None else DEFAULT_WEIGHTS
+    doc = read_weights_doc(path, WEIGHTS_FORMAT)
     model = YoloDetector(ModelConfig(**doc["model_config"]))
     try:
         model.load_state_dict(doc["state_dict"])
