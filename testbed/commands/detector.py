@@ -42,7 +42,7 @@ def render(
 def train_cmd(
     out: Path = typer.Option(..., help="Run folder (checkpoint, logs, weights, data)."),
     seed: int = typer.Option(0, help="Seed of the initial weights and of the crops."),
-    epochs: int = typer.Option(22, min=1, help="Number of epochs (the shipped recipe: 22)."),
+    epochs: int = typer.Option(None, min=1, help="Epochs (default: the recipe's, 22)."),
     resume: bool = typer.Option(False, help="Continue from DIR/checkpoint.pt."),
     train_frames: int = typer.Option(8000, min=1, help="Training frames (seed 101)."),
     val_frames: int = typer.Option(300, min=1, help="Validation frames (seed 202)."),
@@ -51,7 +51,8 @@ def train_cmd(
     """Train the detector on rendered frames (seeded, resumable, logged)."""
     from detectors.yolo.train import TrainConfig, train
 
-    cfg = TrainConfig(epochs=epochs, train_frames=train_frames, val_frames=val_frames)
+    cfg = TrainConfig(train_frames=train_frames, val_frames=val_frames,
+                      **({} if epochs is None else {"epochs": epochs}))
     weights = train(out, cfg, seed=seed, resume=resume, data_dir=data)
     typer.echo(f"wrote {weights}")
 
