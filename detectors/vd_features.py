@@ -58,8 +58,20 @@ ln g of the *angular* box extent (exact off the optical axis) and its σ; r̂ = 
 the box-size model. σ_r = r̂·√(σ_ln² + σ_f²) in both cases. :meth:`RangeModel.box_only` (or
 ``RangeModel.load(head=None)``) selects the box-size model, which stays the fallback.
 
+Correlated and white parts of the range error
+-----------------------------------------------
+Most of the range error does not change from frame to frame: it is the shape factor of the
+target's attitude and view (truth boxes, no box noise, leave it whole) and the focal error. A
+fraction ρ of σ_ln² is that correlated part, measured as the ratio of the squared median errors
+with truth boxes and with detector boxes at 3–20 m on the held-out set (MODEL_CARD.md,
+``dpi-testbed detector eval --frames 800 --seed 909``): box-size (0.078 / 0.086)² = 0.82,
+learned (0.020 / 0.025)² = 0.64 (``RangeModel.correlated_fraction``). :class:`VDFeatures`
+carries ``range_bias_sigma`` = √(ρσ_ln² + σ_f²) (a log scale) beside the total σ_r; a VD P-ID
+made from it lets the DPI mapper register the scale against RSSI
+(:mod:`pipeline.range_scale`) with ``sigma_range_white`` as its white σ.
+
 A box touching the frame edge is flagged ``truncated``: its extent is a lower bound, so r̂ is an
-upper bound; its σ_r is raised to at least r̂/2.
+upper bound; its σ_r is raised to at least r̂/2 (the raise is white).
 """
 
 from __future__ import annotations
@@ -148,6 +160,8 @@ class RangeModel:
     centre_px: float
     spans_m: tuple[float, ...]
     source: str = ""
+    correlated_fraction: tuple[float, float] = (0.82, 0.64)
+    """ρ (box-size, learned): the share of σ_ln² that is correlated in time (module docstring)."""
     head: RangeHead | None = dataclasses.field(default=None, compare=False, repr=False)
 
     @property
@@ -184,6 +198,7 @@ class RangeModel:
                 float(d["centre_px"]),
                 tuple(d["spans_m"]),
                 d.get("source", ""),
+                tuple(d.get("correlated_fraction", (0.82, 0.64))),
             )
         except (OSError, KeyError, json.JSONDecodeError, TypeError) as exc:
             raise DatasetError(f"range model {path}: unreadable ({exc})") from None
@@ -319,6 +334,13 @@ class VDFeatures:
     sigma_colour_rgb: tuple[float, float, float]
     box: tuple[float, float, float, float]
     truncated: bool = False  # box touches the frame edge: r̂ is then an over-estimate
+    range_bias_sigma: float = 0.0  # correlated log-scale σ of the range (module docstring)
+
+    @property
+    def sigma_range_white(self) -> float:
+        """The white part of σ_range [m]: √(σ_range² − (r̂·range_bias_sigma)²)."""
+        return math.sqrt(max(self.sigma_range**2 - (self.range_m * self.range_bias_sigma) ** 2,
+                             0.0))
 
     @property
     def relative_position(self) -> np.ndarray:
@@ -358,6 +380,8 @@ def vd_features(
         r, _ = range_from_box(box, det.class_id, f, model)
         s_ln = model.sigma_ln[det.class_id]
     sr = r * math.hypot(s_ln, s.focal_rel)
+    rho = model.correlated_fraction[0 if model.head is None else 1]
+    s_bias = math.hypot(math.sqrt(rho) * s_ln, s.focal_rel)
     H, W = frame.shape[:2]
     truncated = bool(box[0] <= 0.5 or box[1] <= 0.5 or box[2] >= W - 1.5 or box[3] >= H - 1.5)
     if truncated:  # part of the body is outside the frame: the box under-measures its extent
@@ -385,4 +409,5 @@ def vd_features(
         tuple(float(x) for x in srgb),
         tuple(float(x) for x in box),
         truncated,
+        s_bias,
     )

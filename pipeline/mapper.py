@@ -80,6 +80,7 @@ from .kalman import (
 )
 from .mucm import convert
 from .pids import ADPID, VDPID, ObserverState
+from .range_scale import RangeScaleRegistration
 from .similarity import cost_matrix, feature_weights
 
 Matcher = Callable[..., Matching]
@@ -165,6 +166,13 @@ class MapperConfig:
     the largest |VDPID.t − t| accepted; a VD point is used as measured at ``t`` (5 ms: at a
     40 m/s closing speed the position error stays below the radar's σ_r = 0.2 m).
 
+    ``range_scale_tau`` [s]: time constant of the range-scale registration of biased VD range
+    sensors against RSSI (:mod:`pipeline.range_scale`; None: off, a VD point's correlated range
+    error is then white noise in its σ_r). Default 10 s, an ASSUMPTION from the geometry it
+    stands for: the box-size shape factor changes with the view direction and the target's
+    attitude, and in the paper's scenario the line of sight turns by ≈ 30° in elevation over
+    the 10 s flight. Only VD P-IDs that declare ``polar.range_bias_sigma`` are affected.
+
     ``bim_position_gate``: None (default: no gate, the paper's BIM) or a probability ``p``: a
     VD/AD pair whose position difference ``Δ`` is implausible, ``|Δ|² / (σ²_vd + σ²_ad) >
     χ²₃⁻¹(p)`` (σ² the per-axis position variances BIM's position feature uses, the AD's with
@@ -192,6 +200,7 @@ class MapperConfig:
     beacon_max_lag: float = 1.0
     vd_time_tolerance: float = 0.005
     bim_position_gate: float | None = None
+    range_scale_tau: float | None = 10.0
 
     def __post_init__(self):
         if self.bim_input not in ("track", "measurement"):
@@ -199,6 +208,9 @@ class MapperConfig:
         g = self.bim_position_gate
         if g is not None and not (isinstance(g, (int, float)) and 0 < g < 1):
             raise InputError(f"bim_position_gate: None or a probability in (0, 1), got {g!r}")
+        st = self.range_scale_tau
+        if st is not None and not (isinstance(st, (int, float)) and np.isfinite(st) and st > 0):
+            raise InputError(f"range_scale_tau: None or a finite number > 0 [s], got {st!r}")
         for name in ("gnss_tau", "beacon_max_lag", "vd_time_tolerance"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0) or (
@@ -230,14 +242,16 @@ class MapperConfig:
 
 
 def vd_batch(pids: Sequence[VDPID], variant: str = "mucm"):
-    """VD records → (:class:`VDBatch`, R (K, 3, 3)), positions relative [m]."""
+    """VD records → (:class:`VDBatch`, R (K, 3, 3)), positions relative [m]. A polar
+    measurement's correlated range error (``range_bias_sigma``) enters R as white
+    (:attr:`~pipeline.pids.PolarMeasurement.total_sigma_r`)."""
     k = len(pids)
     pos = np.empty((k, 3))
     R = np.empty((k, 3, 3))
     polar = [i for i, p in enumerate(pids) if p.polar is not None]
     if polar:
         pm = np.array([[pids[i].polar.r, pids[i].polar.theta, pids[i].polar.phi,
-                        pids[i].polar.sigma_r, pids[i].polar.sigma_theta,
+                        pids[i].polar.total_sigma_r, pids[i].polar.sigma_theta,
                         pids[i].polar.sigma_phi] for i in polar])
         pos[polar], R[polar] = convert(*pm.T, variant=variant)
     for i, p in enumerate(pids):
@@ -312,6 +326,8 @@ class DPIMapper:
                          "spoof_beacons": 0, "late_beacons": 0, "late_beacons_dropped": 0,
                          "bim_gated_pairs": 0}
         self._tracks: list[Track] = []
+        self.registration = (None if c.range_scale_tau is None
+                             else RangeScaleRegistration(c.range_scale_tau))
 
     # -- step ---------------------------------------------------------------------------------
     def step(self, t: float, observer: ObserverState, vd_pids: Sequence[VDPID] = (),
@@ -343,6 +359,9 @@ class DPIMapper:
                 raise InputError(f"beacons: expected ADPID records, got {type(b).__name__}")
             if b.t > t + 1e-9:
                 raise InputError(f"beacon {b.d_id!r} at t={b.t} s is after the step time {t} s")
+        raw_pids = vd_pids
+        if self.registration is not None:  # range scale of biased VD sources (no state change)
+            vd_pids = self.registration.correct(vd_pids, t)
         vd, R = vd_batch(vd_pids, self.config.mucm_variant)
         if not (np.isfinite(vd.position).all() and np.isfinite(R).all()):
             raise InputError("vd_pids: a measurement converts to a non-finite point or "
@@ -421,6 +440,8 @@ class DPIMapper:
                              check=False)
             self.hits[old] += 1
         self.last_vd_t[track_of] = t
+        if self.registration is not None and fresh:
+            self._register(t, raw_pids, track_of, fresh)
         coasting = np.flatnonzero(self.bank.t < t)  # the others are at t already
         if coasting.size:
             self.bank.predict_to(coasting, t)
@@ -445,6 +466,22 @@ class DPIMapper:
             for k in range(len(self.bank))
         ]
         return self._tracks
+
+    def _register(self, t, raw_pids, track_of, fresh) -> None:
+        """Each fresh beacon with an RSSI range whose D-ID's track got a range-biased VD point
+        this step: one comparison for :class:`~pipeline.range_scale.RangeScaleRegistration`
+        (the uncorrected VD range against the RSSI range)."""
+        point_of = {int(r): i for i, r in enumerate(track_of)}
+        row_of = {d: k for k, d in enumerate(self.d_ids) if d is not None}
+        for b in fresh:
+            i = point_of.get(row_of.get(b.d_id, -1))
+            if i is None or b.rssi_range is None or b.rssi_range_sigma is None or \
+                    not b.rssi_range > 0:
+                continue
+            p = raw_pids[i]
+            if p.polar is not None and p.polar.range_bias_sigma is not None:
+                self.registration.update(p.polar, p.source, t, b.rssi_range,
+                                         b.rssi_range_sigma / b.rssi_range)
 
     def _own_bias_drift(self, dt: float) -> None:
         """The own bias moves the frame of every track: over ``dt`` [s] ``b_o`` changes by a

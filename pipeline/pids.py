@@ -78,7 +78,14 @@ class ObserverState:
 
 @dataclasses.dataclass(frozen=True)
 class PolarMeasurement:
-    """Range ``r`` [m], azimuth ``theta`` and elevation ``phi`` [rad] with error stds."""
+    """Range ``r`` [m], azimuth ``theta`` and elevation ``phi`` [rad] with error stds.
+
+    ``range_bias_sigma`` (optional, dimensionless): the range error has a part that is
+    *correlated in time* for one target — a scale ``e^k`` on the true range, ``k`` a slowly
+    varying log scale of this std (a camera's range from the box size: the shape factor of one
+    attitude and view, the focal-length calibration error); ``sigma_r`` is then only the
+    white part. A mapper with a scale state estimates ``k`` per track; one without folds it
+    back into the range variance (``r²·range_bias_sigma²`` added to ``sigma_r²``)."""
 
     r: float
     theta: float
@@ -86,6 +93,7 @@ class PolarMeasurement:
     sigma_r: float
     sigma_theta: float
     sigma_phi: float
+    range_bias_sigma: float | None = None
 
     def __post_init__(self):
         v = np.array([self.r, self.theta, self.phi, self.sigma_r, self.sigma_theta,
@@ -94,6 +102,16 @@ class PolarMeasurement:
             raise InputError(f"polar measurement: not finite: {v.tolist()}")
         if self.r < 0 or min(self.sigma_r, self.sigma_theta, self.sigma_phi) < 0:
             raise InputError(f"polar measurement: r and sigmas must be >= 0: {v.tolist()}")
+        b = self.range_bias_sigma
+        if b is not None and not (np.isfinite(b) and b >= 0):
+            raise InputError(f"polar measurement: range_bias_sigma must be a finite std >= 0 "
+                             f"or None, got {b!r}")
+
+    @property
+    def total_sigma_r(self) -> float:
+        """σ of the range with the correlated part folded in [m]."""
+        b = self.range_bias_sigma or 0.0
+        return float(np.hypot(self.sigma_r, self.r * b))
 
 
 @dataclasses.dataclass(frozen=True)

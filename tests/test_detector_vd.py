@@ -134,3 +134,18 @@ def test_body_colour_of_a_disc_on_a_textured_background(rng):
         body_colour(img, np.array([500.0, 500, 510, 510]))
     with pytest.raises(BoxError):
         vd_features(Detection((5.0, 5.0, 5.0, 9.0), 0.5, 0), img, K, np.eye(3), MODEL)
+
+
+def test_range_error_splits_into_correlated_and_white_parts_that_add_up():
+    """σ_range² = (r̂·range_bias_sigma)² + σ_white² with range_bias_sigma² = ρσ_ln² + σ_f²
+    (ρ the model's correlated fraction for the box-size estimator, σ_f the focal σ)."""
+    frame = np.full((480, 640, 3), 128, np.uint8)
+    det = Detection(_box_around(K[:2, 2], 20.0), 0.9, 0)
+    f = vd_features(det, frame, K, gimbal_rotation(0.3, 0.0, 0.0), MODEL)
+    rho = MODEL.correlated_fraction[0]
+    s_ln = MODEL.sigma_ln[0]
+    s_f = CalibrationSigma().focal_rel
+    assert f.range_bias_sigma == pytest.approx(math.hypot(math.sqrt(rho) * s_ln, s_f), rel=1e-12)
+    assert math.hypot(f.sigma_range_white, f.range_m * f.range_bias_sigma) == pytest.approx(
+        f.sigma_range, rel=1e-12)
+    assert f.sigma_range_white == pytest.approx(f.range_m * math.sqrt(1 - rho) * s_ln, rel=1e-9)

@@ -127,8 +127,9 @@ def _camera_vdpids(dets, frame, K, R_wc, model: RangeModel, cal: CalibrationErro
         f = vd_features(det, frame, K, R_wc, model, calibration=cal, sigma=sigma)
         feats.append(f)
         pids.append(VDPID(
-            t=t, polar=PolarMeasurement(f.range_m, f.azimuth, f.elevation, f.sigma_range,
-                                        f.sigma_azimuth, f.sigma_elevation),
+            t=t, polar=PolarMeasurement(f.range_m, f.azimuth, f.elevation, f.sigma_range_white,
+                                        f.sigma_azimuth, f.sigma_elevation,
+                                        range_bias_sigma=f.range_bias_sigma),
             wing_type=f.class_name, wing_confidence=float(np.clip(det.score, 0.0, 1.0)),
             colour=colour_name(np.asarray(f.colour_rgb) * 255.0), source="camera"))
     return pids, feats
