@@ -9,6 +9,9 @@ One :meth:`DPIMapper.step` at time ``t`` with the observer's own state and this 
 and received beacons:
 
 1. VD P-IDs → relative points ``y`` (M, 3) and covariances (MUCM for polar measurements).
+   Ranges that declare a correlated bias (``polar.range_bias_sigma``, a camera's box-size range)
+   are first divided by their source's registered scale (:mod:`pipeline.range_scale`, learned
+   from the mapped D-IDs' RSSI ranges after step 4; ``range_scale_tau=None`` turns it off).
 2. Each track is predicted to ``t`` and the VD points are associated with the predictions
    (the associator); a VD point left over starts a track (its **P-ID**, an int that stays with
    it); the track's state is world ENU (observer position added), so relative and absolute
