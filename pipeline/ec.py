@@ -150,3 +150,45 @@ def feedback_reply_window_s(n_expected: int, reply_worst_s: float) -> float:
         raise InputError(f"feedback window: n_expected >= 0 and reply_worst_s > 0 needed, got "
                          f"{n_expected!r}, {reply_worst_s!r}")
     return n_expected * reply_worst_s
+
+
+INTENDED_DRAWS = 256
+"""Monte Carlo draws per candidate in :func:`intended_probability`."""
+_DRAW_SEED = 20261214  # a fixed constant: the draws are common random numbers, not a stream
+
+
+def _standard_normal_draws(n: int) -> np.ndarray:
+    """(n, 6) fixed antithetic standard-normal draws (n/2 draws and their negatives)."""
+    half = np.random.default_rng(_DRAW_SEED).standard_normal((n // 2, 6))
+    return np.concatenate([half, -half])
+
+
+def intended_probability(sender_position, sender_velocity, means, covs, rule: IntendedRule,
+                         n_draws: int = INTENDED_DRAWS) -> np.ndarray:
+    """P(the rule holds) (k,) for candidates whose state ``[p, v]`` is Gaussian with ``means``
+    (k, 6) [m, m/s] and ``covs`` (k, 6, 6) (a tracker's estimate), the sender's state taken as
+    exact.
+
+    Monte Carlo over ``n_draws`` fixed antithetic standard-normal draws, ``x = μ + L z`` (L the
+    Cholesky factor; a singular covariance is regularised by 1e-9 m² on the diagonal): the same
+    draws for every candidate and call (common random numbers), so the result is deterministic
+    and consumes no random state. Standard error ≤ 0.5/√n_draws (0.031 at 256)."""
+    mu = np.asarray(means, float).reshape(-1, 6)
+    S = np.asarray(covs, float).reshape(-1, 6, 6)
+    if S.shape[0] != mu.shape[0]:
+        raise InputError(f"covs: {S.shape[0]} covariances for {mu.shape[0]} means")
+    if not (np.isfinite(mu).all() and np.isfinite(S).all()):
+        raise InputError("intended_probability: means and covs must be finite")
+    if not (isinstance(n_draws, int) and n_draws >= 2 and n_draws % 2 == 0):
+        raise InputError(f"n_draws: an even int >= 2, got {n_draws!r}")
+    k = mu.shape[0]
+    if k == 0:
+        return np.zeros(0)
+    try:
+        L = np.linalg.cholesky(0.5 * (S + np.swapaxes(S, 1, 2)) + 1e-9 * np.eye(6))
+    except np.linalg.LinAlgError:
+        raise InputError("covs: a covariance is not positive semi-definite") from None
+    x = mu[:, None, :] + np.einsum("kij,nj->kni", L, _standard_normal_draws(n_draws))
+    m = intended_mask(sender_position, sender_velocity, x[..., :3].reshape(-1, 3),
+                      x[..., 3:].reshape(-1, 3), rule)
+    return m.reshape(k, n_draws).mean(axis=1)

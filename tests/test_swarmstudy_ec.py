@@ -12,6 +12,7 @@ from pipeline.ec import (
     feedback_reply_window_s,
     hit_rate,
     intended_mask,
+    intended_probability,
     intended_receivers,
 )
 from pipeline.errors import InputError
@@ -82,3 +83,48 @@ def test_feedback_window_and_rule_errors():
         IntendedRule(radius_m=0.0)
     with pytest.raises(InputError):
         IntendedRule(half_angle_rad=4.0)
+
+
+# -- intended_probability (probabilistic selection of receivers from tracks) ----------------
+_RULE = IntendedRule()
+_PS, _VS = np.zeros(3), np.array([10.0, 0.0, 0.0])  # sender at the origin, heading east
+
+
+def test_intended_probability_of_a_near_certain_state_is_the_rule_on_its_mean():
+    means = np.array([[-20.0, 0, 0, 15, 0, 0],    # behind, closing: intended
+                      [-20.0, 0, 0, 5, 0, 0],     # behind, falling back: not
+                      [20.0, 0, 0, 5, 0, 0],      # ahead: not
+                      [-60.0, 0, 0, 15, 0, 0]])   # beyond 50 m: not
+    covs = np.broadcast_to(np.eye(6) * 1e-6, (4, 6, 6))
+    p = intended_probability(_PS, _VS, means, covs, _RULE)
+    want = intended_mask(_PS, _VS, means[:, :3], means[:, 3:], _RULE)
+    np.testing.assert_array_equal(p, want.astype(float))
+
+
+def test_intended_probability_matches_the_gaussian_tail_of_the_radius():
+    """Behind and closing for sure, range uncertain along the back axis with σ = 2 m at a mean
+    range R − σ: P = Φ(1) = 0.841. The 256 fixed draws give a standard error of
+    √(0.84·0.16/256) = 0.023; 4 of them is the tolerance. (A factor L = P instead of its
+    Cholesky factor would give Φ(0.5) = 0.69.)"""
+    cov = np.diag([4.0, 1e-6, 1e-6, 1e-6, 1e-6, 1e-6])
+    mean = np.array([[-(_RULE.radius_m - 2.0), 0, 0, 15, 0, 0]])
+    p = intended_probability(_PS, _VS, mean, cov[None], _RULE)[0]
+    assert p == pytest.approx(0.8413, abs=4 * 0.023)
+
+
+def test_intended_probability_on_the_approach_boundary_is_one_half():
+    """Zero range rate with an isotropic velocity error: the antithetic draws split it exactly."""
+    cov = np.diag([1e-6, 1e-6, 1e-6, 4.0, 4.0, 4.0])
+    mean = np.array([[-20.0, 0, 0, 10, 0, 0]])  # same velocity as the sender
+    assert intended_probability(_PS, _VS, mean, cov[None], _RULE)[0] == 0.5
+
+
+def test_intended_probability_rejects_bad_inputs():
+    with pytest.raises(InputError, match="covariances"):
+        intended_probability(_PS, _VS, np.zeros((2, 6)), np.zeros((1, 6, 6)), _RULE)
+    with pytest.raises(InputError, match="finite"):
+        intended_probability(_PS, _VS, np.full((1, 6), np.nan), np.eye(6)[None], _RULE)
+    with pytest.raises(InputError, match="semi-definite"):
+        intended_probability(_PS, _VS, np.zeros((1, 6)), -np.eye(6)[None], _RULE)
+    with pytest.raises(InputError, match="n_draws"):
+        intended_probability(_PS, _VS, np.zeros((1, 6)), np.eye(6)[None], _RULE, n_draws=3)

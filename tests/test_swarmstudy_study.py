@@ -6,6 +6,7 @@ import math
 import numpy as np
 import pytest
 
+from testbed.errors import ConfigError
 from testbed.swarm.mobility import RandomWaypoint, RandomWaypointConfig
 from testbed.swarm.study import (
     EC_MSDU_BYTES,
@@ -127,3 +128,10 @@ def test_sampled_paths_follow_the_legs():
     assert ok.mean() > 0.99
     speed = np.linalg.norm(v, axis=2)
     assert speed.min() >= 5.0 - 1e-9 and speed.max() <= 60.0 + 1e-9
+
+
+@pytest.mark.parametrize("p", [0.0, 1.0, 1.5, -0.1, "0.1"])
+def test_select_probability_must_be_a_probability_or_none(p):
+    with pytest.raises(ConfigError, match="select_probability"):
+        StudyConfig(select_probability=p)
+    assert StudyConfig(select_probability=None).select_probability is None

@@ -98,3 +98,13 @@ def test_summary_comparisons_and_figures(tmp_path):
     write_report(rows, tmp_path)
     assert json.loads((tmp_path / "summary.json").read_text())["cells"]
     assert (tmp_path / "latency.png").stat().st_size > 0 and (tmp_path / "rates.png").exists()
+
+
+def test_select_probability_is_part_of_the_sweep_identity():
+    """A folder made with the mean rule (no key) must not resume under the probabilistic
+    selection, and vice versa; the StudyConfig gets the value."""
+    assert "select_probability" not in SweepSpec(select_probability=None).to_json()
+    assert SweepSpec().to_json()["select_probability"] == 0.1
+    assert SweepSpec(select_probability=0.3).study_config(40, 20.0).select_probability == 0.3
+    with pytest.raises(SweepError, match="select_probability"):
+        SweepSpec(select_probability=1.0)

@@ -54,6 +54,10 @@ def swarm(
                                            "sender's beacon stamps (no D-ID: every UAV)."),
     manoeuvre: list[str] = typer.Option(None, help="Fault: D_ID:T:DVE,DVN,DVU[:DURATION], a "
                                         "velocity step [m/s] at T s."),
+    select_probability: str = typer.Option(
+        "0.1", help="DPI addresses a track when P(intended receiver) under its estimate is at "
+                    "least this (0.1: a miss costs 9 disturbances), or 'mean': when its mean "
+                    "satisfies the rule (the paper's)."),
     auth: str = typer.Option("none", help="Beacon authentication: none, ed25519 or hmac "
                                           "(signed at the sender, verified at every DPI "
                                           "receiver); unsigned: v1 wire packets, no tag."),
@@ -71,7 +75,8 @@ def swarm(
                      duration_s=duration, methods=parse_list(methods, str, "methods"), seed=seed,
                      vd_coverage=vd_coverage,
                      detector_eval=str(detector_eval) if detector_eval else None,
-                     faults=faults, auth=auth)
+                     faults=faults, auth=auth,
+                     select_probability=_probability_or_mean(select_probability))
     path = run_sweep(spec, out, workers=workers, scheduler=scheduler or None,
                      processes=processes, progress=progress)
     s = write_report(read_parquet_rows(path), out)
@@ -81,6 +86,18 @@ def swarm(
         typer.echo(f"  {k}: {v:.4f}")
     for k, v in floors.items():
         typer.echo(f"  floor {k}: {'met' if v else 'NOT met'}")
+
+
+def _probability_or_mean(text: str) -> float | None:
+    from testbed.swarm.sweep import SweepError
+
+    if text.strip().lower() == "mean":
+        return None
+    try:
+        return float(text)
+    except ValueError:
+        raise SweepError(f"--select-probability: a probability in (0, 1) or 'mean', got "
+                         f"{text!r}") from None
 
 
 @app.command("swarm-report")

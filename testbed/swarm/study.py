@@ -27,12 +27,14 @@ traffic must not load each other's channel), with the same network, beacon and G
   observer state, its error (covariance and bias/white split of the standalone model) given
   to the mapper (without it the mapper took the own fix as exact, and BIM's position gate
   rejected true pairs whose difference held the observer's 1.5/3 m bias); at a message's
-  generation the sender evaluates
-  ``all_of(behind(), approaching(), within(R))`` on its tracks predicted with their velocity
-  from the last VD epoch to the generation time, relative to its own GNSS fix at that time
-  (not the epoch's: the predicates must see the geometry at the moment the receivers are
-  fixed), and unicasts at once to the D-IDs of those that satisfy it; an unmapped track that
-  satisfies the rule is skipped. The mappers' BIM gates VD/AD pairs by position
+  generation the sender evaluates the rule
+  ``all_of(behind(), approaching(), within(R))`` on its tracks predicted (state and
+  covariance, CV model) from the last VD epoch to the generation time, relative to its own
+  GNSS fix at that time (not the epoch's: the predicates must see the geometry at the moment
+  the receivers are fixed), and unicasts at once to the D-IDs of those that are intended with
+  probability ≥ ``StudyConfig.select_probability`` (0.1, a Bayes decision for a miss costing
+  9 disturbances; None: the rule on the track's mean, the paper's); an unmapped track that
+  would be selected is skipped. The mappers' BIM gates VD/AD pairs by position
   (``StudyConfig.mapper``: ``bim_position_gate`` = 0.9999, the χ²₃ probability of the
   mapper's beacon-fusion gate ``beacon_gate_probability``): without it the paper's weight
   rule gives the position feature ≈ 0 weight whenever the VD P-IDs of an epoch lie apart
@@ -77,8 +79,10 @@ from pipeline.ec import (
     IntendedRule,
     feedback_reply_window_s,
     intended_mask,
+    intended_probability,
     intended_receivers,
 )
+from pipeline.kalman import ConstantVelocity, predict
 from pipeline.mapper import (
     DPIMapper,
     Initiator,
@@ -129,6 +133,14 @@ class StudyConfig:
     step (:class:`SampledPaths`). ``faults`` (:class:`testbed.faults.FaultConfig`, None: none)
     and ``auth`` (``none``, ``ed25519``, ``hmac``; ``auth_shared_tag_cache``): fault injection and
     authenticated beacons (:mod:`testbed.swarm.trust`).
+
+    ``select_probability``: a DPI sender addresses a mapped track when the probability that it
+    is an intended receiver, under the track's Gaussian estimate predicted to the generation
+    time, is at least this (:func:`pipeline.ec.intended_probability`); None: when the track's
+    mean satisfies the rule (the paper's). Default 0.1, the Bayes decision for a miss costing 9
+    disturbances: select iff P·C_miss ≥ (1 − P)·C_dist ⇔ P ≥ 1/(1 + C_miss/C_dist). The ratio 9
+    is an ASSUMPTION: an unwarned intended receiver risks a collision, and an unintended one
+    only reads a message.
     """
 
     uavs: int = 40
@@ -151,6 +163,7 @@ class StudyConfig:
     faults: FaultConfig | None = None
     auth: str = "none"
     auth_shared_tag_cache: bool = True
+    select_probability: float | None = 0.1
 
     def __post_init__(self):
         if isinstance(self.uavs, bool) or not isinstance(self.uavs, int) or self.uavs < 2:
@@ -175,6 +188,9 @@ class StudyConfig:
             raise ConfigError(f"study.auth must be one of {', '.join(AUTH)}, got {self.auth!r}")
         if self.faults is not None:
             check_targets(self.faults, self.uavs, "study.faults")
+        sp = self.select_probability
+        if sp is not None and not (isinstance(sp, (int, float)) and 0 < sp < 1):
+            raise ConfigError(f"study.select_probability must be None or in (0, 1), got {sp!r}")
 
     @property
     def end_s(self) -> float:
@@ -317,6 +333,7 @@ class MethodSim:
                                      cfg.sensing.gate_m)
             self.sensing = VDSensing(cfg.sensing, swarm.wings, swarm.colours)
             birth = Initiator(sigma_v0=cfg.max_speed / 2)  # the Initiator's documented rule
+            self._cv = ConstantVelocity(cfg.mapper.sigma_a)
             self.mappers = [DPIMapper(cfg.mapper, initiator=birth) for _ in range(n)]
             r = cfg.rule.radius_m
             self.predicate = all_of(behind(cfg.rule.half_angle_rad), approaching(), within(r))
@@ -394,13 +411,14 @@ class MethodSim:
             mapper = self.mappers[s]
             obs, view = self._dpi_view(s, t, mapper)
             sd = mapper.spoof_detector
-            chosen = [tr.d_id for tr in view if tr.d_id is not None
-                      and (sd is None or not sd.is_flagged(tr.d_id)) and self.predicate(tr, obs)]
+            sel = self._selected(view, obs)
+            chosen = [tr.d_id for tr, ok in zip(view, sel, strict=True) if ok
+                      and tr.d_id is not None and (sd is None or not sd.is_flagged(tr.d_id))]
             if self.method == "dpi_ad":
                 chosen += self._ad_only(mapper, obs, t)
             for d in chosen:
                 net.send(s, node_of(d), EC_MSDU_BYTES, payload=k, kind="ec")
-            unmapped = [tr for tr in view if tr.d_id is None and self.predicate(tr, obs)]
+            unmapped = [tr for tr, ok in zip(view, sel, strict=True) if ok and tr.d_id is None]
             if self.probe is not None:
                 self.probe.on_select(k, s, t, mapper, chosen,
                                      bool(unmapped) and self.method == "dpi_fallback", obs, view)
@@ -417,10 +435,27 @@ class MethodSim:
         last VD epoch (up to one VD period earlier) to ``t``."""
         p, v = self.gnss.fix([s], t, self.paths.positions(t)[s], self.paths.velocities(t)[s])
         obs = ObserverState(t, p[0], v[0], float(np.arctan2(v[0, 1], v[0, 0])))
-        view = [tr._replace(t=t, x=np.concatenate([tr.x[:3] + (t - tr.t) * tr.x[3:],
-                                                   tr.x[3:]]))
-                for tr in mapper.tracks]
+        tracks = mapper.tracks
+        if not tracks:
+            return obs, []
+        dt = np.array([t - tr.t for tr in tracks])
+        x, P = predict(np.array([tr.x for tr in tracks]), np.array([tr.P for tr in tracks]),
+                       np.maximum(dt, 0.0), self._cv)
+        view = [tr._replace(t=t, x=x[j], P=P[j]) for j, tr in enumerate(tracks)]
         return obs, view
+
+    def _selected(self, view, obs: ObserverState) -> list[bool]:
+        """Which tracks of ``view`` the sender addresses (:attr:`StudyConfig
+        .select_probability`; ``dpi_confirmed`` also needs ``confirm_hits`` VD updates)."""
+        p = self.cfg.select_probability
+        if p is None or not view:
+            return [bool(self.predicate(tr, obs)) for tr in view]
+        prob = intended_probability(obs.position, obs.velocity, np.array([tr.x for tr in view]),
+                                    np.array([tr.P for tr in view]), self.cfg.rule)
+        ok = prob >= p
+        if self.method == "dpi_confirmed":
+            ok &= np.array([tr.hits >= self.cfg.confirm_hits for tr in view])
+        return ok.tolist()
 
     def _ad_only(self, mapper: DPIMapper, obs: ObserverState, t: float) -> list[str]:
         """``dpi_ad``: D-IDs of the AD P-IDs no track holds (younger than ``ad_max_age``, with

@@ -49,8 +49,9 @@ class SweepSpec:
     (:class:`~testbed.swarm.sensing.SensingConfig`'s ``vd_coverage``) and ``detector_eval``,
     a ``detector_eval.json`` whose camera numbers replace the assumed defaults
     (:meth:`~testbed.swarm.sensing.CameraPerformance.from_eval`); ``faults`` and ``auth``
-    (:class:`~testbed.swarm.study.StudyConfig`'s, :mod:`testbed.swarm.trust`), part of the sweep's
-    identity in ``sweep.json`` like every other field."""
+    (:class:`~testbed.swarm.study.StudyConfig`'s, :mod:`testbed.swarm.trust`) and
+    ``select_probability`` (StudyConfig's; None: the rule on the track's mean), part of the
+    sweep's identity in ``sweep.json`` like every other field."""
 
     uavs: tuple[int, ...] = (40, 60, 80, 100, 120, 140)
     max_speeds: tuple[float, ...] = (20.0, 40.0, 60.0)
@@ -62,6 +63,7 @@ class SweepSpec:
     detector_eval: str | None = None
     faults: FaultConfig | None = None
     auth: str = "none"
+    select_probability: float | None = 0.1
 
     def __post_init__(self):
         if not self.uavs or any(isinstance(u, bool) or int(u) != u or u < 10 for u in self.uavs):
@@ -84,6 +86,9 @@ class SweepSpec:
             raise SweepError(f"sweep.auth must be one of {', '.join(AUTH)}, got {self.auth!r}")
         if self.faults is not None:
             check_targets(self.faults, min(int(u) for u in self.uavs), "sweep.faults")
+        sp = self.select_probability
+        if sp is not None and not (isinstance(sp, int | float) and 0 < sp < 1):
+            raise SweepError(f"sweep.select_probability must be None or in (0, 1), got {sp!r}")
 
     def keys(self) -> list[tuple[int, float, int]]:
         """Every run as (uavs, max_speed, run), in grid order."""
@@ -93,7 +98,8 @@ class SweepSpec:
     def study_config(self, uavs: int, max_speed: float) -> StudyConfig:
         return StudyConfig(uavs=int(uavs), max_speed=float(max_speed),
                            duration_s=self.duration_s, methods=tuple(self.methods),
-                           sensing=self.sensing_config(), faults=self.faults, auth=self.auth)
+                           sensing=self.sensing_config(), faults=self.faults, auth=self.auth,
+                           select_probability=self.select_probability)
 
     def sensing_config(self) -> SensingConfig:
         if self.detector_eval is None:
@@ -116,6 +122,8 @@ class SweepSpec:
             d["faults"] = json.loads(json.dumps(d["faults"]))
         if self.auth == "none":
             del d["auth"]
+        if self.select_probability is None:  # the rule on the mean: folders made before it
+            del d["select_probability"]
         return d
 
 
