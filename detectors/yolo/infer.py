@@ -130,11 +130,15 @@ class UavDetector:
             self._grids[(H, W)] = make_grids(H, W)
         return self._grids[(H, W)]
 
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """The network on a padded batch (B, 3, H, W) → raw predictions (B, N, 5 + C)."""
+        with torch.inference_mode():
+            return self.model(x)
+
     def raw(self, frames: list[np.ndarray]) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
         """Per frame (boxes (K, 4) xyxy px, scores (K,), classes (K,)) after NMS."""
         x, H, W = to_tensor(frames)
-        with torch.inference_mode():
-            out = self.model(x)
+        out = self.forward(x)
         res = postprocess(out, self._grid(H, W), self.nms)
         h, w = frames[0].shape[:2]
         clipped = []

@@ -4,6 +4,10 @@ Rows (``dpi-testbed bench --only detector``):
 - ``detector.latency``: median wall time of :meth:`UavDetector.detect` on one rendered 640×480
   frame (network + decode + NMS), shipped weights, fused BN, with 1 and 2 threads; the baseline is
   the same network unfused (batch norm kept, eager) in the same process.
+- ``detector.latency_onnxruntime``: the same frame through :class:`detectors.yolo.onnx_backend
+  .OnnxDetector` (the fused network exported to ONNX, run by ONNX Runtime with 1 and 2 intra-op
+  threads; decode and NMS shared), against the torch backend with as many threads in the same
+  process. Skipped (no row) when onnxruntime is not installed.
 - ``detector.render``: median ms per synthetic training frame (render + background + effects).
 """
 
@@ -55,6 +59,37 @@ def latency(ctx: BenchContext) -> list[BenchRow]:
                     extra={"threads": n, "parameters": num_parameters(base_model)},
                 )
             )
+    finally:
+        torch.set_num_threads(old)
+    return rows
+
+
+@register("detector")
+def latency_onnxruntime(ctx: BenchContext) -> list[BenchRow]:
+    import importlib.util
+
+    if importlib.util.find_spec("onnxruntime") is None:
+        return []
+    import torch
+
+    from detectors.synth import iter_frames
+    from detectors.yolo.infer import UavDetector, load_weights
+    from detectors.yolo.onnx_backend import OnnxDetector
+
+    frame = next(iter(iter_frames(1, ctx.seed + 12345))).image
+    torch_det = UavDetector(load_weights())
+    rows = []
+    old = torch.get_num_threads()
+    try:
+        for n in (1, 2):
+            torch.set_num_threads(n)
+            onnx_det = OnnxDetector(load_weights(), threads=n)
+            t = median_time(lambda d=onnx_det: d.detect(frame), ctx.repeats(60), warmup=5)
+            tb = median_time(lambda: torch_det.detect(frame), ctx.repeats(60), warmup=5)
+            rows.append(BenchRow("detector", f"latency_onnxruntime_640x480_{n}thread", t * 1e3,
+                                 "ms", tb * 1e3, t / tb,
+                                 note="ONNX Runtime vs torch (fused), same process",
+                                 extra={"threads": n}))
     finally:
         torch.set_num_threads(old)
     return rows

@@ -1,0 +1,39 @@
+"""ONNX Runtime backend (detectors.yolo.onnx_backend) against the torch backend."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from detectors.errors import WeightsError
+from detectors.synth import iter_frames
+from detectors.yolo.infer import UavDetector, load_weights
+from detectors.yolo.onnx_backend import OnnxDetector, export_onnx  # onnxruntime: [test] extra
+
+
+def test_onnx_backend_gives_the_torch_detections():
+    """The same fused network in two runtimes: only float32 round-off of differently ordered
+    sums differs (relative ≈ 1e-6, i.e. ≈ 1e-4 px on a 640 px frame and ≈ 1e-6 in a score), so
+    1e-3 px and 1e-5 are loose bounds that still catch a wrong export (a missing layer, BN not
+    folded the same way, a shifted grid)."""
+    frames = [f.image for f in iter_frames(8, 4242)]
+    torch_det, onnx_det = UavDetector(load_weights()), OnnxDetector(load_weights(), threads=1)
+    n = 0
+    for f in frames:
+        a, b = torch_det.detect(f), onnx_det.detect(f)
+        assert [d.class_id for d in a] == [d.class_id for d in b]
+        for x, y in zip(a, b, strict=True):
+            np.testing.assert_allclose(x.box, y.box, atol=1e-3)
+            assert abs(x.score - y.score) < 1e-5
+        n += len(a)
+    assert n >= 5  # the comparison saw detections, not only empty frames
+
+
+def test_export_pads_to_multiples_of_32_and_bad_threads_raise(tmp_path):
+    import onnxruntime as ort
+
+    path = export_onnx(UavDetector(load_weights()).model, tmp_path / "d.onnx", 70, 100)
+    sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    assert sess.get_inputs()[0].shape == [1, 3, 96, 128]
+    with pytest.raises(WeightsError, match="threads"):
+        OnnxDetector(load_weights(), threads=0)
