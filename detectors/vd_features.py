@@ -96,6 +96,9 @@ if TYPE_CHECKING:
     from detectors.range_head import RangeHead
 
 RANGE_MODEL_PATH = DETECTORS_DIR / "range_model.json"
+CORRELATED_FRACTION = (0.82, 0.64)
+"""ρ (box-size, learned) measured on the held-out set (module docstring, "Correlated and white
+parts of the range error")."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -160,7 +163,7 @@ class RangeModel:
     centre_px: float
     spans_m: tuple[float, ...]
     source: str = ""
-    correlated_fraction: tuple[float, float] = (0.82, 0.64)
+    correlated_fraction: tuple[float, float] = CORRELATED_FRACTION
     """ρ (box-size, learned): the share of σ_ln² that is correlated in time (module docstring)."""
     head: RangeHead | None = dataclasses.field(default=None, compare=False, repr=False)
 
@@ -198,7 +201,7 @@ class RangeModel:
                 float(d["centre_px"]),
                 tuple(d["spans_m"]),
                 d.get("source", ""),
-                tuple(d.get("correlated_fraction", (0.82, 0.64))),
+                tuple(d.get("correlated_fraction", CORRELATED_FRACTION)),
             )
         except (OSError, KeyError, json.JSONDecodeError, TypeError) as exc:
             raise DatasetError(f"range model {path}: unreadable ({exc})") from None

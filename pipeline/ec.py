@@ -27,6 +27,7 @@ Pure numpy; positions [m] and velocities [m/s] in one Cartesian frame (world ENU
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import numpy as np
 
@@ -157,10 +158,14 @@ INTENDED_DRAWS = 256
 _DRAW_SEED = 20261214  # a fixed constant: the draws are common random numbers, not a stream
 
 
+@functools.lru_cache(maxsize=4)
 def _standard_normal_draws(n: int) -> np.ndarray:
-    """(n, 6) fixed antithetic standard-normal draws (n/2 draws and their negatives)."""
+    """(n, 6) fixed antithetic standard-normal draws (n/2 draws and their negatives), made once
+    per n (read-only)."""
     half = np.random.default_rng(_DRAW_SEED).standard_normal((n // 2, 6))
-    return np.concatenate([half, -half])
+    z = np.concatenate([half, -half])
+    z.flags.writeable = False
+    return z
 
 
 def intended_probability(sender_position, sender_velocity, means, covs, rule: IntendedRule,

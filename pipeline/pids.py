@@ -84,8 +84,9 @@ class PolarMeasurement:
     *correlated in time* for one target — a scale ``e^k`` on the true range, ``k`` a slowly
     varying log scale of this std (a camera's range from the box size: the shape factor of one
     attitude and view, the focal-length calibration error); ``sigma_r`` is then only the
-    white part. A mapper with a scale state estimates ``k`` per track; one without folds it
-    back into the range variance (``r²·range_bias_sigma²`` added to ``sigma_r²``)."""
+    white part. The DPI mapper registers ``k`` per VD source against RSSI ranges
+    (:mod:`pipeline.range_scale`); without registration it is folded back into the range
+    variance (:attr:`total_sigma_r`: ``r²·range_bias_sigma²`` added to ``sigma_r²``)."""
 
     r: float
     theta: float

@@ -46,7 +46,6 @@ class _Scale:
     k: float
     P: float
     t: float
-    var: float  # stationary variance σ_k²
 
 
 class RangeScaleRegistration:
@@ -63,14 +62,15 @@ class RangeScaleRegistration:
         return (0.0, math.nan) if s is None else (s.k, s.P)
 
     def _predicted(self, source: str, t: float, var: float) -> _Scale:
-        """The scale of ``source`` predicted to ``t`` (a new record; the filter is unchanged)."""
+        """The scale of ``source`` predicted to ``t`` with stationary variance ``var`` (a new
+        record; the filter is unchanged)."""
         s = self._s.get(source)
         if s is None:
-            return _Scale(0.0, var, t, var)
+            return _Scale(0.0, var, t)
         if not t > s.t:
-            return _Scale(s.k, s.P, s.t, var)
+            return _Scale(s.k, s.P, s.t)
         a = math.exp(-(t - s.t) / self.tau)
-        return _Scale(a * s.k, a * a * s.P + (1.0 - a * a) * var, t, var)
+        return _Scale(a * s.k, a * a * s.P + (1.0 - a * a) * var, t)
 
     def correct(self, pids: list[VDPID], t: float) -> list[VDPID]:
         """``pids`` with every polar measurement that declares a ``range_bias_sigma`` corrected
