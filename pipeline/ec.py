@@ -53,18 +53,23 @@ def intended_mask(sender_position, sender_velocity, positions, velocities,
                   rule: IntendedRule, distances=None) -> np.ndarray:
     """Boolean (k,): which of k candidates satisfy the rule for the sender.
 
-    ``sender_position``, ``sender_velocity``: (3,) [m, m/s]; ``positions``, ``velocities``:
-    (k, 3). A candidate at the sender's horizontal position is not behind it. The caller removes
-    the sender itself from the candidates (or its zero offset makes it fail "behind").
+    ``sender_position``, ``sender_velocity``: (3,) [m, m/s], or (k, 3) for one sender state
+    per candidate; ``positions``, ``velocities``: (k, 3). A candidate at the sender's
+    horizontal position is not behind it. The caller removes the sender itself from the
+    candidates (or its zero offset makes it fail "behind").
     ``distances`` (k,) [m]: if given, the "within" test uses these (e.g. RSSI ranges) instead of
     the distances between the positions.
     """
-    ps = np.asarray(sender_position, float).reshape(3)
-    vs = np.asarray(sender_velocity, float).reshape(3)
     p = np.asarray(positions, float).reshape(-1, 3)
     v = np.asarray(velocities, float).reshape(-1, 3)
     if p.shape != v.shape:
         raise InputError(f"positions {p.shape} and velocities {v.shape} differ in shape")
+    ps = np.asarray(sender_position, float)
+    vs = np.asarray(sender_velocity, float)
+    if ps.shape not in ((3,), p.shape) or vs.shape != ps.shape:
+        raise InputError(f"sender state: (3,) or {p.shape} arrays, got {ps.shape} and "
+                         f"{vs.shape}")
+    vs = np.broadcast_to(vs, p.shape)
     d = p - ps
     if distances is None:
         dist = np.sqrt(np.einsum("ij,ij->i", d, d))
@@ -74,10 +79,10 @@ def intended_mask(sender_position, sender_velocity, positions, velocities,
             raise InputError(f"distances: {dist.shape[0]} values for {p.shape[0]} candidates")
     within = dist <= rule.radius_m
     h = np.hypot(d[:, 0], d[:, 1])
-    heading = np.arctan2(vs[1], vs[0])
-    back = -np.array([np.cos(heading), np.sin(heading)])
+    heading = np.arctan2(vs[:, 1], vs[:, 0])
+    back = -np.stack([np.cos(heading), np.sin(heading)], axis=1)
     with np.errstate(invalid="ignore", divide="ignore"):
-        cos_b = np.where(h > 0, (d[:, :2] @ back) / h, -2.0)
+        cos_b = np.where(h > 0, np.einsum("ij,ij->i", d[:, :2], back) / h, -2.0)
     behind = cos_b >= np.cos(rule.half_angle_rad) - 1e-12
     approaching = np.einsum("ij,ij->i", d, v - vs) < 0
     return within & behind & approaching
@@ -158,26 +163,30 @@ INTENDED_DRAWS = 256
 _DRAW_SEED = 20261214  # a fixed constant: the draws are common random numbers, not a stream
 
 
-@functools.lru_cache(maxsize=4)
-def _standard_normal_draws(n: int) -> np.ndarray:
+@functools.lru_cache(maxsize=8)
+def _standard_normal_draws(n: int, stream: int = 0) -> np.ndarray:
     """(n, 6) fixed antithetic standard-normal draws (n/2 draws and their negatives), made once
-    per n (read-only)."""
-    half = np.random.default_rng(_DRAW_SEED).standard_normal((n // 2, 6))
+    per (n, stream) (read-only); stream 0 for the candidates, 1 for the sender."""
+    half = np.random.default_rng([_DRAW_SEED, stream] if stream else _DRAW_SEED) \
+        .standard_normal((n // 2, 6))
     z = np.concatenate([half, -half])
     z.flags.writeable = False
     return z
 
 
 def intended_probability(sender_position, sender_velocity, means, covs, rule: IntendedRule,
-                         n_draws: int = INTENDED_DRAWS) -> np.ndarray:
+                         n_draws: int = INTENDED_DRAWS, sender_cov=None) -> np.ndarray:
     """P(the rule holds) (k,) for candidates whose state ``[p, v]`` is Gaussian with ``means``
-    (k, 6) [m, m/s] and ``covs`` (k, 6, 6) (a tracker's estimate), the sender's state taken as
-    exact.
+    (k, 6) [m, m/s] and ``covs`` (k, 6, 6) (a tracker's estimate). The sender's state
+    ``[sender_position, sender_velocity]`` is exact, or with ``sender_cov`` (6, 6) Gaussian and
+    independent of the candidates' (e.g. the white part of its own GNSS fix, which the tracks,
+    kept in the frame of its earlier fixes, do not share).
 
     Monte Carlo over ``n_draws`` fixed antithetic standard-normal draws, ``x = μ + L z`` (L the
-    Cholesky factor; a singular covariance is regularised by 1e-9 m² on the diagonal): the same
-    draws for every candidate and call (common random numbers), so the result is deterministic
-    and consumes no random state. Standard error ≤ 0.5/√n_draws (0.031 at 256)."""
+    Cholesky factor; a singular covariance is regularised by 1e-9 m² on the diagonal; the
+    sender's from a second fixed set): the same draws for every candidate and call (common
+    random numbers), so the result is deterministic and consumes no random state. Standard
+    error ≤ 0.5/√n_draws (0.031 at 256)."""
     mu = np.asarray(means, float).reshape(-1, 6)
     S = np.asarray(covs, float).reshape(-1, 6, 6)
     if S.shape[0] != mu.shape[0]:
@@ -194,6 +203,17 @@ def intended_probability(sender_position, sender_velocity, means, covs, rule: In
     except np.linalg.LinAlgError:
         raise InputError("covs: a covariance is not positive semi-definite") from None
     x = mu[:, None, :] + np.einsum("kij,nj->kni", L, _standard_normal_draws(n_draws))
-    m = intended_mask(sender_position, sender_velocity, x[..., :3].reshape(-1, 3),
-                      x[..., 3:].reshape(-1, 3), rule)
+    ps, vs = np.asarray(sender_position, float), np.asarray(sender_velocity, float)
+    if sender_cov is not None:
+        C = np.asarray(sender_cov, float)
+        if C.shape != (6, 6) or not np.isfinite(C).all():
+            raise InputError(f"sender_cov: a finite (6, 6) covariance, got shape {C.shape}")
+        try:
+            Ls = np.linalg.cholesky(0.5 * (C + C.T) + 1e-9 * np.eye(6))
+        except np.linalg.LinAlgError:
+            raise InputError("sender_cov: not positive semi-definite") from None
+        s = np.concatenate([ps.reshape(3), vs.reshape(3)]) + \
+            _standard_normal_draws(n_draws, 1) @ Ls.T  # (n, 6)
+        ps, vs = np.tile(s[:, :3], (k, 1)), np.tile(s[:, 3:], (k, 1))
+    m = intended_mask(ps, vs, x[..., :3].reshape(-1, 3), x[..., 3:].reshape(-1, 3), rule)
     return m.reshape(k, n_draws).mean(axis=1)

@@ -119,6 +119,38 @@ def test_intended_probability_on_the_approach_boundary_is_one_half():
     assert intended_probability(_PS, _VS, mean, cov[None], _RULE)[0] == 0.5
 
 
+def test_intended_probability_with_an_uncertain_sender_matches_independent_sampling():
+    """Oracle: brute-force Monte Carlo with fresh independent draws of the candidate and the
+    sender (200 000 pairs, SE ≤ 0.0011). Candidate 45 m behind and closing, sender position
+    uncertain along the axis (σ = 4 m) and its velocity by 2 m/s: the within and approaching
+    tests are both uncertain. With 4096 fixed draws the SE is ≤ 0.0078; the tolerance is 4 SE
+    of the two combined. Without the sender's uncertainty the answer moves by more than that."""
+    mean = np.array([-45.0, 1.0, 0.0, 10.5, 0.0, 0.0])
+    cov = np.diag([1.0, 1.0, 1.0, 0.25, 0.25, 0.25])
+    sc = np.diag([16.0, 1.0, 1.0, 4.0, 4.0, 1.0])
+    got = intended_probability(_PS, _VS, mean[None], cov[None], _RULE, n_draws=4096,
+                               sender_cov=sc)[0]
+    rng = np.random.default_rng(7)
+    n = 200_000
+    x = mean + rng.standard_normal((n, 6)) @ np.sqrt(cov)
+    s = np.r_[_PS, _VS] + rng.standard_normal((n, 6)) @ np.sqrt(sc)
+    want = intended_mask(s[:, :3], s[:, 3:], x[:, :3], x[:, 3:], _RULE).mean()
+    tol = 4 * np.hypot(0.0078, 0.0011)
+    assert got == pytest.approx(want, abs=tol)
+    exact = intended_probability(_PS, _VS, mean[None], cov[None], _RULE, n_draws=4096)[0]
+    assert abs(exact - want) > tol
+
+
+def test_intended_probability_sender_cov_none_is_the_exact_sender():
+    mean = np.array([[-30.0, 2.0, 0.0, 12.0, 0.5, 0.0]])
+    cov = np.diag([4.0, 4.0, 1.0, 1.0, 1.0, 1.0])[None]
+    a = intended_probability(_PS, _VS, mean, cov, _RULE)
+    b = intended_probability(_PS, _VS, mean, cov, _RULE, sender_cov=np.zeros((6, 6)))
+    np.testing.assert_allclose(a, b, atol=0.01)  # 1e-9 regularisation only
+    with pytest.raises(InputError, match="sender_cov"):
+        intended_probability(_PS, _VS, mean, cov, _RULE, sender_cov=np.eye(3))
+
+
 def test_intended_probability_rejects_bad_inputs():
     with pytest.raises(InputError, match="covariances"):
         intended_probability(_PS, _VS, np.zeros((2, 6)), np.zeros((1, 6, 6)), _RULE)

@@ -392,6 +392,12 @@ class SwarmGnss:
         return pos, vel
 
     @property
+    def fresh_state_cov(self) -> np.ndarray:
+        """(6, 6) covariance [m², m²/s²] of a fix's error that its earlier fixes do not share:
+        the white position and the velocity noise (the bias is nearly common: τ = 300 s)."""
+        return np.diag(np.r_[self.model.white_sigma**2, self.model.velocity_sigma**2])
+
+    @property
     def position_cov(self) -> np.ndarray:
         """(3, 3) covariance [m²] a fix reports: bias² + white² per axis."""
         return np.diag(self.model.bias_sigma**2 + self.model.white_sigma**2)

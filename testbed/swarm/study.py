@@ -196,6 +196,10 @@ class StudyConfig:
     def end_s(self) -> float:
         return self.warmup_s + self.duration_s + self.drain_s
 
+    def mobility(self) -> RandomWaypointConfig:
+        """The run's random waypoint parameters."""
+        return RandomWaypointConfig(box_m=self.box_m, v_min=self.min_speed, v_max=self.max_speed)
+
 
 class SampledPaths:
     """Random-waypoint paths sampled once on a ``dt`` grid so that several simulations see the
@@ -262,9 +266,7 @@ class Swarm:
 def make_swarm(cfg: StudyConfig, seed_seq: np.random.SeedSequence) -> Swarm:
     """Draw the run's shared swarm from ``seed_seq``."""
     s_mob, s_lab, s_ec, s_net, s_bcn, s_gnss, s_vd, s_trust = seed_seq.spawn(8)
-    mob = RandomWaypoint(cfg.uavs, RandomWaypointConfig(box_m=cfg.box_m, v_min=cfg.min_speed,
-                                                        v_max=cfg.max_speed),
-                         np.random.default_rng(s_mob))
+    mob = RandomWaypoint(cfg.uavs, cfg.mobility(), np.random.default_rng(s_mob))
     paths = SampledPaths(mob, cfg.end_s, cfg.path_dt_s)
     if cfg.faults is not None:
         apply_manoeuvres(paths, cfg.faults)
@@ -334,6 +336,9 @@ class MethodSim:
             self.sensing = VDSensing(cfg.sensing, swarm.wings, swarm.colours)
             birth = Initiator(sigma_v0=cfg.max_speed / 2)  # the Initiator's documented rule
             self._cv = ConstantVelocity(cfg.mapper.sigma_a)
+            # the tracks live in the frame of the sender's earlier fixes: its fresh fix at
+            # the message adds the fix's unshared error to the relative state
+            self._sender_cov = self.gnss.fresh_state_cov
             self.mappers = [DPIMapper(cfg.mapper, initiator=birth) for _ in range(n)]
             r = cfg.rule.radius_m
             self.predicate = all_of(behind(cfg.rule.half_angle_rad), approaching(), within(r))
@@ -451,7 +456,8 @@ class MethodSim:
         if p is None or not view:
             return [bool(self.predicate(tr, obs)) for tr in view]
         prob = intended_probability(obs.position, obs.velocity, np.array([tr.x for tr in view]),
-                                    np.array([tr.P for tr in view]), self.cfg.rule)
+                                    np.array([tr.P for tr in view]), self.cfg.rule,
+                                    sender_cov=self._sender_cov)
         ok = prob >= p
         if self.method == "dpi_confirmed":
             ok &= np.array([tr.hits >= self.cfg.confirm_hits for tr in view])
