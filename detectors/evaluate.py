@@ -144,25 +144,55 @@ def evaluate_detections(
     return metrics, matches
 
 
-def evaluate(
-    detector: UavDetector, ds: DetectionDataset, progress: bool = True
-) -> tuple[dict, list[TruthMatch]]:
-    """Run ``detector`` with the AP threshold (score ≥ 0.01) and evaluate (see module docstring)."""
+def reclassify(ds: DetectionDataset, dets: list[ImageDetections], wing,
+               progress: bool = True) -> list[ImageDetections]:
+    """``dets`` with every box's class decided by the second-stage wing head ``wing``
+    (:class:`detectors.wing_head.WingHead`, from the frame and the camera of ``ds``); boxes and
+    scores are kept."""
+    out = []
+    for k, d in enumerate(tqdm(dets, desc="wing head", disable=not progress, unit="frame")):
+        if not len(d.scores):
+            out.append(d)
+            continue
+        frame = ds.image(k)
+        K, R, _ = ds.camera(k)
+        inp = [wing.inputs(frame, b, K, R) for b in d.boxes]
+        p = wing.probabilities(np.stack([c for c, _ in inp]), np.stack([f for _, f in inp]))
+        out.append(ImageDetections(d.boxes, d.scores, p.argmax(axis=1).astype(np.int64)))
+    return out
+
+
+def detections_for_ap(detector: UavDetector, ds: DetectionDataset,
+                      progress: bool = True) -> list[ImageDetections]:
+    """``detector``'s detections on ``ds`` down to the AP threshold (score ≥ 0.01; its own
+    threshold is restored afterwards)."""
     operating = detector.nms.score_threshold
     detector.nms = dataclasses.replace(detector.nms, score_threshold=0.01)
     try:
-        dets = run_detector(detector, ds, progress=progress)
+        return run_detector(detector, ds, progress=progress)
     finally:
         detector.nms = dataclasses.replace(detector.nms, score_threshold=operating)
-    return evaluate_detections(ds, dets, max(operating, 0.01))
+
+
+def evaluate(
+    detector: UavDetector, ds: DetectionDataset, progress: bool = True, wing=None
+) -> tuple[dict, list[TruthMatch]]:
+    """Run ``detector`` with the AP threshold (score ≥ 0.01) and evaluate (see module docstring);
+    with ``wing`` (a :class:`detectors.wing_head.WingHead`) the classes are its decisions."""
+    dets = detections_for_ap(detector, ds, progress)
+    if wing is not None:
+        dets = reclassify(ds, dets, wing, progress)
+    return evaluate_detections(ds, dets, max(detector.nms.score_threshold, 0.01))
 
 
 __all__ = [
     "RANGE_BINS_M",
     "NMSConfig",
     "TruthMatch",
+    "detections_for_ap",
     "evaluate",
     "evaluate_detections",
+    "reclassify",
     "run_detector",
 ]
 

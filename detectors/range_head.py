@@ -247,19 +247,32 @@ def _conv(cin: int, cout: int, stride: int) -> nn.Sequential:
     )
 
 
+def conv_trunk(widths: tuple[int, ...]) -> tuple[nn.Sequential, int]:
+    """3×3 conv + BN + SiLU layers of ``widths`` channels, strides 1, 2, 1, 2, … (each pair
+    halves the crop); returns the trunk and its output channels."""
+    layers, cin = [], 3
+    for k, cout in enumerate(widths):
+        layers.append(_conv(cin, cout, 1 + k % 2))
+        cin = cout
+    return nn.Sequential(*layers), cin
+
+
+def flip_features(features: np.ndarray) -> np.ndarray:
+    """Geometry (…, N_GEOM) of the mirrored crop (x → −x): the centre ray's x/z and the
+    world-up x in the crop change sign."""
+    f = np.array(features, np.float32, copy=True)
+    f[..., 3] = -f[..., 3]
+    f[..., 6] = -f[..., 6]
+    return f
+
+
 class RangeNet(nn.Module):
     """Crop (B, 3, size, size) in [0, 1] and geometry (B, N_GEOM) → (μ, ln σ) (B, 2) of ln g."""
 
     def __init__(self, cfg: HeadConfig | None = None):
         super().__init__()
         self.cfg = cfg or HeadConfig()
-        w = self.cfg.widths
-        strides = [1, 2, 1, 2, 1, 2]
-        layers, cin = [], 3
-        for k, cout in enumerate(w):
-            layers.append(_conv(cin, cout, strides[k % len(strides)]))
-            cin = cout
-        self.trunk = nn.Sequential(*layers)
+        self.trunk, cin = conv_trunk(self.cfg.widths)
         self.mlp = nn.Sequential(
             nn.Linear(cin + N_GEOM, self.cfg.hidden), nn.SiLU(), nn.Linear(self.cfg.hidden, 2)
         )
@@ -354,35 +367,15 @@ class RangeHead:
     # -- files --------------------------------------------------------------------------------
     def save(self, path: str | Path = RANGE_HEAD_PATH) -> Path:
         """Write config, spans, σ scale, info and weights (a dict of tensors; atomic)."""
-        from testbed import atomic
-
-        cfg = self.net.cfg
-        doc = {
-            "format": HEAD_FORMAT,
-            "class_names": list(CLASS_NAMES),
-            "widths": list(cfg.widths),
-            "hidden": cfg.hidden,
-            "crop_size": cfg.crop.size,
-            "crop_margin": cfg.crop.margin,
-            "spans_m": list(self.spans_m),
-            "sigma_scale": self.sigma_scale,
-            "info": self.info,
-            "state_dict": self.net.state_dict(),
-        }
-        with atomic.atomic_path(path) as tmp:
-            torch.save(doc, tmp)
-        return Path(path)
+        return save_crop_net(path, HEAD_FORMAT, self.net, self.info,
+                             spans_m=list(self.spans_m), sigma_scale=self.sigma_scale)
 
     @classmethod
     def load(cls, path: str | Path = RANGE_HEAD_PATH) -> RangeHead:
         path = Path(path)
         doc = read_weights_doc(path, HEAD_FORMAT, "range head")
         try:
-            cfg = HeadConfig(
-                tuple(int(w) for w in doc["widths"]),
-                int(doc["hidden"]),
-                CropConfig(int(doc["crop_size"]), float(doc["crop_margin"])),
-            )
+            cfg = HeadConfig(*crop_net_config(doc))
             net = RangeNet(cfg)
             net.load_state_dict(doc["state_dict"])
             return cls(net, tuple(doc["spans_m"]), float(doc["sigma_scale"]), doc.get("info"))
@@ -390,3 +383,24 @@ class RangeHead:
             raise WeightsError(
                 f"range head {path}: does not fit the model ({str(exc).splitlines()[0]})"
             ) from None
+
+
+def save_crop_net(path: str | Path, fmt: str, net: nn.Module, info: dict, **extra) -> Path:
+    """Write a crop network's file (atomic): ``format``, class names, the config of ``net.cfg``
+    (widths, hidden, crop size and margin), ``extra`` fields, ``info`` and the state dict."""
+    from testbed import atomic
+
+    cfg = net.cfg
+    doc = {"format": fmt, "class_names": list(CLASS_NAMES), "widths": list(cfg.widths),
+           "hidden": cfg.hidden, "crop_size": cfg.crop.size, "crop_margin": cfg.crop.margin,
+           **extra, "info": info, "state_dict": net.state_dict()}
+    with atomic.atomic_path(path) as tmp:
+        torch.save(doc, tmp)
+    return Path(path)
+
+
+def crop_net_config(doc: dict) -> tuple[tuple[int, ...], int, CropConfig]:
+    """(widths, hidden, crop) of a file written by :func:`save_crop_net` (KeyError/TypeError
+    if a field is missing or malformed)."""
+    return (tuple(int(w) for w in doc["widths"]), int(doc["hidden"]),
+            CropConfig(int(doc["crop_size"]), float(doc["crop_margin"])))

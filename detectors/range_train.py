@@ -46,6 +46,7 @@ from detectors.range_head import (
     RangeNet,
     box_geometry,
     crop_from_super,
+    flip_features,
     gaussian_nll,
     ln_shape_factor,
     super_crop,
@@ -258,15 +259,14 @@ def make_inputs(
         f = geom.features.copy()
         if rng is not None and flip_p > 0 and rng.random() < flip_p:
             crop = crop[:, ::-1]
-            f[3] = -f[3]  # centre ray x/z
-            f[6] = -f[6]  # world-up x in the crop
+            f = flip_features(f)
         crops[b] = crop
         feats.append(f)
         ys.append(ln_shape_factor(geom, float(cs.range_m[i]), spans_m[cls]))
     return crops, np.array(feats, np.float32), np.array(ys, np.float32)
 
 
-def _lr(cfg: RangeTrainConfig, step: int, total: int) -> float:
+def lr_schedule(cfg: RangeTrainConfig, step: int, total: int) -> float:
     if step < cfg.warmup_steps:
         return cfg.lr * (step + 1) / cfg.warmup_steps
     t = (step - cfg.warmup_steps) / max(1, total - cfg.warmup_steps)
@@ -349,7 +349,7 @@ def train_head(
         for b in range(steps_per_epoch):
             idx = perm[b * cfg.batch_size : (b + 1) * cfg.batch_size]
             c, f, y = make_inputs(train, idx, cfg.head, spans_m, rng, noise, cfg.flip_p)
-            lr = _lr(cfg, step, total)
+            lr = lr_schedule(cfg, step, total)
             for gr in opt.param_groups:
                 gr["lr"] = lr
             loss = gaussian_nll(net(*to_batch(c, f)), torch.from_numpy(y))
@@ -412,13 +412,49 @@ def train_range_on_splits(
     ``out/data``) the training (seed 101) and validation (seed 202) splits, measure the box noise
     of the detector ``weights`` on the validation split, train, write ``out/range_head.pt``,
     ``out/range_history.csv`` and ``out/range_train_summary.json`` (and ``save_to``)."""
+    cfg = cfg or RangeTrainConfig()
+    out = Path(out)
+    train_set, val_set, noise, info = prepare_splits(out, weights, data_dir, cfg.head,
+                                                     train_frames, val_frames, progress)
+    spans = spans_of_classes()
+    head, history = train_head(train_set, val_set, noise, spans, cfg, seed, progress,
+                               out / "range_history.csv")
+    return head, write_run(head, history, info, out, "range", save_to)
+
+
+def write_run(head, history: list[dict], info: dict, out: Path, prefix: str,
+              save_to: str | Path | None = None) -> Path:
+    """Finish a crop-head run: ``info`` (of :func:`prepare_splits`), the training seconds and the
+    parameter count into ``head.info``; write ``out/{prefix}_head.pt`` and
+    ``out/{prefix}_train_summary.json`` (info and history), and ``save_to``. Returns the path."""
+    head.info.update(info, train_s=round(sum(h["epoch_s"] for h in history), 1),
+                     parameters=head.n_parameters())
+    path = head.save(out / f"{prefix}_head.pt")
+    atomic.write_json(out / f"{prefix}_train_summary.json", {**head.info, "history": history})
+    if save_to is not None:
+        head.save(save_to)
+    return path
+
+
+def prepare_splits(
+    out: Path,
+    weights: str | Path | None,
+    data_dir: str | Path | None,
+    head_cfg: HeadConfig,
+    train_frames: int,
+    val_frames: int,
+    progress: bool = True,
+) -> tuple[CropSet, CropSet, BoxNoise, dict]:
+    """The data of a crop head (range or wing): render (or reuse, under ``data_dir``, default
+    ``out/data``) the training (seed 101) and validation (seed 202) splits, run the detector
+    ``weights`` on the validation split, measure its box noise, and build the training crops
+    (truth boxes) and validation crops (detector boxes). Returns them, the noise and an info
+    dict (weights, splits, data seconds)."""
     from detectors.dataset import ensure_dataset
     from detectors.evaluate import evaluate
     from detectors.yolo.infer import UavDetector
     from detectors.yolo.train import DATA_SEED_TRAIN, DATA_SEED_VAL
 
-    cfg = cfg or RangeTrainConfig()
-    out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     data = Path(data_dir) if data_dir is not None else out / "data"
     t0 = time.perf_counter()
@@ -428,22 +464,12 @@ def train_range_on_splits(
                         DATA_SEED_VAL, progress=progress)
     _, matches = evaluate(UavDetector.load(weights), va, progress=progress)
     noise = measure_box_noise(va, matches)
-    spans = spans_of_classes()
-    train_set = build_crop_set(tr, truth_items(tr), cfg.head, "train crops", progress)
-    val_set = build_crop_set(va, detection_items(matches), cfg.head, "val crops", progress)
-    t_data = time.perf_counter() - t0
-    head, history = train_head(train_set, val_set, noise, spans, cfg, seed, progress,
-                               out / "range_history.csv")
-    head.info.update(
-        weights=str(weights or "shipped"),
-        train_split=f"seed {DATA_SEED_TRAIN}, {train_frames} frames (truth boxes, jittered)",
-        val_split=f"seed {DATA_SEED_VAL}, {val_frames} frames (detector boxes)",
-        data_s=round(t_data, 1),
-        train_s=round(sum(h["epoch_s"] for h in history), 1),
-        parameters=head.n_parameters(),
-    )
-    path = head.save(out / "range_head.pt")
-    atomic.write_json(out / "range_train_summary.json", {**head.info, "history": history})
-    if save_to is not None:
-        head.save(save_to)
-    return head, path
+    train_set = build_crop_set(tr, truth_items(tr), head_cfg, "train crops", progress)
+    val_set = build_crop_set(va, detection_items(matches), head_cfg, "val crops", progress)
+    info = {
+        "weights": str(weights or "shipped"),
+        "train_split": f"seed {DATA_SEED_TRAIN}, {train_frames} frames (truth boxes, jittered)",
+        "val_split": f"seed {DATA_SEED_VAL}, {val_frames} frames (detector boxes)",
+        "data_s": round(time.perf_counter() - t0, 1),
+    }
+    return train_set, val_set, noise, info

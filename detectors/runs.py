@@ -11,15 +11,21 @@ from detectors.dataset import DetectionDataset, ensure_dataset
 from detectors.evaluate import (
     RANGE_BINS_M,
     best_f1_threshold,
-    evaluate,
+    detections_for_ap,
     evaluate_detections,
+    reclassify,
     run_detector,
     vd_errors,
 )
 from detectors.vd_features import RANGE_MODEL_PATH, RangeModel, fit_range_model
+from detectors.wing_head import WING_HEAD_PATH, load_wing
 from detectors.yolo.infer import UavDetector
 from detectors.yolo.train import DATA_SEED_VAL, EVAL_SEED
 from testbed import atomic
+
+WING_KEYS = ("ap50", "ap50_95", "ap50_3_40m", "ap50_95_3_40m", "per_class_ap50", "class_accuracy",
+             "per_class_accuracy")
+"""The metrics of ``detector_eval.json`` repeated under ``"wing_head"`` (classes by the head)."""
 
 
 def _spans() -> tuple[float, ...]:
@@ -115,10 +121,13 @@ def evaluate_on_heldout(
     range_model: str | Path | None = None,
     calibration_seed: int = 7,
     progress: bool = True,
+    wing: str | Path | None = "auto",
 ) -> Path:
     """Render ``frames`` held-out frames (``seed``), evaluate, write ``out/detector_eval.json``
     (metrics of :func:`detectors.evaluate.evaluate_detections`, plus ``vd_errors`` without and
-    with calibration error) and ``out/recall_vs_range.png``."""
+    with calibration error) and ``out/recall_vs_range.png``. ``wing``: the second-stage wing
+    head whose classes are evaluated too, under ``"wing_head"`` (``"auto"``: the shipped
+    :data:`detectors.wing_head.WING_HEAD_PATH` if present; None: not evaluated)."""
     from detectors.yolo.train import DATA_SEED_TRAIN
 
     out = Path(out)
@@ -130,7 +139,14 @@ def evaluate_on_heldout(
         out / f"heldout_s{seed}_n{frames}", frames, seed, progress=progress
     )
     det = UavDetector.load(weights)
-    metrics, matches = evaluate(det, ds, progress=progress)
+    dets = detections_for_ap(det, ds, progress)
+    metrics, matches = evaluate_detections(ds, dets, max(det.nms.score_threshold, 0.01))
+    head = load_wing(wing)
+    if head is not None:
+        m2, _ = evaluate_detections(ds, reclassify(ds, dets, head, progress),
+                                    max(det.nms.score_threshold, 0.01))
+        metrics["wing_head"] = {k: m2[k] for k in WING_KEYS}
+        metrics["wing_head"]["file"] = str(wing if wing != "auto" else WING_HEAD_PATH)
     rm = RangeModel.load(range_model or RANGE_MODEL_PATH)
     metrics["vd_errors_perfect_calibration"] = vd_errors(ds, matches, rm, None)
     metrics["vd_errors_with_calibration_error"] = vd_errors(ds, matches, rm, calibration_seed)

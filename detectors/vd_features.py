@@ -361,17 +361,22 @@ def vd_features(
     model: RangeModel,
     calibration: CalibrationError | None = None,
     sigma: CalibrationSigma | None = None,
+    wing=None,
 ) -> VDFeatures:
     """Features of ``det`` in ``frame`` ((H, W, 3) uint8 RGB) taken with true intrinsics ``K``
     (3, 3) and attitude ``R_wc`` (3, 3, OpenCV camera → ENU). ``calibration``: the observer's
     calibration error (None: perfect calibration). The σ always includes the calibration σ
-    (the observer knows how good its calibration is, not its error)."""
+    (the observer knows how good its calibration is, not its error). ``wing``: a second-stage
+    wing head (:class:`detectors.wing_head.WingHead`) whose class replaces the detector's (and
+    sets the span the range uses); None: the detector's class."""
     cal = calibration or CalibrationError()
     s = sigma or CalibrationSigma()
     Kb, Rb = cal.believed_K(K), cal.believed_R(R_wc)
     box = np.asarray(det.box, float)
     if box.shape != (4,) or not (box[2] > box[0] and box[3] > box[1]):
         raise BoxError(f"vd_features: box must be xyxy with x2 > x1 and y2 > y1, got {det.box}")
+    if wing is not None:
+        det = dataclasses.replace(det, class_id=wing.classify(frame, box, Kb, Rb)[0])
     u, v = (box[0] + box[2]) / 2, (box[1] + box[3]) / 2
     ray = np.array([(u - Kb[0, 2]) / Kb[0, 0], (v - Kb[1, 2]) / Kb[1, 1], 1.0])
     az, el = azimuth_elevation((Rb @ ray)[None])[0]

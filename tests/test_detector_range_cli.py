@@ -22,3 +22,27 @@ def test_cli_train_range_writes_a_loadable_head(tmp_path):
     summary = json.loads((out / "range_train_summary.json").read_text())
     assert summary["box_noise"]["matched_boxes"] >= 10 and summary["train_samples"] > 0
     assert main([*args[:-1], "10"]) == 2  # fewer validation frames than the minimum of 50
+
+
+def test_cli_train_wing_writes_a_loadable_head_and_reuses_the_data(tmp_path):
+    """``train-wing`` on the same kind of tiny split; a second run with ``--data`` pointing at
+    the first run's data renders nothing new and, with the same seed, writes the same weights."""
+    import torch
+
+    from detectors.wing_head import WingHead
+
+    out = tmp_path / "wh"
+    args = ["detector", "train-wing", "--out", str(out), "--epochs", "1", "--train-frames", "16",
+            "--val-frames", "50"]
+    assert main(args) == 0
+    head = WingHead.load(out / "wing_head.pt")
+    with open(out / "wing_history.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 1 and 0.0 <= float(rows[0]["val_accuracy"]) <= 1.0
+    summary = json.loads((out / "wing_train_summary.json").read_text())
+    assert summary["train_samples"] > 0 and summary["parameters"] == head.n_parameters()
+    again = tmp_path / "wh2"
+    assert main([*args[:3], str(again), *args[4:], "--data", str(out / "data")]) == 0
+    assert not (again / "data").exists()
+    a, b = head.net.state_dict(), WingHead.load(again / "wing_head.pt").net.state_dict()
+    assert all(torch.equal(a[k], b[k]) for k in a)

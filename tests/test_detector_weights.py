@@ -86,6 +86,49 @@ def test_cli_train_resume_and_eval(tmp_path, capsys):
                 "vd_errors_perfect_calibration", "vd_errors_with_calibration_error"):
         assert key in doc
     assert [b["range_m"] for b in doc["recall_by_range"]] == [[3, 10], [10, 20], [20, 40], [40, 80]]
+    assert {"class_accuracy", "ap50_3_40m", "file"} <= set(doc["wing_head"])  # the shipped head
     assert (ev / "recall_vs_range.png").exists()
     assert main(["detector", "eval", "--out", str(ev), "--frames", "5", "--seed", "101"]) == 2
     assert "training/validation seed" in capsys.readouterr().err
+
+
+def test_shipped_wing_head_on_fresh_frames(small_set):
+    """The second-stage wing head (``assets/detectors/wing_head.pt``) on the same 48 fresh
+    frames. On 800 held-out frames it classifies 0.963 of the detector's true positives right
+    (the detector alone 0.946, MODEL_CARD.md); with ≈ 45 true positives here the binomial σ is
+    √(0.963·0.037/45) ≈ 0.028, so the bound 0.88 is ≈ 3σ under it. Also the file's budget."""
+    from detectors.wing_head import WING_HEAD_PATH, WingHead
+
+    assert WING_HEAD_PATH.stat().st_size <= 2 * 1024 * 1024
+    head = WingHead.load()
+    assert head.n_parameters() <= 500_000
+    metrics, matches = evaluate(UavDetector.load(), small_set, progress=False, wing=head)
+    tp = [m for m in matches if m.matched and not m.ignore]
+    assert len(tp) >= 30
+    assert sum(m.det_class == m.class_id for m in tp) / len(tp) >= 0.88, metrics
+
+
+def test_vd_features_take_the_wing_heads_class(small_set):
+    """Given a detection with the wrong class, ``vd_features(..., wing=head)`` reports the head's
+    class (and with it the span for the range) for clean targets at 3–20 m, where the head is
+    right on every held-out target (MODEL_CARD.md); without the head the wrong class stays."""
+    from detectors.vd_features import RangeModel, vd_features
+    from detectors.wing_head import WingHead
+
+    head, model = WingHead.load(), RangeModel.load()
+    n = 0
+    for k in range(len(small_set)):
+        frame = small_set.image(k)
+        K, R, _ = small_set.camera(k)
+        for a in small_set.annotations[k]:
+            if a.ignore or a.visible_fraction < 0.95 or not 3 <= a.range_m < 20:
+                continue
+            b = a.box
+            if b[0] <= 1 or b[1] <= 1 or b[2] >= frame.shape[1] - 2 or b[3] >= frame.shape[0] - 2:
+                continue
+            wrong = Detection(tuple(float(x) for x in b), 0.9, 1 - a.class_id)
+            assert vd_features(wrong, frame, K, R, model).class_id == 1 - a.class_id
+            got = vd_features(wrong, frame, K, R, model, wing=head)
+            assert got.class_id == a.class_id, (k, a.range_m)
+            n += 1
+    assert n >= 5

@@ -7,8 +7,11 @@
 - ``train-range --out DIR [--weights] [--data] [--seed] [--epochs]``: the learned range head
   (:mod:`detectors.range_train`) → ``range_head.pt``, ``range_history.csv``,
   ``range_train_summary.json``.
-- ``eval --out DIR [--weights] [--frames] [--seed]``: a fresh held-out set (seed never used in
-  training) → ``DIR/detector_eval.json`` and ``DIR/recall_vs_range.png``.
+- ``train-wing --out DIR [--weights] [--data] [--seed] [--epochs]``: the second-stage wing-type
+  classifier (:mod:`detectors.wing_train`) → ``wing_head.pt``, ``wing_history.csv``,
+  ``wing_train_summary.json``.
+- ``eval --out DIR [--weights] [--wing] [--frames] [--seed]``: a fresh held-out set (seed never
+  used in training) → ``DIR/detector_eval.json`` and ``DIR/recall_vs_range.png``.
 """
 
 from __future__ import annotations
@@ -102,6 +105,36 @@ def train_range(
     )
 
 
+@detector_app.command("train-wing")
+def train_wing(
+    out: Path = typer.Option(..., help="Run folder (wing_head.pt, history, summary)."),
+    weights: Path = typer.Option(None, help="Detector weights whose boxes are measured "
+                                 "(default: the shipped weights)."),
+    data: Path = typer.Option(None, help="Dataset cache folder (default DIR/data); the "
+                              "detector's train/ val splits are reused when present."),
+    seed: int = typer.Option(0, help="Seed of the initial weights, jitter and batches."),
+    epochs: int = typer.Option(None, min=1, help="Epochs (default: the recipe's)."),
+    train_frames: int = typer.Option(8000, min=1, help="Training frames (seed 101)."),
+    val_frames: int = typer.Option(600, min=50, help="Validation frames (seed 202)."),
+) -> None:
+    """Train the second-stage wing-type classifier on rectified crops of training-split truth
+    boxes (detector-like jitter measured on the validation split)."""
+    import dataclasses
+
+    import torch
+
+    from detectors.wing_train import WingTrainConfig, train_wing_on_splits
+
+    torch.set_num_threads(1)  # the recipe's reproducibility holds for one thread
+    cfg = WingTrainConfig()
+    if epochs is not None:
+        cfg = dataclasses.replace(cfg, epochs=epochs)
+    head, path = train_wing_on_splits(out, weights, data, seed, cfg, train_frames, val_frames)
+    v = head.info["val"]
+    typer.echo(f"validation (detector boxes): wing-type accuracy {v['val_accuracy']:.4f} "
+               f"(the detector's own {v['val_accuracy_detector']:.4f}); wrote {path}")
+
+
 @detector_app.command("eval")
 def eval_cmd(
     out: Path = typer.Option(..., help="Folder for detector_eval.json and the plot."),
@@ -110,9 +143,12 @@ def eval_cmd(
     seed: int = typer.Option(909, help="Held-out generator seed (never used in training)."),
     range_model: Path = typer.Option(None, help="range_model.json (default: the shipped one)."),
     calibration_seed: int = typer.Option(7, help="Seed of the per-frame calibration errors."),
+    wing: Path = typer.Option(None, help="Second-stage wing head (default: the shipped one; "
+                              "its classes are reported under 'wing_head')."),
 ) -> None:
     """Evaluate on a fresh held-out set: AP, recall per distance bin, wing type, VD errors."""
     from detectors.runs import evaluate_on_heldout
 
-    path = evaluate_on_heldout(out, weights, frames, seed, range_model, calibration_seed)
+    path = evaluate_on_heldout(out, weights, frames, seed, range_model, calibration_seed,
+                               wing=wing or "auto")
     typer.echo(f"wrote {path}")
