@@ -148,7 +148,8 @@ def reclassify(ds: DetectionDataset, dets: list[ImageDetections], wing,
                progress: bool = True) -> list[ImageDetections]:
     """``dets`` with every box's class decided by the second-stage wing head ``wing``
     (:class:`detectors.wing_head.WingHead`, from the frame and the camera of ``ds``); boxes and
-    scores are kept."""
+    scores are kept (so a box's score is still P(obj)·P(the detector's class)). A box that the
+    frame clipping left empty keeps the detector's class."""
     out = []
     for k, d in enumerate(tqdm(dets, desc="wing head", disable=not progress, unit="frame")):
         if not len(d.scores):
@@ -156,9 +157,14 @@ def reclassify(ds: DetectionDataset, dets: list[ImageDetections], wing,
             continue
         frame = ds.image(k)
         K, R, _ = ds.camera(k)
-        inp = [wing.inputs(frame, b, K, R) for b in d.boxes]
-        p = wing.probabilities(np.stack([c for c, _ in inp]), np.stack([f for _, f in inp]))
-        out.append(ImageDetections(d.boxes, d.scores, p.argmax(axis=1).astype(np.int64)))
+        b = np.asarray(d.boxes, float)
+        ok = np.flatnonzero((b[:, 2] > b[:, 0]) & (b[:, 3] > b[:, 1]))  # clipping can empty one
+        cls = np.asarray(d.classes, np.int64).copy()
+        if ok.size:
+            inp = [wing.inputs(frame, b[i], K, R) for i in ok]
+            p = wing.probabilities(np.stack([c for c, _ in inp]), np.stack([f for _, f in inp]))
+            cls[ok] = p.argmax(axis=1)
+        out.append(ImageDetections(d.boxes, d.scores, cls))
     return out
 
 

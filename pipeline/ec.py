@@ -66,6 +66,8 @@ def intended_mask(sender_position, sender_velocity, positions, velocities,
         raise InputError(f"positions {p.shape} and velocities {v.shape} differ in shape")
     ps = np.asarray(sender_position, float)
     vs = np.asarray(sender_velocity, float)
+    if ps.shape == (1, 3) and vs.shape == (1, 3):  # one sender as a row: every candidate's
+        ps, vs = ps[0], vs[0]
     if ps.shape not in ((3,), p.shape) or vs.shape != ps.shape:
         raise InputError(f"sender state: (3,) or {p.shape} arrays, got {ps.shape} and "
                          f"{vs.shape}")
@@ -186,7 +188,8 @@ def intended_probability(sender_position, sender_velocity, means, covs, rule: In
     Cholesky factor; a singular covariance is regularised by 1e-9 m² on the diagonal; the
     sender's from a second fixed set): the same draws for every candidate and call (common
     random numbers), so the result is deterministic and consumes no random state. Standard
-    error ≤ 0.5/√n_draws (0.031 at 256)."""
+    error ≤ 0.5/√(n_draws/2) (0.044 at 256; the mean of n/2 antithetic pair means, each of
+    variance ≤ 1/4)."""
     mu = np.asarray(means, float).reshape(-1, 6)
     S = np.asarray(covs, float).reshape(-1, 6, 6)
     if S.shape[0] != mu.shape[0]:

@@ -50,6 +50,23 @@ def test_prediction_is_the_same_for_a_crop_and_its_mirror(rng):
     assert not torch.allclose(a, b, atol=1e-4)
 
 
+def test_flip_features_is_the_geometry_of_the_mirrored_scene(rng):
+    """Oracle: the mirror image of the scene. Mirroring x about the principal point maps the box
+    to [2cx − x2, y1, 2cx − x1, y2] and the camera frame by M = diag(−1, 1, 1), so its attitude
+    becomes R·M; ``box_geometry`` of that scene must equal ``flip_features`` of the original
+    (the crop flip of training and test-time averaging relies on it)."""
+    cx, M = K[0, 2], np.diag([-1.0, 1.0, 1.0])
+    for _ in range(20):
+        R = gimbal_rotation(rng.uniform(-0.6, 0.6), rng.uniform(-0.5, 0.5), rng.uniform(-3, 3))
+        x1, y1 = rng.uniform(20, 560), rng.uniform(20, 400)
+        box = np.array([x1, y1, x1 + rng.uniform(3, 60), y1 + rng.uniform(3, 60)])
+        mirrored = np.array([2 * cx - box[2], box[1], 2 * cx - box[0], box[3]])
+        f = box_geometry(box, 1, K, R, (480, 640)).features
+        fm = box_geometry(mirrored, 1, K, R @ M, (480, 640)).features
+        np.testing.assert_allclose(flip_features(f), fm, atol=1e-5)
+        assert not np.allclose(f, fm, atol=1e-5)  # the mirror does change the geometry
+
+
 def test_appearance_features_drop_the_detector_class():
     g0 = box_geometry(np.array([100.0, 100, 140, 130]), 0, K, R_LEVEL, (480, 640))
     g1 = box_geometry(np.array([100.0, 100, 140, 130]), 1, K, R_LEVEL, (480, 640))
@@ -108,7 +125,11 @@ def test_training_learns_a_visible_class(rng):
     noise = BoxNoise(rng.normal(0, 0.02, (50, 4)), np.full(50, np.log(40.0)), np.eye(2) * 25)
     train, val = _toy_set(rng, 256), _toy_set(rng, 64)
     cfg = WingTrainConfig(epochs=10, batch_size=32, warmup_steps=4, net=SMALL)
+    threads = torch.get_num_threads()
     torch.set_num_threads(1)
-    _, hist = train_wing(train, val, noise, cfg, seed=0, progress=False)
+    try:
+        _, hist = train_wing(train, val, noise, cfg, seed=0, progress=False)
+    finally:
+        torch.set_num_threads(threads)
     assert hist[-1]["val_accuracy"] >= 0.95
     assert hist[-1]["train_loss"] < hist[0]["train_loss"]

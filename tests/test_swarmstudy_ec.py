@@ -121,24 +121,33 @@ def test_intended_probability_on_the_approach_boundary_is_one_half():
 
 def test_intended_probability_with_an_uncertain_sender_matches_independent_sampling():
     """Oracle: brute-force Monte Carlo with fresh independent draws of the candidate and the
-    sender (200 000 pairs, SE ≤ 0.0011). Candidate 45 m behind and closing, sender position
-    uncertain along the axis (σ = 4 m) and its velocity by 2 m/s: the within and approaching
-    tests are both uncertain. With 4096 fixed draws the SE is ≤ 0.0078; the tolerance is 4 SE
-    of the two combined. Without the sender's uncertainty the answer moves by more than that."""
-    mean = np.array([-45.0, 1.0, 0.0, 10.5, 0.0, 0.0])
+    sender (200 000 pairs per candidate, SE ≤ 0.0011). Four candidates behind the sender at
+    45–48 m with different closing speeds; the sender's position is uncertain along the axis
+    (σ = 4 m) and its velocity by 2 m/s, so the within and approaching tests are both
+    uncertain. With 4096 fixed antithetic draws the SE is ≤ 0.5/√2048 = 0.011; the tolerance
+    is 4 SE of the two combined. Each candidate is checked on its own (a wrong pairing of sender
+    and candidate draws would mix them up), and for the first the exact-sender answer is
+    further from the oracle than the tolerance."""
+    means = np.array([[-45.0, 1.0, 0.0, 10.5, 0.0, 0.0],
+                      [-48.0, -2.0, 1.0, 12.0, 0.0, 0.0],
+                      [-46.0, 3.0, 0.0, 9.5, 0.5, 0.0],
+                      [-47.0, 0.0, -1.0, 11.0, 0.0, 0.3]])
     cov = np.diag([1.0, 1.0, 1.0, 0.25, 0.25, 0.25])
     sc = np.diag([16.0, 1.0, 1.0, 4.0, 4.0, 1.0])
-    got = intended_probability(_PS, _VS, mean[None], cov[None], _RULE, n_draws=4096,
-                               sender_cov=sc)[0]
+    got = intended_probability(_PS, _VS, means, np.broadcast_to(cov, (4, 6, 6)), _RULE,
+                               n_draws=4096, sender_cov=sc)
     rng = np.random.default_rng(7)
     n = 200_000
-    x = mean + rng.standard_normal((n, 6)) @ np.sqrt(cov)
-    s = np.r_[_PS, _VS] + rng.standard_normal((n, 6)) @ np.sqrt(sc)
-    want = intended_mask(s[:, :3], s[:, 3:], x[:, :3], x[:, 3:], _RULE).mean()
-    tol = 4 * np.hypot(0.0078, 0.0011)
-    assert got == pytest.approx(want, abs=tol)
-    exact = intended_probability(_PS, _VS, mean[None], cov[None], _RULE, n_draws=4096)[0]
-    assert abs(exact - want) > tol
+    tol = 4 * np.hypot(0.011, 0.0011)
+    want = []
+    for mean in means:
+        x = mean + rng.standard_normal((n, 6)) @ np.sqrt(cov)
+        s = np.r_[_PS, _VS] + rng.standard_normal((n, 6)) @ np.sqrt(sc)
+        want.append(intended_mask(s[:, :3], s[:, 3:], x[:, :3], x[:, 3:], _RULE).mean())
+    np.testing.assert_allclose(got, want, atol=tol)
+    assert np.ptp(want) > 2 * tol  # the candidates differ: a mix-up would show
+    exact = intended_probability(_PS, _VS, means[:1], cov[None], _RULE, n_draws=4096)[0]
+    assert abs(exact - want[0]) > tol
 
 
 def test_intended_probability_sender_cov_none_is_the_exact_sender():

@@ -105,6 +105,9 @@ def test_select_probability_is_part_of_the_sweep_identity():
     selection, and vice versa; the StudyConfig gets the value."""
     assert "select_probability" not in SweepSpec(select_probability=None).to_json()
     assert SweepSpec().to_json()["select_probability"] == 0.1
+    # P(intended) now includes the sender's fix error: folders of the earlier model differ
+    assert SweepSpec().to_json()["selection_model"] == "track-and-sender-fix"
+    assert "selection_model" not in SweepSpec(select_probability=None).to_json()
     assert SweepSpec(select_probability=0.3).study_config(40, 20.0).select_probability == 0.3
     with pytest.raises(SweepError, match="select_probability"):
         SweepSpec(select_probability=1.0)

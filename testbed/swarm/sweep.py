@@ -42,6 +42,12 @@ class SweepError(SwarmError):
     """A sweep definition is invalid or does not match the folder's existing sweep."""
 
 
+SELECTION_MODEL = "track-and-sender-fix"
+"""What P(intended) accounts for (:func:`pipeline.ec.intended_probability` with the sender's
+``sender_cov``), written to ``sweep.json`` with ``select_probability``: a folder of runs made
+when the sender's fix was taken as exact does not resume under the current model."""
+
+
 @dataclasses.dataclass(frozen=True)
 class SweepSpec:
     """A sweep: the grid ``uavs`` × ``max_speeds`` [m/s], ``runs`` per cell, ``duration_s`` [s]
@@ -124,6 +130,8 @@ class SweepSpec:
             del d["auth"]
         if self.select_probability is None:  # the rule on the mean: folders made before it
             del d["select_probability"]
+        else:  # P(intended) with the sender's own fix error: folders made before it differ
+            d["selection_model"] = SELECTION_MODEL
         return d
 
 
