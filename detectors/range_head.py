@@ -308,7 +308,20 @@ class RangeEstimate:
     truncated: bool
 
 
-class RangeHead:
+class CropNetHead:
+    """What a head built on a crop network (``self.net`` with a ``cfg.crop``) shares."""
+
+    net: nn.Module
+
+    @property
+    def crop(self) -> CropConfig:
+        return self.net.cfg.crop
+
+    def n_parameters(self) -> int:
+        return sum(p.numel() for p in self.net.parameters())
+
+
+class RangeHead(CropNetHead):
     """The learned estimator: ``RangeHead.load().estimate(frame, box, class_id, K, R_wc)``.
 
     ``sigma_scale`` multiplies the network's σ (one factor fitted on the validation split's
@@ -329,13 +342,6 @@ class RangeHead:
         self.spans_m = tuple(float(s) for s in spans_m)
         self.sigma_scale = float(sigma_scale)
         self.info = dict(info or {})
-
-    @property
-    def crop(self) -> CropConfig:
-        return self.net.cfg.crop
-
-    def n_parameters(self) -> int:
-        return sum(p.numel() for p in self.net.parameters())
 
     def inputs(
         self, frame: np.ndarray, box: np.ndarray, class_id: int, K: np.ndarray, R_wc: np.ndarray

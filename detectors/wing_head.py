@@ -25,6 +25,7 @@ from detectors.errors import ModelConfigError, WeightsError
 from detectors.range_head import (
     N_GEOM,
     CropConfig,
+    CropNetHead,
     box_geometry,
     check_frame,
     conv_trunk,
@@ -82,19 +83,12 @@ def appearance_features(features: np.ndarray) -> np.ndarray:
     return np.asarray(features, np.float32)[..., :N_APPEARANCE_GEOM]
 
 
-class WingHead:
+class WingHead(CropNetHead):
     """``WingHead.load().classify(frame, box, K, R_wc)`` → (class id, P(class) (C,))."""
 
     def __init__(self, net: WingNet, info: dict | None = None):
         self.net = net.eval()
         self.info = dict(info or {})
-
-    @property
-    def crop(self) -> CropConfig:
-        return self.net.cfg.crop
-
-    def n_parameters(self) -> int:
-        return sum(p.numel() for p in self.net.parameters())
 
     def inputs(self, frame: np.ndarray, box: np.ndarray, K: np.ndarray,
                R_wc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
