@@ -378,17 +378,10 @@ class RangeHead(CropNetHead):
 
     @classmethod
     def load(cls, path: str | Path = RANGE_HEAD_PATH) -> RangeHead:
-        path = Path(path)
-        doc = read_weights_doc(path, HEAD_FORMAT, "range head")
-        try:
-            cfg = HeadConfig(*crop_net_config(doc))
-            net = RangeNet(cfg)
-            net.load_state_dict(doc["state_dict"])
-            return cls(net, tuple(doc["spans_m"]), float(doc["sigma_scale"]), doc.get("info"))
-        except (KeyError, TypeError, RuntimeError) as exc:
-            raise WeightsError(
-                f"range head {path}: does not fit the model ({str(exc).splitlines()[0]})"
-            ) from None
+        return load_crop_net(
+            path, HEAD_FORMAT, "range head", HeadConfig, RangeNet,
+            lambda net, doc: cls(net, tuple(doc["spans_m"]), float(doc["sigma_scale"]),
+                                 doc.get("info")))
 
 
 def save_crop_net(path: str | Path, fmt: str, net: nn.Module, info: dict, **extra) -> Path:
@@ -410,3 +403,19 @@ def crop_net_config(doc: dict) -> tuple[tuple[int, ...], int, CropConfig]:
     if a field is missing or malformed)."""
     return (tuple(int(w) for w in doc["widths"]), int(doc["hidden"]),
             CropConfig(int(doc["crop_size"]), float(doc["crop_margin"])))
+
+
+def load_crop_net(path: str | Path, fmt: str, what: str, cfg_cls, net_cls, make):
+    """Read a file of :func:`save_crop_net` (format ``fmt``), build ``net_cls(cfg_cls(widths,
+    hidden, crop))`` with its weights and return ``make(net, doc)``; a file that does not fit
+    raises :class:`WeightsError` naming ``what`` and the path."""
+    path = Path(path)
+    doc = read_weights_doc(path, fmt, what)
+    try:
+        net = net_cls(cfg_cls(*crop_net_config(doc)))
+        net.load_state_dict(doc["state_dict"])
+        return make(net, doc)
+    except (KeyError, TypeError, RuntimeError) as exc:
+        raise WeightsError(
+            f"{what} {path}: does not fit the model ({str(exc).splitlines()[0]})"
+        ) from None

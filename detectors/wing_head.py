@@ -21,7 +21,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from detectors.errors import ModelConfigError, WeightsError
+from detectors.errors import ModelConfigError
 from detectors.range_head import (
     N_GEOM,
     CropConfig,
@@ -30,13 +30,12 @@ from detectors.range_head import (
     check_frame,
     conv_trunk,
     crop_from_super,
-    crop_net_config,
     flip_features,
+    load_crop_net,
     save_crop_net,
     super_crop,
     to_batch,
 )
-from detectors.yolo.infer import read_weights_doc
 from detectors.yolo.model import CLASS_NAMES
 from testbed.paths import DETECTORS_DIR
 
@@ -124,17 +123,8 @@ class WingHead(CropNetHead):
 
     @classmethod
     def load(cls, path: str | Path = WING_HEAD_PATH) -> WingHead:
-        path = Path(path)
-        doc = read_weights_doc(path, WING_FORMAT, "wing head")
-        try:
-            cfg = WingConfig(*crop_net_config(doc))
-            net = WingNet(cfg)
-            net.load_state_dict(doc["state_dict"])
-            return cls(net, doc.get("info"))
-        except (KeyError, TypeError, RuntimeError) as exc:
-            raise WeightsError(
-                f"wing head {path}: does not fit the model ({str(exc).splitlines()[0]})"
-            ) from None
+        return load_crop_net(path, WING_FORMAT, "wing head", WingConfig, WingNet,
+                             lambda net, doc: cls(net, doc.get("info")))
 
 
 def load_wing(wing: str | Path | None = "auto") -> WingHead | None:
