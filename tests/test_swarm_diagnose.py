@@ -101,3 +101,68 @@ def test_selection_sees_the_geometry_at_generation_not_at_the_last_vd_epoch():
                            max_speed=50.0)
     assert np.linalg.norm(p_epoch[1] - p_epoch[0]) > 25.0
     assert (row["ri"], row["ni"], row["ru"]) == (1, 0, 0), dict(b.missed)
+
+
+def _dpi_ad_sim(**kw):
+    p0 = np.array([[300, 300, 50], [280, 300, 75], [330, 300, 50]], float)
+    v = np.array([[10, 0, 0], [12, 0, 0], [10, 0, 0]], float)
+    cfg = StudyConfig(uavs=3, duration_s=1.0, warmup_s=2.0, drain_s=0.5, methods=("dpi_ad",),
+                      ec_per_s=1, **kw)
+    sw = Swarm(LinearMotion(p0, v), ["quad", "hex", "quad"], ["black", "white", "red"],
+               [(2.5, 0)], tuple(np.random.SeedSequence(7).spawn(4)))
+    return MethodSim(cfg, sw, "dpi_ad")
+
+
+def test_beacon_candidate_covariance_is_the_gnss_error_of_the_relative_state():
+    # Oracle: the GNSS generator itself (SwarmGnss, stationary bias + white + velocity noise).
+    # Neighbour j beacons at t_b = 1.2 s; the sender takes its own fix at t = 2.0 s; j flies
+    # straight (σ_a → 0 so the CV model adds nothing). The error of (beacon extrapolated to t
+    # − own fix) against the truth must have covariance ad_candidates' P + sender_cov (the
+    # fresh part that intended_probability draws for the sender). Bound per entry: 5 SE of a
+    # sample covariance, √((Σ_ii Σ_jj + Σ_ij²)/M).
+    from pipeline.pids import ADPID
+    from testbed.swarm.sensing import SwarmGnss
+
+    sim = _dpi_ad_sim(mapper=MapperConfig(sigma_a=1e-6, bim_position_gate=0.9999))
+    model = sim.gnss.model
+    M, tb, t = 40_000, 1.2, 2.0
+    pj, vj = np.array([280.0, 300, 75]), np.array([12.0, -3, 1])
+    ps, vs = np.array([300.0, 300, 50]), np.array([10.0, 0, 0])
+    g = SwarmGnss(2 * M, model, np.random.default_rng(11))
+    bp, bv = g.fix(np.arange(M), tb, np.tile(pj, (M, 1)), np.tile(vj, (M, 1)))
+    sp, sv = g.fix(np.arange(M, 2 * M), t, np.tile(ps, (M, 1)), np.tile(vs, (M, 1)))
+    rel_hat = np.hstack([bp + (t - tb) * bv - sp, bv - sv])
+    rel_true = np.r_[pj + (t - tb) * vj - ps, vj - vs]
+    emp = np.cov((rel_hat - rel_true).T)
+    beacon = ADPID("10.0.0.2", tb, pj, sim.gnss.position_cov, vj, sim.gnss.velocity_cov)
+    x, P = sim.ad_candidates([beacon], t)
+    assert np.allclose(x[0], np.r_[pj + (t - tb) * vj, vj])
+    model_cov = P[0] + sim.gnss.fresh_state_cov
+    se = np.sqrt((np.outer(np.diag(model_cov), np.diag(model_cov)) + model_cov**2) / M)
+    assert np.all(np.abs(emp - model_cov) <= 5 * se)
+    # the bound can fail: leaving out the sender's own bias (the tracks' frame) breaks it
+    without_own_bias = model_cov.copy()
+    without_own_bias[:3, :3] -= np.diag(model.bias_sigma**2)
+    assert not np.all(np.abs(emp - without_own_bias) <= 5 * se)
+
+
+def test_dpi_ad_selects_a_beacon_only_neighbour_by_probability_like_its_tracks():
+    # A beacon-only neighbour 51 m behind at the message (rule radius 50 m; its 0.1 s old
+    # beacon extrapolated at 12 m/s), closing in at 2 m/s: on its mean it is
+    # outside R, but with the relative GNSS error (σ ≈ 2.2 m horizontally) P(within) ≈ 0.3,
+    # above select_probability 0.1, as for a track. At 60 m (P ≈ 0) neither rule takes it.
+    from pipeline.mapper import DPIMapper
+    from pipeline.pids import ADPID, ObserverState
+
+    for sp, at_51, at_60 in ((0.1, True, False), (None, False, False)):
+        sim = _dpi_ad_sim(select_probability=sp)
+        got = []
+        for dist in (51.0, 60.0):
+            t = 2.0
+            obs = ObserverState(t, np.array([300.0, 300, 50]), np.array([10.0, 0, 0]), 0.0)
+            b = ADPID("10.0.0.2", t - 0.1, np.array([300.0 - dist - 1.2, 300, 50]),  # at t: dist
+                      sim.gnss.position_cov, np.array([12.0, 0, 0]), sim.gnss.velocity_cov)
+            mapper = DPIMapper(sim.cfg.mapper)
+            mapper.step(t, obs, [], [b])
+            got.append(sim._ad_only(mapper, obs, t) == ["10.0.0.2"])
+        assert got == [at_51, at_60], sp

@@ -108,6 +108,12 @@ def test_select_probability_is_part_of_the_sweep_identity():
     # P(intended) now includes the sender's fix error: folders of the earlier model differ
     assert SweepSpec().to_json()["selection_model"] == "track-and-sender-fix"
     assert "selection_model" not in SweepSpec(select_probability=None).to_json()
+    # dpi_ad's beacon-only neighbours are chosen by P(intended) too: only its folders differ
+    assert "ad_selection_model" not in SweepSpec().to_json()
+    ad = SweepSpec(methods=("broadcast", "dpi_ad")).to_json()
+    assert ad["ad_selection_model"] == "beacon-probability"
+    assert "ad_selection_model" not in SweepSpec(methods=("dpi_ad",),
+                                                 select_probability=None).to_json()
     assert SweepSpec(select_probability=0.3).study_config(40, 20.0).select_probability == 0.3
     with pytest.raises(SweepError, match="select_probability"):
         SweepSpec(select_probability=1.0)

@@ -56,8 +56,11 @@ traffic must not load each other's channel), with the same network, beacon and G
 - ``dpi_ad``: ``dpi`` plus the AD-only neighbours: the D-IDs in the sender's AD table that no
   track holds (neighbours its VD does not see — above the cameras' elevation band, beyond the
   radar — or has not mapped), chosen by the same rule applied to their latest beacon
-  (younger than ``ad_max_age``) extrapolated to the generation time. It uses only what the
-  mapper already holds (no exchange); an AD-only neighbour's GNSS error is not reduced by VD.
+  (younger than ``ad_max_age``) extrapolated to the generation time: with
+  ``select_probability``, when P(intended) under the beacon's Gaussian reaches it
+  (:meth:`MethodSim.ad_candidates`: the neighbour's whole GNSS error and the sender's own
+  bias, predicted with the tracks' CV model), as for a track. It uses only what the mapper
+  already holds (no exchange); an AD-only neighbour's GNSS error is not reduced by VD.
 
 Message sizes: EC message 264-byte MSDU (assumption: DESIGN.md's 802.11a example frame; the
 paper gives none), query 28 + 20 bytes (UDP/IPv4 + sender id, position, sequence), reply
@@ -339,6 +342,9 @@ class MethodSim:
             # the tracks live in the frame of the sender's earlier fixes: its fresh fix at
             # the message adds the fix's unshared error to the relative state
             self._sender_cov = self.gnss.fresh_state_cov
+            # a beacon is not in that frame: the whole of the sender's fix error enters, its
+            # bias through the candidate (the rule reads only p_j − p_s), the rest as above
+            self._sender_bias_cov = np.diag(self.gnss.model.bias_sigma ** 2)
             self.mappers = [DPIMapper(cfg.mapper, initiator=birth) for _ in range(n)]
             r = cfg.rule.radius_m
             self.predicate = all_of(behind(cfg.rule.half_angle_rad), approaching(), within(r))
@@ -466,7 +472,8 @@ class MethodSim:
     def _ad_only(self, mapper: DPIMapper, obs: ObserverState, t: float) -> list[str]:
         """``dpi_ad``: D-IDs of the AD P-IDs no track holds (younger than ``ad_max_age``, with
         a velocity, not flagged) whose beacon state, extrapolated to ``t``, satisfies the rule
-        relative to ``obs``."""
+        relative to ``obs``: by the tracks' rule (:meth:`_selected`), with P(intended) under
+        :meth:`ad_candidates`' Gaussian when ``select_probability`` is set."""
         held = {tr.d_id for tr in mapper.tracks if tr.d_id is not None}
         sd = mapper.spoof_detector
         live = [b for d, b in mapper.ad.items() if d not in held and b.velocity is not None
@@ -474,11 +481,29 @@ class MethodSim:
                 and (sd is None or not sd.is_flagged(d))]
         if not live:
             return []
-        vel = np.array([b.velocity for b in live])
-        pos = np.array([b.position for b in live]) + \
-            np.array([t - b.t for b in live])[:, None] * vel
-        mask = intended_mask(obs.position, obs.velocity, pos, vel, self.cfg.rule)
+        x, P = self.ad_candidates(live, t)
+        p = self.cfg.select_probability
+        if p is None:
+            mask = intended_mask(obs.position, obs.velocity, x[:, :3], x[:, 3:], self.cfg.rule)
+        else:
+            mask = intended_probability(obs.position, obs.velocity, x, P, self.cfg.rule,
+                                        sender_cov=self._sender_cov) >= p
         return [b.d_id for b, m in zip(live, mask, strict=True) if m]
+
+    def ad_candidates(self, beacons, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """States (k, 6) and covariances (k, 6, 6) [m, m/s] at ``t`` [s] of the neighbours
+        that only ``beacons`` (ADPIDs with a velocity) report, as error of the relative state
+        against this sender's fix at ``t`` less its fresh part (``sender_cov``): the beacon's
+        fix (its sender's whole GNSS error, ``position_cov`` and ``velocity_cov``) plus this
+        sender's own GNSS bias (the beacon is not in the frame of its earlier fixes, as the
+        tracks are), predicted to ``t`` with the tracks' CV model (white acceleration
+        ``sigma_a``)."""
+        x0 = np.array([np.r_[b.position, b.velocity] for b in beacons], float)
+        P0 = np.zeros((len(beacons), 6, 6))
+        P0[:, :3, :3] = np.array([b.position_cov for b in beacons]) + self._sender_bias_cov
+        P0[:, 3:, 3:] = np.array([b.velocity_cov for b in beacons])
+        dt = np.maximum(t - np.array([b.t for b in beacons], float), 0.0)
+        return predict(x0, P0, dt, self._cv)
 
     def _query_done(self, pkt, k: int) -> None:
         p = self._pending[k]

@@ -47,6 +47,12 @@ SELECTION_MODEL = "track-and-sender-fix"
 ``sender_cov``), written to ``sweep.json`` with ``select_probability``: a folder of runs made
 when the sender's fix was taken as exact does not resume under the current model."""
 
+AD_SELECTION_MODEL = "beacon-probability"
+"""How ``dpi_ad`` selects its beacon-only neighbours under ``select_probability``: by
+P(intended) under :meth:`~testbed.swarm.study.MethodSim.ad_candidates` (written to
+``sweep.json`` for sweeps with ``dpi_ad``: their folders made with the mean rule for those
+neighbours do not resume)."""
+
 
 @dataclasses.dataclass(frozen=True)
 class SweepSpec:
@@ -132,6 +138,8 @@ class SweepSpec:
             del d["select_probability"]
         else:  # P(intended) with the sender's own fix error: folders made before it differ
             d["selection_model"] = SELECTION_MODEL
+            if "dpi_ad" in self.methods:  # its beacon-only neighbours by P(intended) too
+                d["ad_selection_model"] = AD_SELECTION_MODEL
         return d
 
 
