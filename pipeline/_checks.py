@@ -17,10 +17,11 @@ def as_float_array(
         raise InputError(f"{name}: not a numeric array ({exc})") from None
     if ndim is not None and arr.ndim != ndim:
         raise InputError(f"{name}: expected {ndim}-D array, got shape {arr.shape}")
-    if np.isnan(arr).any():
-        raise InputError(f"{name}: contains NaN")
-    if not allow_inf and np.isinf(arr).any():
-        raise InputError(f"{name}: contains ±inf")
+    if not np.isfinite(arr).all():  # one pass in the common case
+        if np.isnan(arr).any():
+            raise InputError(f"{name}: contains NaN")
+        if not allow_inf:
+            raise InputError(f"{name}: contains ±inf")
     return arr
 
 
@@ -56,7 +57,10 @@ def check_covariance(name: str, cov: np.ndarray, dim: int) -> np.ndarray:
     cov = as_float_array(name, cov)
     if cov.ndim < 2 or cov.shape[-2:] != (dim, dim):
         raise InputError(f"{name}: expected shape (..., {dim}, {dim}), got {cov.shape}")
-    if not np.allclose(cov, np.swapaxes(cov, -1, -2), rtol=1e-9, atol=1e-12):
+    # np.allclose(cov, covᵀ, rtol=1e-9, atol=1e-12) written out (the values are finite here):
+    # the same test at a tenth of its cost on small matrices
+    sw = np.swapaxes(cov, -1, -2)
+    if (np.abs(cov - sw) > 1e-12 + 1e-9 * np.abs(sw)).any():
         raise InputError(f"{name}: covariance is not symmetric")
     if (np.diagonal(cov, axis1=-2, axis2=-1) < 0).any():
         raise InputError(f"{name}: covariance has a negative variance")

@@ -65,6 +65,10 @@ class GaussMarkovBias:
         check_positive("tau", self.tau)
 
 
+_Q_ROWS = np.array([0, 1, 2, 0, 1, 2, 3, 4, 5, 3, 4, 5])
+_Q_COLS = np.array([0, 1, 2, 3, 4, 5, 0, 1, 2, 3, 4, 5])
+
+
 @dataclasses.dataclass(frozen=True)
 class ConstantVelocity:
     """CV motion model; ``sigma_a`` [m/s²] is the white-acceleration std per axis.
@@ -88,10 +92,12 @@ class ConstantVelocity:
     def noise(self, dt: np.ndarray) -> np.ndarray:
         """Q of shape (N, 6, 6) [m², m²/s, m²/s²] for intervals ``dt`` of shape (N,) [s]."""
         q = self.sigma_a**2
-        blocks = np.stack([dt**4 / 4, dt**3 / 2, dt**3 / 2, dt**2], axis=1) * q  # (N, 4)
-        # Q = [[a, b], [b, c]] ⊗ I₃
-        return (blocks.reshape(-1, 2, 1, 2, 1) * np.eye(3)[None, None, :, None, :]).reshape(
-            -1, 6, 6)
+        d2 = dt * dt
+        a, b, c = q * d2 * d2 / 4, q * d2 * dt / 2, q * d2
+        # Q = [[a, b], [b, c]] ⊗ I₃: its twelve non-zero entries in one fancy assignment
+        Q = np.zeros((dt.shape[0], 6, 6))
+        Q[:, _Q_ROWS, _Q_COLS] = np.stack([a, a, a, b, b, b, b, b, b, c, c, c], axis=1)
+        return Q
 
 
 def predict(x: np.ndarray, P: np.ndarray, dt: np.ndarray, model: ConstantVelocity,

@@ -417,10 +417,11 @@ class DPIMapper:
                 continue
             self.ad[b.d_id] = b
             has_v = b.velocity is not None
+            pc, vc = b.position_cov, b.velocity_cov  # mean variances (trace / 3), per beacon
             self._ad_rows[b.d_id] = (
-                b.t, b.position, np.trace(b.position_cov) / 3,
+                b.t, b.position, (pc[0, 0] + pc[1, 1] + pc[2, 2]) / 3,
                 b.velocity if has_v else np.full(3, np.nan),
-                np.trace(b.velocity_cov) / 3 if has_v else 0.0)
+                (vc[0, 0] + vc[1, 1] + vc[2, 2]) / 3 if has_v else 0.0)
             fresh.append(b)
         for d in [d for d, b in self.ad.items() if t - b.t > 10 * self.config.ad_max_age]:
             del self.ad[d], self._ad_rows[d]  # forget D-IDs silent for 10 × ad_max_age

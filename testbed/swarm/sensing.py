@@ -48,7 +48,6 @@ Units: m, s, rad, m/s, dBm. Arrays are (n, 3) world ENU unless stated.
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import json
 import math
@@ -447,6 +446,7 @@ class BeaconInbox:
                  wings: list[str], colours: list[str], gate_m: float):
         self.seq = np.full((n, n), -1, np.int64)
         self.rssi = np.full((n, n), np.nan)
+        self.position = np.full((n, n, 3), np.nan)  # [receiver, sender]: its latest beacon's
         self.new = np.zeros((n, n), bool)
         self.gnss, self.channel = gnss, channel
         self.wings, self.colours = wings, colours
@@ -460,6 +460,7 @@ class BeaconInbox:
         j = b.node
         self.seq[receivers, j] = b.seq
         self.rssi[receivers, j] = rssi_dbm
+        self.position[receivers, j] = b.position
         self.new[receivers, j] = True
         self._beacons[(j, b.seq)] = b
         if len(self._beacons) > 64 * self.seq.shape[0]:
@@ -490,9 +491,7 @@ class BeaconInbox:
             return []
         self.new[i, js] = False
         seqs = self.seq[i, js]
-        pos = np.array([self._beacons[(int(j), int(q))].position
-                        for j, q in zip(js, seqs, strict=True)])
-        keep = np.linalg.norm(pos - own_position, axis=1) <= self.gate_m
+        keep = np.linalg.norm(self.position[i, js] - own_position, axis=1) <= self.gate_m
         js, seqs = js[keep], seqs[keep]
         if js.size == 0:
             return []
@@ -500,8 +499,9 @@ class BeaconInbox:
         s_ln = self.channel.sigma_ln_range
         out = []
         for q, (j, sq) in enumerate(zip(js.tolist(), seqs.tolist(), strict=True)):
-            a = copy.copy(self._adpid(j, sq))
-            object.__setattr__(a, "rssi_range", float(rng_m[q]))
-            object.__setattr__(a, "rssi_range_sigma", float(rng_m[q] * s_ln))
+            a = object.__new__(ADPID)  # a shallow copy (copy.copy's cost, less its dispatch)
+            a.__dict__.update(self._adpid(j, sq).__dict__)
+            a.__dict__["rssi_range"] = float(rng_m[q])
+            a.__dict__["rssi_range_sigma"] = float(rng_m[q] * s_ln)
             out.append(a)
         return out

@@ -14,6 +14,7 @@ N_DBPS the data bits per OFDM symbol of the rate (Table 17-4).
 from __future__ import annotations
 
 import dataclasses
+from functools import cached_property
 
 from testbed.swarm.errors import NetworkError
 
@@ -96,25 +97,25 @@ class Dot11aTiming:
             if isinstance(v, bool) or not isinstance(v, int) or v < 0:
                 raise NetworkError(f"timing.{name} must be an integer >= 0, got {v!r}")
 
-    @property
+    @cached_property  # a constant of the frozen timing, read per MAC event
     def slot_ns(self) -> int:
         return self.slot_us * US
 
-    @property
+    @cached_property
     def sifs_ns(self) -> int:
         return self.sifs_us * US
 
-    @property
+    @cached_property
     def difs_ns(self) -> int:
         """DIFS = SIFS + 2·slot (ns)."""
         return self.sifs_ns + 2 * self.slot_ns
 
-    @property
+    @cached_property
     def eifs_ns(self) -> int:
         """EIFS = SIFS + DIFS + ACK airtime at the lowest mandatory rate, 6 Mbit/s (ns)."""
         return self.sifs_ns + self.difs_ns + self.ack_airtime_ns(6)
 
-    @property
+    @cached_property
     def ack_timeout_ns(self) -> int:
         """ACKTimeout = SIFS + slot + aRxPHYStartDelay (ns), counted from the data frame's end."""
         return self.sifs_ns + self.slot_ns + self.rx_phy_start_delay_us * US
