@@ -91,13 +91,17 @@ class ConstantVelocity:
 
     def noise(self, dt: np.ndarray) -> np.ndarray:
         """Q of shape (N, 6, 6) [m², m²/s, m²/s²] for intervals ``dt`` of shape (N,) [s]."""
+        Q = np.zeros((dt.shape[0], 6, 6))
+        Q[:, _Q_ROWS, _Q_COLS] = self.noise_entries(dt)
+        return Q
+
+    def noise_entries(self, dt: np.ndarray) -> np.ndarray:
+        """The twelve non-zero entries (N, 12) of Q = σ_a²[[Δ⁴/4, Δ³/2], [Δ³/2, Δ²]] ⊗ I₃, at
+        rows ``_Q_ROWS`` and columns ``_Q_COLS``."""
         q = self.sigma_a**2
         d2 = dt * dt
         a, b, c = q * d2 * d2 / 4, q * d2 * dt / 2, q * d2
-        # Q = [[a, b], [b, c]] ⊗ I₃: its twelve non-zero entries in one fancy assignment
-        Q = np.zeros((dt.shape[0], 6, 6))
-        Q[:, _Q_ROWS, _Q_COLS] = np.stack([a, a, a, b, b, b, b, b, b, c, c, c], axis=1)
-        return Q
+        return np.stack([a, a, a, b, b, b, b, b, b, c, c, c], axis=1)
 
 
 def predict(x: np.ndarray, P: np.ndarray, dt: np.ndarray, model: ConstantVelocity,
@@ -116,7 +120,7 @@ def predict(x: np.ndarray, P: np.ndarray, dt: np.ndarray, model: ConstantVelocit
     Pn[:, :3, 3:6] += d * Pvv
     Pn[:, 3:6, :3] += d * Pvv
     Pn[:, :3, :3] += d * (P[:, :3, 3:6] + P[:, 3:6, :3]) + d**2 * Pvv
-    Pn[:, :6, :6] += model.noise(dt)
+    Pn[:, _Q_ROWS, _Q_COLS] += model.noise_entries(dt)  # + Q, entry by entry
     if x.shape[1] == 9:
         # F = [[I, dt I, 0], [0, I, 0], [0, 0, a I]]: cross blocks a·(Ppb + dt Pvb), a·Pvb
         a = np.exp(-dt / bias.tau)
