@@ -9,6 +9,11 @@ Definitions (all at IoU ≥ 0.5 unless named otherwise):
   greedy by score) by a detection with score ≥ the operating threshold; ``n`` and ``n_ignored``
   (truths of the bin flagged ignore: tiny or mostly hidden) are given with it.
 - ``ap50_agnostic`` (and ``_3_40m``): AP with both classes merged (detection alone).
+- ``ap50_multilabel`` (and ``ap50_95_``, ``_3_40m``; :func:`multi_label_ap`, written by
+  ``detector eval``): class-aware AP when a box may be reported once per class (YOLOv5's
+  ``val.py`` protocol, the one behind the paper's detector's mAP). It credits a box whose class
+  is uncertain for its second-best class at that class's lower score, so it reads higher than
+  ``ap50``; the operating detector reports one class per object, and the floors use ``ap50``.
 - ``class_accuracy``: among those matched truths, the share whose detection has the truth's
   class (the wing-type P-ID feature).
 """
@@ -27,6 +32,10 @@ from detectors.yolo.model import CLASS_NAMES
 from detectors.yolo.postprocess import NMSConfig
 
 RANGE_BINS_M: tuple[tuple[float, float], ...] = ((3, 10), (10, 20), (20, 40), (40, 80))
+VISIBILITY_BINS: tuple[tuple[float, float], ...] = ((0.0, 0.5), (0.5, 0.75), (0.75, 0.95),
+                                                    (0.95, 1.0))
+"""Visible-fraction bins of ``by_visibility`` (the last bin includes 1; required truths start at
+the dataset's ignore rule, visible fraction ≥ 0.25)."""
 
 
 @dataclasses.dataclass
@@ -42,6 +51,7 @@ class TruthMatch:
     det_box: np.ndarray | None
     det_class: int | None
     det_score: float | None
+    visible_fraction: float = 1.0
 
 
 def run_detector(
@@ -56,19 +66,37 @@ def run_detector(
     return dets
 
 
+def _truth_sets(ds: DetectionDataset) -> tuple[list[ImageTruth], list[ImageTruth]]:
+    """The truths of every frame, and the same with truths outside 3–40 m ignored as well."""
+    truths = [ds.truth(k) for k in range(len(ds))]
+    near = []
+    for k, t in enumerate(truths):
+        rng_m = np.array([a.range_m for a in ds.annotations[k]], float)
+        out = (rng_m < 3.0) | (rng_m > 40.0)
+        near.append(ImageTruth(t.boxes, t.classes, t.ignore_mask() | out))
+    return truths, near
+
+
+def multi_label_ap(ds: DetectionDataset, dets: list[ImageDetections]) -> dict:
+    """``ap50_multilabel``, ``ap50_95_multilabel`` and their ``_3_40m`` forms: class-aware AP of
+    multi-label detections (a box may carry every class, each with its own score; YOLOv5's
+    ``val.py`` protocol, :class:`detectors.yolo.postprocess.NMSConfig`)."""
+    truths, near = _truth_sets(ds)
+    s = evaluate_ap(dets, truths, len(CLASS_NAMES))
+    s_near = evaluate_ap(dets, near, len(CLASS_NAMES))
+    return {"ap50_multilabel": s["ap50"], "ap50_95_multilabel": s["ap50_95"],
+            "ap50_3_40m_multilabel": s_near["ap50"],
+            "ap50_95_3_40m_multilabel": s_near["ap50_95"]}
+
+
 def evaluate_detections(
     ds: DetectionDataset,
     dets: list[ImageDetections],
     operating_score: float = OPERATING_SCORE,
 ) -> tuple[dict, list[TruthMatch]]:
     """Metrics dict (see module docstring) and the per-truth matches."""
-    truths = [ds.truth(k) for k in range(len(ds))]
+    truths, near = _truth_sets(ds)
     summary = evaluate_ap(dets, truths, len(CLASS_NAMES))
-    near = []
-    for k, t in enumerate(truths):
-        rng_m = np.array([a.range_m for a in ds.annotations[k]], float)
-        out = (rng_m < 3.0) | (rng_m > 40.0)
-        near.append(ImageTruth(t.boxes, t.classes, t.ignore_mask() | out))
     summary_near = evaluate_ap(dets, near, len(CLASS_NAMES))
     # class-agnostic AP: detection alone, the wing type not required to be right
     one = [ImageDetections(d.boxes, d.scores, np.zeros(len(d.scores), np.int64)) for d in dets]
@@ -94,6 +122,7 @@ def evaluate_detections(
                     d.boxes[j].copy() if j >= 0 else None,
                     int(d.classes[j]) if j >= 0 else None,
                     float(d.scores[j]) if j >= 0 else None,
+                    float(ann.visible_fraction),
                 )
             )
     bins = []
@@ -113,7 +142,7 @@ def evaluate_detections(
             }
         )
     tp = [m for m in matches if m.matched and not m.ignore]
-    acc = (sum(m.det_class == m.class_id for m in tp) / len(tp)) if tp else None
+    acc = _class_accuracy(tp)
     per_class_acc = {}
     for c, name in enumerate(CLASS_NAMES):
         tc = [m for m in tp if m.class_id == c]
@@ -139,45 +168,91 @@ def evaluate_detections(
         "recall_by_range": bins,
         "class_accuracy": acc,
         "per_class_accuracy": per_class_acc,
+        "by_visibility": _by_visibility(matches),
         "false_positives_per_frame": n_fp / max(1, len(ds)),
     }
     return metrics, matches
 
 
-def reclassify(ds: DetectionDataset, dets: list[ImageDetections], wing,
-               progress: bool = True) -> list[ImageDetections]:
-    """``dets`` with every box's class decided by the second-stage wing head ``wing``
-    (:class:`detectors.wing_head.WingHead`, from the frame and the camera of ``ds``); boxes and
-    scores are kept (so a box's score is still P(obj)·P(the detector's class)). A box that the
-    frame clipping left empty keeps the detector's class."""
+def _class_accuracy(tp: list[TruthMatch]) -> float | None:
+    return (sum(m.det_class == m.class_id for m in tp) / len(tp)) if tp else None
+
+
+def _by_visibility(matches: list[TruthMatch]) -> list[dict]:
+    """Per :data:`VISIBILITY_BINS` bin: required truths ``n``, ``recall`` (operating threshold),
+    true positives ``n_tp`` and their ``class_accuracy``."""
     out = []
-    for k, d in enumerate(tqdm(dets, desc="wing head", disable=not progress, unit="frame")):
-        if not len(d.scores):
-            out.append(d)
-            continue
-        frame = ds.image(k)
-        K, R, _ = ds.camera(k)
-        b = np.asarray(d.boxes, float)
-        ok = np.flatnonzero((b[:, 2] > b[:, 0]) & (b[:, 3] > b[:, 1]))  # clipping can empty one
-        cls = np.asarray(d.classes, np.int64).copy()
-        if ok.size:
-            inp = [wing.inputs(frame, b[i], K, R) for i in ok]
-            p = wing.probabilities(np.stack([c for c, _ in inp]), np.stack([f for _, f in inp]))
-            cls[ok] = p.argmax(axis=1)
-        out.append(ImageDetections(d.boxes, d.scores, cls))
+    for lo, hi in VISIBILITY_BINS:
+        req = [m for m in matches if not m.ignore and lo <= m.visible_fraction
+               and (m.visible_fraction < hi or hi == VISIBILITY_BINS[-1][1])]
+        tp = [m for m in req if m.matched]
+        out.append({"visible_fraction": [lo, hi], "n": len(req),
+                    "recall": len(tp) / len(req) if req else None, "n_tp": len(tp),
+                    "class_accuracy": _class_accuracy(tp)})
     return out
 
 
+def wing_probabilities(ds: DetectionDataset, dets: list[ImageDetections], wing,
+                       progress: bool = True) -> list[np.ndarray]:
+    """Per frame, P(class) (K, C) of every box of ``dets`` by the second-stage wing head ``wing``
+    (:class:`detectors.wing_head.WingHead`, from the frame and the camera of ``ds``). A box that
+    the frame clipping left empty gets the one-hot of the detector's class."""
+    out = []
+    for k, d in enumerate(tqdm(dets, desc="wing head", disable=not progress, unit="frame")):
+        cls = np.asarray(d.classes, np.int64)
+        p = np.eye(len(CLASS_NAMES))[cls]
+        b = np.asarray(d.boxes, float).reshape(-1, 4)
+        ok = np.flatnonzero((b[:, 2] > b[:, 0]) & (b[:, 3] > b[:, 1]))  # clipping can empty one
+        if ok.size:
+            frame = ds.image(k)
+            K, R, _ = ds.camera(k)
+            inp = [wing.inputs(frame, b[i], K, R) for i in ok]
+            p[ok] = wing.probabilities(np.stack([c for c, _ in inp]),
+                                       np.stack([f for _, f in inp]))
+        out.append(p)
+    return out
+
+
+def with_classes(dets: list[ImageDetections], probs: list[np.ndarray],
+                 multi_label: bool = False,
+                 score_threshold: float = 0.01) -> list[ImageDetections]:
+    """``dets`` with the classes of ``probs`` (per frame (K, C), e.g.
+    :func:`wing_probabilities`). Single label: each box takes the argmax and keeps its score
+    (P(obj)·P(the detector's class)). ``multi_label``: each box once per class c with score
+    score·P(c), those ≥ ``score_threshold`` (the multi-label AP protocol of
+    :func:`multi_label_ap`)."""
+    out = []
+    for d, p in zip(dets, probs, strict=True):
+        if not multi_label:
+            out.append(ImageDetections(d.boxes, d.scores, p.argmax(axis=1).astype(np.int64)))
+            continue
+        b = np.asarray(d.boxes, float).reshape(-1, 4)
+        sc = np.asarray(d.scores, float)[:, None] * p  # (K, C)
+        i, c = np.nonzero(sc >= score_threshold)
+        out.append(ImageDetections(b[i], sc[i, c], c.astype(np.int64)))
+    return out
+
+
+def reclassify(ds: DetectionDataset, dets: list[ImageDetections], wing,
+               progress: bool = True) -> list[ImageDetections]:
+    """``dets`` with every box's class decided by the wing head ``wing``
+    (:func:`wing_probabilities`, :func:`with_classes`); boxes and scores are kept."""
+    return with_classes(dets, wing_probabilities(ds, dets, wing, progress))
+
+
 def detections_for_ap(detector: UavDetector, ds: DetectionDataset,
-                      progress: bool = True) -> list[ImageDetections]:
+                      progress: bool = True, multi_label: bool = False) -> list[ImageDetections]:
     """``detector``'s detections on ``ds`` down to the AP threshold (score ≥ 0.01; its own
-    threshold is restored afterwards)."""
-    operating = detector.nms.score_threshold
-    detector.nms = dataclasses.replace(detector.nms, score_threshold=0.01)
+    NMS settings are restored afterwards). ``multi_label``: YOLOv5's protocol (per-class NMS,
+    every class above the threshold; :class:`NMSConfig`)."""
+    own = detector.nms
+    detector.nms = dataclasses.replace(
+        own, score_threshold=0.01,
+        **({"multi_label": True, "class_agnostic": False} if multi_label else {}))
     try:
         return run_detector(detector, ds, progress=progress)
     finally:
-        detector.nms = dataclasses.replace(detector.nms, score_threshold=operating)
+        detector.nms = own
 
 
 def evaluate(
@@ -193,13 +268,17 @@ def evaluate(
 
 __all__ = [
     "RANGE_BINS_M",
+    "VISIBILITY_BINS",
     "NMSConfig",
     "TruthMatch",
     "detections_for_ap",
     "evaluate",
     "evaluate_detections",
+    "multi_label_ap",
     "reclassify",
     "run_detector",
+    "wing_probabilities",
+    "with_classes",
 ]
 
 

@@ -13,9 +13,11 @@ from detectors.evaluate import (
     best_f1_threshold,
     detections_for_ap,
     evaluate_detections,
-    reclassify,
+    multi_label_ap,
     run_detector,
     vd_errors,
+    wing_probabilities,
+    with_classes,
 )
 from detectors.vd_features import RANGE_MODEL_PATH, RangeModel, fit_range_model
 from detectors.wing_head import WING_HEAD_PATH, load_wing
@@ -24,7 +26,7 @@ from detectors.yolo.train import DATA_SEED_VAL, EVAL_SEED
 from testbed import atomic
 
 WING_KEYS = ("ap50", "ap50_95", "ap50_3_40m", "ap50_95_3_40m", "per_class_ap50", "class_accuracy",
-             "per_class_accuracy")
+             "per_class_accuracy", "by_visibility")
 """The metrics of ``detector_eval.json`` repeated under ``"wing_head"`` (classes by the head)."""
 
 
@@ -141,11 +143,14 @@ def evaluate_on_heldout(
     det = UavDetector.load(weights)
     dets = detections_for_ap(det, ds, progress)
     metrics, matches = evaluate_detections(ds, dets, max(det.nms.score_threshold, 0.01))
+    metrics.update(multi_label_ap(ds, detections_for_ap(det, ds, progress, multi_label=True)))
     head = load_wing(wing)
     if head is not None:
-        m2, _ = evaluate_detections(ds, reclassify(ds, dets, head, progress),
+        probs = wing_probabilities(ds, dets, head, progress)
+        m2, _ = evaluate_detections(ds, with_classes(dets, probs),
                                     max(det.nms.score_threshold, 0.01))
         metrics["wing_head"] = {k: m2[k] for k in WING_KEYS}
+        metrics["wing_head"].update(multi_label_ap(ds, with_classes(dets, probs, True)))
         metrics["wing_head"]["file"] = str(wing if wing != "auto" else WING_HEAD_PATH)
     rm = RangeModel.load(range_model or RANGE_MODEL_PATH)
     metrics["vd_errors_perfect_calibration"] = vd_errors(ds, matches, rm, None)

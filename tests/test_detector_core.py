@@ -12,7 +12,7 @@ from detectors.yolo.boxes import aligned_iou_giou
 from detectors.yolo.loss import detection_loss
 from detectors.yolo.metrics import ImageDetections, ImageTruth, average_precision, evaluate_ap
 from detectors.yolo.model import ModelConfig, YoloDetector, make_grids, num_parameters
-from detectors.yolo.postprocess import NMSConfig, decode_boxes, nms
+from detectors.yolo.postprocess import NMSConfig, decode_boxes, nms, postprocess
 
 
 def test_model_size_output_shape_and_fused_equivalence():
@@ -136,6 +136,40 @@ def test_nms_removes_duplicates_and_matches_greedy_oracle(rng):
         assert sorted(got.tolist()) == sorted(_greedy_nms_oracle(b.tolist(), s.tolist(), 0.45))
     with pytest.raises(BoxError):
         nms(np.zeros((3, 3)), np.zeros(3), np.zeros(3))
+
+
+def test_multi_label_postprocess_matches_per_class_oracle(rng):
+    """YOLOv5's multi-label protocol: every (point, class) pair with σ(obj)·σ(cls) ≥ threshold
+    is a candidate and NMS runs per class. Oracle: the hand decode formula and the textbook greedy
+    NMS per class, in python floats."""
+    grids = make_grids(64, 64)  # 84 points at strides 8/16/32
+    sig = lambda x: 1.0 / (1.0 + np.exp(-x))  # noqa: E731
+    for _ in range(5):
+        raw = np.concatenate([rng.normal(0, 0.4, (84, 2)), rng.normal(0.5, 0.3, (84, 2)),
+                              rng.normal(0, 1.5, (84, 3))], axis=1)
+        g = grids.numpy().astype(float)
+        cx, cy = (raw[:, 0] + g[:, 0]) * g[:, 2], (raw[:, 1] + g[:, 1]) * g[:, 2]
+        w, h = np.exp(raw[:, 2]) * g[:, 2], np.exp(raw[:, 3]) * g[:, 2]
+        boxes = np.column_stack([cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2])
+        expect = set()
+        for c in range(2):
+            joint = sig(raw[:, 4]) * sig(raw[:, 5 + c])
+            idx = np.flatnonzero(joint >= 0.2)
+            for k in _greedy_nms_oracle(boxes[idx].tolist(), joint[idx].tolist(), 0.5):
+                expect.add((int(idx[k]), c))
+        cfg = NMSConfig(score_threshold=0.2, class_agnostic=False, multi_label=True,
+                        max_detections=200)
+        b, sc, cl = postprocess(torch.tensor(raw[None], dtype=torch.float32), grids, cfg)[0]
+        got = set()
+        for bb, ss, cc in zip(b, sc, cl, strict=True):
+            i = int(np.argmin(np.abs(boxes - bb).sum(1)))
+            assert np.allclose(boxes[i], bb, atol=1e-3)
+            assert ss == pytest.approx(sig(raw[i, 4]) * sig(raw[i, 5 + cc]), rel=1e-5)
+            got.add((i, int(cc)))
+        assert got == expect and len(got) == len(b)
+        assert any(sum(1 for i2, _ in got if i2 == i) == 2 for i, _ in got)  # a box, two labels
+    with pytest.raises(BoxError, match="class_agnostic"):
+        NMSConfig(multi_label=True)
 
 
 def test_ap_hand_computed_case():

@@ -46,6 +46,18 @@ def test_shipped_weights_reach_ap50_on_fresh_frames(small_set):
     assert metrics["ap50"] >= 0.7, metrics
     tp = [m for m in matches if m.matched and not m.ignore]
     assert sum(m.det_class == m.class_id for m in tp) / len(tp) >= 0.84
+    # the visibility bins partition the required truths: counts, recall and class accuracy
+    # recombine to the overall figures, and every truth lands in the bin of its annotation
+    bins = metrics["by_visibility"]
+    assert sum(b["n"] for b in bins) == metrics["truths_required"]
+    assert sum(b["n_tp"] for b in bins) == len(tp)
+    assert sum(b["class_accuracy"] * b["n_tp"] for b in bins if b["n_tp"]) == pytest.approx(
+        metrics["class_accuracy"] * len(tp))
+    for b in bins:
+        lo, hi = b["visible_fraction"]
+        req = [a for anns in small_set.annotations for a in anns if not a.ignore
+               and lo <= a.visible_fraction and (a.visible_fraction < hi or hi == 1.0)]
+        assert b["n"] == len(req)
 
 
 def test_detect_api_and_input_errors(small_set, tmp_path):
@@ -83,10 +95,12 @@ def test_cli_train_resume_and_eval(tmp_path, capsys):
     assert main(["detector", "eval", "--out", str(ev), "--frames", "12", "--seed", "4243"]) == 0
     doc = json.loads((ev / "detector_eval.json").read_text())
     for key in ("ap50", "ap50_95", "per_class_ap50", "recall_by_range", "class_accuracy",
-                "vd_errors_perfect_calibration", "vd_errors_with_calibration_error"):
+                "by_visibility", "ap50_3_40m_multilabel", "vd_errors_perfect_calibration",
+                "vd_errors_with_calibration_error"):
         assert key in doc
     assert [b["range_m"] for b in doc["recall_by_range"]] == [[3, 10], [10, 20], [20, 40], [40, 80]]
-    assert {"class_accuracy", "ap50_3_40m", "file"} <= set(doc["wing_head"])  # the shipped head
+    assert {"class_accuracy", "ap50_3_40m", "ap50_3_40m_multilabel", "by_visibility",
+            "file"} <= set(doc["wing_head"])  # the shipped head
     assert (ev / "recall_vs_range.png").exists()
     assert main(["detector", "eval", "--out", str(ev), "--frames", "5", "--seed", "101"]) == 2
     assert "training/validation seed" in capsys.readouterr().err

@@ -133,3 +133,27 @@ def test_training_learns_a_visible_class(rng):
         torch.set_num_threads(threads)
     assert hist[-1]["val_accuracy"] >= 0.95
     assert hist[-1]["train_loss"] < hist[0]["train_loss"]
+
+
+def test_with_classes_single_and_multi_label_hand_case():
+    """Two boxes, P(class) from a head. Single label: argmax, scores kept. Multi-label: each box
+    once per class at score·P(c), dropped under the AP threshold. With one quadrotor truth at box 0
+    the AP50 of the two forms is worked by hand: single label puts box 0 in the wrong class (quad
+    AP 0: only box 1, a false positive); multi-label ranks box 1 (0.4975, FP) before box 0's
+    quad entry (0.24, TP), so precision 1/2 at recall 1 (AP 0.5). The hexacopter has no truth and
+    is left out of the mean."""
+    from detectors.evaluate import with_classes
+    from detectors.yolo.metrics import ImageDetections, ImageTruth, evaluate_ap
+
+    boxes = np.array([[10, 10, 50, 40], [200, 100, 260, 150]], float)
+    dets = [ImageDetections(boxes, np.array([0.8, 0.5]), np.array([0, 1]))]
+    probs = [np.array([[0.3, 0.7], [0.995, 0.005]])]
+    single = with_classes(dets, probs)[0]
+    assert single.classes.tolist() == [1, 0] and single.scores.tolist() == [0.8, 0.5]
+    multi = with_classes(dets, probs, multi_label=True)[0]
+    got = sorted(zip(multi.scores.round(6).tolist(), multi.classes.tolist(), strict=True))
+    assert got == [(0.24, 0), (0.4975, 0), (0.56, 1)]
+    truth = [ImageTruth(boxes[:1], np.array([0]))]
+    assert evaluate_ap([single], truth, 2)["ap50"] == 0.0
+    assert evaluate_ap(with_classes(dets, probs, multi_label=True), truth, 2)["ap50"] == \
+        pytest.approx(0.5)

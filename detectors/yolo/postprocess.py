@@ -34,12 +34,24 @@ class NMSConfig:
     :mod:`detectors.yolo.infer` uses a higher operating threshold. ``class_agnostic``: one UAV is
     one object whatever class it is predicted as, so boxes of different classes also suppress each
     other (default).
+
+    ``multi_label``: every (grid point, class) pair whose score σ(obj)·σ(class) reaches the
+    threshold is a candidate, and NMS runs per class, so one box may be reported once per class
+    (the protocol of YOLOv5's ``val.py``, whose mAP the paper's detector reports). For AP only:
+    the operating detector reports one class per object. It needs ``class_agnostic=False``
+    (across classes the second label of a box would suppress the first).
     """
 
     score_threshold: float = 0.01
     iou_threshold: float = 0.5
     max_detections: int = 100
     class_agnostic: bool = True
+    multi_label: bool = False
+
+    def __post_init__(self) -> None:
+        if self.multi_label and self.class_agnostic:
+            raise BoxError("NMSConfig: multi_label=True needs class_agnostic=False (per-class "
+                           "NMS)")
 
 
 def nms(
@@ -83,7 +95,8 @@ def postprocess(
 ) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """Raw model output (B, N, 5 + C) → per image (boxes (K, 4) xyxy px, scores (K,), classes (K,)).
 
-    Score = σ(objectness)·σ(best class logit); the class is that argmax.
+    Score = σ(objectness)·σ(best class logit); the class is that argmax. With
+    ``cfg.multi_label`` every class whose σ(objectness)·σ(class logit) reaches the threshold.
     """
     cfg = cfg or NMSConfig()
     boxes = decode_boxes(raw, grids)
@@ -91,10 +104,16 @@ def postprocess(
     scores, classes = probs.max(-1)
     out = []
     for b in range(raw.shape[0]):
-        m = scores[b] >= cfg.score_threshold
-        bx = boxes[b][m].numpy().astype(np.float64)
-        sc = scores[b][m].numpy().astype(np.float64)
-        cl = classes[b][m].numpy().astype(np.int64)
+        if cfg.multi_label:
+            point, cl = torch.nonzero(probs[b] >= cfg.score_threshold, as_tuple=True)
+            bx = boxes[b][point].numpy().astype(np.float64)
+            sc = probs[b][point, cl].numpy().astype(np.float64)
+            cl = cl.numpy().astype(np.int64)
+        else:
+            m = scores[b] >= cfg.score_threshold
+            bx = boxes[b][m].numpy().astype(np.float64)
+            sc = scores[b][m].numpy().astype(np.float64)
+            cl = classes[b][m].numpy().astype(np.int64)
         if len(sc) > 4 * cfg.max_detections:  # pre-NMS top-k keeps NMS cheap
             top = np.argsort(-sc, kind="stable")[: 4 * cfg.max_detections]
             bx, sc, cl = bx[top], sc[top], cl[top]
