@@ -42,7 +42,10 @@ HISTORY_COLUMNS = ["epoch", "lr", "train_loss", "val_loss", "val_accuracy",
 class WingTrainConfig:
     """Recipe (ASSUMPTIONS chosen on the validation split, not on held-out frames)."""
 
-    epochs: int = 16
+    # 48 epochs: 16 left the head under-fitted (train and validation CE alike, 0.112 / 0.119);
+    # at 48 the errors on a 2000-frame validation split (seed 202) fall from 71 to 44 of 1893.
+    # Twice the frames (16 000) at 24 epochs, the same number of steps, made 43.
+    epochs: int = 48
     batch_size: int = 128
     lr: float = 3e-3
     weight_decay: float = 1e-4

@@ -108,9 +108,9 @@ def test_cli_train_resume_and_eval(tmp_path, capsys):
 
 def test_shipped_wing_head_on_fresh_frames(small_set):
     """The second-stage wing head (``assets/detectors/wing_head.pt``) on the same 48 fresh
-    frames. On 800 held-out frames it classifies 0.963 of the detector's true positives right
-    (the detector alone 0.946, MODEL_CARD.md); with ≈ 45 true positives here the binomial σ is
-    √(0.963·0.037/45) ≈ 0.028, so the bound 0.88 is ≈ 3σ under it. Also the file's budget."""
+    frames. On 800 held-out frames it classifies 0.976 of the detector's true positives right
+    (the detector alone 0.946, MODEL_CARD.md); with ≈ 42 true positives here the binomial σ is
+    √(0.976·0.024/42) ≈ 0.024, so the bound 0.90 is ≈ 3σ under it. Also the file's budget."""
     from detectors.wing_head import WING_HEAD_PATH, WingHead
 
     assert WING_HEAD_PATH.stat().st_size <= 2 * 1024 * 1024
@@ -119,7 +119,7 @@ def test_shipped_wing_head_on_fresh_frames(small_set):
     metrics, matches = evaluate(UavDetector.load(), small_set, progress=False, wing=head)
     tp = [m for m in matches if m.matched and not m.ignore]
     assert len(tp) >= 30
-    assert sum(m.det_class == m.class_id for m in tp) / len(tp) >= 0.88, metrics
+    assert sum(m.det_class == m.class_id for m in tp) / len(tp) >= 0.90, metrics
 
 
 def test_vd_features_take_the_wing_heads_class(small_set):
