@@ -14,6 +14,8 @@ Definitions (all at IoU ≥ 0.5 unless named otherwise):
   ``val.py`` protocol, the one behind the paper's detector's mAP). It credits a box whose class
   is uncertain for its second-best class at that class's lower score, so it reads higher than
   ``ap50``; the operating detector reports one class per object, and the floors use ``ap50``.
+- ``ap50_3_40m_oracle`` (:func:`ap_error_oracles`, written by ``detector eval``): AP50 at
+  3–40 m with the class errors, the background false alarms, or both fixed by an oracle.
 - ``class_accuracy``: among those matched truths, the share whose detection has the truth's
   class (the wing-type P-ID feature).
 """
@@ -27,7 +29,14 @@ from tqdm import tqdm
 
 from detectors.dataset import DetectionDataset
 from detectors.yolo.infer import OPERATING_SCORE, UavDetector
-from detectors.yolo.metrics import ImageDetections, ImageTruth, evaluate_ap, match_agnostic
+from detectors.yolo.metrics import (
+    ImageDetections,
+    ImageTruth,
+    average_precision,
+    evaluate_ap,
+    iou_matrix,
+    match_agnostic,
+)
 from detectors.yolo.model import CLASS_NAMES
 from detectors.yolo.postprocess import NMSConfig
 
@@ -66,7 +75,7 @@ def run_detector(
     return dets
 
 
-def _truth_sets(ds: DetectionDataset) -> tuple[list[ImageTruth], list[ImageTruth]]:
+def truth_sets(ds: DetectionDataset) -> tuple[list[ImageTruth], list[ImageTruth]]:
     """The truths of every frame, and the same with truths outside 3–40 m ignored as well."""
     truths = [ds.truth(k) for k in range(len(ds))]
     near = []
@@ -81,12 +90,49 @@ def multi_label_ap(ds: DetectionDataset, dets: list[ImageDetections]) -> dict:
     """``ap50_multilabel``, ``ap50_95_multilabel`` and their ``_3_40m`` forms: class-aware AP of
     multi-label detections (a box may carry every class, each with its own score; YOLOv5's
     ``val.py`` protocol, :class:`detectors.yolo.postprocess.NMSConfig`)."""
-    truths, near = _truth_sets(ds)
+    truths, near = truth_sets(ds)
     s = evaluate_ap(dets, truths, len(CLASS_NAMES))
     s_near = evaluate_ap(dets, near, len(CLASS_NAMES))
     return {"ap50_multilabel": s["ap50"], "ap50_95_multilabel": s["ap50_95"],
             "ap50_3_40m_multilabel": s_near["ap50"],
             "ap50_95_3_40m_multilabel": s_near["ap50_95"]}
+
+
+def ap_error_oracles(truths: list[ImageTruth], near: list[ImageTruth],
+                     dets: list[ImageDetections]) -> dict:
+    """AP50 at 3–40 m with one kind of error fixed by an oracle (after TIDE, Bolya et al.
+    2020), to show what each kind costs:
+
+    - ``classes``: every detection whose best IoU with a truth (any class, range or
+      visibility) is ≥ 0.5 takes that truth's class. The ceiling of any re-classification of
+      these boxes (a second-stage head included).
+    - ``background``: every detection with IoU < 0.1 against every truth is removed (false
+      alarms on sky, ground and the distractor bodies).
+    - ``both``: the two together. What is left is missed and badly placed targets.
+
+    ``truths``: every truth per frame; ``near``: those evaluated (:func:`truth_sets`).
+    """
+    fixed: dict[str, list[ImageDetections]] = {"classes": [], "background": [], "both": []}
+    for d, t in zip(dets, truths, strict=True):
+        cls = np.asarray(d.classes, np.int64)
+        n = len(cls)
+        iou = iou_matrix(d.boxes, t.boxes) if n and len(t.classes) else np.zeros((n, 1))
+        best = iou.max(axis=1) if n else np.zeros(0)
+        oracle = cls.copy()
+        if n and len(t.classes):
+            hit = best >= 0.5
+            oracle[hit] = np.asarray(t.classes, np.int64)[iou.argmax(axis=1)[hit]]
+        fg = best >= 0.1
+        b, sc = np.asarray(d.boxes), np.asarray(d.scores)
+        fixed["classes"].append(ImageDetections(b, sc, oracle))
+        fixed["background"].append(ImageDetections(b[fg], sc[fg], cls[fg]))
+        fixed["both"].append(ImageDetections(b[fg], sc[fg], oracle[fg]))
+    out = {}
+    for key, dd in fixed.items():
+        ap = [average_precision(dd, near, c, 0.5) for c in range(len(CLASS_NAMES))]
+        ap = [a for a in ap if not np.isnan(a)]
+        out[key] = float(np.mean(ap)) if ap else 0.0
+    return out
 
 
 def evaluate_detections(
@@ -95,7 +141,7 @@ def evaluate_detections(
     operating_score: float = OPERATING_SCORE,
 ) -> tuple[dict, list[TruthMatch]]:
     """Metrics dict (see module docstring) and the per-truth matches."""
-    truths, near = _truth_sets(ds)
+    truths, near = truth_sets(ds)
     summary = evaluate_ap(dets, truths, len(CLASS_NAMES))
     summary_near = evaluate_ap(dets, near, len(CLASS_NAMES))
     # class-agnostic AP: detection alone, the wing type not required to be right
@@ -271,12 +317,14 @@ __all__ = [
     "VISIBILITY_BINS",
     "NMSConfig",
     "TruthMatch",
+    "ap_error_oracles",
     "detections_for_ap",
     "evaluate",
     "evaluate_detections",
     "multi_label_ap",
     "reclassify",
     "run_detector",
+    "truth_sets",
     "wing_probabilities",
     "with_classes",
 ]

@@ -10,11 +10,13 @@ import numpy as np
 from detectors.dataset import DetectionDataset, ensure_dataset
 from detectors.evaluate import (
     RANGE_BINS_M,
+    ap_error_oracles,
     best_f1_threshold,
     detections_for_ap,
     evaluate_detections,
     multi_label_ap,
     run_detector,
+    truth_sets,
     vd_errors,
     wing_probabilities,
     with_classes,
@@ -144,6 +146,8 @@ def evaluate_on_heldout(
     dets = detections_for_ap(det, ds, progress)
     metrics, matches = evaluate_detections(ds, dets, max(det.nms.score_threshold, 0.01))
     metrics.update(multi_label_ap(ds, detections_for_ap(det, ds, progress, multi_label=True)))
+    truths, near = truth_sets(ds)
+    metrics["ap50_3_40m_oracle"] = ap_error_oracles(truths, near, dets)
     head = load_wing(wing)
     if head is not None:
         probs = wing_probabilities(ds, dets, head, progress)
@@ -151,6 +155,8 @@ def evaluate_on_heldout(
                                     max(det.nms.score_threshold, 0.01))
         metrics["wing_head"] = {k: m2[k] for k in WING_KEYS}
         metrics["wing_head"].update(multi_label_ap(ds, with_classes(dets, probs, True)))
+        metrics["wing_head"]["ap50_3_40m_oracle"] = ap_error_oracles(truths, near,
+                                                                     with_classes(dets, probs))
         metrics["wing_head"]["file"] = str(wing if wing != "auto" else WING_HEAD_PATH)
     rm = RangeModel.load(range_model or RANGE_MODEL_PATH)
     metrics["vd_errors_perfect_calibration"] = vd_errors(ds, matches, rm, None)

@@ -295,3 +295,27 @@ def test_ap_matches_brute_force_on_random_scenes(rng):
                 assert average_precision(dets, truths, cls, thr) == pytest.approx(
                     _brute_force_ap(dets, truths, cls, thr), abs=1e-12
                 )
+
+
+def test_ap_error_oracles_hand_case():
+    """One frame: a quadrotor A and a hexacopter B. Detections: on A labelled hexacopter (0.9),
+    two background boxes (hexacopter 0.95, quadrotor 0.8), on B hexacopter (0.7). Worked by hand
+    (101-point AP, mean over the two classes):
+    as is — quad {0.8 FP}: 0; hex {0.95 FP, 0.9 FP, 0.7 TP}: 1/3 → 0.167;
+    classes fixed (A's box becomes quad) — quad {0.9 TP, 0.8 FP}: 1; hex {0.95 FP, 0.7 TP}:
+    1/2 → 0.75; background removed — quad {}: 0; hex {0.9 FP, 0.7 TP}: 1/2 → 0.25;
+    both — 1 and 1 → 1."""
+    from detectors.evaluate import ap_error_oracles
+
+    a, b, bg = [0, 0, 10, 10], [50, 50, 60, 60], [100, 100, 110, 110]
+    truths = [ImageTruth(np.array([a, b], float), np.array([0, 1]))]
+    dets = [ImageDetections(np.array([a, bg, bg, b], float), np.array([0.9, 0.95, 0.8, 0.7]),
+                            np.array([1, 1, 0, 1]))]
+    assert evaluate_ap(dets, truths, 2)["ap50"] == pytest.approx(1 / 6)
+    got = ap_error_oracles(truths, truths, dets)
+    assert got == pytest.approx({"classes": 0.75, "background": 0.25, "both": 1.0})
+    # B out of the evaluated range (ignored): hexacopter has no required truth and leaves the
+    # mean; quad with A's box re-classed: {0.9 TP, 0.8 FP} → 1
+    near = [ImageTruth(truths[0].boxes, truths[0].classes, np.array([False, True]))]
+    assert ap_error_oracles(truths, near, dets) == pytest.approx(
+        {"classes": 1.0, "background": 0.0, "both": 1.0})

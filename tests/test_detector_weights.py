@@ -95,12 +95,14 @@ def test_cli_train_resume_and_eval(tmp_path, capsys):
     assert main(["detector", "eval", "--out", str(ev), "--frames", "12", "--seed", "4243"]) == 0
     doc = json.loads((ev / "detector_eval.json").read_text())
     for key in ("ap50", "ap50_95", "per_class_ap50", "recall_by_range", "class_accuracy",
-                "by_visibility", "ap50_3_40m_multilabel", "vd_errors_perfect_calibration",
+                "by_visibility", "ap50_3_40m_multilabel", "ap50_3_40m_oracle",
+                "vd_errors_perfect_calibration",
                 "vd_errors_with_calibration_error"):
         assert key in doc
     assert [b["range_m"] for b in doc["recall_by_range"]] == [[3, 10], [10, 20], [20, 40], [40, 80]]
     assert {"class_accuracy", "ap50_3_40m", "ap50_3_40m_multilabel", "by_visibility",
-            "file"} <= set(doc["wing_head"])  # the shipped head
+            "ap50_3_40m_oracle", "file"} <= set(doc["wing_head"])  # the shipped head
+    assert set(doc["ap50_3_40m_oracle"]) == {"classes", "background", "both"}
     assert (ev / "recall_vs_range.png").exists()
     assert main(["detector", "eval", "--out", str(ev), "--frames", "5", "--seed", "101"]) == 2
     assert "training/validation seed" in capsys.readouterr().err
