@@ -10,14 +10,19 @@ Definitions (all at IoU ≥ 0.5 unless named otherwise):
   (truths of the bin flagged ignore: tiny or mostly hidden) are given with it.
 - ``ap50_agnostic`` (and ``_3_40m``): AP with both classes merged (detection alone).
 - ``ap50_multilabel`` (and ``ap50_95_``, ``_3_40m``; :func:`multi_label_ap`, written by
-  ``detector eval``): class-aware AP when a box may be reported once per class (YOLOv5's
-  ``val.py`` protocol, the one behind the paper's detector's mAP). It credits a box whose class
+  ``detector eval``): class-aware AP when a box may be reported once per class (multi-label
+  candidates and per-class NMS as in YOLOv5's ``val.py``, behind the mAP the paper's detector
+  reports; here with score ≥ 0.01, NMS IoU 0.5, ≤ 100 per frame and the 101-point COCO AP,
+  where ``val.py`` uses 0.001, 0.6, 300 and its own interpolation). It credits a box whose class
   is uncertain for its second-best class at that class's lower score, so it reads higher than
   ``ap50``; the operating detector reports one class per object, and the floors use ``ap50``.
 - ``ap50_3_40m_oracle`` (:func:`ap_error_oracles`, written by ``detector eval``): AP50 at
   3–40 m with the class errors, the background false alarms, or both fixed by an oracle.
 - ``class_accuracy``: among those matched truths, the share whose detection has the truth's
   class (the wing-type P-ID feature).
+- ``by_visibility``: recall and class accuracy of the required truths per bin of their visible
+  fraction (:data:`VISIBILITY_BINS`: the share of the airframe's silhouette neither cut by the
+  frame nor hidden by an occluder), in the spirit of KITTI's easy / moderate / hard split.
 """
 
 from __future__ import annotations
@@ -98,35 +103,58 @@ def multi_label_ap(ds: DetectionDataset, dets: list[ImageDetections]) -> dict:
             "ap50_95_3_40m_multilabel": s_near["ap50_95"]}
 
 
+def _fix_class_errors(d: ImageDetections, t: ImageTruth, iou: np.ndarray) -> ImageDetections:
+    """TIDE's class-error fix on one frame: matching at IoU ≥ 0.5 greedily by score, a
+    detection with no free truth of its own class but a free truth of another class takes that
+    class (and uses the truth up); one whose other-class truths are all used is dropped (it would
+    be a duplicate). Everything else is left as it is."""
+    cls = np.asarray(d.classes, np.int64).copy()
+    keep = np.ones(len(cls), bool)
+    tcls = np.asarray(t.classes, np.int64)
+    used = np.zeros(len(tcls), bool)
+    for j in np.argsort(-np.asarray(d.scores), kind="stable"):
+        hit = iou[j] >= 0.5
+        own = np.flatnonzero(hit & (tcls == cls[j]) & ~used)
+        if own.size:
+            used[own[np.argmax(iou[j, own])]] = True
+            continue
+        other = np.flatnonzero(hit & (tcls != cls[j]))
+        if not other.size:
+            continue  # a background or duplicate false positive, not a class error
+        free = other[~used[other]]
+        if free.size:
+            g = free[np.argmax(iou[j, free])]
+            cls[j], used[g] = tcls[g], True
+        else:
+            keep[j] = False
+    return ImageDetections(np.asarray(d.boxes)[keep], np.asarray(d.scores)[keep], cls[keep])
+
+
 def ap_error_oracles(truths: list[ImageTruth], near: list[ImageTruth],
                      dets: list[ImageDetections]) -> dict:
     """AP50 at 3–40 m with one kind of error fixed by an oracle (after TIDE, Bolya et al.
     2020), to show what each kind costs:
 
-    - ``classes``: every detection whose best IoU with a truth (any class, range or
-      visibility) is ≥ 0.5 takes that truth's class. The ceiling of any re-classification of
-      these boxes (a second-stage head included).
+    - ``classes``: class errors fixed (:func:`_fix_class_errors`: a false positive on a truth of
+      another class takes that class, or is dropped if that truth is already found). What a
+      perfect re-classification of the same boxes would give, up to the scores, which stay.
     - ``background``: every detection with IoU < 0.1 against every truth is removed (false
       alarms on sky, ground and the distractor bodies).
     - ``both``: the two together. What is left is missed and badly placed targets.
 
-    ``truths``: every truth per frame; ``near``: those evaluated (:func:`truth_sets`).
+    ``truths``: every truth per frame (any class, range or visibility: the matching uses them
+    all); ``near``: those evaluated (:func:`truth_sets`).
     """
     fixed: dict[str, list[ImageDetections]] = {"classes": [], "background": [], "both": []}
     for d, t in zip(dets, truths, strict=True):
-        cls = np.asarray(d.classes, np.int64)
-        n = len(cls)
-        iou = iou_matrix(d.boxes, t.boxes) if n and len(t.classes) else np.zeros((n, 1))
-        best = iou.max(axis=1) if n else np.zeros(0)
-        oracle = cls.copy()
-        if n and len(t.classes):
-            hit = best >= 0.5
-            oracle[hit] = np.asarray(t.classes, np.int64)[iou.argmax(axis=1)[hit]]
-        fg = best >= 0.1
-        b, sc = np.asarray(d.boxes), np.asarray(d.scores)
-        fixed["classes"].append(ImageDetections(b, sc, oracle))
+        n, m = len(d.scores), len(t.classes)
+        iou = iou_matrix(d.boxes, t.boxes) if n and m else np.zeros((n, m))
+        fg = iou.max(axis=1) >= 0.1 if m else np.zeros(n, bool)
+        b, sc, cls = np.asarray(d.boxes), np.asarray(d.scores), np.asarray(d.classes, np.int64)
+        fixed["classes"].append(_fix_class_errors(d, t, iou))
         fixed["background"].append(ImageDetections(b[fg], sc[fg], cls[fg]))
-        fixed["both"].append(ImageDetections(b[fg], sc[fg], oracle[fg]))
+        fixed["both"].append(_fix_class_errors(ImageDetections(b[fg], sc[fg], cls[fg]), t,
+                                               iou[fg]))
     out = {}
     for key, dd in fixed.items():
         ap = [average_precision(dd, near, c, 0.5) for c in range(len(CLASS_NAMES))]

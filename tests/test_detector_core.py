@@ -319,3 +319,35 @@ def test_ap_error_oracles_hand_case():
     near = [ImageTruth(truths[0].boxes, truths[0].classes, np.array([False, True]))]
     assert ap_error_oracles(truths, near, dets) == pytest.approx(
         {"classes": 1.0, "background": 0.0, "both": 1.0})
+
+
+def test_ap_error_oracles_leave_true_positives_and_pin_the_thresholds():
+    """Two overlapping truths, quad A and hex B (IoU 0.67). D (quad, 0.9) is A's true positive
+    although its IoU with B (0.875) is higher than with A (0.765): the class fix must keep it
+    (relabelling it would make it a duplicate of B). E (hex, 0.8) is B's. F (hex, 0.95) touches A
+    at IoU 0.33: under the class cut (0.5) and over the background cut (0.1), so no fix touches
+    it. G (quad, 0.97) touches A at IoU 0.03: background. By hand — as is: quad {G FP, D TP} ½,
+    hex {F FP, E TP} ½ → 0.5; classes: unchanged → 0.5; background (G removed): quad 1 → 0.75;
+    both 0.75."""
+    from detectors.evaluate import ap_error_oracles
+    from detectors.yolo.metrics import iou_matrix
+
+    A, B = [0, 0, 30, 30], [0, 6, 30, 36]
+    D, E, F, G = [0, 4, 30, 34], B, [15, 0, 45, 30], [28, 0, 58, 30]
+    iou = iou_matrix(np.array([D, F, G], float), np.array([A, B], float))
+    assert iou[0] == pytest.approx([0.765, 0.875], abs=1e-3)
+    assert iou[1].max() == pytest.approx(1 / 3) and iou[2].max() < 0.05
+    truths = [ImageTruth(np.array([A, B], float), np.array([0, 1]))]
+    dets = [ImageDetections(np.array([D, E, F, G], float), np.array([0.9, 0.8, 0.95, 0.97]),
+                            np.array([0, 1, 1, 0]))]
+    assert evaluate_ap(dets, truths, 2)["ap50"] == pytest.approx(0.5)
+    assert ap_error_oracles(truths, truths, dets) == pytest.approx(
+        {"classes": 0.5, "background": 0.75, "both": 0.75})
+    # a class error whose truth is already found is dropped, not relabelled into a duplicate:
+    # quads A and C; A found (0.9), a hex box on A (0.8), C found (0.7). Dropped: quad AP 1;
+    # relabelled: {TP, FP, TP} → (51 + 50·⅔)/101 ≈ 0.835
+    C = [200, 200, 230, 230]
+    two = [ImageTruth(np.array([A, C], float), np.array([0, 0]))]
+    dup = [ImageDetections(np.array([A, A, C], float), np.array([0.9, 0.8, 0.7]),
+                           np.array([0, 1, 0]))]
+    assert ap_error_oracles(two, two, dup)["classes"] == pytest.approx(1.0)

@@ -53,11 +53,39 @@ def test_shipped_weights_reach_ap50_on_fresh_frames(small_set):
     assert sum(b["n_tp"] for b in bins) == len(tp)
     assert sum(b["class_accuracy"] * b["n_tp"] for b in bins if b["n_tp"]) == pytest.approx(
         metrics["class_accuracy"] * len(tp))
-    for b in bins:
-        lo, hi = b["visible_fraction"]
-        req = [a for anns in small_set.annotations for a in anns if not a.ignore
-               and lo <= a.visible_fraction and (a.visible_fraction < hi or hi == 1.0)]
-        assert b["n"] == len(req)
+    vis = np.array([a.visible_fraction for anns in small_set.annotations for a in anns
+                    if not a.ignore])  # float32 renders put some just above 1
+    counts = np.bincount(np.digitize(vis, [0.5, 0.75, 0.95]), minlength=4)
+    assert [b["n"] for b in bins] == counts.tolist()
+
+
+def test_multi_label_detections_and_the_detectors_settings(small_set):
+    """``detections_for_ap(..., multi_label=True)``: per-class NMS (no two boxes of one class
+    overlap above the NMS IoU); each frame's best single-label detection is there with its class
+    and score (it is the highest (point, class) candidate of all, so no NMS removes it); some
+    box carries both classes; and the detector's own settings are back afterwards."""
+    from detectors.evaluate import detections_for_ap
+    from detectors.yolo.metrics import iou_matrix
+
+    det = UavDetector.load()
+    own = det.nms
+    sub = DetectionDataset(small_set.folder)
+    single = detections_for_ap(det, sub, progress=False)
+    multi = detections_for_ap(det, sub, progress=False, multi_label=True)
+    assert det.nms == own
+    n_two = 0
+    for s1, m1 in zip(single, multi, strict=True):
+        for c in (0, 1):
+            b = m1.boxes[m1.classes == c]
+            iou = iou_matrix(b, b) - np.eye(len(b))
+            assert (iou <= own.iou_threshold + 1e-9).all()
+        if len(s1.scores):
+            top = int(np.argmax(s1.scores))
+            same = ((np.abs(m1.boxes - s1.boxes[top]).max(axis=1) < 1e-6)
+                    & (m1.classes == s1.classes[top]))
+            assert np.isclose(m1.scores[same], s1.scores[top]).any()
+        n_two += sum(((np.abs(m1.boxes - bb).max(axis=1) < 1e-6).sum() == 2) for bb in m1.boxes)
+    assert n_two > 0  # some box carries both classes
 
 
 def test_detect_api_and_input_errors(small_set, tmp_path):
