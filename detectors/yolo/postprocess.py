@@ -37,9 +37,10 @@ class NMSConfig:
 
     ``multi_label``: every (grid point, class) pair whose score σ(obj)·σ(class) reaches the
     threshold is a candidate, and NMS runs per class, so one box may be reported once per class
-    (the protocol of YOLOv5's ``val.py``, whose mAP the paper's detector reports). For AP only:
-    the operating detector reports one class per object. It needs ``class_agnostic=False``
-    (across classes the second label of a box would suppress the first).
+    (the candidates and NMS of YOLOv5's ``val.py``, behind the mAP the paper's detector
+    reports). For AP only: the operating detector reports one class per object. It needs
+    ``class_agnostic=False`` (across classes the second label of a box would suppress the
+    first).
     """
 
     score_threshold: float = 0.01
