@@ -91,11 +91,12 @@ def truth_sets(ds: DetectionDataset) -> tuple[list[ImageTruth], list[ImageTruth]
     return truths, near
 
 
-def multi_label_ap(ds: DetectionDataset, dets: list[ImageDetections]) -> dict:
+def multi_label_ap(truths: list[ImageTruth], near: list[ImageTruth],
+                   dets: list[ImageDetections]) -> dict:
     """``ap50_multilabel``, ``ap50_95_multilabel`` and their ``_3_40m`` forms: class-aware AP of
     multi-label detections (a box may carry every class, each with its own score; candidates
-    and NMS as in YOLOv5's ``val.py``, :class:`detectors.yolo.postprocess.NMSConfig`)."""
-    truths, near = truth_sets(ds)
+    and NMS as in YOLOv5's ``val.py``, :class:`detectors.yolo.postprocess.NMSConfig`).
+    ``truths``, ``near``: as :func:`truth_sets` gives them."""
     s = evaluate_ap(dets, truths, len(CLASS_NAMES))
     s_near = evaluate_ap(dets, near, len(CLASS_NAMES))
     return {"ap50_multilabel": s["ap50"], "ap50_95_multilabel": s["ap50_95"],

@@ -145,8 +145,9 @@ def evaluate_on_heldout(
     det = UavDetector.load(weights)
     dets = detections_for_ap(det, ds, progress)
     metrics, matches = evaluate_detections(ds, dets, max(det.nms.score_threshold, 0.01))
-    metrics.update(multi_label_ap(ds, detections_for_ap(det, ds, progress, multi_label=True)))
     truths, near = truth_sets(ds)
+    metrics.update(multi_label_ap(truths, near,
+                                  detections_for_ap(det, ds, progress, multi_label=True)))
     metrics["ap50_3_40m_oracle"] = ap_error_oracles(truths, near, dets)
     head = load_wing(wing)
     if head is not None:
@@ -154,7 +155,7 @@ def evaluate_on_heldout(
         m2, _ = evaluate_detections(ds, with_classes(dets, probs),
                                     max(det.nms.score_threshold, 0.01))
         metrics["wing_head"] = {k: m2[k] for k in WING_KEYS}
-        metrics["wing_head"].update(multi_label_ap(ds, with_classes(dets, probs, True)))
+        metrics["wing_head"].update(multi_label_ap(truths, near, with_classes(dets, probs, True)))
         metrics["wing_head"]["ap50_3_40m_oracle"] = ap_error_oracles(truths, near,
                                                                      with_classes(dets, probs))
         metrics["wing_head"]["file"] = str(wing if wing != "auto" else WING_HEAD_PATH)
