@@ -267,52 +267,43 @@ def _by_visibility(matches: list[TruthMatch]) -> list[dict]:
     return out
 
 
-def wing_probabilities(ds: DetectionDataset, dets: list[ImageDetections], wing,
-                       progress: bool = True) -> list[np.ndarray]:
-    """Per frame, P(class) (K, C) of every box of ``dets`` by the second-stage wing head ``wing``
-    (:class:`detectors.wing_head.WingHead`, from the frame and the camera of ``ds``). A box that
-    the frame clipping left empty gets the one-hot of the detector's class."""
+def second_looks(ds: DetectionDataset, dets: list[ImageDetections], wing,
+                 progress: bool = True) -> list:
+    """Per frame, the second stage's outputs (:class:`detectors.wing_head.SecondLook`, K rows)
+    for every box of ``dets`` (a :class:`detectors.wing_head.SecondStage` ``wing``, from the
+    frame and the camera of ``ds``; :meth:`~detectors.wing_head.SecondStage.look_at_boxes`)."""
+    from detectors.wing_head import SecondLook
+
     out = []
-    for k, d in enumerate(tqdm(dets, desc="wing head", disable=not progress, unit="frame")):
-        cls = np.asarray(d.classes, np.int64)
-        p = np.eye(len(CLASS_NAMES))[cls]
-        b = np.asarray(d.boxes, float).reshape(-1, 4)
-        ok = np.flatnonzero((b[:, 2] > b[:, 0]) & (b[:, 3] > b[:, 1]))  # clipping can empty one
-        if ok.size:
-            frame = ds.image(k)
+    for k, d in enumerate(tqdm(dets, desc="second stage", disable=not progress, unit="frame")):
+        if len(d.scores):
             K, R, _ = ds.camera(k)
-            inp = [wing.inputs(frame, b[i], K, R) for i in ok]
-            p[ok] = wing.probabilities(np.stack([c for c, _ in inp]),
-                                       np.stack([f for _, f in inp]))
-        out.append(p)
-    return out
-
-
-def with_classes(dets: list[ImageDetections], probs: list[np.ndarray],
-                 multi_label: bool = False,
-                 score_threshold: float = 0.01) -> list[ImageDetections]:
-    """``dets`` with the classes of ``probs`` (per frame (K, C), e.g.
-    :func:`wing_probabilities`). Single label: each box takes the argmax and keeps its score
-    (P(obj)·P(the detector's class)). ``multi_label``: each box once per class c with score
-    score·P(c), those ≥ ``score_threshold`` (the multi-label AP protocol of
-    :func:`multi_label_ap`)."""
-    out = []
-    for d, p in zip(dets, probs, strict=True):
-        if not multi_label:
-            out.append(ImageDetections(d.boxes, d.scores, p.argmax(axis=1).astype(np.int64)))
+            out.append(wing.look_at_boxes(ds.image(k), d.boxes, d.classes, K, R))
             continue
-        b = np.asarray(d.boxes, float).reshape(-1, 4)
-        sc = np.asarray(d.scores, float)[:, None] * p  # (K, C)
-        i, c = np.nonzero(sc >= score_threshold)
-        out.append(ImageDetections(b[i], sc[i, c], c.astype(np.int64)))
+        hw = (int(ds.images[k]["height"]), int(ds.images[k]["width"]))
+        out.append(SecondLook(np.zeros((0, len(CLASS_NAMES))), np.zeros(0),
+                              np.zeros((0, 4)) if wing.refines else None, hw, wing.verifies))
     return out
 
 
-def reclassify(ds: DetectionDataset, dets: list[ImageDetections], wing,
-               progress: bool = True) -> list[ImageDetections]:
-    """``dets`` with every box's class decided by the wing head ``wing``
-    (:func:`wing_probabilities`, :func:`with_classes`); boxes and scores are kept."""
-    return with_classes(dets, wing_probabilities(ds, dets, wing, progress))
+def with_second_look(dets: list[ImageDetections], looks: list, verify: bool = True,
+                     refine: bool = True, multi_label: bool = False,
+                     score_threshold: float = 0.01,
+                     iou_threshold: float = 0.5) -> list[ImageDetections]:
+    """``dets`` after the second stage (``looks`` of :func:`second_looks`), frame by frame
+    (:func:`detectors.wing_head.apply_second_look`, whose flags these are)."""
+    from detectors.wing_head import apply_second_look
+
+    return [ImageDetections(*apply_second_look(d.boxes, d.scores, look, verify, refine,
+                                               multi_label, score_threshold, iou_threshold))
+            for d, look in zip(dets, looks, strict=True)]
+
+
+def second_stage(ds: DetectionDataset, dets: list[ImageDetections], wing,
+                 progress: bool = True) -> list[ImageDetections]:
+    """``dets`` with the whole second stage ``wing`` applied (:func:`with_second_look`:
+    classes, verification, refined boxes)."""
+    return with_second_look(dets, second_looks(ds, dets, wing, progress))
 
 
 def detections_for_ap(detector: UavDetector, ds: DetectionDataset,
@@ -334,10 +325,11 @@ def evaluate(
     detector: UavDetector, ds: DetectionDataset, progress: bool = True, wing=None
 ) -> tuple[dict, list[TruthMatch]]:
     """Run ``detector`` with the AP threshold (score ≥ 0.01) and evaluate (see module docstring);
-    with ``wing`` (a :class:`detectors.wing_head.WingHead`) the classes are its decisions."""
+    with ``wing`` (a :class:`detectors.wing_head.WingHead`) its second stage is applied
+    (:func:`second_stage`: classes, verification, refined boxes)."""
     dets = detections_for_ap(detector, ds, progress)
     if wing is not None:
-        dets = reclassify(ds, dets, wing, progress)
+        dets = second_stage(ds, dets, wing, progress)
     return evaluate_detections(ds, dets, max(detector.nms.score_threshold, 0.01))
 
 
@@ -351,11 +343,11 @@ __all__ = [
     "evaluate",
     "evaluate_detections",
     "multi_label_ap",
-    "reclassify",
     "run_detector",
+    "second_looks",
+    "second_stage",
     "truth_sets",
-    "wing_probabilities",
-    "with_classes",
+    "with_second_look",
 ]
 
 

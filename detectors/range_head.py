@@ -405,14 +405,18 @@ def crop_net_config(doc: dict) -> tuple[tuple[int, ...], int, CropConfig]:
             CropConfig(int(doc["crop_size"]), float(doc["crop_margin"])))
 
 
-def load_crop_net(path: str | Path, fmt: str, what: str, cfg_cls, net_cls, make):
-    """Read a file of :func:`save_crop_net` (format ``fmt``), build ``net_cls(cfg_cls(widths,
-    hidden, crop))`` with its weights and return ``make(net, doc)``; a file that does not fit
-    raises :class:`WeightsError` naming ``what`` and the path."""
+def load_crop_net(path: str | Path, fmt: str | tuple[str, ...], what: str, cfg_cls, net_cls,
+                  make, cfg_fields: dict | None = None):
+    """Read a file of :func:`save_crop_net` (format ``fmt``, or one of a tuple), build
+    ``net_cls(cfg_cls(widths, hidden, crop, **fields))`` with its weights and return
+    ``make(net, doc)``; ``fields``: the file's value of each key of ``cfg_fields``, its value
+    there where the file has none (an older format). A file that does not fit raises
+    :class:`WeightsError` naming ``what`` and the path."""
     path = Path(path)
     doc = read_weights_doc(path, fmt, what)
     try:
-        net = net_cls(cfg_cls(*crop_net_config(doc)))
+        fields = {f: doc.get(f, d) for f, d in (cfg_fields or {}).items()}
+        net = net_cls(cfg_cls(*crop_net_config(doc), **fields))
         net.load_state_dict(doc["state_dict"])
         return make(net, doc)
     except (KeyError, TypeError, RuntimeError) as exc:

@@ -162,7 +162,9 @@ class CropSet:
     """Samples for training or validation. ``sup`` (N, 2s, 2s, 3) uint8 super crops, ``Hs``
     (N, 3, 3), ``K``/``R`` (N, 3, 3), ``hw`` (N, 2), ``box`` (N, 4) (the box the super crop was
     made around), ``cls`` (N,) (truth class for training, detected class for validation),
-    ``true_cls`` (N,), ``range_m`` (N,), ``clean`` (N,) (visible ≥ 0.95 and not truncated)."""
+    ``true_cls`` (N,) (−1: a background sample, no target), ``range_m`` (N,) (NaN for
+    background), ``clean`` (N,) (visible ≥ 0.95 and not truncated), ``target`` (N, 4) the true
+    box (NaN for background; None: the same as ``box``)."""
 
     sup: np.ndarray
     Hs: np.ndarray
@@ -174,9 +176,19 @@ class CropSet:
     true_cls: np.ndarray
     range_m: np.ndarray
     clean: np.ndarray
+    target: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.target is None:
+            self.target = np.asarray(self.box, float).copy()
 
     def __len__(self) -> int:
         return len(self.range_m)
+
+    def concat(self, other: CropSet) -> CropSet:
+        """This set followed by ``other``."""
+        return CropSet(*[np.concatenate([getattr(self, f.name), getattr(other, f.name)])
+                         for f in dataclasses.fields(self)])
 
 
 def build_crop_set(
@@ -186,7 +198,8 @@ def build_crop_set(
     desc: str = "crops",
     progress: bool = True,
 ) -> CropSet:
-    """Super crops for ``items`` = (image, truth index, box xyxy px, class) on ``ds``."""
+    """Super crops for ``items`` = (image, truth index, box xyxy px, class) on ``ds``; truth
+    index −1: a background sample (:func:`background_items`)."""
     if not items:
         raise DatasetError(f"build_crop_set: no samples in {ds.folder}")
     n = 2 * head_cfg.crop.size
@@ -194,18 +207,21 @@ def build_crop_set(
     cs = CropSet(
         np.zeros((N, n, n, 3), np.uint8), np.zeros((N, 3, 3)), np.zeros((N, 3, 3)),
         np.zeros((N, 3, 3)), np.zeros((N, 2), int), np.zeros((N, 4)), np.zeros(N, int),
-        np.zeros(N, int), np.zeros(N), np.zeros(N, bool),
+        np.zeros(N, int), np.zeros(N), np.zeros(N, bool), np.zeros((N, 4)),
     )
     frame, frame_k = None, -1
     for j, (k, g, box, cls) in enumerate(tqdm(items, desc=desc, disable=not progress)):
         if k != frame_k:
             frame, frame_k = ds.image(k), k
         K, R, _ = ds.camera(k)
-        ann = ds.annotations[k][g]
         geom = box_geometry(box, cls, K, R, frame.shape[:2])
         cs.sup[j], cs.Hs[j] = super_crop(frame, K, geom, head_cfg.crop)
-        cs.K[j], cs.R[j], cs.hw[j], cs.box[j] = K, R, frame.shape[:2], box
-        cs.cls[j], cs.true_cls[j], cs.range_m[j] = cls, ann.class_id, ann.range_m
+        cs.K[j], cs.R[j], cs.hw[j], cs.box[j], cs.cls[j] = K, R, frame.shape[:2], box, cls
+        if g < 0:
+            cs.true_cls[j], cs.range_m[j], cs.target[j] = -1, np.nan, np.nan
+            continue
+        ann = ds.annotations[k][g]
+        cs.true_cls[j], cs.range_m[j], cs.target[j] = ann.class_id, ann.range_m, ann.box
         cs.clean[j] = ann.visible_fraction >= 0.95 and not geom.truncated
     return cs
 
@@ -217,6 +233,43 @@ def truth_items(ds: DetectionDataset, max_frames: int | None = None) -> list:
         for g, a in enumerate(ds.annotations[k]):
             if not a.ignore and min(a.box[2] - a.box[0], a.box[3] - a.box[1]) >= 2.0:
                 out.append((k, g, a.box.copy(), a.class_id))
+    return out
+
+
+def background_items(ds: DetectionDataset, detector=None, score_threshold: float = 0.05,
+                     progress: bool = True) -> list:
+    """(image, −1, box, 0) of what must not be taken for a target on ``ds``: every distractor
+    body the labels list (visible ≥ 0.25, both sides ≥ 2 px) that overlaps no truth (IoU <
+    0.1, ignored truths included: a body in front of a target would show the target), and,
+    with a ``detector`` (:class:`detectors.yolo.infer.UavDetector`), its detections at ≥
+    ``score_threshold`` that overlap no truth and none of the listed bodies (IoU < 0.1: false
+    alarms on sky, ground, clutter and mostly hidden distractors). On the detector's own
+    training split these false alarms are fewer than on new frames."""
+    from detectors.yolo.metrics import iou_matrix
+
+    out = []
+    nms = None
+    if detector is not None:
+        nms, detector.nms = detector.nms, dataclasses.replace(detector.nms,
+                                                               score_threshold=score_threshold)
+    try:
+        for k in tqdm(range(len(ds)), desc="background samples", disable=not progress):
+            bodies = [np.asarray(d["box"], float) for d in ds.images[k].get("distractors", [])
+                      if d["visible_fraction"] >= 0.25]
+            truths = np.array([a.box for a in ds.annotations[k]], float).reshape(-1, 4)
+            out.extend((k, -1, b, 0) for b in bodies if min(b[2] - b[0], b[3] - b[1]) >= 2.0
+                       and not (len(truths) and iou_matrix(b[None], truths).max() >= 0.1))
+            if detector is None:
+                continue
+            b = np.asarray(detector.raw([ds.image(k)])[0][0], float).reshape(-1, 4)
+            known = np.concatenate([truths, np.array(bodies, float).reshape(-1, 4)])
+            near = iou_matrix(b, known).max(axis=1) >= 0.1 if len(known) and len(b) else \
+                np.zeros(len(b), bool)
+            out.extend((k, -1, b[j], 0) for j in np.flatnonzero(~near)
+                       if min(b[j, 2] - b[j, 0], b[j, 3] - b[j, 1]) >= 2.0)
+    finally:
+        if detector is not None:
+            detector.nms = nms
     return out
 
 
@@ -240,30 +293,66 @@ def make_inputs(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(crops (B, s, s, 3) uint8, features (B, N_GEOM), targets ln g (B,)) of samples ``idx``;
     with ``rng`` and ``noise`` the boxes are jittered and the classes drawn (training)."""
+    crops, feats, _, geoms, cls, _ = sample_crops(cs, idx, head_cfg, rng, noise, flip_p)
+    ys = [ln_shape_factor(g, float(cs.range_m[i]), spans_m[c])
+          for g, i, c in zip(geoms, idx, cls, strict=True)]
+    return crops, feats, np.array(ys, np.float32)
+
+
+def jitter_box(box: np.ndarray, hw: np.ndarray, rng: np.random.Generator, noise: BoxNoise,
+               tail: tuple[float, float] | None = None) -> np.ndarray:
+    """``box`` (xyxy px, in a frame of ``hw`` (H, W)) moved by one draw of the measured box
+    noise, clipped to the frame (each side ≥ 1 px). ``tail`` (p, a): with probability p the draw
+    is scaled by U(1, a) (boxes worse than the matched detections the noise was measured on)."""
+    H, W = hw
+    L = max(box[2] - box[0], box[3] - box[1])
+    e = noise.sample(rng, L)
+    if tail is not None and rng.random() < tail[0]:
+        e = e * rng.uniform(1.0, tail[1])
+    b = np.clip(box + e * L, [0, 0, 0, 0], [W, H, W, H])
+    cx, cy = 0.5 * (b[0] + b[2]), 0.5 * (b[1] + b[3])
+    hw_, hh_ = max(0.5, 0.5 * (b[2] - b[0])), max(0.5, 0.5 * (b[3] - b[1]))
+    return np.array([cx - hw_, cy - hh_, cx + hw_, cy + hh_])
+
+
+def sample_crops(
+    cs: CropSet,
+    idx: np.ndarray,
+    head_cfg: HeadConfig,
+    rng: np.random.Generator | None = None,
+    noise: BoxNoise | None = None,
+    flip_p: float = 0.0,
+    tail: tuple[float, float] | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, list, np.ndarray, np.ndarray]:
+    """(crops (B, s, s, 3) uint8, features (B, N_GEOM), boxes (B, 4) the crops were made from,
+    geometries, input classes (B,), flipped (B,) bool) of samples ``idx``; with ``rng`` and
+    ``noise`` the boxes are jittered (:func:`jitter_box`) and the classes drawn from the
+    measured confusion (training; a background sample keeps its class)."""
     s = head_cfg.crop.size
     crops = np.zeros((len(idx), s, s, 3), np.uint8)
-    feats, ys = [], []
+    feats, boxes, geoms = [], [], []
+    classes, flipped = np.zeros(len(idx), np.int64), np.zeros(len(idx), bool)
     for b, i in enumerate(idx):
         box, cls = cs.box[i].copy(), int(cs.cls[i])
         H, W = cs.hw[i]
         if noise is not None and rng is not None:
-            L = max(box[2] - box[0], box[3] - box[1])
-            box = box + noise.sample(rng, L) * L
-            box = np.clip(box, [0, 0, 0, 0], [W, H, W, H])
-            cx, cy = 0.5 * (box[0] + box[2]), 0.5 * (box[1] + box[3])
-            hw_, hh_ = max(0.5, 0.5 * (box[2] - box[0])), max(0.5, 0.5 * (box[3] - box[1]))
-            box = np.array([cx - hw_, cy - hh_, cx + hw_, cy + hh_])
-            cls = noise.draw_class(rng, int(cs.true_cls[i]))
+            box = jitter_box(box, cs.hw[i], rng, noise, tail)
+            if cs.true_cls[i] >= 0:
+                cls = noise.draw_class(rng, int(cs.true_cls[i]))
         geom = box_geometry(box, cls, cs.K[i], cs.R[i], (int(H), int(W)))
         crop = crop_from_super(cs.sup[i], cs.Hs[i], cs.K[i], geom, head_cfg.crop)
         f = geom.features.copy()
         if rng is not None and flip_p > 0 and rng.random() < flip_p:
             crop = crop[:, ::-1]
             f = flip_features(f)
+            flipped[b] = True
         crops[b] = crop
         feats.append(f)
-        ys.append(ln_shape_factor(geom, float(cs.range_m[i]), spans_m[cls]))
-    return crops, np.array(feats, np.float32), np.array(ys, np.float32)
+        boxes.append(box)
+        geoms.append(geom)
+        classes[b] = cls
+    return (crops, np.array(feats, np.float32), np.array(boxes, float).reshape(-1, 4), geoms,
+            classes, flipped)
 
 
 def lr_schedule(cfg: RangeTrainConfig, step: int, total: int) -> float:
@@ -444,12 +533,14 @@ def prepare_splits(
     train_frames: int,
     val_frames: int,
     progress: bool = True,
+    background: bool = False,
 ) -> tuple[CropSet, CropSet, BoxNoise, dict]:
     """The data of a crop head (range or wing): render (or reuse, under ``data_dir``, default
     ``out/data``) the training (seed 101) and validation (seed 202) splits, run the detector
     ``weights`` on the validation split, measure its box noise, and build the training crops
-    (truth boxes) and validation crops (detector boxes). Returns them, the noise and an info
-    dict (weights, splits, data seconds)."""
+    (truth boxes) and validation crops (detector boxes). ``background``: both sets are followed
+    by their split's background samples (:func:`background_items` with the detector).
+    Returns them, the noise and an info dict (weights, splits, data seconds)."""
     from detectors.dataset import ensure_dataset
     from detectors.evaluate import evaluate
     from detectors.yolo.infer import UavDetector
@@ -462,14 +553,27 @@ def prepare_splits(
                         DATA_SEED_TRAIN, progress=progress)
     va = ensure_dataset(data / f"val_s{DATA_SEED_VAL}_n{val_frames}", val_frames,
                         DATA_SEED_VAL, progress=progress)
-    _, matches = evaluate(UavDetector.load(weights), va, progress=progress)
+    detector = UavDetector.load(weights)
+    _, matches = evaluate(detector, va, progress=progress)
     noise = measure_box_noise(va, matches)
     train_set = build_crop_set(tr, truth_items(tr), head_cfg, "train crops", progress)
     val_set = build_crop_set(va, detection_items(matches), head_cfg, "val crops", progress)
+    n_bg = {}
+    if background:
+        for name, ds_ in (("train", tr), ("val", va)):
+            items = background_items(ds_, detector, progress=progress)
+            n_bg[name] = len(items)
+            bg = build_crop_set(ds_, items, head_cfg, f"{name} background crops", progress)
+            if name == "train":
+                train_set = train_set.concat(bg)
+            else:
+                val_set = val_set.concat(bg)
     info = {
         "weights": str(weights or "shipped"),
         "train_split": f"seed {DATA_SEED_TRAIN}, {train_frames} frames (truth boxes, jittered)",
         "val_split": f"seed {DATA_SEED_VAL}, {val_frames} frames (detector boxes)",
         "data_s": round(time.perf_counter() - t0, 1),
     }
+    if background:
+        info["background_samples"] = n_bg
     return train_set, val_set, noise, info

@@ -16,20 +16,52 @@ from detectors.evaluate import (
     evaluate_detections,
     multi_label_ap,
     run_detector,
+    second_looks,
     truth_sets,
     vd_errors,
-    wing_probabilities,
-    with_classes,
+    with_second_look,
 )
 from detectors.vd_features import RANGE_MODEL_PATH, RangeModel, fit_range_model
-from detectors.wing_head import WING_HEAD_PATH, load_wing
+from detectors.wing_head import load_wing, wing_files
 from detectors.yolo.infer import UavDetector
+from detectors.yolo.metrics import evaluate_ap
+from detectors.yolo.model import CLASS_NAMES
 from detectors.yolo.train import DATA_SEED_VAL, EVAL_SEED
 from testbed import atomic
 
-WING_KEYS = ("ap50", "ap50_95", "ap50_3_40m", "ap50_95_3_40m", "per_class_ap50", "class_accuracy",
-             "per_class_accuracy", "by_visibility")
-"""The metrics of ``detector_eval.json`` repeated under ``"wing_head"`` (classes by the head)."""
+WING_KEYS = ("ap50", "ap50_95", "ap50_3_40m", "ap50_95_3_40m", "ap50_agnostic_3_40m",
+             "per_class_ap50", "class_accuracy", "per_class_accuracy", "recall_by_range",
+             "false_positives_per_frame", "by_visibility")
+"""The metrics of ``detector_eval.json`` repeated under ``"wing_head"`` (after the second
+stage: its classes, verification and refined boxes)."""
+
+
+def second_stage_metrics(ds: DetectionDataset, dets: list, head, truths: list, near: list,
+                         operating_score: float, progress: bool = True) -> dict:
+    """``detector_eval.json``'s ``"wing_head"`` section: :data:`WING_KEYS` (recall, class
+    accuracy and false alarms at ``operating_score``) after the whole second stage
+    (:func:`detectors.evaluate.with_second_look`), its multi-label AP and error oracles, and
+    ``ap50_3_40m_by_step``: AP50 at 3–40 m with its classes only, with verification added, and
+    with refinement added (the whole stage). The whole stage's scores carry P(multirotor) and
+    P(class), so at ``operating_score`` it keeps fewer true positives than the detector;
+    ``on_detector_true_positives`` gives the head's class accuracy on the detector's own true
+    positives (boxes and scores unchanged), comparable with the detector's
+    ``class_accuracy``."""
+    looks = second_looks(ds, dets, head, progress)
+    full = with_second_look(dets, looks)
+    m, _ = evaluate_detections(ds, full, operating_score)
+    out = {k: m[k] for k in WING_KEYS}
+    out.update(multi_label_ap(truths, near, with_second_look(dets, looks, multi_label=True)))
+    out["ap50_3_40m_oracle"] = ap_error_oracles(truths, near, full)
+    steps = {"classes": with_second_look(dets, looks, verify=False, refine=False),
+             "classes_verified": with_second_look(dets, looks, refine=False),
+             "classes_verified_refined": full}
+    out["ap50_3_40m_by_step"] = {k: evaluate_ap(v, near, len(CLASS_NAMES))["ap50"]
+                                 for k, v in steps.items()}
+    m0, _ = evaluate_detections(ds, steps["classes"], operating_score)
+    out["on_detector_true_positives"] = {k: m0[k] for k in (
+        "class_accuracy", "per_class_accuracy", "by_visibility")}
+    return out
 
 
 def _spans() -> tuple[float, ...]:
@@ -125,13 +157,13 @@ def evaluate_on_heldout(
     range_model: str | Path | None = None,
     calibration_seed: int = 7,
     progress: bool = True,
-    wing: str | Path | None = "auto",
+    wing: str | Path | list | None = "auto",
 ) -> Path:
     """Render ``frames`` held-out frames (``seed``), evaluate, write ``out/detector_eval.json``
     (metrics of :func:`detectors.evaluate.evaluate_detections`, plus ``vd_errors`` without and
-    with calibration error) and ``out/recall_vs_range.png``. ``wing``: the second-stage wing
-    head whose classes are evaluated too, under ``"wing_head"`` (``"auto"``: the shipped
-    :data:`detectors.wing_head.WING_HEAD_PATH` if present; None: not evaluated)."""
+    with calibration error) and ``out/recall_vs_range.png``. ``wing``: the second stage
+    evaluated too, under ``"wing_head"`` (:func:`detectors.wing_head.load_wing`: ``"auto"``
+    the shipped one, a path or a list of paths; None: not evaluated)."""
     from detectors.yolo.train import DATA_SEED_TRAIN
 
     out = Path(out)
@@ -151,14 +183,10 @@ def evaluate_on_heldout(
     metrics["ap50_3_40m_oracle"] = ap_error_oracles(truths, near, dets)
     head = load_wing(wing)
     if head is not None:
-        probs = wing_probabilities(ds, dets, head, progress)
-        m2, _ = evaluate_detections(ds, with_classes(dets, probs),
-                                    max(det.nms.score_threshold, 0.01))
-        metrics["wing_head"] = {k: m2[k] for k in WING_KEYS}
-        metrics["wing_head"].update(multi_label_ap(truths, near, with_classes(dets, probs, True)))
-        metrics["wing_head"]["ap50_3_40m_oracle"] = ap_error_oracles(truths, near,
-                                                                     with_classes(dets, probs))
-        metrics["wing_head"]["file"] = str(wing if wing != "auto" else WING_HEAD_PATH)
+        metrics["wing_head"] = second_stage_metrics(ds, dets, head, truths, near,
+                                                    max(det.nms.score_threshold, 0.01), progress)
+        files = wing_files(wing)
+        metrics["wing_head"]["file"] = files[0] if len(files) == 1 else files
     rm = RangeModel.load(range_model or RANGE_MODEL_PATH)
     metrics["vd_errors_perfect_calibration"] = vd_errors(ds, matches, rm, None)
     metrics["vd_errors_with_calibration_error"] = vd_errors(ds, matches, rm, calibration_seed)

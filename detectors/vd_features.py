@@ -338,6 +338,7 @@ class VDFeatures:
     box: tuple[float, float, float, float]
     truncated: bool = False  # box touches the frame edge: r̂ is then an over-estimate
     range_bias_sigma: float = 0.0  # correlated log-scale σ of the range (module docstring)
+    p_multirotor: float = 1.0  # the second stage's P(a multirotor at all); 1 without it
 
     @property
     def sigma_range_white(self) -> float:
@@ -366,17 +367,24 @@ def vd_features(
     """Features of ``det`` in ``frame`` ((H, W, 3) uint8 RGB) taken with true intrinsics ``K``
     (3, 3) and attitude ``R_wc`` (3, 3, OpenCV camera → ENU). ``calibration``: the observer's
     calibration error (None: perfect calibration). The σ always includes the calibration σ
-    (the observer knows how good its calibration is, not its error). ``wing``: a second-stage
-    wing head (:class:`detectors.wing_head.WingHead`) whose class replaces the detector's (and
-    sets the span the range uses); None: the detector's class."""
+    (the observer knows how good its calibration is, not its error). ``wing``: the second
+    stage (:class:`detectors.wing_head.WingHead`): its class replaces the detector's (and sets
+    the span the range uses), its refined box (if it refines) is the one measured, the score
+    becomes score·P(multirotor)·P(class) and ``p_multirotor`` is reported; None: the
+    detector's class, box and score."""
     cal = calibration or CalibrationError()
     s = sigma or CalibrationSigma()
     Kb, Rb = cal.believed_K(K), cal.believed_R(R_wc)
     box = np.asarray(det.box, float)
     if box.shape != (4,) or not (box[2] > box[0] and box[3] > box[1]):
         raise BoxError(f"vd_features: box must be xyxy with x2 > x1 and y2 > y1, got {det.box}")
+    p_multi = 1.0
     if wing is not None:
-        det = dataclasses.replace(det, class_id=wing.classify(frame, box, Kb, Rb)[0])
+        look = wing.look(frame, box, Kb, Rb)
+        box = look.boxes(box[None])[0]
+        p_multi = float(look.p_multirotor[0])
+        det = dataclasses.replace(det, class_id=int(np.argmax(look.p_class[0])),
+                                  score=float(look.scores(np.array([det.score]))[0]))
     u, v = (box[0] + box[2]) / 2, (box[1] + box[3]) / 2
     ray = np.array([(u - Kb[0, 2]) / Kb[0, 0], (v - Kb[1, 2]) / Kb[1, 1], 1.0])
     az, el = azimuth_elevation((Rb @ ray)[None])[0]
@@ -418,4 +426,5 @@ def vd_features(
         tuple(float(x) for x in box),
         truncated,
         s_bias,
+        p_multi,
     )

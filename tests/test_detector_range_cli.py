@@ -41,6 +41,12 @@ def test_cli_train_wing_writes_a_loadable_head_and_reuses_the_data(tmp_path):
     assert len(rows) == 1 and 0.0 <= float(rows[0]["val_accuracy"]) <= 1.0
     summary = json.loads((out / "wing_train_summary.json").read_text())
     assert summary["train_samples"] > 0 and summary["parameters"] == head.n_parameters()
+    assert summary["background_samples"]["val"] > 0  # distractors and false alarms of 50 frames
+    assert head.cfg.background and head.cfg.refine
+    assert 0.0 <= float(rows[0]["val_background_rejected"]) <= 1.0
+    # wiring: the validation boxes are matches at IoU ≥ 0.5, so their median IoU is ≥ 0.5
+    assert 0.5 <= float(rows[0]["val_iou_median_detector"]) <= 1.0
+    assert 0.0 <= float(rows[0]["val_iou_median_refined"]) <= 1.0
     again = tmp_path / "wh2"
     assert main([*args[:3], str(again), *args[4:], "--data", str(out / "data")]) == 0
     assert not (again / "data").exists()

@@ -129,7 +129,12 @@ def test_cli_train_resume_and_eval(tmp_path, capsys):
         assert key in doc
     assert [b["range_m"] for b in doc["recall_by_range"]] == [[3, 10], [10, 20], [20, 40], [40, 80]]
     assert {"class_accuracy", "ap50_3_40m", "ap50_3_40m_multilabel", "by_visibility",
-            "ap50_3_40m_oracle", "file"} <= set(doc["wing_head"])  # the shipped head
+            "ap50_3_40m_oracle", "recall_by_range", "false_positives_per_frame",
+            "file"} <= set(doc["wing_head"])  # the shipped second stage
+    assert set(doc["wing_head"]["ap50_3_40m_by_step"]) == {
+        "classes", "classes_verified", "classes_verified_refined"}
+    assert doc["wing_head"]["ap50_3_40m_by_step"]["classes_verified_refined"] == \
+        doc["wing_head"]["ap50_3_40m"]  # the last step is the whole stage
     assert set(doc["ap50_3_40m_oracle"]) == {"classes", "background", "both"}
     assert (ev / "recall_vs_range.png").exists()
     assert main(["detector", "eval", "--out", str(ev), "--frames", "5", "--seed", "101"]) == 2
@@ -176,3 +181,81 @@ def test_vd_features_take_the_wing_heads_class(small_set):
             assert got.class_id == a.class_id, (k, a.range_m)
             n += 1
     assert n >= 5
+
+
+def test_background_items_are_distractors_and_false_alarms(small_set):
+    """The second stage's background samples on the 48 fresh frames: every distractor body the
+    labels list (visible ≥ 0.25, sides ≥ 2 px) that overlaps no truth (IoU < 0.1) is one, and
+    every other one is a detection of the shipped detector that overlaps no truth (ignored ones
+    included) and none of those bodies (IoU < 0.1); the crops built from them carry no target
+    (class −1, NaN range and box)."""
+    from detectors.range_head import HeadConfig
+    from detectors.range_train import background_items, build_crop_set
+    from detectors.yolo.metrics import iou_matrix
+
+    det = UavDetector.load()
+    own = det.nms
+    items = background_items(small_set, det, progress=False)
+    assert det.nms == own  # its NMS settings are restored
+    def clear(k, box):  # overlaps no truth of its frame (IoU < 0.1)
+        t = [a.box for a in small_set.annotations[k]]
+        return not t or iou_matrix(np.asarray(box, float)[None], np.array(t)).max() < 0.1
+
+    bodies = {(k, tuple(np.round(d["box"], 6))) for k in range(len(small_set))
+              for d in small_set.images[k]["distractors"] if d["visible_fraction"] >= 0.25
+              and min(d["box"][2] - d["box"][0], d["box"][3] - d["box"][1]) >= 2
+              and clear(k, d["box"])}
+    assert bodies, "the fixture has distractor bodies (30 % of frames)"
+    got = {(k, tuple(np.round(b, 6))) for k, g, b, _ in items}
+    assert bodies <= got and all(g == -1 for _, g, _, _ in items)
+    n_alarms = 0
+    for k, _, b, _ in items:
+        if (k, tuple(np.round(b, 6))) in bodies:
+            continue
+        n_alarms += 1
+        known = [a.box for a in small_set.annotations[k]] + [  # a body hidden < 0.25 is fair
+            np.asarray(d["box"], float) for d in small_set.images[k]["distractors"]
+            if d["visible_fraction"] >= 0.25]
+        if known:
+            assert iou_matrix(b[None], np.array(known)).max() < 0.1
+    assert len(items) == len(bodies) + n_alarms
+    cs = build_crop_set(small_set, items[:5], HeadConfig(), progress=False)
+    assert np.all(cs.true_cls == -1) and np.all(np.isnan(cs.range_m))
+    assert np.all(np.isnan(cs.target)) and not cs.clean.any()
+
+
+def test_two_stage_detector_matches_the_evaluated_second_stage(small_set):
+    """``SecondStage.second_stage`` (the operating two-stage detector: the detector's output at
+    the operating score looked at in one batch) gives, frame by frame, the boxes, scores and
+    classes at ≥ 0.3 of the evaluated path (every detection down to 0.01 through
+    :func:`detectors.evaluate.with_second_look`): rescoring only lowers a score and NMS is
+    greedy from the top, so nothing under 0.3 can change what is above it. Its outputs are in
+    the frame, highest score first; a box the clipping emptied is passed through, not an
+    error."""
+    from detectors.evaluate import detections_for_ap, second_looks, with_second_look
+    from detectors.wing_head import load_wing
+
+    det, head = UavDetector.load(), load_wing("auto")
+    dets = detections_for_ap(det, small_set, progress=False)
+    full = with_second_look(dets, second_looks(small_set, dets, head, progress=False))
+    n = 0
+    for k in range(len(small_set)):
+        frame = small_set.image(k)
+        K, R, _ = small_set.camera(k)
+        got = head.second_stage(frame, det.detect(frame), K, R)
+        want = full[k].scores >= 0.3
+        assert len(got) == int(want.sum())
+        n += len(got)
+        if got:  # float32 networks on batches of other sizes: agreement to ≈ 1e-6 relative
+            np.testing.assert_allclose([g.box for g in got], full[k].boxes[want], atol=1e-3)
+            np.testing.assert_allclose([g.score for g in got], full[k].scores[want], rtol=1e-5)
+            assert [g.class_id for g in got] == full[k].classes[want].tolist()
+            s = [g.score for g in got]
+            assert s == sorted(s, reverse=True)
+            b = np.array([g.box for g in got])
+            assert (b[:, 0] >= 0).all() and (b[:, 2] <= frame.shape[1]).all()
+    assert n >= 20
+    frame = small_set.image(0)
+    K, R, _ = small_set.camera(0)
+    flat = Detection((640.0, 100.0, 640.0, 120.0), 0.9, 1)
+    assert head.second_stage(frame, [flat], K, R) == [flat]

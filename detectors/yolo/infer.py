@@ -56,18 +56,19 @@ def save_weights(path: str | Path, model: YoloDetector, extra: dict | None = Non
     return Path(path)
 
 
-def read_weights_doc(path: Path, fmt: str, what: str = "weights") -> dict:
+def read_weights_doc(path: Path, fmt: str | tuple[str, ...], what: str = "weights") -> dict:
     """The checked torch document of a shipped-model file: it exists, loads with
-    ``weights_only``, carries ``format == fmt`` and our ``CLASS_NAMES``; else
-    :class:`WeightsError` naming ``what`` and the path."""
+    ``weights_only``, carries ``format == fmt`` (or one of the formats of a tuple) and our
+    ``CLASS_NAMES``; else :class:`WeightsError` naming ``what`` and the path."""
     if not path.exists():
         raise WeightsError(f"{what} {path}: file not found")
     try:
         doc = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:
         raise WeightsError(f"{what} {path}: unreadable ({type(exc).__name__}: {exc})") from None
-    if not isinstance(doc, dict) or doc.get("format") != fmt:
-        raise WeightsError(f"{what} {path}: not a {fmt} file")
+    formats = (fmt,) if isinstance(fmt, str) else tuple(fmt)
+    if not isinstance(doc, dict) or doc.get("format") not in formats:
+        raise WeightsError(f"{what} {path}: not a {' or '.join(formats)} file")
     if list(doc.get("class_names", [])) != list(CLASS_NAMES):
         raise WeightsError(
             f"{what} {path}: classes {doc.get('class_names')} != {list(CLASS_NAMES)}"

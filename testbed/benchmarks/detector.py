@@ -8,6 +8,10 @@ Rows (``dpi-testbed bench --only detector``):
   .OnnxDetector` (the fused network exported to ONNX, run by ONNX Runtime with 1 and 2 intra-op
   threads; decode and NMS shared), against the torch backend with as many threads in the same
   process. Skipped (no row) when onnxruntime is not installed.
+- ``detector.latency_two_stage``: detector plus the second stage
+  (:meth:`detectors.wing_head.WingHead.second_stage` on the detections at the operating score, in
+  one batch) per frame over 8 rendered frames, 1 and 2 threads; the baseline is the detector alone
+  on the same frames in the same process. Skipped when no wing head is shipped.
 - ``detector.render``: median ms per synthetic training frame (render + background + effects).
 """
 
@@ -90,6 +94,48 @@ def latency_onnxruntime(ctx: BenchContext) -> list[BenchRow]:
                                  "ms", tb * 1e3, t / tb,
                                  note="ONNX Runtime vs torch (fused), same process",
                                  extra={"threads": n}))
+    finally:
+        torch.set_num_threads(old)
+    return rows
+
+
+@register("detector")
+def latency_two_stage(ctx: BenchContext) -> list[BenchRow]:
+    import torch
+
+    from detectors.synth import iter_frames
+    from detectors.wing_head import load_wing
+    from detectors.yolo.infer import UavDetector
+
+    head = load_wing("auto")
+    if head is None:
+        return []
+    frames = list(iter_frames(8, ctx.seed + 23456))
+    det = UavDetector.load()
+    counter = iter(range(10**9))
+
+    def one_stage() -> None:
+        det.detect(frames[next(counter) % len(frames)].image)
+
+    def two_stage() -> None:
+        f = frames[next(counter) % len(frames)]
+        head.second_stage(f.image, det.detect(f.image), f.K, f.R_wc)
+
+    n_looked = sum(len(det.detect(f.image)) for f in frames)  # all at the operating score
+    rows = []
+    old = torch.get_num_threads()
+    try:
+        for n in (1, 2):
+            torch.set_num_threads(n)
+            t = median_time(two_stage, ctx.repeats(64), warmup=8)
+            tb = median_time(one_stage, ctx.repeats(64), warmup=8)
+            rows.append(BenchRow("detector", f"latency_two_stage_640x480_{n}thread", t * 1e3,
+                                 "ms", tb * 1e3, t / tb,
+                                 note="detector + second stage (wing type, verification, "
+                                      "refinement) vs detector alone, same 8 frames",
+                                 extra={"threads": n, "detections_looked_at_per_frame":
+                                        n_looked / len(frames),
+                                        "heads": len(getattr(head, "heads", [head]))}))
     finally:
         torch.set_num_threads(old)
     return rows

@@ -7,11 +7,11 @@
 - ``train-range --out DIR [--weights] [--data] [--seed] [--epochs]``: the learned range head
   (:mod:`detectors.range_train`) → ``range_head.pt``, ``range_history.csv``,
   ``range_train_summary.json``.
-- ``train-wing --out DIR [--weights] [--data] [--seed] [--epochs]``: the second-stage wing-type
-  classifier (:mod:`detectors.wing_train`) → ``wing_head.pt``, ``wing_history.csv``,
-  ``wing_train_summary.json``.
-- ``eval --out DIR [--weights] [--wing] [--frames] [--seed]``: a fresh held-out set (seed never
-  used in training) → ``DIR/detector_eval.json`` and ``DIR/recall_vs_range.png``.
+- ``train-wing --out DIR [--weights] [--data] [--seed] [--epochs] [--threads]``: the second
+  stage (wing type, background, box refinement; :mod:`detectors.wing_train`) →
+  ``wing_head.pt``, ``wing_history.csv``, ``wing_train_summary.json``.
+- ``eval --out DIR [--weights] [--wing PATH ...] [--frames] [--seed]``: a fresh held-out set
+  (seed never used in training) → ``DIR/detector_eval.json`` and ``DIR/recall_vs_range.png``.
 """
 
 from __future__ import annotations
@@ -116,23 +116,30 @@ def train_wing(
     epochs: int = typer.Option(None, min=1, help="Epochs (default: the recipe's)."),
     train_frames: int = typer.Option(8000, min=1, help="Training frames (seed 101)."),
     val_frames: int = typer.Option(600, min=50, help="Validation frames (seed 202)."),
+    threads: int = typer.Option(1, min=1, max=64, help="Torch threads (the same seed and "
+                                "thread count give the same weights)."),
 ) -> None:
-    """Train the second-stage wing-type classifier on rectified crops of training-split truth
-    boxes (detector-like jitter measured on the validation split)."""
+    """Train the second stage (wing type, background, box refinement) on rectified crops of
+    training-split truth boxes (detector-like jitter measured on the validation split), the
+    distractor bodies and the detector's false alarms."""
     import dataclasses
 
     import torch
 
     from detectors.wing_train import WingTrainConfig, train_wing_on_splits
 
-    torch.set_num_threads(1)  # the recipe's reproducibility holds for one thread
+    torch.set_num_threads(threads)
     cfg = WingTrainConfig()
     if epochs is not None:
         cfg = dataclasses.replace(cfg, epochs=epochs)
     head, path = train_wing_on_splits(out, weights, data, seed, cfg, train_frames, val_frames)
     v = head.info["val"]
+    rej = v["val_background_rejected"]
     typer.echo(f"validation (detector boxes): wing-type accuracy {v['val_accuracy']:.4f} "
-               f"(the detector's own {v['val_accuracy_detector']:.4f}); wrote {path}")
+               f"(the detector's own {v['val_accuracy_detector']:.4f}), background rejected "
+               f"{'-' if rej is None else f'{rej:.3f}'}, median IoU "
+               f"{v['val_iou_median_detector']:.3f} → {v['val_iou_median_refined']:.3f}; "
+               f"wrote {path}")
 
 
 @detector_app.command("eval")
@@ -143,12 +150,13 @@ def eval_cmd(
     seed: int = typer.Option(909, help="Held-out generator seed (never used in training)."),
     range_model: Path = typer.Option(None, help="range_model.json (default: the shipped one)."),
     calibration_seed: int = typer.Option(7, help="Seed of the per-frame calibration errors."),
-    wing: Path = typer.Option(None, help="Second-stage wing head (default: the shipped one; "
-                              "its classes are reported under 'wing_head')."),
+    wing: list[Path] = typer.Option(None, help="Second-stage head file; repeat for an "
+                                    "ensemble (default: the shipped second stage). Reported "
+                                    "under 'wing_head'."),
 ) -> None:
     """Evaluate on a fresh held-out set: AP, recall per distance bin, wing type, VD errors."""
     from detectors.runs import evaluate_on_heldout
 
     path = evaluate_on_heldout(out, weights, frames, seed, range_model, calibration_seed,
-                               wing=wing or "auto")
+                               wing=list(wing) if wing else "auto")
     typer.echo(f"wrote {path}")
