@@ -10,7 +10,7 @@ import torch
 
 from detectors.dataset import DetectionDataset, write_dataset
 from detectors.errors import ImageError, WeightsError
-from detectors.evaluate import evaluate
+from detectors.evaluate import evaluate, evaluate_detections
 from detectors.yolo.infer import DEFAULT_WEIGHTS, Detection, UavDetector, load_weights
 from detectors.yolo.model import num_parameters
 from testbed.cli import main
@@ -141,30 +141,55 @@ def test_cli_train_resume_and_eval(tmp_path, capsys):
     assert "training/validation seed" in capsys.readouterr().err
 
 
-def test_shipped_wing_head_on_fresh_frames(small_set):
-    """The second-stage wing head (``assets/detectors/wing_head.pt``) on the same 48 fresh
-    frames. On 800 held-out frames it classifies 0.976 of the detector's true positives right
-    (the detector alone 0.946, MODEL_CARD.md); with ≈ 42 true positives here the binomial σ is
-    √(0.976·0.024/42) ≈ 0.024, so the bound 0.90 is ≈ 3σ under it. Also the file's budget."""
-    from detectors.wing_head import WING_HEAD_PATH, WingHead
+def test_shipped_second_stage_on_fresh_frames(small_set):
+    """The shipped second stage (``wing_head.pt`` + ``wing_classifier.pt``, MODEL_CARD) on the
+    same 48 fresh frames, against the detector alone on them:
 
-    assert WING_HEAD_PATH.stat().st_size <= 2 * 1024 * 1024
-    head = WingHead.load()
-    assert head.n_parameters() <= 500_000
-    metrics, matches = evaluate(UavDetector.load(), small_set, progress=False, wing=head)
-    tp = [m for m in matches if m.matched and not m.ignore]
+    - wing type on the detector's own true positives (boxes and scores kept): 0.979 on the
+      800 held-out frames; with ≈ 42 true positives here the binomial σ is
+      √(0.979·0.021/42) ≈ 0.022, so the bound 0.90 is ≈ 3.6σ under it;
+    - false alarms at the operating score: no more than the detector's (held-out 0.045 vs
+      0.184 per frame);
+    - refined boxes: over the truths both find, the mean IoU gain is ≥ 0.02 (validation: the
+      median IoU of matched boxes 0.845 → 0.887; per-truth gains spread ≈ 0.06, so with ≈ 40
+      pairs the standard error is ≈ 0.01 and the bound sits ≈ 2–3σ under 0.04–0.05);
+    - the files' budget."""
+    from detectors.evaluate import detections_for_ap, second_looks, with_second_look
+    from detectors.wing_head import SHIPPED_WING_HEADS, load_wing
+    from detectors.yolo.metrics import iou_matrix
+
+    assert all(p.stat().st_size <= 2 * 1024 * 1024 for p in SHIPPED_WING_HEADS)
+    det, head = UavDetector.load(), load_wing("auto")
+    assert len(head.heads) == 2 and head.n_parameters() <= 1_000_000
+    dets = detections_for_ap(det, small_set, progress=False)
+    classes = with_second_look(dets, second_looks(small_set, dets, head, progress=False),
+                               verify=False, refine=False)
+    _, m_cls = evaluate_detections(small_set, classes, 0.3)
+    tp = [m for m in m_cls if m.matched and not m.ignore]
     assert len(tp) >= 30
-    assert sum(m.det_class == m.class_id for m in tp) / len(tp) >= 0.90, metrics
+    assert sum(m.det_class == m.class_id for m in tp) / len(tp) >= 0.90
+    alone, m_det = evaluate(det, small_set, progress=False)
+    both, m_two = evaluate(det, small_set, progress=False, wing=head)
+    assert both["false_positives_per_frame"] <= alone["false_positives_per_frame"]
+    a = {(m.image, m.truth): m.det_box for m in m_det if m.matched and not m.ignore}
+    b = {(m.image, m.truth): m.det_box for m in m_two if m.matched and not m.ignore}
+    gain = [iou_matrix(np.asarray(b[k])[None], small_set.annotations[k[0]][k[1]].box[None])[0, 0]
+            - iou_matrix(np.asarray(a[k])[None], small_set.annotations[k[0]][k[1]].box[None])[0, 0]
+            for k in a.keys() & b.keys()]
+    assert len(gain) >= 30 and np.mean(gain) >= 0.02, np.mean(gain)
 
 
 def test_vd_features_take_the_wing_heads_class(small_set):
-    """Given a detection with the wrong class, ``vd_features(..., wing=head)`` reports the head's
-    class (and with it the span for the range) for clean targets at 3–20 m, where the head is
-    right on every held-out target (MODEL_CARD.md); without the head the wrong class stays."""
+    """Given a detection with the wrong class, ``vd_features(..., wing=head)`` reports the
+    shipped second stage's class (and with it the span for the range) for clean targets at
+    3–20 m, where it is right on every held-out target (MODEL_CARD.md); without it the wrong
+    class stays. The box it reports is the refined one, still on the target (IoU ≥ 0.5 with the
+    truth box it started from), and its P(multirotor) is high."""
     from detectors.vd_features import RangeModel, vd_features
-    from detectors.wing_head import WingHead
+    from detectors.wing_head import load_wing
+    from detectors.yolo.metrics import iou_matrix
 
-    head, model = WingHead.load(), RangeModel.load()
+    head, model = load_wing("auto"), RangeModel.load()
     n = 0
     for k in range(len(small_set)):
         frame = small_set.image(k)
@@ -179,6 +204,8 @@ def test_vd_features_take_the_wing_heads_class(small_set):
             assert vd_features(wrong, frame, K, R, model).class_id == 1 - a.class_id
             got = vd_features(wrong, frame, K, R, model, wing=head)
             assert got.class_id == a.class_id, (k, a.range_m)
+            assert iou_matrix(np.array(got.box)[None], b[None])[0, 0] >= 0.5
+            assert got.p_multirotor >= 0.5
             n += 1
     assert n >= 5
 
@@ -242,16 +269,20 @@ def test_two_stage_detector_matches_the_evaluated_second_stage(small_set):
     for k in range(len(small_set)):
         frame = small_set.image(k)
         K, R, _ = small_set.camera(k)
-        got = head.second_stage(frame, det.detect(frame), K, R)
-        want = full[k].scores >= 0.3
+        out = head.second_stage(frame, det.detect(frame), K, R)
+        assert all(g.score >= 0.3 for g in out)
+        s = [g.score for g in out]
+        assert s == sorted(s, reverse=True)
+        # float32 convolutions on batches of another size differ by up to ≈ 2e-4 relative
+        # (measured), so compare away from the threshold and with that tolerance
+        got = [g for g in out if g.score >= 0.302]
+        want = full[k].scores >= 0.302
         assert len(got) == int(want.sum())
         n += len(got)
-        if got:  # float32 networks on batches of other sizes: agreement to ≈ 1e-6 relative
-            np.testing.assert_allclose([g.box for g in got], full[k].boxes[want], atol=1e-3)
-            np.testing.assert_allclose([g.score for g in got], full[k].scores[want], rtol=1e-5)
+        if got:
+            np.testing.assert_allclose([g.box for g in got], full[k].boxes[want], atol=0.05)
+            np.testing.assert_allclose([g.score for g in got], full[k].scores[want], rtol=1e-3)
             assert [g.class_id for g in got] == full[k].classes[want].tolist()
-            s = [g.score for g in got]
-            assert s == sorted(s, reverse=True)
             b = np.array([g.box for g in got])
             assert (b[:, 0] >= 0).all() and (b[:, 2] <= frame.shape[1]).all()
     assert n >= 20

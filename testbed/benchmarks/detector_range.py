@@ -5,9 +5,9 @@ Row (``dpi-testbed bench --only detector_range``):
   for one detection on a rendered 640×480 frame with the learned range head (crop, CNN, one
   torch thread); the baseline is the box-size model (same call without the head) in the same
   process, so the ratio is the cost of the learned estimator per detection.
-- ``detector_range.vd_features_with_wing_head``: the same call with the second-stage wing head
-  (:mod:`detectors.wing_head`) deciding the class; the baseline is the call without it (the
-  row above), so the ratio is the head's cost per detection.
+- ``detector_range.vd_features_with_wing_head``: the same call with the shipped second stage
+  (:func:`detectors.wing_head.load_wing`: class, refined box and score); the baseline is the
+  call without it (the row above), so the ratio is the second stage's cost per detection.
 """
 
 from __future__ import annotations
@@ -28,11 +28,11 @@ def vd_features(ctx: BenchContext) -> list[BenchRow]:
     o = frame.objects[0]
     box = o.box if o.box[2] > o.box[0] + 2 else (300.0, 200.0, 340.0, 230.0)
     det = Detection(tuple(float(v) for v in box), 0.9, max(o.class_id, 0))
-    from detectors.wing_head import WingHead
+    from detectors.wing_head import load_wing
 
     learned = RangeModel.load()
     box_only = learned.box_only()
-    wing = WingHead.load()
+    wing = load_wing("auto")
     old = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
@@ -52,7 +52,9 @@ def vd_features(ctx: BenchContext) -> list[BenchRow]:
         ),
         BenchRow(
             "detector_range", "vd_features_with_wing_head", tw * 1e3, "ms", t * 1e3, tw / t,
-            note="learned range + wing head vs learned range alone, same process, 1 thread",
-            extra={"wing_parameters": wing.n_parameters()},
+            note="learned range + the shipped second stage vs learned range alone, same "
+                 "process, 1 thread",
+            extra={"wing_parameters": wing.n_parameters(),
+                   "heads": len(getattr(wing, "heads", [wing]))},
         ),
     ]
