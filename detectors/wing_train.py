@@ -76,7 +76,7 @@ class WingTrainConfig:
     flip_p: float = 0.5
     # ASSUMPTION: 40 % of the jitter draws scaled by U(1, 2.5), which reaches the IoU 0.3–0.5
     # near misses of the detector (the measured noise has IoU ≥ 0.5 by construction).
-    tail: tuple[float, float] = (0.4, 2.5)
+    tail: tuple[float, float] | None = (0.4, 2.5)  # None: the measured noise as it is
     box_weight: float = 1.0
     net: WingConfig = dataclasses.field(default_factory=WingConfig)
 
@@ -85,6 +85,13 @@ class WingTrainConfig:
             raise ModelConfigError(
                 f"WingTrainConfig: epochs ≥ 1, batch_size ≥ 2, lr > 0 (got {self.epochs}, "
                 f"{self.batch_size}, {self.lr})")
+
+    @classmethod
+    def classes_only(cls, **kw) -> WingTrainConfig:
+        """The recipe of the previous stop's classifier (``wing_classifier.pt``): airframe
+        classes only (no background output or samples, no refinement) and the measured box
+        noise without the heavier tail."""
+        return cls(tail=None, net=WingConfig(background=False, refine=False), **kw)
 
     @property
     def crops(self) -> HeadConfig:

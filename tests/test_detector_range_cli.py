@@ -52,3 +52,18 @@ def test_cli_train_wing_writes_a_loadable_head_and_reuses_the_data(tmp_path):
     assert not (again / "data").exists()
     a, b = head.net.state_dict(), WingHead.load(again / "wing_head.pt").net.state_dict()
     assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_cli_train_wing_classes_only(tmp_path):
+    """``--classes-only``: the recipe of the shipped ``wing_classifier.pt`` (airframe classes
+    only: no background output or samples, no box refinement)."""
+    from detectors.wing_head import WingHead
+
+    out = tmp_path / "wc"
+    assert main(["detector", "train-wing", "--out", str(out), "--epochs", "1", "--train-frames",
+                 "16", "--val-frames", "50", "--classes-only"]) == 0
+    head = WingHead.load(out / "wing_head.pt")
+    assert not head.cfg.background and not head.cfg.refine and head.n_parameters() == 300_994
+    summary = json.loads((out / "wing_train_summary.json").read_text())
+    assert "background_samples" not in summary and summary["train_background_samples"] == 0
+    assert summary["recipe"]["tail"] is None

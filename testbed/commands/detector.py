@@ -7,8 +7,8 @@
 - ``train-range --out DIR [--weights] [--data] [--seed] [--epochs]``: the learned range head
   (:mod:`detectors.range_train`) → ``range_head.pt``, ``range_history.csv``,
   ``range_train_summary.json``.
-- ``train-wing --out DIR [--weights] [--data] [--seed] [--epochs] [--threads]``: the second
-  stage (wing type, background, box refinement; :mod:`detectors.wing_train`) →
+- ``train-wing --out DIR [--weights] [--data] [--seed] [--epochs] [--threads] [--classes-only]``:
+  the second stage (wing type, background, box refinement; :mod:`detectors.wing_train`) →
   ``wing_head.pt``, ``wing_history.csv``, ``wing_train_summary.json``.
 - ``eval --out DIR [--weights] [--wing PATH ...] [--frames] [--seed]``: a fresh held-out set
   (seed never used in training) → ``DIR/detector_eval.json`` and ``DIR/recall_vs_range.png``.
@@ -118,6 +118,9 @@ def train_wing(
     val_frames: int = typer.Option(600, min=50, help="Validation frames (seed 202)."),
     threads: int = typer.Option(1, min=1, max=64, help="Torch threads (the same seed and "
                                 "thread count give the same weights)."),
+    classes_only: bool = typer.Option(False, "--classes-only", help="Train a classifier of "
+                                      "the airframe classes only (the recipe of the shipped "
+                                      "wing_classifier.pt)."),
 ) -> None:
     """Train the second stage (wing type, background, box refinement) on rectified crops of
     training-split truth boxes (detector-like jitter measured on the validation split), the
@@ -129,12 +132,12 @@ def train_wing(
     from detectors.wing_train import WingTrainConfig, train_wing_on_splits
 
     torch.set_num_threads(threads)
-    cfg = WingTrainConfig()
+    cfg = WingTrainConfig.classes_only() if classes_only else WingTrainConfig()
     if epochs is not None:
         cfg = dataclasses.replace(cfg, epochs=epochs)
     head, path = train_wing_on_splits(out, weights, data, seed, cfg, train_frames, val_frames)
     v = head.info["val"]
-    rej = v["val_background_rejected"]
+    rej = v.get("val_background_rejected")
     typer.echo(f"validation (detector boxes): wing-type accuracy {v['val_accuracy']:.4f} "
                f"(the detector's own {v['val_accuracy_detector']:.4f}), background rejected "
                f"{'-' if rej is None else f'{rej:.3f}'}, median IoU "
