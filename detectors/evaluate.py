@@ -325,8 +325,8 @@ def evaluate(
     detector: UavDetector, ds: DetectionDataset, progress: bool = True, wing=None
 ) -> tuple[dict, list[TruthMatch]]:
     """Run ``detector`` with the AP threshold (score ≥ 0.01) and evaluate (see module docstring);
-    with ``wing`` (a :class:`detectors.wing_head.WingHead`) its second stage is applied
-    (:func:`second_stage`: classes, verification, refined boxes)."""
+    with ``wing`` (a :class:`detectors.wing_head.SecondStage`: one head or an ensemble) it is
+    applied (:func:`second_stage`: classes, verification, refined boxes)."""
     dets = detections_for_ap(detector, ds, progress)
     if wing is not None:
         dets = second_stage(ds, dets, wing, progress)

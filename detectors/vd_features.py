@@ -368,7 +368,7 @@ def vd_features(
     (3, 3) and attitude ``R_wc`` (3, 3, OpenCV camera → ENU). ``calibration``: the observer's
     calibration error (None: perfect calibration). The σ always includes the calibration σ
     (the observer knows how good its calibration is, not its error). ``wing``: the second
-    stage (:class:`detectors.wing_head.WingHead`): its class replaces the detector's (and sets
+    stage (:class:`detectors.wing_head.SecondStage`): its class replaces the detector's (and sets
     the span the range uses), its refined box (if it refines) is the one measured, the score
     becomes score·P(multirotor)·P(class) and ``p_multirotor`` is reported; None: the
     detector's class, box and score."""

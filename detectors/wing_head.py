@@ -23,6 +23,7 @@ sign.
 
 from __future__ import annotations
 
+import abc
 import dataclasses
 from pathlib import Path
 
@@ -227,7 +228,7 @@ def apply_second_look(boxes: np.ndarray, scores: np.ndarray, look: SecondLook,
         b, s, c = b[i], sc[i, c], c.astype(np.int64)
     else:
         c = look.p_class.argmax(axis=1).astype(np.int64)
-        s = s0 * gate * look.p_class.max(axis=1) if verify else s0
+        s = look.scores(s0) if verify else s0
         keep = s >= score_threshold
         b, s, c = b[keep], s[keep], c[keep]
     if refined and len(s):
@@ -239,7 +240,7 @@ def apply_second_look(boxes: np.ndarray, scores: np.ndarray, look: SecondLook,
     return b[k], s[k], c[k]
 
 
-class SecondStage:
+class SecondStage(abc.ABC):
     """What a second stage does with its :meth:`predict` (B crops → :class:`SecondLook`): crops
     of boxes, a look at one box, its class, and the two-stage detector's output for a frame.
     Subclasses give ``crop`` (:class:`detectors.range_head.CropConfig`), ``refines``,
@@ -249,8 +250,10 @@ class SecondStage:
     refines: bool
     verifies: bool
 
+    @abc.abstractmethod
     def predict(self, crops: np.ndarray, feats: np.ndarray) -> SecondLook:
-        raise NotImplementedError
+        """The outputs for uint8 crops (B, size, size, 3) and appearance geometry (B,
+        N_APPEARANCE_GEOM)."""
 
     def inputs(self, frame: np.ndarray, box: np.ndarray, K: np.ndarray,
                R_wc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
