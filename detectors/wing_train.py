@@ -53,6 +53,7 @@ from detectors.wing_head import (
     encode_deltas,
     mirror_deltas,
 )
+from detectors.yolo.boxes import aligned_iou_giou
 from testbed import atomic
 
 HISTORY_COLUMNS = ["epoch", "lr", "train_loss", "train_box_loss", "val_loss", "val_accuracy",
@@ -136,15 +137,6 @@ def predict_wing(head: WingHead, cs: CropSet, cfg: WingTrainConfig) -> SecondLoo
                       None if out[0].deltas is None else np.concatenate([o.deltas for o in out]))
 
 
-def pairwise_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """IoU (N,) of the xyxy boxes a[i] and b[i] (N, 4)."""
-    w = np.clip(np.minimum(a[:, 2], b[:, 2]) - np.maximum(a[:, 0], b[:, 0]), 0, None)
-    h = np.clip(np.minimum(a[:, 3], b[:, 3]) - np.maximum(a[:, 1], b[:, 1]), 0, None)
-    inter = w * h
-    area = lambda x: (x[:, 2] - x[:, 0]) * (x[:, 3] - x[:, 1])  # noqa: E731
-    return inter / np.maximum(area(a) + area(b) - inter, 1e-12)
-
-
 def wing_metrics(look: SecondLook, cs: CropSet) -> dict:
     """On the targets of ``cs``: ``val_loss`` −ln P(true class and a multirotor) (the 3-way
     cross-entropy of a head with background), the accuracy of the airframe class (overall and
@@ -161,8 +153,8 @@ def wing_metrics(look: SecondLook, cs: CropSet) -> dict:
     if look.deltas is not None:
         hw = cs.hw[tgt][:, ::-1]  # (W, H)
         refined = np.clip(apply_deltas(box, look.deltas[tgt]), 0.0, np.tile(hw, 2))
-    iou_before = pairwise_iou(box, truth)
-    iou_after = pairwise_iou(refined, truth)
+    iou_before = aligned_iou_giou(torch.from_numpy(box), torch.from_numpy(truth))[0].numpy()
+    iou_after = aligned_iou_giou(torch.from_numpy(refined), torch.from_numpy(truth))[0].numpy()
     bg = ~tgt
     return {
         "val_loss": float(-np.mean(np.log(np.clip(prob[np.arange(len(y)), y], 1e-12, 1)))),
