@@ -339,16 +339,22 @@ class WingHead(CropNetHead, SecondStage):
     def verifies(self) -> bool:
         return self.cfg.background
 
+    def forward(self, crops: np.ndarray, feats: np.ndarray) -> np.ndarray:
+        """The network's raw outputs (B, ``cfg.n_outputs``) for uint8 crops (B, size, size, 3)
+        and appearance geometry (B, N_APPEARANCE_GEOM): the one step a backend replaces."""
+        with torch.inference_mode():
+            return self.net(*to_batch(crops, feats)).numpy().astype(float)
+
     def predict(self, crops: np.ndarray, feats: np.ndarray) -> SecondLook:
         """Outputs for uint8 crops (B, size, size, 3) and appearance geometry (B,
         N_APPEARANCE_GEOM): the mean of each crop's and its mirror's (logits; deltas with the
-        mirrored Δx sign-flipped), then softmax."""
+        mirrored Δx sign-flipped; both in one batch), then softmax."""
         crops = np.asarray(crops)
         feats = np.asarray(feats, np.float32)
         mirror = flip_features(np.pad(feats, ((0, 0), (0, N_GEOM - feats.shape[1]))))
-        with torch.inference_mode():
-            a = self.net(*to_batch(crops, feats)).numpy().astype(float)
-            b = self.net(*to_batch(crops[:, :, ::-1], appearance_features(mirror))).numpy()
+        both = self.forward(np.concatenate([crops, crops[:, :, ::-1]]),
+                            np.concatenate([feats, appearance_features(mirror)]))
+        a, b = both[: len(crops)], both[len(crops):]  # one batch: the crops, then the mirrors
         n = self.cfg.n_logits
         logits = 0.5 * (a[:, :n] + b[:, :n])
         p = np.exp(logits - logits.max(axis=1, keepdims=True))
@@ -413,23 +419,32 @@ class WingEnsemble(SecondStage):
         return sum(h.n_parameters() for h in self.heads)
 
 
-def load_wing(wing: str | Path | list | tuple | None = "auto") -> SecondStage | None:
+BACKENDS = ("torch", "onnxruntime")
+
+
+def load_wing(wing: str | Path | list | tuple | None = "auto", backend: str = "torch",
+              threads: int = 1) -> SecondStage | None:
     """The second stage: ``"auto"``: the shipped heads (:data:`SHIPPED_WING_HEADS`) that exist
     (None if none; one head alone, several as a :class:`WingEnsemble`); a path: that head; a
     list of paths: their ensemble (:class:`WeightsError` if a file is missing or unreadable);
-    None: None."""
-    if wing is None:
-        return None
-    if isinstance(wing, str) and wing == "auto":
-        paths = [p for p in SHIPPED_WING_HEADS if p.exists()]
-        if not paths:
+    None: None. ``backend``: ``"torch"`` (the process's torch threads) or ``"onnxruntime"``
+    (:class:`detectors.wing_onnx.OnnxWingHead` with ``threads`` intra-op threads)."""
+    if backend not in BACKENDS:
+        raise ModelConfigError(f"load_wing: backend must be one of {BACKENDS}, got {backend!r}")
+    if backend == "onnxruntime":
+        from detectors.wing_onnx import OnnxWingHead
+
+        def read(p):
+            return OnnxWingHead.load(p, threads)
+    else:
+        read = WingHead.load
+    paths = wing_files(wing)
+    if not paths:
+        if wing is None or (isinstance(wing, str) and wing == "auto"):
             return None
-        return WingHead.load(paths[0]) if len(paths) == 1 else WingEnsemble(
-            [WingHead.load(p) for p in paths])
-    if isinstance(wing, (list, tuple)):
-        heads = [WingHead.load(p) for p in wing]
-        return heads[0] if len(heads) == 1 else WingEnsemble(heads)
-    return WingHead.load(wing)
+        raise ModelConfigError("load_wing: an empty list of head files")
+    heads = [read(p) for p in paths]
+    return heads[0] if len(heads) == 1 else WingEnsemble(heads)
 
 
 def wing_files(wing: str | Path | list | tuple | None = "auto") -> list[str]:

@@ -79,6 +79,10 @@ class WingTrainConfig:
     # near misses of the detector (the measured noise has IoU ≥ 0.5 by construction).
     tail: tuple[float, float] | None = (0.4, 2.5)  # None: the measured noise as it is
     box_weight: float = 1.0
+    # Each target that is not clean (truncated by the frame edge or < 95 % visible) is drawn
+    # this many times per epoch (1: once, like every other sample). Most of the wing-type
+    # errors left are on such targets (MODEL_CARD).
+    hard_repeat: int = 1
     net: WingConfig = dataclasses.field(default_factory=WingConfig)
 
     def __post_init__(self) -> None:
@@ -86,6 +90,9 @@ class WingTrainConfig:
             raise ModelConfigError(
                 f"WingTrainConfig: epochs ≥ 1, batch_size ≥ 2, lr > 0 (got {self.epochs}, "
                 f"{self.batch_size}, {self.lr})")
+        if self.hard_repeat < 1:
+            raise ModelConfigError(f"WingTrainConfig: hard_repeat must be ≥ 1, got "
+                                   f"{self.hard_repeat}")
 
     @classmethod
     def classes_only(cls, **kw) -> WingTrainConfig:
@@ -104,6 +111,14 @@ class WingTrainConfig:
         :func:`detectors.range_train.lr_schedule`)."""
         return RangeTrainConfig(epochs=self.epochs, lr=self.lr, warmup_steps=self.warmup_steps,
                                 final_lr_ratio=self.final_lr_ratio)
+
+
+def epoch_pool(cs: CropSet, hard_repeat: int) -> np.ndarray:
+    """The sample indices one epoch draws from: every sample once, and each target that is not
+    ``clean`` ``hard_repeat`` − 1 more times (``WingTrainConfig.hard_repeat``)."""
+    base = np.arange(len(cs))
+    hard = np.flatnonzero((cs.true_cls >= 0) & ~np.asarray(cs.clean, bool))
+    return np.concatenate([base, np.tile(hard, hard_repeat - 1)])
 
 
 def wing_inputs(cs: CropSet, idx: np.ndarray, cfg: WingTrainConfig,
@@ -197,7 +212,8 @@ def train_wing(train: CropSet, val: CropSet, noise: BoxNoise,
     net = WingNet(cfg.net)
     head = WingHead(net)
     opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    steps_per_epoch = max(1, len(train) // cfg.batch_size)
+    pool = epoch_pool(train, cfg.hard_repeat)
+    steps_per_epoch = max(1, len(pool) // cfg.batch_size)
     total = cfg.epochs * steps_per_epoch
     sched = cfg.schedule()
     history: list[dict] = []
@@ -206,7 +222,7 @@ def train_wing(train: CropSet, val: CropSet, noise: BoxNoise,
     for epoch in range(cfg.epochs):
         t0 = time.perf_counter()
         rng = np.random.default_rng([seed, epoch])
-        perm = rng.permutation(len(train))
+        perm = pool[rng.permutation(len(pool))]
         net.train()
         losses, box_losses = [], []
         for b in range(steps_per_epoch):
@@ -246,6 +262,7 @@ def train_wing(train: CropSet, val: CropSet, noise: BoxNoise,
                        f"{row['val_iou_median_refined']:.3f}  ({row['epoch_s']:.0f} s)")
     bar.close()
     head.info = {"seed": seed, "recipe": dataclasses.asdict(cfg), "train_samples": len(train),
+                 "train_draws_per_epoch": len(pool),
                  "train_background_samples": int(np.sum(train.true_cls < 0)),
                  "val_samples": len(val), "val": history[-1] if history else None}
     return head, history

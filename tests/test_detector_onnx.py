@@ -37,3 +37,44 @@ def test_export_pads_to_multiples_of_32_and_bad_threads_raise(tmp_path):
     assert sess.get_inputs()[0].shape == [1, 3, 96, 128]
     with pytest.raises(WeightsError, match="threads"):
         OnnxDetector(load_weights(), threads=0)
+
+
+def test_onnx_second_stage_gives_the_torch_looks():
+    """The shipped second stage in both runtimes, on the detections of rendered frames: the
+    same float32 network, so only round-off differs (logits ≈ 1e-6 relative; the softmax and
+    the deltas inherit it), and 1e-4 on probabilities and 1e-4 on deltas (a few 1e-3 px on a
+    40 px box) are loose bounds that still catch a wrong export (a missing layer, the mirror
+    not batched as in torch, a dropped output). The two-stage detections must be the same."""
+    from detectors.wing_head import load_wing
+
+    det = UavDetector(load_weights())
+    torch_stage, onnx_stage = load_wing("auto"), load_wing("auto", "onnxruntime", threads=1)
+    n = 0
+    for f in iter_frames(8, 4343):
+        dets = det.detect(f.image)
+        if not dets:
+            continue
+        boxes = np.array([d.box for d in dets])
+        classes = [d.class_id for d in dets]
+        a = torch_stage.look_at_boxes(f.image, boxes, classes, f.K, f.R_wc)
+        b = onnx_stage.look_at_boxes(f.image, boxes, classes, f.K, f.R_wc)
+        np.testing.assert_allclose(a.p_class, b.p_class, atol=1e-4)
+        np.testing.assert_allclose(a.p_multirotor, b.p_multirotor, atol=1e-4)
+        np.testing.assert_allclose(a.deltas, b.deltas, atol=1e-4)
+        sa = torch_stage.second_stage(f.image, dets, f.K, f.R_wc)
+        sb = onnx_stage.second_stage(f.image, dets, f.K, f.R_wc)
+        assert [d.class_id for d in sa] == [d.class_id for d in sb]
+        n += len(dets)
+    assert n >= 5
+
+
+def test_wing_backend_and_threads_are_checked():
+    from detectors.errors import ModelConfigError
+    from detectors.wing_head import load_wing
+
+    with pytest.raises(ModelConfigError, match="backend"):
+        load_wing("auto", "tensorrt")
+    with pytest.raises(WeightsError, match="threads"):
+        load_wing("auto", "onnxruntime", threads=0)
+    with pytest.raises(ModelConfigError, match="empty"):
+        load_wing([])

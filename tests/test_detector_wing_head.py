@@ -301,3 +301,22 @@ def test_combine_looks_hand_case_and_one_head_ensemble(rng):
         WingEnsemble([head, other])
     with pytest.raises(ModelConfigError):
         WingEnsemble([])
+
+
+def test_epoch_pool_repeats_only_the_hard_targets(rng):
+    """``hard_repeat`` k: a target that is not clean (truncated or < 95 % visible) is drawn k
+    times per epoch, a clean target and a background sample once; k = 1 is the plain
+    permutation of every sample (the recipe before the option, bit for bit)."""
+    from detectors.wing_train import epoch_pool
+
+    cs = _toy_set(rng, 40)
+    hard = np.flatnonzero(cs.true_cls >= 0)[::3]
+    cs.clean[hard] = False
+    cs.clean[: 10] = False  # background rows (the first quarter): their flag must not count
+    np.testing.assert_array_equal(epoch_pool(cs, 1), np.arange(40))
+    counts = np.bincount(epoch_pool(cs, 3), minlength=40)
+    want = np.ones(40, int)
+    want[hard] = 3
+    np.testing.assert_array_equal(counts, want)
+    with pytest.raises(ModelConfigError, match="hard_repeat"):
+        WingTrainConfig(hard_repeat=0)

@@ -11,7 +11,11 @@ Rows (``dpi-testbed bench --only detector``):
 - ``detector.latency_two_stage``: detector plus the second stage
   (:meth:`detectors.wing_head.WingHead.second_stage` on the detections at the operating score, in
   one batch) per frame over 8 rendered frames, 1 and 2 threads; the baseline is the detector alone
-  on the same frames in the same process. Skipped when no wing head is shipped.
+  on the same frames in the same process. Skipped when no wing head is shipped. With
+  onnxruntime installed, also ``latency_two_stage_onnxruntime``: both stages in ONNX Runtime
+  (:class:`~detectors.yolo.onnx_backend.OnnxDetector`, :class:`~detectors.wing_onnx
+  .OnnxWingHead`, ``threads`` intra-op threads) against both in torch, same frames and
+  process; ``extra.detector_alone_ms`` is the ONNX detector alone.
 - ``detector.render``: median ms per synthetic training frame (render + background + effects).
 """
 
@@ -101,11 +105,13 @@ def latency_onnxruntime(ctx: BenchContext) -> list[BenchRow]:
 
 @register("detector")
 def latency_two_stage(ctx: BenchContext) -> list[BenchRow]:
+    import importlib.util
+
     import torch
 
     from detectors.synth import iter_frames
     from detectors.wing_head import load_wing
-    from detectors.yolo.infer import UavDetector
+    from detectors.yolo.infer import UavDetector, load_weights
 
     head = load_wing("auto")
     if head is None:
@@ -113,15 +119,18 @@ def latency_two_stage(ctx: BenchContext) -> list[BenchRow]:
     frames = list(iter_frames(8, ctx.seed + 23456))
     det = UavDetector.load()
     counter = iter(range(10**9))
+    with_ort = importlib.util.find_spec("onnxruntime") is not None
 
-    def one_stage() -> None:
-        det.detect(frames[next(counter) % len(frames)].image)
+    def one_stage(d=det) -> None:
+        d.detect(frames[next(counter) % len(frames)].image)
 
-    def two_stage() -> None:
+    def two_stage(d=det, h=head) -> None:
         f = frames[next(counter) % len(frames)]
-        head.second_stage(f.image, det.detect(f.image), f.K, f.R_wc)
+        h.second_stage(f.image, d.detect(f.image), f.K, f.R_wc)
 
     n_looked = sum(len(det.detect(f.image)) for f in frames)  # all at the operating score
+    extra = {"detections_looked_at_per_frame": n_looked / len(frames),
+             "heads": len(getattr(head, "heads", [head]))}
     rows = []
     old = torch.get_num_threads()
     try:
@@ -133,9 +142,21 @@ def latency_two_stage(ctx: BenchContext) -> list[BenchRow]:
                                  "ms", tb * 1e3, t / tb,
                                  note="detector + second stage (wing type, verification, "
                                       "refinement) vs detector alone, same 8 frames",
-                                 extra={"threads": n, "detections_looked_at_per_frame":
-                                        n_looked / len(frames),
-                                        "heads": len(getattr(head, "heads", [head]))}))
+                                 extra={"threads": n, **extra}))
+            if not with_ort:
+                continue
+            from detectors.yolo.onnx_backend import OnnxDetector
+
+            odet = OnnxDetector(load_weights(), threads=n)
+            ohead = load_wing("auto", "onnxruntime", threads=n)
+            to = median_time(lambda d=odet, h=ohead: two_stage(d, h), ctx.repeats(64),
+                             warmup=8)
+            to1 = median_time(lambda d=odet: one_stage(d), ctx.repeats(64), warmup=8)
+            rows.append(BenchRow("detector", f"latency_two_stage_onnxruntime_640x480_{n}thread",
+                                 to * 1e3, "ms", t * 1e3, to / t,
+                                 note="detector + second stage in ONNX Runtime vs both in "
+                                      "torch, same 8 frames, same process",
+                                 extra={"threads": n, "detector_alone_ms": to1 * 1e3, **extra}))
     finally:
         torch.set_num_threads(old)
     return rows

@@ -7,7 +7,8 @@
 - ``train-range --out DIR [--weights] [--data] [--seed] [--epochs]``: the learned range head
   (:mod:`detectors.range_train`) → ``range_head.pt``, ``range_history.csv``,
   ``range_train_summary.json``.
-- ``train-wing --out DIR [--weights] [--data] [--seed] [--epochs] [--threads] [--classes-only]``:
+- ``train-wing --out DIR [--weights] [--data] [--seed] [--epochs] [--threads] [--classes-only]
+  [--hard-repeat]``:
   the second stage (wing type, background, box refinement; :mod:`detectors.wing_train`) →
   ``wing_head.pt``, ``wing_history.csv``, ``wing_train_summary.json``.
 - ``eval --out DIR [--weights] [--wing PATH ...] [--frames] [--seed]``: a fresh held-out set
@@ -121,6 +122,8 @@ def train_wing(
     classes_only: bool = typer.Option(False, "--classes-only", help="Train a classifier of "
                                       "the airframe classes only (the recipe of the shipped "
                                       "wing_classifier.pt)."),
+    hard_repeat: int = typer.Option(None, min=1, help="Draws per epoch of each target that is "
+                                    "truncated or < 95 % visible (default: the recipe's)."),
 ) -> None:
     """Train the second stage (wing type, background, box refinement) on rectified crops of
     training-split truth boxes (detector-like jitter measured on the validation split), the
@@ -135,6 +138,8 @@ def train_wing(
     cfg = WingTrainConfig.classes_only() if classes_only else WingTrainConfig()
     if epochs is not None:
         cfg = dataclasses.replace(cfg, epochs=epochs)
+    if hard_repeat is not None:
+        cfg = dataclasses.replace(cfg, hard_repeat=hard_repeat)
     head, path = train_wing_on_splits(out, weights, data, seed, cfg, train_frames, val_frames)
     v = head.info["val"]
     rej = v.get("val_background_rejected")
