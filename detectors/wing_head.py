@@ -52,11 +52,10 @@ from detectors.yolo.postprocess import NMSConfig, nms
 from testbed.paths import DETECTORS_DIR
 
 WING_HEAD_PATH = DETECTORS_DIR / "wing_head.pt"
-WING_CLASSIFIER_PATH = DETECTORS_DIR / "wing_classifier.pt"
-SHIPPED_WING_HEADS: tuple[Path, ...] = (WING_HEAD_PATH, WING_CLASSIFIER_PATH)
-"""The second stage that ``load_wing("auto")`` uses: these heads, combined if several (the
-second stage with background and refinement, and the classes-only classifier of the stop
-before; chosen on the validation split, MODEL_CARD)."""
+SHIPPED_WING_HEADS: tuple[Path, ...] = (WING_HEAD_PATH,)
+"""The second stage that ``load_wing("auto")`` uses: these heads, combined if several (one
+head, trained with the hard targets drawn three times; chosen on the validation split over
+ensembles with the earlier heads, MODEL_CARD)."""
 WING_FORMAT = "dpi-testbed-wing-head/2"  # /2: background and refinement outputs
 WING_FORMATS = (WING_FORMAT, "dpi-testbed-wing-head/1")  # /1: airframe classes only
 N_APPEARANCE_GEOM = N_GEOM - len(CLASS_NAMES)  # the geometry without the class one-hot

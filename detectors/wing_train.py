@@ -65,10 +65,10 @@ HISTORY_COLUMNS = ["epoch", "lr", "train_loss", "train_box_loss", "val_loss", "v
 class WingTrainConfig:
     """Recipe (ASSUMPTIONS chosen on the validation split, not on held-out frames)."""
 
-    # 48 epochs: 16 left the head under-fitted (train and validation CE alike, 0.112 / 0.119);
-    # at 48 the errors on a 2000-frame validation split (seed 202) fall from 71 to 44 of 1893.
-    # Twice the frames (16 000) at 24 epochs, the same number of steps, made 43.
-    epochs: int = 48
+    # 40 epochs with hard_repeat 3 (4 800 steps): 16 epochs left the classes-only head
+    # under-fitted (train and validation CE alike, 0.112 / 0.119); 48 epochs without repeats
+    # (4 128 steps) gave AP50 at 3–40 m 0.937 on a 2000-frame validation split (seed 202).
+    epochs: int = 40
     batch_size: int = 128
     lr: float = 3e-3
     weight_decay: float = 1e-4
@@ -80,9 +80,10 @@ class WingTrainConfig:
     tail: tuple[float, float] | None = (0.4, 2.5)  # None: the measured noise as it is
     box_weight: float = 1.0
     # Each target that is not clean (truncated by the frame edge or < 95 % visible) is drawn
-    # this many times per epoch (1: once, like every other sample). Most of the wing-type
-    # errors left are on such targets (MODEL_CARD).
-    hard_repeat: int = 1
+    # this many times per epoch (1: once, like every other sample). 18 of the 23 wrong wing
+    # types left at 3–40 m on validation were on cut targets. Validation AP50 at 3–40 m:
+    # 1 → 0.937 (48 epochs), 3 → 0.947, 5 → 0.943 (40 epochs each; MODEL_CARD).
+    hard_repeat: int = 3
     net: WingConfig = dataclasses.field(default_factory=WingConfig)
 
     def __post_init__(self) -> None:
@@ -96,9 +97,11 @@ class WingTrainConfig:
 
     @classmethod
     def classes_only(cls, **kw) -> WingTrainConfig:
-        """The recipe of the previous stop's classifier (``wing_classifier.pt``): airframe
+        """The recipe of an earlier classifier (``wing_classifier.pt``, shipped beside the
+        second stage until it was replaced; in the git history): 48 epochs, airframe
         classes only (no background output or samples, no refinement) and the measured box
         noise without the heavier tail."""
+        kw = {"epochs": 48, "hard_repeat": 1, **kw}
         return cls(tail=None, net=WingConfig(background=False, refine=False), **kw)
 
     @property

@@ -55,7 +55,7 @@ def test_cli_train_wing_writes_a_loadable_head_and_reuses_the_data(tmp_path):
 
 
 def test_cli_train_wing_classes_only(tmp_path):
-    """``--classes-only``: the recipe of the shipped ``wing_classifier.pt`` (airframe classes
+    """``--classes-only``: the recipe of the earlier ``wing_classifier.pt`` (airframe classes
     only: no background output or samples, no box refinement)."""
     from detectors.wing_head import WingHead
 
@@ -66,4 +66,4 @@ def test_cli_train_wing_classes_only(tmp_path):
     assert not head.cfg.background and not head.cfg.refine and head.n_parameters() == 300_994
     summary = json.loads((out / "wing_train_summary.json").read_text())
     assert "background_samples" not in summary and summary["train_background_samples"] == 0
-    assert summary["recipe"]["tail"] is None
+    assert summary["recipe"]["tail"] is None and summary["recipe"]["hard_repeat"] == 1

@@ -142,25 +142,26 @@ def test_cli_train_resume_and_eval(tmp_path, capsys):
 
 
 def test_shipped_second_stage_on_fresh_frames(small_set):
-    """The shipped second stage (``wing_head.pt`` + ``wing_classifier.pt``, MODEL_CARD) on the
-    same 48 fresh frames, against the detector alone on them:
+    """The shipped second stage (``wing_head.pt``, MODEL_CARD) on the same 48 fresh frames,
+    against the detector alone on them:
 
-    - wing type on the detector's own true positives (boxes and scores kept): 0.979 on the
+    - wing type on the detector's own true positives (boxes and scores kept): 0.981 on the
       800 held-out frames; with ≈ 42 true positives here the binomial σ is
-      √(0.979·0.021/42) ≈ 0.022, so the bound 0.90 is ≈ 3.6σ under it;
-    - false alarms at the operating score: no more than the detector's (held-out 0.045 vs
+      √(0.981·0.019/42) ≈ 0.021, so the bound 0.90 is ≈ 3.9σ under it;
+    - false alarms at the operating score: no more than the detector's (held-out 0.035 vs
       0.184 per frame);
     - refined boxes: over the truths both find, the mean IoU gain is ≥ 0.02 (validation: the
-      median IoU of matched boxes 0.845 → 0.887; per-truth gains spread ≈ 0.06, so with ≈ 40
+      median IoU of matched boxes 0.845 → 0.896; per-truth gains spread ≈ 0.06, so with ≈ 40
       pairs the standard error is ≈ 0.01 and the bound sits ≈ 2–3σ under 0.04–0.05);
     - the files' budget."""
     from detectors.evaluate import detections_for_ap, second_looks, with_second_look
-    from detectors.wing_head import SHIPPED_WING_HEADS, load_wing
+    from detectors.wing_head import SHIPPED_WING_HEADS, WingHead, load_wing
     from detectors.yolo.metrics import iou_matrix
 
     assert all(p.stat().st_size <= 2 * 1024 * 1024 for p in SHIPPED_WING_HEADS)
     det, head = UavDetector.load(), load_wing("auto")
-    assert len(head.heads) == 2 and head.n_parameters() <= 1_000_000
+    assert isinstance(head, WingHead) and head.refines and head.verifies
+    assert head.n_parameters() <= 1_000_000
     dets = detections_for_ap(det, small_set, progress=False)
     classes = with_second_look(dets, second_looks(small_set, dets, head, progress=False),
                                verify=False, refine=False)

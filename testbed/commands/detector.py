@@ -120,8 +120,8 @@ def train_wing(
     threads: int = typer.Option(1, min=1, max=64, help="Torch threads (the same seed and "
                                 "thread count give the same weights)."),
     classes_only: bool = typer.Option(False, "--classes-only", help="Train a classifier of "
-                                      "the airframe classes only (the recipe of the shipped "
-                                      "wing_classifier.pt)."),
+                                      "the airframe classes only (the recipe of the earlier "
+                                      "wing_classifier.pt: 48 epochs, no repeats)."),
     hard_repeat: int = typer.Option(None, min=1, help="Draws per epoch of each target that is "
                                     "truncated or < 95 % visible (default: the recipe's)."),
 ) -> None:
