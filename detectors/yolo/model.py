@@ -67,11 +67,14 @@ class ModelConfig:
 
 
 class ConvBNAct(nn.Module):
-    """Convolution (no bias) → batch norm → SiLU. ``k`` odd, 'same' padding."""
+    """Convolution (no bias) → batch norm → SiLU. Padding ``p``, by default k // 2 ('same'
+    for an odd ``k``)."""
 
-    def __init__(self, c_in: int, c_out: int, k: int = 1, s: int = 1, groups: int = 1):
+    def __init__(self, c_in: int, c_out: int, k: int = 1, s: int = 1, groups: int = 1,
+                 p: int | None = None):
         super().__init__()
-        self.conv = nn.Conv2d(c_in, c_out, k, s, k // 2, groups=groups, bias=False)
+        self.conv = nn.Conv2d(c_in, c_out, k, s, k // 2 if p is None else p, groups=groups,
+                              bias=False)
         self.bn = nn.BatchNorm2d(c_out, eps=1e-3, momentum=0.03)
         self.act = nn.SiLU(inplace=True)
 

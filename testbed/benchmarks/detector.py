@@ -16,6 +16,10 @@ Rows (``dpi-testbed bench --only detector``):
   (:class:`~detectors.yolo.onnx_backend.OnnxDetector`, :class:`~detectors.wing_onnx
   .OnnxWingHead`, ``threads`` intra-op threads) against both in torch, same frames and
   process; ``extra.detector_alone_ms`` is the ONNX detector alone.
+- ``detector.latency_vs_yolov5n``: our network alone (fused, no decode or NMS) on one rendered
+  640×480 frame, against YOLOv5n's architecture (:mod:`detectors.yolo.yolov5n_arch`, random
+  weights, fused, 2 classes) on the same input in the same process, 1 and 2 threads: the
+  comparison the issue asks for, on this machine rather than YOLOv5's quoted 45 ms.
 - ``detector.render``: median ms per synthetic training frame (render + background + effects).
 """
 
@@ -157,6 +161,43 @@ def latency_two_stage(ctx: BenchContext) -> list[BenchRow]:
                                  note="detector + second stage in ONNX Runtime vs both in "
                                       "torch, same 8 frames, same process",
                                  extra={"threads": n, "detector_alone_ms": to1 * 1e3, **extra}))
+    finally:
+        torch.set_num_threads(old)
+    return rows
+
+
+@register("detector")
+def latency_vs_yolov5n(ctx: BenchContext) -> list[BenchRow]:
+    import torch
+
+    from detectors.synth import iter_frames
+    from detectors.yolo.infer import load_weights
+    from detectors.yolo.model import CLASS_NAMES, num_parameters
+    from detectors.yolo.yolov5n_arch import Yolov5nArch
+
+    frame = next(iter(iter_frames(1, ctx.seed + 12345))).image
+    x = torch.from_numpy(frame).permute(2, 0, 1)[None].float() / 255
+    ours = copy.deepcopy(load_weights()).fuse()
+    torch.manual_seed(ctx.seed)
+    ref = Yolov5nArch(len(CLASS_NAMES)).fuse()
+    extra = {"parameters": num_parameters(ours), "yolov5n_parameters": num_parameters(ref)}
+
+    def run(model) -> None:
+        with torch.inference_mode():
+            model(x)
+
+    rows = []
+    old = torch.get_num_threads()
+    try:
+        for n in (1, 2):
+            torch.set_num_threads(n)
+            t = median_time(lambda: run(ours), ctx.repeats(40), warmup=5)
+            tb = median_time(lambda: run(ref), ctx.repeats(40), warmup=5)
+            rows.append(BenchRow("detector", f"latency_vs_yolov5n_640x480_{n}thread", t * 1e3,
+                                 "ms", tb * 1e3, t / tb,
+                                 note="our network vs YOLOv5n's architecture (random weights), "
+                                      "both fused, network only, same input and process",
+                                 extra={"threads": n, **extra}))
     finally:
         torch.set_num_threads(old)
     return rows
