@@ -350,6 +350,12 @@ class WingHead(CropNetHead, SecondStage):
         mirrored Δx sign-flipped; both in one batch), then softmax."""
         crops = np.asarray(crops)
         feats = np.asarray(feats, np.float32)
+        s = self.cfg.crop.size
+        if crops.ndim != 4 or crops.shape[1:] != (s, s, 3) or feats.shape != (
+                len(crops), N_APPEARANCE_GEOM):
+            raise ModelConfigError(
+                f"WingHead.predict: crops must be (B, {s}, {s}, 3) and feats (B, "
+                f"{N_APPEARANCE_GEOM}), got {crops.shape} and {feats.shape}")
         mirror = flip_features(np.pad(feats, ((0, 0), (0, N_GEOM - feats.shape[1]))))
         both = self.forward(np.concatenate([crops, crops[:, :, ::-1]]),
                             np.concatenate([feats, appearance_features(mirror)]))
@@ -430,6 +436,8 @@ def load_wing(wing: str | Path | list | tuple | None = "auto", backend: str = "t
     (:class:`detectors.wing_onnx.OnnxWingHead` with ``threads`` intra-op threads)."""
     if backend not in BACKENDS:
         raise ModelConfigError(f"load_wing: backend must be one of {BACKENDS}, got {backend!r}")
+    if type(threads) is not int or threads < 1:
+        raise ModelConfigError(f"load_wing: threads must be an int >= 1, got {threads!r}")
     if backend == "onnxruntime":
         from detectors.wing_onnx import OnnxWingHead
 

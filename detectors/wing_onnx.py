@@ -25,7 +25,7 @@ import torch
 
 from detectors.range_head import to_batch
 from detectors.wing_head import N_APPEARANCE_GEOM, WING_HEAD_PATH, WingHead, WingNet
-from detectors.yolo.onnx_backend import OPSET, _require_onnxruntime, open_session
+from detectors.yolo.onnx_backend import OPSET, _require_onnxruntime, check_threads, open_session
 
 
 def export_wing_onnx(net: WingNet, path: str | Path) -> Path:
@@ -53,6 +53,7 @@ class OnnxWingHead(WingHead):
 
     def __init__(self, net: WingNet, info: dict | None = None, threads: int = 1):
         _require_onnxruntime()
+        check_threads(threads, "OnnxWingHead")
         super().__init__(net, info)
         self.threads = threads
         with tempfile.TemporaryDirectory(prefix="wing_onnx_") as tmp:

@@ -91,8 +91,8 @@ class WingTrainConfig:
             raise ModelConfigError(
                 f"WingTrainConfig: epochs ≥ 1, batch_size ≥ 2, lr > 0 (got {self.epochs}, "
                 f"{self.batch_size}, {self.lr})")
-        if self.hard_repeat < 1:
-            raise ModelConfigError(f"WingTrainConfig: hard_repeat must be ≥ 1, got "
+        if type(self.hard_repeat) is not int or self.hard_repeat < 1:
+            raise ModelConfigError(f"WingTrainConfig: hard_repeat must be an int ≥ 1, got "
                                    f"{self.hard_repeat}")
 
     @classmethod

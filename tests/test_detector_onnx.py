@@ -42,9 +42,10 @@ def test_export_pads_to_multiples_of_32_and_bad_threads_raise(tmp_path):
 def test_onnx_second_stage_gives_the_torch_looks():
     """The shipped second stage in both runtimes, on the detections of rendered frames: the
     same float32 network, so only round-off differs (logits ≈ 1e-6 relative; the softmax and
-    the deltas inherit it), and 1e-4 on probabilities and 1e-4 on deltas (a few 1e-3 px on a
-    40 px box) are loose bounds that still catch a wrong export (a missing layer, the mirror
-    not batched as in torch, a dropped output). The two-stage detections must be the same."""
+    the deltas inherit it; measured: 5e-10 on probabilities, 2e-7 on deltas), and 1e-5 is a
+    bound that still catches a wrong export (a missing layer, BN folded differently, a
+    dropped output). The two-stage detections must be the same. (The batching of crop and
+    mirror is shared by both backends and tested in test_detector_wing_head.)"""
     from detectors.wing_head import load_wing
 
     det = UavDetector(load_weights())
@@ -58,9 +59,9 @@ def test_onnx_second_stage_gives_the_torch_looks():
         classes = [d.class_id for d in dets]
         a = torch_stage.look_at_boxes(f.image, boxes, classes, f.K, f.R_wc)
         b = onnx_stage.look_at_boxes(f.image, boxes, classes, f.K, f.R_wc)
-        np.testing.assert_allclose(a.p_class, b.p_class, atol=1e-4)
-        np.testing.assert_allclose(a.p_multirotor, b.p_multirotor, atol=1e-4)
-        np.testing.assert_allclose(a.deltas, b.deltas, atol=1e-4)
+        np.testing.assert_allclose(a.p_class, b.p_class, atol=1e-5)
+        np.testing.assert_allclose(a.p_multirotor, b.p_multirotor, atol=1e-5)
+        np.testing.assert_allclose(a.deltas, b.deltas, atol=1e-5)
         sa = torch_stage.second_stage(f.image, dets, f.K, f.R_wc)
         sb = onnx_stage.second_stage(f.image, dets, f.K, f.R_wc)
         assert [d.class_id for d in sa] == [d.class_id for d in sb]
@@ -74,7 +75,13 @@ def test_wing_backend_and_threads_are_checked():
 
     with pytest.raises(ModelConfigError, match="backend"):
         load_wing("auto", "tensorrt")
+    for bad in (0, True, 1.5):
+        with pytest.raises(ModelConfigError, match="threads"):
+            load_wing("auto", "onnxruntime", threads=bad)
+    from detectors.wing_head import WingHead
+    from detectors.wing_onnx import OnnxWingHead
+
     with pytest.raises(WeightsError, match="threads"):
-        load_wing("auto", "onnxruntime", threads=0)
+        OnnxWingHead(WingHead.load().net, threads=0)
     with pytest.raises(ModelConfigError, match="empty"):
         load_wing([])

@@ -52,6 +52,18 @@ def test_cli_train_wing_writes_a_loadable_head_and_reuses_the_data(tmp_path):
     assert not (again / "data").exists()
     a, b = head.net.state_dict(), WingHead.load(again / "wing_head.pt").net.state_dict()
     assert all(torch.equal(a[k], b[k]) for k in a)
+    # the recipe's hard_repeat 3 draws each cut or partly hidden target twice more per epoch;
+    # --hard-repeat 1 draws every sample once (the tiny split of seed 101 has hard targets)
+    assert summary["recipe"]["hard_repeat"] == 3
+    extra = summary["train_draws_per_epoch"] - summary["train_samples"]
+    assert extra > 0 and extra % 2 == 0
+    once = tmp_path / "wh3"
+    assert main([*args[:3], str(once), *args[4:], "--data", str(out / "data"),
+                 "--hard-repeat", "1"]) == 0
+    s1 = json.loads((once / "wing_train_summary.json").read_text())
+    assert s1["recipe"]["hard_repeat"] == 1
+    assert s1["train_draws_per_epoch"] == s1["train_samples"] == summary["train_samples"]
+    assert main([*args[:3], str(tmp_path / "bad"), *args[4:], "--hard-repeat", "0"]) == 2
 
 
 def test_cli_train_wing_classes_only(tmp_path):
@@ -67,3 +79,4 @@ def test_cli_train_wing_classes_only(tmp_path):
     summary = json.loads((out / "wing_train_summary.json").read_text())
     assert "background_samples" not in summary and summary["train_background_samples"] == 0
     assert summary["recipe"]["tail"] is None and summary["recipe"]["hard_repeat"] == 1
+    assert summary["recipe"]["epochs"] == 1  # --epochs overrides the recipe's 48

@@ -318,5 +318,46 @@ def test_epoch_pool_repeats_only_the_hard_targets(rng):
     want = np.ones(40, int)
     want[hard] = 3
     np.testing.assert_array_equal(counts, want)
-    with pytest.raises(ModelConfigError, match="hard_repeat"):
-        WingTrainConfig(hard_repeat=0)
+    for bad in (0, 2.0, True):
+        with pytest.raises(ModelConfigError, match="hard_repeat"):
+            WingTrainConfig(hard_repeat=bad)
+    old = WingTrainConfig.classes_only()  # the earlier classifier's recipe, unchanged
+    assert (old.epochs, old.hard_repeat, old.tail) == (48, 1, None)
+
+
+def test_one_batch_predict_equals_separate_crop_and_mirror_calls(rng):
+    """``predict`` runs the crops and their mirrors in one batch and splits it in half. Oracle:
+    two separate network calls (crops; mirrored crops with mirrored geometry), combined by
+    hand: logits averaged, softmax, the mirror's Δx sign-flipped. Swapped halves would flip
+    the sign of every Δx (and the mirror-symmetry test above cannot see that). Batches of 1
+    and 3; float32 round-off of different batch sizes only (measured < 1e-7)."""
+    from detectors.range_head import to_batch
+
+    head = _head(3)
+    for b in (1, 3):
+        crops = rng.integers(0, 256, (b, 32, 32, 3), dtype=np.uint8)
+        f = rng.normal(0, 1, (b, N_GEOM)).astype(np.float32)
+        with torch.inference_mode():
+            a = head.net(*to_batch(crops, appearance_features(f))).numpy().astype(float)
+            m = head.net(*to_batch(crops[:, :, ::-1],
+                                   appearance_features(flip_features(f)))).numpy()
+        n = head.cfg.n_logits
+        z = 0.5 * (a[:, :n] + m[:, :n])
+        p = np.exp(z - z.max(axis=1, keepdims=True))
+        p /= p.sum(axis=1, keepdims=True)
+        want_d = 0.5 * (a[:, n:] + mirror_deltas(m[:, n:])) * DELTA_STD
+        got = head.predict(crops, appearance_features(f))
+        np.testing.assert_allclose(got.p_class, p[:, :2] / p[:, :2].sum(axis=1, keepdims=True),
+                                   atol=1e-6)
+        np.testing.assert_allclose(got.p_multirotor, p[:, :2].sum(axis=1), atol=1e-6)
+        np.testing.assert_allclose(got.deltas, want_d, atol=1e-6)
+        assert np.abs(want_d[:, 0]).min() > 1e-5  # Δx ≠ 0, so a swap would show
+
+
+def test_predict_checks_the_input_shapes(rng):
+    head = _head()
+    f = np.zeros((2, N_GEOM - 2), np.float32)
+    with pytest.raises(ModelConfigError, match="crops must be"):
+        head.predict(np.zeros((2, 48, 48, 3), np.uint8), f)  # the head's crops are 32 px
+    with pytest.raises(ModelConfigError, match="crops must be"):
+        head.predict(np.zeros((2, 32, 32, 3), np.uint8), f[:1])

@@ -36,16 +36,21 @@ def _require_onnxruntime():
     return onnxruntime
 
 
+def check_threads(threads, what: str) -> None:
+    """:class:`WeightsError` naming ``what`` unless ``threads`` is an int ≥ 1 (not a bool)."""
+    if type(threads) is not int or threads < 1:
+        raise WeightsError(f"{what}: threads must be an int >= 1, got {threads!r}")
+
+
 def open_session(path: str | Path, threads: int):
     """An ONNX Runtime CPU session of the graph at ``path`` with ``threads`` intra-op threads
     (one inter-op thread) that do not spin while idle; :class:`WeightsError` for bad
     ``threads``. Spinning threads of one session (ONNX Runtime's default) starve the next
-    one, or torch, on a small CPU: measured on this 2-core machine, detector and second stage
-    in two 2-thread sessions take 37.6 ms per frame with spinning and 12.0 ms without (the
-    detector alone 9.1 ms either way)."""
+    one, or torch, on a small CPU. In one script run on this 2-core machine (not a bench row),
+    detector and second stage in two 2-thread sessions took 37.6 ms per frame with spinning
+    and 12.0 ms without; the detector alone 9.1 ms either way."""
     ort = _require_onnxruntime()
-    if not (isinstance(threads, int) and threads >= 1):
-        raise WeightsError(f"ONNX backend: threads must be an int >= 1, got {threads!r}")
+    check_threads(threads, "ONNX backend")
     so = ort.SessionOptions()
     so.intra_op_num_threads = threads
     so.inter_op_num_threads = 1
@@ -82,8 +87,7 @@ class OnnxDetector(UavDetector):
                  cache: str | Path | None = None):
         _require_onnxruntime()
         super().__init__(model, nms)
-        if not (isinstance(threads, int) and threads >= 1):
-            raise WeightsError(f"OnnxDetector: threads must be an int >= 1, got {threads!r}")
+        check_threads(threads, "OnnxDetector")
         self.threads = threads
         self._tmp = None if cache is not None else tempfile.TemporaryDirectory(prefix="onnx_")
         self.cache = Path(cache) if cache is not None else Path(self._tmp.name)
