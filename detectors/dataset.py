@@ -30,7 +30,7 @@ from detectors.errors import DatasetError
 from detectors.synth import Frame, SceneRenderer, SynthConfig, encode_jpeg
 from detectors.yolo.metrics import ImageTruth
 from detectors.yolo.model import CLASS_NAMES
-from testbed import atomic
+from testbed.io import atomic
 
 LABELS_FILE = "labels.json"
 

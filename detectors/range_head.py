@@ -52,7 +52,7 @@ from torch import nn
 from detectors.errors import BoxError, ImageError, ModelConfigError, WeightsError
 from detectors.yolo.infer import read_weights_doc
 from detectors.yolo.model import CLASS_NAMES
-from testbed.paths import DETECTORS_DIR
+from testbed.io.paths import DETECTORS_DIR
 
 RANGE_HEAD_PATH = DETECTORS_DIR / "range_head.pt"
 HEAD_FORMAT = "dpi-testbed-range-head/1"
@@ -387,7 +387,7 @@ class RangeHead(CropNetHead):
 def save_crop_net(path: str | Path, fmt: str, net: nn.Module, info: dict, **extra) -> Path:
     """Write a crop network's file (atomic): ``format``, class names, the config of ``net.cfg``
     (widths, hidden, crop size and margin), ``extra`` fields, ``info`` and the state dict."""
-    from testbed import atomic
+    from testbed.io import atomic
 
     cfg = net.cfg
     doc = {"format": fmt, "class_names": list(CLASS_NAMES), "widths": list(cfg.widths),

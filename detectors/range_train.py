@@ -53,7 +53,7 @@ from detectors.range_head import (
     to_batch,
 )
 from detectors.yolo.model import CLASS_NAMES
-from testbed import atomic
+from testbed.io import atomic
 
 HISTORY_COLUMNS = [
     "epoch", "lr", "train_nll", "val_nll", "val_med_abs_ln_3_20m", "val_med_abs_ln_all",
@@ -481,7 +481,7 @@ def train_head(
 
 def spans_of_classes() -> tuple[float, ...]:
     """Span S (m, tip to tip) per class, from the airframe files (m300, zf_f1200)."""
-    from testbed.airframe import load_airframe
+    from testbed.sim.airframe import load_airframe
 
     return tuple(float(load_airframe(n).span_m) for n in ("m300", "zf_f1200"))
 

@@ -27,7 +27,7 @@ from detectors.yolo.infer import UavDetector
 from detectors.yolo.metrics import evaluate_ap
 from detectors.yolo.model import CLASS_NAMES
 from detectors.yolo.train import DATA_SEED_VAL, EVAL_SEED
-from testbed import atomic
+from testbed.io import atomic
 
 WING_KEYS = ("ap50", "ap50_95", "ap50_3_40m", "ap50_95_3_40m", "ap50_agnostic_3_40m",
              "per_class_ap50", "class_accuracy", "per_class_accuracy", "recall_by_range",
@@ -65,7 +65,7 @@ def second_stage_metrics(ds: DetectionDataset, dets: list, head, truths: list, n
 
 
 def _spans() -> tuple[float, ...]:
-    from testbed.airframe import load_airframe
+    from testbed.sim.airframe import load_airframe
 
     return tuple(float(load_airframe(n).span_m) for n in ("m300", "zf_f1200"))
 

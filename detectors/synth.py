@@ -42,14 +42,20 @@ import numpy as np
 import pybullet as pb
 
 from detectors.errors import DatasetError
-from testbed.camera import CameraIntrinsics, CameraPose, gl_projection_matrix, yaw_pitch_rotation
-from testbed.paths import DETECTORS_DIR
+from testbed.io.paths import DETECTORS_DIR
+from testbed.sensing.camera import (
+    CameraIntrinsics,
+    CameraPose,
+    gl_projection_matrix,
+    yaw_pitch_rotation,
+)
 
 DISTRACTORS_DIR = DETECTORS_DIR / "distractors"
 
 
 def default_intrinsics(width: int = 640, height: int = 480) -> np.ndarray:
-    """OpenCV K (3, 3) of the gimbal camera (:class:`testbed.camera.CameraIntrinsics`: H20 wide,
+    """OpenCV K (3, 3) of the gimbal camera (:class:`testbed.sensing.camera.CameraIntrinsics`: H20
+    wide,
     82.9° diagonal FOV, principal point at the image centre) at ``width`` × ``height`` px."""
     return CameraIntrinsics(width=width, height=height).K
 
@@ -67,7 +73,7 @@ class TargetSpec:
 
 def default_targets() -> tuple[TargetSpec, ...]:
     """The two airframe classes, from ``assets/airframes`` (spans from their TOML files)."""
-    from testbed.airframe import load_airframe
+    from testbed.sim.airframe import load_airframe
 
     out = []
     for name, cid in (("m300", 0), ("zf_f1200", 1)):
@@ -552,7 +558,8 @@ class SceneRenderer:
             vis = visible[i]
             frac = float(vis.sum()) / total if total > 0 else 0.0
             ys, xs = np.nonzero(vis >= cfg.label_coverage)
-            # outer edges of the extreme pixels, OpenCV centres (as testbed.camera.VehicleBox)
+            # outer edges of the extreme pixels, OpenCV centres (as
+            # testbed.sensing.camera.VehicleBox)
             box = (
                 (
                     float(xs.min()) - 0.5,

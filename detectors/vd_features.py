@@ -5,7 +5,7 @@ Bearing
 The box centre (u, v) (OpenCV pixel centres) becomes the camera ray K̂⁻¹ [u, v, 1]ᵀ, which the
 believed camera attitude R̂_wc (vehicle attitude ∘ gimbal angles, OpenCV camera axes → ENU) turns
 into the observer's local level frame (ENU axes at the observer): azimuth θ = atan2(y, x),
-elevation φ = asin(z / |b|) (:func:`testbed.camera.azimuth_elevation`).
+elevation φ = asin(z / |b|) (:func:`testbed.sensing.camera.azimuth_elevation`).
 σ: the box-centre localisation σ_c (px, :class:`RangeModel`) over f, combined with the gimbal
 angle σ of :class:`CalibrationSigma`; the azimuth σ grows as 1/cos φ.
 
@@ -88,9 +88,9 @@ import numpy as np
 from detectors.errors import BoxError, DatasetError, ImageError
 from detectors.yolo.infer import Detection
 from detectors.yolo.model import CLASS_NAMES
-from testbed import atomic
-from testbed.camera import azimuth_elevation
-from testbed.paths import DETECTORS_DIR
+from testbed.io import atomic
+from testbed.io.paths import DETECTORS_DIR
+from testbed.sensing.camera import azimuth_elevation
 
 if TYPE_CHECKING:
     from detectors.range_head import RangeHead

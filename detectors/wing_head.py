@@ -49,7 +49,7 @@ from detectors.range_head import (
 from detectors.yolo.infer import OPERATING_SCORE, Detection
 from detectors.yolo.model import CLASS_NAMES
 from detectors.yolo.postprocess import NMSConfig, nms
-from testbed.paths import DETECTORS_DIR
+from testbed.io.paths import DETECTORS_DIR
 
 WING_HEAD_PATH = DETECTORS_DIR / "wing_head.pt"
 SHIPPED_WING_HEADS: tuple[Path, ...] = (WING_HEAD_PATH,)

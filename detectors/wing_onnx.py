@@ -32,7 +32,7 @@ def export_wing_onnx(net: WingNet, path: str | Path) -> Path:
     """Write ``net`` (eval mode) as ONNX: inputs ``crops`` (B, 3, size, size) in [0, 1] and
     ``geometry`` (B, N_APPEARANCE_GEOM), output ``out`` (B, ``cfg.n_outputs``), B free;
     atomic."""
-    from testbed import atomic
+    from testbed.io import atomic
 
     net = net.eval()
     s = net.cfg.crop.size

@@ -54,7 +54,7 @@ from detectors.wing_head import (
     mirror_deltas,
 )
 from detectors.yolo.boxes import aligned_iou_giou
-from testbed import atomic
+from testbed.io import atomic
 
 HISTORY_COLUMNS = ["epoch", "lr", "train_loss", "train_box_loss", "val_loss", "val_accuracy",
                    "val_accuracy_3_40m", "val_background_rejected", "val_targets_kept",

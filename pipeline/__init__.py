@@ -7,8 +7,9 @@ registry and the per-feature D), :mod:`~pipeline.similarity` (dynamic weights, h
 cost), :mod:`~pipeline.bim` and :mod:`~pipeline.assignment` (BIM, baselines, f1/f2),
 :mod:`~pipeline.mucm` (polar → Cartesian), :mod:`~pipeline.kalman` (batched CV filter),
 :mod:`~pipeline.association` (cosine / Mahalanobis), :mod:`~pipeline.mapper` (the tracker and
-the EC queries), :mod:`~pipeline.synthetic` and :mod:`~pipeline.mapping_study` (synthetic
-swarms and the accuracy table), :mod:`~pipeline.bim_study` (BIM optimality gaps).
+the EC queries), :mod:`~testbed.experiments.synthetic_swarm` and
+:mod:`~testbed.experiments.mapping_study` (synthetic
+swarms and the accuracy table), :mod:`~testbed.experiments.bim_study` (BIM optimality gaps).
 """
 
 from .assignment import Matching, bottleneck, greedy, hungarian, objective

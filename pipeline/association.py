@@ -11,7 +11,8 @@ measurement rows to track columns; unmatched measurements start tracks.
   greedily, most similar pair first. It looks at bearing only (DESIGN.md).
 * :class:`MahalanobisAssociator` — the improvement: ``d² = νᵀ S⁻¹ ν`` with ``ν = y − h`` and
   ``S = Ph + R``, gated at the χ²₃ quantile ``gate_probability`` (default 0.99999 → 25.90; the
-  wide gate and the cost below were chosen by measurement in :mod:`pipeline.mapping_study`),
+  wide gate and the cost below were chosen by measurement in
+  :mod:`testbed.experiments.mapping_study`),
   and a global minimum-sum assignment (``linear_sum_assignment``) of the negative Gaussian
   log-likelihood ``d² + ln det S`` (up to constants) over the gated pairs — a GNN tracker as
   in Stone Soup, DeepSORT's gated matching without the appearance term. (Plain Σ d² favours

@@ -34,7 +34,8 @@ competition and their objects are reported unmatched (same result, no infinite a
 
 ``gate``: a pair above it (or ``inf``) is left unmatched; such entries cost ``gate`` inside the
 auction, so leaving a P-ID unmatched is never worse than forcing a pair beyond the gate.
-The default increment is ``"auction"``, chosen by measurement (``python -m pipeline.bim_study``;
+The default increment is ``"auction"``, chosen by measurement (``python -m
+testbed.experiments.bim_study``;
 bench ``pipeline.bim_gaps``): over 1000 random 20×20 instances, costs U[1, 10], the mean f1 gap
 to ``linear_sum_assignment`` is 0.008 % without and 0.84 % with the exchange step, against
 22.7 % / 7.96 % for the paper increment. The exchange step lowers the mean worst cost

@@ -162,7 +162,8 @@ class MapperConfig:
     ``gnss_tau`` [s], ``gnss_bias_sigma`` and ``gnss_white_sigma`` (E, N, U) [m] describe a GNSS
     fix whose record does not give its own ``bias_sigma``/``white_sigma``: its ``position_cov``
     is split per axis in the ratio bias² : white². Defaults = the testbed's standalone GNSS
-    (``testbed.gnss.GnssErrorModel``, standalone: bias 1.5 m horizontal, 3.0 m vertical per axis,
+    (``testbed.sensing.gnss.GnssErrorModel``, standalone: bias 1.5 m horizontal, 3.0 m vertical per
+    axis,
     τ = 300 s, white 0.3 m / 0.5 m). ``beacon_max_lag`` [s]: a beacon older than its track's
     state by at most this is fused out of sequence (retrodiction, :mod:`pipeline.kalman`),
     older ones are dropped (1 s, an assumption: one beacon period). ``vd_time_tolerance`` [s]:

@@ -561,7 +561,8 @@ class SpoofDetector:
 
 
 def synthetic_visibility(config, vd_range: float | None = None) -> VisibilityModel:
-    """The visibility of :mod:`pipeline.synthetic`'s observer: 360° coverage (its assumption of
+    """The visibility of :mod:`testbed.experiments.synthetic_swarm`'s observer: 360° coverage (its
+    assumption of
     several cameras) with detection probability ``config.p_detect`` out to ``vd_range`` [m]
     (default: the diagonal of the box, i.e. everywhere)."""
     reach = float(np.linalg.norm(config.box)) if vd_range is None else float(vd_range)

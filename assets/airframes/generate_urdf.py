@@ -3,7 +3,7 @@
 The URDF is one rigid link: the inertial block copies the TOML ``[body]`` (mass, principal
 inertia, origin at the CoM), and the visuals draw the ``[geometry]`` sizes: a central box, one arm
 cylinder, motor and propeller disc (``rotor_<i>``, at TOML rotor ``i``) per rotor, and two landing
-skids. Collision: the body box and two skid boxes. :func:`testbed.airframe.load_airframe` checks
+skids. Collision: the body box and two skid boxes. :func:`testbed.sim.airframe.load_airframe` checks
 the inertial block and rotor discs against the TOML, and ``tests/test_flight_airframe.py`` checks
 that the committed URDFs are exactly what this script writes.
 """
@@ -14,12 +14,12 @@ import math
 import sys
 from pathlib import Path
 
-from testbed.airframe import load_airframe
+from testbed.sim.airframe import load_airframe
 
 _HEADER = """<?xml version="1.0"?>
 <!-- {name}: geometry for rendering and contact, written by generate_urdf.py from {name}.toml
      (edit the TOML and rerun it). Physics parameters live in the TOML; the inertial block equals
-     its [body] table (checked by testbed.airframe.load_airframe). One rigid link: arms, motors,
+     its [body] table (checked by testbed.sim.airframe.load_airframe). One rigid link: arms, motors,
      propeller discs (visual rotor_<i> at TOML rotor i) and landing gear are fixed visuals of the
      body. Collision: body box + two skids. -->
 """
@@ -88,7 +88,7 @@ def urdf_text(toml_path: str | Path) -> str:
 
 
 def main(paths: list[str]) -> None:
-    from testbed.atomic import write_text
+    from testbed.io.atomic import write_text
 
     for p in paths:
         write_text(Path(p).with_suffix(".urdf"), urdf_text(p))

@@ -15,7 +15,7 @@ import torch
 from detectors.errors import ImageError, WeightsError
 from detectors.yolo.model import CLASS_NAMES, ModelConfig, YoloDetector, make_grids
 from detectors.yolo.postprocess import NMSConfig, postprocess
-from testbed.paths import DETECTORS_DIR
+from testbed.io.paths import DETECTORS_DIR
 
 WEIGHTS_FORMAT = "dpi-testbed-yolo/1"
 DEFAULT_WEIGHTS = DETECTORS_DIR / "uav_yolo_pico.pt"
@@ -42,7 +42,7 @@ class Detection:
 
 def save_weights(path: str | Path, model: YoloDetector, extra: dict | None = None) -> Path:
     """Write ``model``'s config and weights (a plain dict of tensors; atomic)."""
-    from testbed import atomic
+    from testbed.io import atomic
 
     doc = {
         "format": WEIGHTS_FORMAT,

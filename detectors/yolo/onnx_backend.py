@@ -63,7 +63,7 @@ def export_onnx(model: YoloDetector, path: str | Path, height: int = 480,
     """Write ``model`` (fused for inference) as ONNX for a ``height`` × ``width`` frame
     (padded to multiples of 32), input ``images`` (1, 3, H, W) in [0, 1], output ``pred``
     (1, N, 5 + C); atomic."""
-    from testbed import atomic
+    from testbed.io import atomic
 
     H, W = -(-int(height) // 32) * 32, -(-int(width) // 32) * 32
     if H < 32 or W < 32:

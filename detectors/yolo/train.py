@@ -30,7 +30,7 @@ from detectors.synth import SynthConfig
 from detectors.yolo.infer import UavDetector, save_weights
 from detectors.yolo.loss import LossConfig, detection_loss
 from detectors.yolo.model import ModelConfig, YoloDetector, make_grids, num_parameters
-from testbed import atomic
+from testbed.io import atomic
 
 DATA_SEED_TRAIN = 101
 DATA_SEED_VAL = 202

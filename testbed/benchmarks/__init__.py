@@ -1,1 +1,1 @@
-"""Benchmark modules; each registers its rows with :func:`testbed.bench.register`."""
+"""Benchmark modules; each registers its rows with :func:`testbed.benchmarks.registry.register`."""

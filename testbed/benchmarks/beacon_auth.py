@@ -1,17 +1,17 @@
 """Beacon authentication cost: sign and verify per beacon under each scheme, against the plain
 version-1 decode timed in the same process (ratio = auth time / plain decode time).
 
-``verify`` is the whole receiver path of :class:`testbed.beacon_auth.BeaconVerifier` for an
+``verify`` is the whole receiver path of :class:`testbed.trust.auth.BeaconVerifier` for an
 honest beacon (parse, key lookup, freshness and replay checks, signature check, state update);
 the row's ``extra`` gives the share of one core a receiver needs that hears every beacon of the
 paper's largest swarm (140 UAVs at the 10 Hz maximum beacon rate = 1 400 beacons/s).
 ``verify_sim_shared`` is the per-reception cost in a simulation where the receivers of a
-broadcast share a :class:`~testbed.beacon_auth.TagCache` (ratio against ``verify``).
+broadcast share a :class:`~testbed.trust.auth.TagCache` (ratio against ``verify``).
 """
 
 from __future__ import annotations
 
-from testbed.bench import BenchContext, BenchRow, median_time, register
+from testbed.benchmarks.registry import BenchContext, BenchRow, median_time, register
 
 SWARM_BEACONS_PER_S = 140 * 10  # paper's largest simulation × ETSI CAM maximum rate
 RECEIVERS = 10  # receivers of each broadcast in the shared-cache row
@@ -20,14 +20,14 @@ RECEIVERS = 10  # receivers of each broadcast in the shared-cache row
 @register("trust")
 def beacon_sign_verify(ctx: BenchContext) -> list[BenchRow]:
     """µs per beacon: plain decode (baseline), sign and verify for Ed25519 and HMAC-SHA256-128."""
-    from testbed.beacon_auth import (
+    from testbed.trust.auth import (
         SCHEMES,
         BeaconSigner,
         BeaconVerifier,
         TagCache,
         generate_keyring,
     )
-    from testbed.beacon_wire import Beacon, decode, encode
+    from testbed.trust.wire import Beacon, decode, encode
 
     n = 500
     t = 100.0

@@ -29,7 +29,7 @@ import copy
 
 import numpy as np
 
-from testbed.bench import BenchContext, BenchRow, median_time, register
+from testbed.benchmarks.registry import BenchContext, BenchRow, median_time, register
 
 
 @register("detector")

@@ -12,7 +12,7 @@ Row (``dpi-testbed bench --only detector_range``):
 
 from __future__ import annotations
 
-from testbed.bench import BenchContext, BenchRow, median_time, register
+from testbed.benchmarks.registry import BenchContext, BenchRow, median_time, register
 
 
 @register("detector_range")

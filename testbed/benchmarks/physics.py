@@ -9,14 +9,14 @@ manoeuvre while no rotor saturates.
 
 from __future__ import annotations
 
-from testbed.bench import BenchContext, BenchRow, median_time, register
+from testbed.benchmarks.registry import BenchContext, BenchRow, median_time, register
 
 _CHUNK_S = 2.0  # simulated seconds per timed call
 
 
 def _rows(n_vehicles: int, ctx: BenchContext) -> list[BenchRow]:
-    from testbed.vehicle import Vehicle
-    from testbed.world import World
+    from testbed.sim.vehicle import Vehicle
+    from testbed.sim.world import World
 
     with World(seed=ctx.seed) as w:
         Vehicle(w, "m300", "m300", (0.0, 0.0, 15.0))

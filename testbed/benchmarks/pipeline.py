@@ -11,13 +11,13 @@ from filterpy.kalman import KalmanFilter
 
 from pipeline.assignment import hungarian, objective
 from pipeline.bim import bim_match
-from pipeline.bim_study import brute_force_study, f1_gap_study
 from pipeline.features import FeatureSet
 from pipeline.kalman import H_POSITION, ConstantVelocity, KalmanBank
 from pipeline.mapper import DPIMapper, MapperConfig, vd_batch
 from pipeline.similarity import cost_matrix, feature_weights
-from pipeline.synthetic import SwarmConfig, SyntheticSwarm
-from testbed.bench import BenchContext, BenchRow, median_time, register
+from testbed.benchmarks.registry import BenchContext, BenchRow, median_time, register
+from testbed.experiments.bim_study import brute_force_study, f1_gap_study
+from testbed.experiments.synthetic_swarm import SwarmConfig, SyntheticSwarm
 
 K_VALUES = (10, 40, 140, 500)
 

@@ -10,14 +10,14 @@ from __future__ import annotations
 
 import pybullet as pb
 
-from testbed.bench import BenchContext, BenchRow, median_time, register
+from testbed.benchmarks.registry import BenchContext, BenchRow, median_time, register
 
 
 def _scene(ground: bool):
-    from testbed.gimbal import GimbalCamera, GimbalConfig
-    from testbed.trajectories import paper_trial
-    from testbed.vehicle import Vehicle
-    from testbed.world import World, WorldConfig
+    from testbed.sensing.gimbal import GimbalCamera, GimbalConfig
+    from testbed.sim.trajectories import paper_trial
+    from testbed.sim.vehicle import Vehicle
+    from testbed.sim.world import World, WorldConfig
 
     world = World(WorldConfig(ground_plane=ground))
     for v in paper_trial(0).vehicles:
@@ -27,7 +27,7 @@ def _scene(ground: bool):
 
 
 def _rows(ground: bool, n: int) -> list[BenchRow]:
-    from testbed.camera import gl_projection_matrix
+    from testbed.sensing.camera import gl_projection_matrix
 
     world, cam = _scene(ground)
     intr = cam.intrinsics

@@ -8,7 +8,7 @@ features + the three mappers). ``dpi-testbed replay`` runs two such trials at on
 
 from __future__ import annotations
 
-from testbed.bench import BenchContext, BenchRow, register
+from testbed.benchmarks.registry import BenchContext, BenchRow, register
 
 
 @register("replay")
@@ -20,7 +20,7 @@ def one_trial(ctx: BenchContext) -> list[BenchRow]:
     from detectors.yolo.infer import UavDetector
     from testbed.experiments.replay import calibrate_rssi
     from testbed.experiments.replay_trial import STAGES, TrialSettings, run_trial
-    from testbed.trajectories import paper_trial
+    from testbed.sim.trajectories import paper_trial
 
     torch.set_num_threads(1)
     settings = TrialSettings(camera_hz=10.0 if ctx.quick else 30.0)

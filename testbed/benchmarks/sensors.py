@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 
-from testbed.bench import BenchContext, BenchRow, median_time, register
+from testbed.benchmarks.registry import BenchContext, BenchRow, median_time, register
 
 
 def _ring(n: int, radius: float, z: float) -> np.ndarray:
@@ -22,7 +22,7 @@ def _ring(n: int, radius: float, z: float) -> np.ndarray:
 @register("sensors")
 def beacon_codec(ctx: BenchContext) -> list[BenchRow]:
     """Encode + decode one 46-byte beacon (µs per packet)."""
-    from testbed.beacon_wire import Beacon, decode, encode
+    from testbed.trust.wire import Beacon, decode, encode
 
     b = Beacon("10.0.0.7", 42, 12.345678, 40.0001234, 116.3509876, 65.432, 3.21, 4.7, -1.25,
                "hexacopter", (20, 20, 20))
@@ -37,8 +37,8 @@ def radar_occlusion(ctx: BenchContext) -> list[BenchRow]:
     """One radar scan over 40 targets with PyBullet occlusion: batched rays vs per-target rays."""
     import pybullet as pb
 
-    from detectors.radar import CsmRadar, RadarConfig, RadarTarget
-    from testbed.world import World, WorldConfig
+    from testbed.sensing.radar import CsmRadar, RadarConfig, RadarTarget
+    from testbed.sim.world import World, WorldConfig
 
     with World(WorldConfig(ground_plane=False), seed=ctx.seed) as w:
         pos = _ring(40, 20.0, 15.0)
@@ -74,7 +74,7 @@ def radar_occlusion(ctx: BenchContext) -> list[BenchRow]:
 @register("sensors")
 def channel_draws(ctx: BenchContext) -> list[BenchRow]:
     """Channel draw for 140 receivers (the paper's largest swarm): vectorised vs Python loop."""
-    from testbed.radio import LogDistanceChannel
+    from testbed.sensing.radio import LogDistanceChannel
 
     ch = LogDistanceChannel()
     rng = np.random.default_rng(ctx.seed)
@@ -89,10 +89,10 @@ def channel_draws(ctx: BenchContext) -> list[BenchRow]:
 @register("sensors")
 def suite_epoch(ctx: BenchContext) -> list[BenchRow]:
     """One SensorSuite.observe: the paper pair in a PyBullet world, and 40 vehicles (no world)."""
-    from testbed.sensors import SensorSuite, VehicleSensors, vehicle_sensors
-    from testbed.state import VehicleState
-    from testbed.vehicle import Vehicle
-    from testbed.world import World
+    from testbed.sensing.suite import SensorSuite, VehicleSensors, vehicle_sensors
+    from testbed.sim.state import VehicleState
+    from testbed.sim.vehicle import Vehicle
+    from testbed.sim.world import World
 
     rows = []
     with World(seed=ctx.seed) as w:

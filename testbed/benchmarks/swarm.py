@@ -7,8 +7,8 @@ import time
 
 import numpy as np
 
-from testbed.bench import BenchContext, BenchRow, register
-from testbed.radio import LogDistanceChannel
+from testbed.benchmarks.registry import BenchContext, BenchRow, register
+from testbed.sensing.radio import LogDistanceChannel
 from testbed.swarm.beacons import BeaconService
 from testbed.swarm.bianchi import saturation_throughput
 from testbed.swarm.mobility import RandomWaypoint, RandomWaypointConfig

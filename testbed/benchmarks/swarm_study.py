@@ -6,7 +6,7 @@ from __future__ import annotations
 import tempfile
 import time
 
-from testbed.bench import BenchContext, BenchRow, register
+from testbed.benchmarks.registry import BenchContext, BenchRow, register
 from testbed.swarm.study import StudyConfig, run_study
 from testbed.swarm.sweep import SweepSpec, run_sweep
 

@@ -18,7 +18,7 @@ from __future__ import annotations
 import statistics
 import time
 
-from testbed.bench import BenchContext, BenchRow, register
+from testbed.benchmarks.registry import BenchContext, BenchRow, register
 from testbed.swarm.study import StudyConfig, run_study
 
 VARIANTS = (("none", True), ("unsigned", True), ("ed25519", True), ("hmac", True),

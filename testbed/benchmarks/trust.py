@@ -8,7 +8,7 @@ fresh mapper through all of them.
 
 from __future__ import annotations
 
-from testbed.bench import BenchContext, BenchRow, median_time, register
+from testbed.benchmarks.registry import BenchContext, BenchRow, median_time, register
 
 
 @register("trust")
@@ -18,7 +18,7 @@ def spoof_detector_epoch(ctx: BenchContext) -> list[BenchRow]:
 
     from pipeline.mapper import DPIMapper
     from pipeline.spoofing import SpoofDetector, synthetic_visibility
-    from pipeline.synthetic import SwarmConfig, SyntheticSwarm
+    from testbed.experiments.synthetic_swarm import SwarmConfig, SyntheticSwarm
 
     rows = []
     n = 30 if ctx.quick else 100

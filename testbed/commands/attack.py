@@ -1,7 +1,8 @@
 """``dpi-testbed attack``: spoofing attacks against DPI-Mapping and what the spoof detector does.
 
 ``attack --scenario ghost|liar|replay|thief --out DIR [--trials N] [--seed S]
-[--offset-sigma K]`` runs ``N`` trials of :func:`pipeline.attacks.run_trial` (trial ``i`` seeded
+[--offset-sigma K]`` runs ``N`` trials of :func:`testbed.experiments.attacks.run_trial` (trial
+``i`` seeded
 ``S + i``) and writes ``DIR/attack.json``: detection rate (trials whose attack was in view),
 time to detection (median, p90) [s], share detected within 1 s, false alarms on honest vehicles
 per 1000 vehicle-seconds (held in the AD table, and in view), EC messages that reached an
@@ -32,9 +33,9 @@ def attack(
     """Run attack trials and write DIR/attack.json."""
     from tqdm import tqdm
 
-    from pipeline.attacks import AttackConfig, run_trial, summarise
-    from testbed.atomic import write_json
     from testbed.errors import ConfigError
+    from testbed.experiments.attacks import AttackConfig, run_trial, summarise
+    from testbed.io.atomic import write_json
 
     if trials < 1:
         raise ConfigError(f"--trials: must be >= 1, got {trials}")

@@ -23,8 +23,8 @@ def bench(
     from rich.console import Console
     from rich.table import Table
 
-    from testbed import atomic
-    from testbed.bench import BenchContext, discover
+    from testbed.benchmarks.registry import BenchContext, discover
+    from testbed.io import atomic
 
     registry = discover()
     prefixes = [p.strip() for p in only.split(",") if p.strip()]

@@ -25,10 +25,10 @@ def calibrate_rssi(
     """Fit P0 and the path-loss exponent to a simulated calibration flight (paper Fig. 5a)."""
     import numpy as np
 
-    from testbed import atomic
-    from testbed.config import from_mapping, load_toml
-    from testbed.radio import LogDistanceChannel
-    from testbed.rssi_ranging import CalibrationPlan, fit_log_distance, simulate_calibration
+    from testbed.io import atomic
+    from testbed.io.config import from_mapping, load_toml
+    from testbed.sensing.radio import LogDistanceChannel
+    from testbed.sensing.rssi_ranging import CalibrationPlan, fit_log_distance, simulate_calibration
 
     tables = load_toml(config) if config is not None else {}
     where = str(config) if config is not None else "defaults"
@@ -62,7 +62,7 @@ def _plot(path: Path, data, fit, channel) -> None:
     import matplotlib.pyplot as plt
     import numpy as np
 
-    from testbed import atomic
+    from testbed.io import atomic
 
     d = np.geomspace(data.distance_m.min(), data.distance_m.max(), 200)
     k = -10.0 * np.log10(d / fit.reference_distance_m)

@@ -1,4 +1,4 @@
-"""``dpi-testbed keys``: provision beacon-signing keyrings (:mod:`testbed.beacon_auth`).
+"""``dpi-testbed keys``: provision beacon-signing keyrings (:mod:`testbed.trust.auth`).
 
 ``keys generate --out keyring.toml --vehicles 10.0.0.1,10.0.0.2`` writes a keyring with every
 private key (what a simulation, or the provisioning station, holds); ``--public-out`` also writes
@@ -28,7 +28,7 @@ def generate(
     public_out: Path = typer.Option(None, help="Also write the keyring without private keys."),
 ) -> None:
     """Generate one key per vehicle (or one swarm secret) and write the keyring."""
-    from testbed.beacon_auth import generate_keyring, write_keyring
+    from testbed.trust.auth import generate_keyring, write_keyring
 
     ids = [v.strip() for v in vehicles.split(",") if v.strip()]
     ring = generate_keyring(ids, scheme, seed=seed, key_id=key_id)

@@ -38,7 +38,7 @@ def replay(
 ) -> None:
     """Replay the M300/ZF-F1200 experiment: ranging-error CDFs of AD, VD, radar and DPI."""
     from testbed.experiments.replay import ReplayConfig, run_replay
-    from testbed.sensors import load_sensors_config
+    from testbed.sensing.suite import load_sensors_config
 
     faults = _faults(packet_loss, burst_length, detector_miss, fault_span, sensor_dropout or [],
                      gnss_outage or [], clock_offset)
@@ -54,10 +54,11 @@ def replay(
 
 def _faults(packet_loss, burst_length, detector_miss, fault_span, dropouts, outages, offset):
     """The fault model of the CLI options (None when every option is off): the shared parser of
-    :func:`testbed.faults.faults_from_options`, with the GNSS outages and the clock offset on the
+    :func:`testbed.trust.faults.faults_from_options`, with the GNSS outages and the clock offset on
+    the
     ZF-F1200 (the only beacon sender the M300 hears)."""
     from testbed.experiments.fly_run import PAPER_D_IDS, TARGET
-    from testbed.faults import faults_from_options
+    from testbed.trust.faults import faults_from_options
 
     zf = PAPER_D_IDS[TARGET]
     return faults_from_options(

@@ -63,9 +63,9 @@ def swarm(
                                           "receiver); unsigned: v1 wire packets, no tag."),
 ) -> None:
     """Sweep the EC study (latency, hit rate, disturbance rate) on Dask; resumable."""
-    from testbed.faults import faults_from_options
     from testbed.swarm.report import write_report
     from testbed.swarm.sweep import SweepSpec, parse_list, read_parquet_rows, run_sweep
+    from testbed.trust.faults import faults_from_options
 
     faults = faults_from_options(packet_loss, burst_length, detector_miss, fault_span,
                                  sensor_dropout or [], gnss_outage or [], gnss_outage_mode,

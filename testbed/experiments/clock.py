@@ -14,7 +14,7 @@ import time
 from collections.abc import Callable
 
 from testbed.errors import ConfigError
-from testbed.world import World
+from testbed.sim.world import World
 
 Task = Callable[[float], None]
 

@@ -1,6 +1,7 @@
 """Fly a scenario trial in a fresh world and record ground truth and tracking quality.
 
-One trial = one :class:`~testbed.world.World` seeded from ``(run seed, trial index)``, the trial's
+One trial = one :class:`~testbed.sim.world.World` seeded from ``(run seed, trial index)``, the
+trial's
 vehicles on their references, stepped for the trial's duration. Observers (camera, sensors) attach
 as epoch tasks through :class:`~testbed.experiments.clock.EpochClock`, so this module is the shared
 core of ``fly`` and ``replay``.
@@ -14,10 +15,10 @@ from collections.abc import Callable
 import numpy as np
 
 from testbed.experiments.clock import EpochClock
-from testbed.state import VehicleState
-from testbed.trajectories import ScenarioTrial
-from testbed.vehicle import Vehicle
-from testbed.world import World, WorldConfig
+from testbed.sim.state import VehicleState
+from testbed.sim.trajectories import ScenarioTrial
+from testbed.sim.vehicle import Vehicle
+from testbed.sim.world import World, WorldConfig
 
 TRUTH_COLUMNS = ["trial", "t", "vehicle", "x", "y", "z", "vx", "vy", "vz", "qx", "qy", "qz", "qw"]
 

@@ -10,11 +10,11 @@ from rich.console import Console
 from rich.table import Table
 from tqdm import tqdm
 
-from testbed import atomic
 from testbed.errors import ConfigError
 from testbed.experiments.flight import TRUTH_COLUMNS, fly_trial
-from testbed.sensors import SensorLog, SensorsConfig, SensorSuite, vehicle_sensors
-from testbed.trajectories import paper_scenario
+from testbed.io import atomic
+from testbed.sensing.suite import SensorLog, SensorsConfig, SensorSuite, vehicle_sensors
+from testbed.sim.trajectories import paper_scenario
 
 SCENARIOS = ("paper",)
 #: D-IDs (IPv4) of the paper's vehicles; the M300 is the observer (RTK GNSS, CSM radar, H20 LRF).
@@ -39,8 +39,8 @@ FRAMES_PER_TRIAL = 3
 def _attach_frames(world, clock, trial, folder: Path) -> None:
     """Save FRAMES_PER_TRIAL frames of the M300's gimbal camera (looking at the ZF-F1200) with
     the ground-truth boxes drawn: at the start of the motion, half-way, and at the end."""
-    from testbed.frame_draw import TRUTH_BGR, draw_boxes, write_png
-    from testbed.gimbal import GimbalCamera, GimbalConfig
+    from testbed.io.frame_draw import TRUTH_BGR, draw_boxes, write_png
+    from testbed.sensing.gimbal import GimbalCamera, GimbalConfig
 
     cam = GimbalCamera(world, OBSERVER, gimbal=GimbalConfig(mode="look_at", target=TARGET))
     period = trial.duration / FRAMES_PER_TRIAL

@@ -1,7 +1,7 @@
 """Recorded flights (CSV, one file per vehicle) as replay trials.
 
 The first file is the M300 (observer), the second the ZF-F1200; each becomes the vehicle's
-reference (:func:`testbed.trajectories.load_csv_trajectory`), and the vehicles start where their
+reference (:func:`testbed.sim.trajectories.load_csv_trajectory`), and the vehicles start where their
 recordings start. The same flights are flown ``trials`` times; trial ``i`` draws its sensor noise
 and calibration error from ``(seed, i)``, so the repetitions differ in noise only.
 """
@@ -11,7 +11,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 from testbed.errors import ConfigError
-from testbed.trajectories import ScenarioTrial, ScenarioVehicle, load_csv_trajectory
+from testbed.sim.trajectories import ScenarioTrial, ScenarioVehicle, load_csv_trajectory
 
 VEHICLES = (("m300", "m300"), ("zf_f1200", "zf_f1200"))
 

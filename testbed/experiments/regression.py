@@ -30,9 +30,9 @@ from pathlib import Path
 
 import numpy as np
 
-from testbed import atomic
 from testbed.errors import ConfigError
-from testbed.paths import REFERENCE_DIR
+from testbed.io import atomic
+from testbed.io.paths import REFERENCE_DIR
 
 REFERENCE_PATH = REFERENCE_DIR / "replay_reference.json"
 LEVELS = np.linspace(0.0, 1.0, 101)

@@ -9,7 +9,7 @@ processes, one trial per task, so both cores work — and writes to ``out``:
   against ``ad_only`` and ``vd_only``; the paper's figures; sim/wall seconds, real-time factor,
   wall seconds per stage;
 - ``ranging_cdf.png``: CDF of |error| per method with the 90th percentiles, the paper's beside;
-- ``replay.rrd`` (unless ``record=False``): the rerun recording (:mod:`testbed.recorder`), trials
+- ``replay.rrd`` (unless ``record=False``): the rerun recording (:mod:`testbed.io.recorder`), trials
   one after another on the ``sim`` timeline (trial k starts at k·slot seconds, ``slot`` = the
   longest trial rounded up to whole seconds, + 1 s).
 """
@@ -28,13 +28,13 @@ from pathlib import Path
 
 import numpy as np
 
-from testbed import atomic
 from testbed.errors import ConfigError
 from testbed.experiments.replay_trial import METHODS, STAGES, TrialOutcome, TrialSettings
-from testbed.faults import FaultConfig
-from testbed.rssi_ranging import RssiFit, fit_log_distance, simulate_calibration
-from testbed.sensors import SensorsConfig
-from testbed.trajectories import ScenarioTrial, paper_scenario
+from testbed.io import atomic
+from testbed.sensing.rssi_ranging import RssiFit, fit_log_distance, simulate_calibration
+from testbed.sensing.suite import SensorsConfig
+from testbed.sim.trajectories import ScenarioTrial, paper_scenario
+from testbed.trust.faults import FaultConfig
 
 #: The paper's figures (§IV-A): 90th-percentile ranging error of DPI-Mapping 0.68 m, 51.18 % below
 #: AD-only and 25.49 % below VD-only; the AD/VD p90s follow from those.
@@ -226,8 +226,8 @@ def plot_cdf(outcomes: list[TrialOutcome], summary: dict, path: Path) -> None:
 
 def write_recording(outcomes: list[TrialOutcome], path: Path, seed: int) -> Path:
     """All trials' epoch logs into one .rrd, trials one after another on the sim timeline."""
-    from testbed.airframe import load_airframe
-    from testbed.recorder import Recorder
+    from testbed.io.recorder import Recorder
+    from testbed.sim.airframe import load_airframe
 
     slot = math.ceil(max(o.sim_s for o in outcomes)) + 1.0
     with Recorder(path, recording_id=f"dpi-replay-seed{seed}") as rec:

@@ -17,13 +17,13 @@ from collections.abc import Iterable, Sequence
 
 import numpy as np
 
-from detectors.radar import RadarConfig, RadarDetection
 from pipeline.pids import ADPID, VDPID, ObserverState, PolarMeasurement
-from testbed.beacon import beacon_position_enu
-from testbed.geodesy import GeodeticOrigin
-from testbed.gnss import GnssErrorModel, GnssFix
-from testbed.rssi_ranging import RssiFit
-from testbed.sensors import BeaconReception
+from testbed.io.geodesy import GeodeticOrigin
+from testbed.sensing.beacon import beacon_position_enu
+from testbed.sensing.gnss import GnssErrorModel, GnssFix
+from testbed.sensing.radar import RadarConfig, RadarDetection
+from testbed.sensing.rssi_ranging import RssiFit
+from testbed.sensing.suite import BeaconReception
 
 #: Named colours (sRGB 0-255) for the categorical colour feature; an assumption: coarse bins a
 #: camera can tell apart under varying light.

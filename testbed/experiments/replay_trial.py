@@ -1,10 +1,11 @@
 """One trial of the paper replay, end to end: physics, camera, detector, radar, beacons, DPI.
 
 The M300 observes the ZF-F1200. Per camera epoch (``camera_hz``) the gimbal camera, pointed at the
-ZF-F1200 (look-at mode), renders a frame (:mod:`testbed.experiments.replay_camera`), the shipped
+ZF-F1200 (look-at mode), renders a frame (:mod:`testbed.sensing.replay_camera`), the shipped
 detector finds boxes, and each box becomes a VD P-ID (bearing through the *believed* intrinsics and
 gimbal attitude — the per-trial calibration error — and range from the box size). The sensor suite
-(:mod:`testbed.sensors`) runs at the same epochs: RTK GNSS on the M300, standalone GNSS and beacons
+(:mod:`testbed.sensing.suite`) runs at the same epochs: RTK GNSS on the M300, standalone GNSS and
+beacons
 over the radio channel from the ZF-F1200, the CSM radar at 10 Hz, the LRF.
 
 Range estimates, each against the physics truth |p_ZF − p_M300| at the estimate's time:
@@ -47,22 +48,22 @@ from detectors.vd_features import CalibrationError, CalibrationSigma, RangeModel
 from detectors.yolo.infer import UavDetector
 from pipeline.mapper import DPIMapper
 from pipeline.pids import VDPID, PolarMeasurement
-from testbed.camera import CameraIntrinsics
 from testbed.experiments.clock import EpochClock
 from testbed.experiments.flight import build_world
 from testbed.experiments.fly_run import OBSERVER, PAPER_D_IDS, TARGET, paper_sensor_suite
-from testbed.experiments.replay_camera import ReplayCamera, heading_of, true_range
 from testbed.experiments.replay_inputs import (
     beacon_adpid,
     colour_name,
     observer_state,
     radar_vdpids,
 )
-from testbed.faults import FaultConfig, FaultInjector
-from testbed.gimbal import GimbalCamera, GimbalConfig
-from testbed.rssi_ranging import RssiFit
-from testbed.sensors import SensorsConfig
-from testbed.trajectories import ScenarioTrial
+from testbed.sensing.camera import CameraIntrinsics
+from testbed.sensing.gimbal import GimbalCamera, GimbalConfig
+from testbed.sensing.replay_camera import ReplayCamera, heading_of, true_range
+from testbed.sensing.rssi_ranging import RssiFit
+from testbed.sensing.suite import SensorsConfig
+from testbed.sim.trajectories import ScenarioTrial
+from testbed.trust.faults import FaultConfig, FaultInjector
 
 METHODS = ("ad_only", "vd_only", "radar_only", "dpi", "dpi_radar", "vd_learned", "dpi_learned")
 PAPER_METHODS = METHODS[:5]
@@ -82,7 +83,7 @@ class TrialSettings:
     radar_confirm_hits: int = 5
     record: bool = False
     record_image_hz: float = 5.0
-    faults: FaultConfig | None = None  # fault injection on the M300's inputs (testbed.faults)
+    faults: FaultConfig | None = None  # fault injection on the M300's inputs (testbed.trust.faults)
 
 
 @dataclasses.dataclass

@@ -1,7 +1,7 @@
 """Beacon load on the swarm network: every node broadcasts beacons at the adaptive interval.
 
-The interval rule and the wire size are the beacon module's (:mod:`testbed.beacon`,
-:mod:`testbed.beacon_wire`): ``interval = clip(D / v_rel, T_min, T_max)`` with ``v_rel`` the
+The interval rule and the wire size are the beacon module's (:mod:`testbed.sensing.beacon`,
+:mod:`testbed.trust.wire`): ``interval = clip(D / v_rel, T_min, T_max)`` with ``v_rel`` the
 largest speed of a neighbour relative to the node, from the velocities in the beacons it heard
 within ``neighbour_timeout_s``; the first beacon of each node at a uniform random phase in
 ``[0, T_max)``. Each beacon is a UDP/IPv4 broadcast (assumption: the D-ID is an IP address, so
@@ -22,10 +22,10 @@ from typing import Any
 
 import numpy as np
 
-from testbed.beacon import BeaconIntervalConfig, beacon_interval
-from testbed.beacon_wire import PACKET_SIZE
+from testbed.sensing.beacon import BeaconIntervalConfig, beacon_interval
 from testbed.swarm.network import BROADCAST, Delivery, Network
 from testbed.swarm.timing import SECOND
+from testbed.trust.wire import PACKET_SIZE
 
 UDP_IPV4_HEADER_BYTES = 28  # RFC 768 (8) + RFC 791 minimum header (20)
 BEACON_MSDU_BYTES = PACKET_SIZE + UDP_IPV4_HEADER_BYTES

@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 import simpy
 
-from testbed.radio import LogDistanceChannel
+from testbed.sensing.radio import LogDistanceChannel
 from testbed.swarm.errors import NetworkError
 from testbed.swarm.mac import DcfMac
 from testbed.swarm.phy import ACK, BROADCAST, DATA, Frame, Medium, PhyConfig, RxOutcome

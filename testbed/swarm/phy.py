@@ -2,7 +2,8 @@
 
 One :class:`Medium` object holds the radio state of every node as numpy arrays, so each
 transmission start or end costs a handful of vector operations over all nodes instead of a
-Python loop. The channel is :class:`testbed.radio.LogDistanceChannel` (log-distance path loss,
+Python loop. The channel is :class:`testbed.sensing.radio.LogDistanceChannel` (log-distance path
+loss,
 log-normal shadowing). Model, with sources and assumptions:
 
 - **Received power** of a frame at every node is drawn once per frame and receiver when the frame
@@ -44,7 +45,7 @@ from typing import Any
 
 import numpy as np
 
-from testbed.radio import LogDistanceChannel
+from testbed.sensing.radio import LogDistanceChannel
 from testbed.swarm.errors import NetworkError
 from testbed.swarm.shadowing import CorrelatedShadowing
 from testbed.swarm.timing import SECOND, SENSITIVITY_DBM

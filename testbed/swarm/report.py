@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 from scipy import stats
 
-from testbed import atomic
+from testbed.io import atomic
 from testbed.swarm.sweep import jsonable, summary_cells
 
 METRICS = ("latency_mean_ms", "latency_p90_ms", "hit_rate", "disturbance_rate")

@@ -14,7 +14,7 @@ import math
 
 import numpy as np
 
-from testbed.radio import LogDistanceChannel
+from testbed.sensing.radio import LogDistanceChannel
 from testbed.swarm.mobility import StaticPositions
 from testbed.swarm.network import Delivery, Network, NetworkConfig
 from testbed.swarm.timing import SECOND

@@ -7,7 +7,7 @@ simulated network say.
 
 VD (per observer, per epoch at ``vd_rate_hz``):
 
-- **Radar** (:class:`detectors.radar.RadarConfig`, its documented parameters): a target with
+- **Radar** (:class:`testbed.sensing.radar.RadarConfig`, its documented parameters): a target with
   ``min_range ≤ r ≤ max_range`` and elevation in the FOV (all azimuths) is detected with
   Pd(r) (logistic fall-off); noise σ_r, σ_θ, σ_φ (Gaussian); clutter: Poisson(λ) false alarms
   per scan, uniform in the FOV volume. No radial velocity is handed on (a VD P-ID carries a
@@ -24,7 +24,8 @@ VD (per observer, per epoch at ``vd_rate_hz``):
 - **Coverage** (``vd_coverage``): ``"ring"`` (default) — the cameras' vertical FOV limits
   what they see to elevations within ±27.9° of the level plane, which is only sin 27.9° = 47 %
   of all directions (the radar adds ±15° within 30 m); ``"sphere"`` — surround vision covering
-  every elevation too (assumption, as :mod:`pipeline.synthetic`, which has no elevation limit,
+  every elevation too (assumption, as :mod:`testbed.experiments.synthetic_swarm`, which has no
+  elevation limit,
   and as the paper's simulation, whose scaled image samples see every neighbour), the cameras'
   azimuth layout and per-bin performance unchanged.
 - **One VD P-ID per target per epoch** (a detection-level fusion assumed upstream): the
@@ -32,7 +33,7 @@ VD (per observer, per epoch at ``vd_rate_hz``):
   when a camera detects it. False alarms are extra P-IDs (truth −1).
 
 AD: beacons carry the sender's GNSS fix (:class:`SwarmGnss`: the Gauss–Markov bias + white
-noise model of :mod:`testbed.gnss`, standalone preset) and its airframe and colour labels;
+noise model of :mod:`testbed.sensing.gnss`, standalone preset) and its airframe and colour labels;
 the receiver adds the RSSI the network's PHY drew (log-distance shadowing σ = 5/√10 dB, the
 paper's) and the RSSI range from :meth:`LogDistanceChannel.range_from_rssi`.
 :class:`BeaconInbox` keeps, per receiver, the latest beacon of every sender and hands the new
@@ -55,14 +56,15 @@ from pathlib import Path
 
 import numpy as np
 
-from detectors.radar import RadarConfig
 from pipeline.pids import ADPID, VDPID, PolarMeasurement
 from testbed.errors import ConfigError
-from testbed.gnss import STANDALONE, GnssErrorModel
-from testbed.radio import LogDistanceChannel
+from testbed.sensing.gnss import STANDALONE, GnssErrorModel
+from testbed.sensing.radar import RadarConfig
+from testbed.sensing.radio import LogDistanceChannel
 
 WINGS = ("quad", "hex", "fixed")
-WING_P = (0.6, 0.3, 0.1)  # the synthetic swarm's mix (pipeline.synthetic), an assumption
+# the synthetic swarm's mix (testbed.experiments.synthetic_swarm), an assumption
+WING_P = (0.6, 0.3, 0.1)
 COLOURS = ("black", "white", "grey", "red")
 
 
@@ -361,7 +363,8 @@ class VDSensing:
 class SwarmGnss:
     """GNSS fixes of all n nodes: per node a Gauss–Markov bias (stationary start) advanced
     exactly over the time since its previous fix, plus white position and velocity noise
-    (:class:`testbed.gnss.GnssErrorModel`). Each node's fixes must come in non-decreasing time."""
+    (:class:`testbed.sensing.gnss.GnssErrorModel`). Each node's fixes must come in non-decreasing
+    time."""
 
     def __init__(self, n: int, model: GnssErrorModel, rng: np.random.Generator):
         self.model, self.rng = model, rng

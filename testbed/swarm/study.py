@@ -40,7 +40,7 @@ traffic must not load each other's channel), with the same network, beacon and G
   rule gives the position feature ≈ 0 weight whenever the VD P-IDs of an epoch lie apart
   (measured: median weight 0.001, < 0.05 in 92 % of BIM runs with ≥ 2 VD P-IDs, 40 UAVs), so
   a false alarm's track took the D-ID of a UAV 60–140 m away (cost 1.4–2, below the gate of
-  50) and ≈ 90 % of DPI's disturbances were such tracks (:mod:`testbed.swarm.diagnose`).
+  50) and ≈ 90 % of DPI's disturbances were such tracks (:mod:`testbed.experiments.swarm_diagnose`).
   A track's birth velocity prior has σ = ``max_speed`` / 2 per axis (the
   :class:`~pipeline.mapper.Initiator`'s documented rule, "about half the swarm's top speed";
   its default 10 m/s is that rule for the 20 m/s synthetic swarm): with 10 m/s at 60 m/s the
@@ -97,8 +97,7 @@ from pipeline.mapper import (
 )
 from pipeline.pids import ObserverState
 from testbed.errors import ConfigError
-from testbed.faults import FaultConfig, Manoeuvre
-from testbed.radio import LogDistanceChannel
+from testbed.sensing.radio import LogDistanceChannel
 from testbed.swarm.beacons import UDP_IPV4_HEADER_BYTES, BeaconService
 from testbed.swarm.mobility import RandomWaypoint, RandomWaypointConfig
 from testbed.swarm.network import BROADCAST, Delivery, Network, NetworkConfig
@@ -116,6 +115,7 @@ from testbed.swarm.sensing import (
 )
 from testbed.swarm.timing import SECOND, ack_rate
 from testbed.swarm.trust import AUTH, SwarmTrust, apply_manoeuvres, beacon_msdu_bytes, check_targets
+from testbed.trust.faults import FaultConfig, Manoeuvre
 
 METHODS = ("broadcast", "feedback", "feedback_rssi", "dpi", "dpi_confirmed", "dpi_fallback",
            "dpi_ad")
@@ -133,7 +133,7 @@ class StudyConfig:
     600 × 600 × 150 m box: the paper's. ``duration_s`` 10 s of EC traffic after ``warmup_s`` 1 s
     (assumption: the mappers start empty; one beacon period at T_max fills them) and before
     ``drain_s`` 1 s (assumption: late deliveries still count). ``path_dt_s``: the paths' sample
-    step (:class:`SampledPaths`). ``faults`` (:class:`testbed.faults.FaultConfig`, None: none)
+    step (:class:`SampledPaths`). ``faults`` (:class:`testbed.trust.faults.FaultConfig`, None: none)
     and ``auth`` (``none``, ``ed25519``, ``hmac``; ``auth_shared_tag_cache``): fault injection and
     authenticated beacons (:mod:`testbed.swarm.trust`).
 
@@ -299,7 +299,8 @@ class MethodSim:
 
     def __init__(self, cfg: StudyConfig, swarm: Swarm, method: str, probe=None):
         self.cfg, self.swarm, self.method = cfg, swarm, method
-        # optional observer of the dpi path (testbed.swarm.diagnose.Probe): on_tracks after every
+        # optional observer of the dpi path (testbed.experiments.swarm_diagnose.Probe): on_tracks
+        # after every
         # mapper step, on_select after every dpi selection; it never changes the simulation
         self.probe = probe
         n = cfg.uavs

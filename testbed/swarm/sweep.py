@@ -6,7 +6,7 @@ Layout of the output folder ``DIR``:
   different definition into the same folder is refused (:class:`SweepError`), so resumed runs
   always belong to the same experiment.
 - ``DIR/runs/u{uavs}_v{max_speed}_r{run}.json``: one file per finished run, written atomically
-  (temp file + rename, :mod:`testbed.atomic`) by the client as each task completes: its metric
+  (temp file + rename, :mod:`testbed.io.atomic`) by the client as each task completes: its metric
   rows (one per method) and its wall times. A killed sweep leaves only whole files; rerunning
   the command skips every run whose file exists, so each run ends up exactly once.
 - ``DIR/runs.parquet``: all runs' rows merged at the end (sorted by uavs, max_speed, run,
@@ -30,12 +30,12 @@ import math
 from collections.abc import Sequence
 from pathlib import Path
 
-from testbed import atomic
-from testbed.faults import FaultConfig
+from testbed.io import atomic
 from testbed.swarm.errors import SwarmError
 from testbed.swarm.sensing import CameraPerformance, SensingConfig
 from testbed.swarm.study import METHODS, StudyConfig, run_study
 from testbed.swarm.trust import AUTH, check_targets
+from testbed.trust.faults import FaultConfig
 
 
 class SweepError(SwarmError):

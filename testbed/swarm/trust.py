@@ -5,40 +5,42 @@ calls where each input enters; it is built only when the run's
 :class:`~testbed.swarm.study.StudyConfig` has ``faults`` or ``auth`` set (otherwise the study
 runs exactly as before, draw for draw).
 
-Faults (:class:`testbed.faults.FaultConfig`, one :class:`~testbed.faults.FaultInjector` per
+Faults (:class:`testbed.trust.faults.FaultConfig`, one :class:`~testbed.trust.faults.FaultInjector`
+per
 method simulation, seeded from the run, so every method of a run sees the same fault draws as
 long as it sees the same inputs):
 
 - **sender** (:meth:`SwarmTrust.outgoing`, every method): the GNSS outage of the sender's fix
   (``drop``: no fix, so the beacon is not sent; ``hold``: the last fix dead-reckoned, its
   covariance grown) and the sender's clock offset on the beacon's time stamp
-  (:meth:`~testbed.faults.FaultInjector.sender_fix`); then the beacon is signed (``auth``).
+  (:meth:`~testbed.trust.faults.FaultInjector.sender_fix`); then the beacon is signed (``auth``).
 - **channel** (:meth:`SwarmTrust.incoming`, the DPI methods' beacon input): packet loss and
   Gilbert–Elliott burst loss drawn per (sender, receiver) link for every receiver that decoded
-  the broadcast (:meth:`~testbed.faults.FaultInjector.link_lost`); these are losses on top of
+  the broadcast (:meth:`~testbed.trust.faults.FaultInjector.link_lost`); these are losses on top of
   the network's own collisions and fading. The feedback/broadcast EC traffic is not faulted.
 - **VD** (:meth:`SwarmTrust.vd`): detector misses and sensor dropouts (``camera``/``radar``
-  spans, all observers) on each observer's VD P-IDs (:meth:`~testbed.faults.FaultInjector.vd`).
+  spans, all observers) on each observer's VD P-IDs
+  (:meth:`~testbed.trust.faults.FaultInjector.vd`).
 - **receiver** (:meth:`SwarmTrust.ad`): a beacon stamp from the future (clock offset) is clamped
-  or dropped before it reaches the mapper (:meth:`~testbed.faults.FaultInjector.at_receiver`).
+  or dropped before it reaches the mapper (:meth:`~testbed.trust.faults.FaultInjector.at_receiver`).
 - **mobility** (:func:`apply_manoeuvres`): a manoeuvre changes the shared true paths, so every
   method and every sensor sees it.
 
 Not modelled: a GNSS outage of the observer's own fix (the mapper's observer state).
 
-Authentication (``auth`` = ``ed25519`` or ``hmac``, :mod:`testbed.beacon_auth`, real crypto):
-every sender signs a version-2 wire packet (:mod:`testbed.beacon_wire`: ENU → WGS84 through the
-default :class:`~testbed.geodesy.GeodeticOrigin`, the quantisation of the wire format) and the
+Authentication (``auth`` = ``ed25519`` or ``hmac``, :mod:`testbed.trust.auth`, real crypto):
+every sender signs a version-2 wire packet (:mod:`testbed.trust.wire`: ENU → WGS84 through the
+default :class:`~testbed.io.geodesy.GeodeticOrigin`, the quantisation of the wire format) and the
 beacon's MSDU grows to the signed size (113 or 65 bytes + 28 bytes UDP/IPv4 instead of 46 + 28:
-more airtime). Every DPI receiver runs its own :class:`~testbed.beacon_auth.BeaconVerifier`
+more airtime). Every DPI receiver runs its own :class:`~testbed.trust.auth.BeaconVerifier`
 (freshness window, anti-replay state, tag) on the packet and hands the mapper the decoded
 content (back to ENU) only if accepted; the wire carries no accuracy, so a held fix (GNSS
 outage, ``hold``) reaches the receiver with the nominal covariance. With ``shared_tag_cache``
-(default, as :class:`~testbed.sensors.SensorSuite`) the receivers of one broadcast share the
-tag check (:class:`~testbed.beacon_auth.TagCache`: identical verdicts, one signature check per
+(default, as :class:`~testbed.sensing.suite.SensorSuite`) the receivers of one broadcast share the
+tag check (:class:`~testbed.trust.auth.TagCache`: identical verdicts, one signature check per
 packet instead of one per receiver: a real receiver checks every packet, the simulation need
 not); each receiver still decodes the packet and runs its freshness and replay checks.
-The simulation keyring is derived from the run's seed (:func:`~testbed.beacon_auth.
+The simulation keyring is derived from the run's seed (:func:`~testbed.trust.auth.
 generate_keyring` with a seed: simulations only). The wire format has no fixed-wing airframe
 code: a ``fixed`` UAV is sent as ``multirotor`` (the mapper takes the labels from the inbox's
 table, so this changes nothing it sees).
@@ -56,7 +58,11 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from testbed.beacon_auth import (
+from testbed.errors import ConfigError
+from testbed.io.geodesy import GeodeticOrigin
+from testbed.swarm.beacons import UDP_IPV4_HEADER_BYTES
+from testbed.swarm.sensing import GnssBeacon, SwarmGnss, d_id, node_of
+from testbed.trust.auth import (
     VERDICTS,
     BeaconSigner,
     BeaconVerifier,
@@ -64,7 +70,8 @@ from testbed.beacon_auth import (
     TagCache,
     generate_keyring,
 )
-from testbed.beacon_wire import (
+from testbed.trust.faults import FaultConfig, FaultInjector
+from testbed.trust.wire import (
     PACKET_SIZE,
     TAG_SIZES,
     Beacon,
@@ -74,13 +81,8 @@ from testbed.beacon_wire import (
     decode_signed,
     encode,
 )
-from testbed.errors import ConfigError
-from testbed.faults import FaultConfig, FaultInjector
-from testbed.geodesy import GeodeticOrigin
-from testbed.swarm.beacons import UDP_IPV4_HEADER_BYTES
-from testbed.swarm.sensing import GnssBeacon, SwarmGnss, d_id, node_of
 
-#: ``--auth`` names → :mod:`testbed.beacon_auth` schemes (None: unsigned beacons; ``unsigned``
+#: ``--auth`` names → :mod:`testbed.trust.auth` schemes (None: unsigned beacons; ``unsigned``
 #: sends version-1 wire packets, ``none`` passes the fix as an object, as before)
 AUTH = {"none": None, "unsigned": None, "ed25519": "ed25519", "hmac": "hmac-sha256-128"}
 #: swarm wing labels → wire airframe names (module docstring: no fixed-wing code on the wire)
@@ -124,7 +126,7 @@ def apply_manoeuvres(paths, faults: FaultConfig) -> None:
 
 @dataclasses.dataclass(frozen=True)
 class _Fix:
-    """A sender's fix as :class:`~testbed.faults.FaultInjector` handles it."""
+    """A sender's fix as :class:`~testbed.trust.faults.FaultInjector` handles it."""
 
     d_id: str
     t: float
@@ -260,7 +262,7 @@ class SwarmTrust:
     def row(self) -> dict:
         """Counters for the run's row: ``fault_*`` (:attr:`FaultInjector.counters`,
         ``fault_no_fix_beacons``) and ``auth_*`` (the receivers' summed
-        :class:`~testbed.beacon_auth.AuthCounters`; ``auth_gated_unverified``: receptions
+        :class:`~testbed.trust.auth.AuthCounters`; ``auth_gated_unverified``: receptions
         discarded beyond the gate before the check)."""
         row = {}
         if self.faults is not None:

@@ -1,0 +1,1 @@
+"""Files and records: atomic writes, paths, TOML configs, geodesy, the rerun recorder."""

@@ -1,0 +1,2 @@
+"""Simulated sensors: camera, gimbal, image rendering, radar, LRF, GNSS, beacons, radio and RSSI
+ranging."""

@@ -1,0 +1,1 @@
+"""The simulated world: PyBullet, airframes, rotors, flight control, setpoints and trajectories."""

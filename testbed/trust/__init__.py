@@ -1,0 +1,1 @@
+"""Beacon wire format and authentication, and the fault model."""

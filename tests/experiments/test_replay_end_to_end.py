@@ -1,0 +1,93 @@
+"""The paper replay end to end with the shipped detector: recording, determinism, regression.
+
+These run the real pipeline (physics, rendered frames, the shipped detector, radar, beacons, DPI)
+on short configurations, plus the full default replay against the committed reference
+(``recordings/reference/replay_reference.json``, made by
+``python -m testbed.experiments.regression make``).
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+
+import pytest
+from rerun.chunk import RrdReader
+
+from testbed.experiments.regression import CONFIGS, compare, load_reference, run_config
+from testbed.experiments.replay import ReplayConfig, run_replay
+from testbed.sensing.suite import SensorsConfig
+
+
+def _quiet():
+    from rich.console import Console
+
+    return Console(quiet=True)
+
+
+@pytest.fixture(scope="module")
+def reference():
+    return load_reference()
+
+
+def test_recording_reads_back_with_tree_timeline_and_d_id_labels(tmp_path):
+    cfg = ReplayConfig(trials=1, seed=3, camera_hz=5.0, workers=1, record=True)
+    summary = run_replay(cfg, tmp_path, console=_quiet())
+    rrd = tmp_path / "replay.rrd"
+    assert rrd.exists() and (tmp_path / "ranging_cdf.png").exists()
+    entities: dict[str, list] = {}
+    for chunk in RrdReader(rrd).stream():
+        entities.setdefault(chunk.entity_path, []).append(chunk)
+    for path in ("/world/vehicles/m300", "/world/vehicles/zf_f1200", "/world/truth/m300/path",
+                 "/world/camera", "/world/camera/image", "/world/camera/image/detections",
+                 "/world/camera/image/truth", "/world/beacons", "/world/beacons/gnss_error",
+                 "/world/tracks", "/world/tracks/covariance", "/plots/range_error/dpi",
+                 "/plots/range_error/vd_only", "/plots/range_error/ad_only"):
+        assert path in entities, path
+    timelines = {tl for chunks in entities.values() for c in chunks for tl in c.timeline_names}
+    assert timelines == {"sim"}
+    labels = set()
+    for c in entities["/world/tracks"]:
+        for row in c.to_record_batch().column("Points3D:labels").to_pylist():
+            labels.update(row or [])
+    assert "10.0.0.2" in labels  # the ZF-F1200's D-ID was mapped onto its fused track
+    assert summary["methods"]["dpi"]["n"] > 0
+
+
+def test_same_seed_gives_identical_numbers(tmp_path):
+    cfg = ReplayConfig(trials=1, seed=5, camera_hz=10.0, workers=1, record=False)
+    run_replay(cfg, tmp_path / "a", console=_quiet())
+    run_replay(cfg, tmp_path / "b", console=_quiet())
+    assert (tmp_path / "a" / "errors.csv").read_bytes() == (tmp_path / "b" / "errors.csv"
+                                                            ).read_bytes()
+    with open(tmp_path / "a" / "errors.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert {r["method"] for r in rows} >= {"ad_only", "vd_only", "dpi"}
+
+
+def test_short_replay_matches_reference_and_a_sigma_change_fails(tmp_path, reference):
+    ref = reference["configs"]["short"]["methods"]
+    rows = run_config("short", tmp_path / "same")
+    checks = compare(rows, ref)
+    assert all(c.passed for c in checks), "\n".join(map(str, checks))
+    # a deliberate change of one sensor σ (RSSI shadowing doubled) must fail the regression
+    base = SensorsConfig()
+    noisier = dataclasses.replace(base, radio=dataclasses.replace(
+        base.radio, shadowing_sigma_db=2 * base.radio.shadowing_sigma_db))
+    rows2 = run_config("short", tmp_path / "noisier", sensors=noisier)
+    failed = [c for c in compare(rows2, ref) if not c.passed]
+    assert failed and {c.method for c in failed} >= {"ad_only"}, "\n".join(map(str, failed))
+
+
+@pytest.mark.slow
+def test_full_default_replay_matches_reference(tmp_path, reference):
+    assert CONFIGS["full"] == {"trials": 10, "seed": 0, "camera_hz": 30.0}
+    rows = run_config("full", tmp_path)
+    checks = compare(rows, reference["configs"]["full"]["methods"])
+    assert all(c.passed for c in checks), "\n".join(map(str, checks))
+    # the issue's floor: the paper's ordering at the 90th percentile, dpi < vd_only < ad_only
+    # (measured 1.140 < 1.221 < 2.059 m; the regression tolerance above keeps it from drifting)
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    p90 = {m: summary["methods"][m]["p90"] for m in ("dpi", "vd_only", "ad_only")}
+    assert p90["dpi"] < p90["vd_only"] < p90["ad_only"], p90

@@ -1,0 +1,86 @@
+"""The replay's image formation: background geometry and the composited target's ground truth."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from detectors.synth import BackgroundStyle, gimbal_rotation
+from testbed.sensing.camera import CameraIntrinsics, CameraPose, project_points
+from testbed.sensing.replay_camera import ReplayCamera
+from testbed.sim.airframe import load_airframe
+from testbed.sim.state import VehicleState
+
+
+def test_background_horizon_is_where_rays_are_level():
+    intr = CameraIntrinsics()
+    W, H = intr.width, intr.height
+    blue, green = np.array([0.1, 0.2, 0.9], np.float32), np.array([0.1, 0.7, 0.1], np.float32)
+    style = BackgroundStyle(W, H, top=blue, hor=blue, sky_gamma=1.0, clouds=None,
+                            cloud_shade=None, ground_base=green,
+                            ground=np.broadcast_to(green, (H // 2, W // 2, 3)).copy(),
+                            haze_k=1.0, haze_a=0.0, ridge=None, dark=None)
+    K = intr.K
+    for yaw, pitch_deg, roll_deg in ((0.4, -10.0, 0.0), (2.0, 0.0, 0.0), (-1.0, 12.0, 8.0)):
+        R = gimbal_rotation(yaw, math.radians(pitch_deg), math.radians(roll_deg))
+        img = style.compose(K, R)
+        # oracle: a pixel shows sky iff its ray R·K⁻¹[u, v, 1] points up
+        uu, vv = np.meshgrid(np.arange(W, dtype=float), np.arange(H, dtype=float))
+        rays = np.stack([(uu - K[0, 2]) / K[0, 0], (vv - K[1, 2]) / K[1, 1], np.ones_like(uu)])
+        up = np.einsum("j,jhw->hw", R[2], rays) / np.linalg.norm(rays, axis=0)
+        clear = np.abs(up) > 0.02  # a margin of ≈ 1° (the edge is anti-aliased at half res)
+        is_sky = np.linalg.norm(img - blue, axis=2) < 0.05
+        is_ground = np.linalg.norm(img - green, axis=2) < 0.05
+        assert (is_sky[clear] == (up[clear] > 0)).all()
+        assert (is_ground[clear] == (up[clear] < 0)).all()
+
+
+def test_replay_frame_boxes_the_target_where_it_projects():
+    intr = CameraIntrinsics()
+    af = load_airframe("zf_f1200")
+    cam = ReplayCamera({"zf_f1200": af}, intr.K, intr.width, intr.height, seed=5)
+    try:
+        pose = CameraPose.look_at([0.0, 0.0, 15.0], [8.0, 1.0, 11.0])
+        st = VehicleState("zf_f1200", 0.0, np.array([8.0, 1.0, 11.0]), np.zeros(3),
+                          np.array([0.0, 0.0, 0.0, 1.0]), np.zeros(3))
+        frame = cam.capture(0.0, pose, {"zf_f1200": st})
+    finally:
+        cam.close()
+    assert frame.rgb.shape == (480, 640, 3) and frame.rgb.dtype == np.uint8
+    (box,) = frame.truth
+    x0, y0, x1, y1 = box.box
+    hubs = st.position + af.rotor_positions  # level attitude: body = world axes
+    uv, z = project_points(np.vstack([st.position, hubs]), intr.K, pose)
+    assert (z > 0).all()
+    # every rotor hub and the body centre project inside the composited coverage's box
+    assert (uv[:, 0] >= x0).all() and (uv[:, 0] <= x1).all()
+    assert (uv[:, 1] >= y0).all() and (uv[:, 1] <= y1).all()
+    # and the box is about as wide as the span at that range (f·S/r, ±25 % for the view angle)
+    r = float(np.linalg.norm(st.position - pose.position))
+    expected = intr.focal_px * af.span_m / r
+    assert 0.6 * expected <= max(x1 - x0, y1 - y0) <= 1.25 * expected
+    assert box.visible_fraction > 0.95
+
+
+def test_nearer_vehicle_occludes_the_farther_one_in_the_truth():
+    intr = CameraIntrinsics()
+    afs = {"near": load_airframe("zf_f1200"), "far": load_airframe("m300")}
+    cam = ReplayCamera(afs, intr.K, intr.width, intr.height, seed=1)
+    try:
+        pose = CameraPose.look_at([0.0, 0.0, 10.0], [10.0, 0.0, 10.0])
+        q = np.array([0.0, 0.0, 0.0, 1.0])
+        states = {"near": VehicleState("near", 0.0, np.array([8.0, 0.0, 10.0]), np.zeros(3), q,
+                                       np.zeros(3)),
+                  "far": VehicleState("far", 0.0, np.array([16.0, 0.0, 10.0]), np.zeros(3), q,
+                                      np.zeros(3))}
+        frame = cam.capture(0.0, pose, states)
+        alone = cam.capture(0.0, pose, {"far": states["far"]})
+    finally:
+        cam.close()
+    vis = {b.name: b.visible_fraction for b in frame.truth}
+    assert vis["near"] > 0.95
+    # seen edge-on along the same line of sight, the nearer hex hides most of the farther quad
+    assert vis.get("far", 0.0) < 0.5
+    (far_alone,) = alone.truth
+    assert far_alone.visible_fraction > 0.95
