@@ -22,7 +22,8 @@ from detectors.evaluate import (
     with_second_look,
 )
 from detectors.vd_features import RANGE_MODEL_PATH, RangeModel, fit_range_model
-from detectors.wing_head import load_wing, wing_files
+from detectors.wing_head import wing_files
+from detectors.wing_loader import load_wing
 from detectors.yolo.infer import UavDetector
 from detectors.yolo.metrics import evaluate_ap
 from detectors.yolo.model import CLASS_NAMES
@@ -162,7 +163,7 @@ def evaluate_on_heldout(
     """Render ``frames`` held-out frames (``seed``), evaluate, write ``out/detector_eval.json``
     (metrics of :func:`detectors.evaluate.evaluate_detections`, plus ``vd_errors`` without and
     with calibration error) and ``out/recall_vs_range.png``. ``wing``: the second stage
-    evaluated too, under ``"wing_head"`` (:func:`detectors.wing_head.load_wing`: ``"auto"``
+    evaluated too, under ``"wing_head"`` (:func:`detectors.wing_loader.load_wing`: ``"auto"``
     the shipped one, a path or a list of paths; None: not evaluated)."""
     from detectors.yolo.train import DATA_SEED_TRAIN
 

@@ -6,7 +6,7 @@ Row (``dpi-testbed bench --only detector_range``):
   torch thread); the baseline is the box-size model (same call without the head) in the same
   process, so the ratio is the cost of the learned estimator per detection.
 - ``detector_range.vd_features_with_wing_head``: the same call with the shipped second stage
-  (:func:`detectors.wing_head.load_wing`: class, refined box and score); the baseline is the
+  (:func:`detectors.wing_loader.load_wing`: class, refined box and score); the baseline is the
   call without it (the row above), so the ratio is the second stage's cost per detection.
 """
 
@@ -28,7 +28,7 @@ def vd_features(ctx: BenchContext) -> list[BenchRow]:
     o = frame.objects[0]
     box = o.box if o.box[2] > o.box[0] + 2 else (300.0, 200.0, 340.0, 230.0)
     det = Detection(tuple(float(v) for v in box), 0.9, max(o.class_id, 0))
-    from detectors.wing_head import load_wing
+    from detectors.wing_loader import load_wing
 
     learned = RangeModel.load()
     box_only = learned.box_only()

@@ -32,15 +32,26 @@ Times are integer ns.
 from __future__ import annotations
 
 from collections import deque
-from typing import TYPE_CHECKING
+from collections.abc import Callable
+from typing import Protocol
 
 import numpy as np
 
-from testbed.swarm.phy import ACK, BROADCAST, DATA, Frame
+from testbed.swarm.packet import Packet
+from testbed.swarm.phy import ACK, BROADCAST, DATA, Frame, Medium
 from testbed.swarm.timing import Dot11aTiming, ack_rate
 
-if TYPE_CHECKING:  # pragma: no cover
-    from testbed.swarm.network import Network, Packet
+
+class MacHost(Protocol):
+    """What a MAC needs of the network it serves (:class:`testbed.swarm.network.Network`)."""
+
+    medium: Medium
+
+    def call_at(self, t_ns: int, fn: Callable, *args) -> None: ...
+
+    def transmit(self, frame: Frame, now: int) -> None: ...
+
+    def packet_done(self, pkt: Packet, status: str, now: int) -> None: ...
 
 IDLE, CONTEND, TX, WAIT_ACK = range(4)
 
@@ -48,7 +59,7 @@ IDLE, CONTEND, TX, WAIT_ACK = range(4)
 class DcfMac:
     """DCF state machine of node ``node`` in network ``net`` (see the module docstring)."""
 
-    def __init__(self, node: int, net: Network, timing: Dot11aTiming, queue_limit: int,
+    def __init__(self, node: int, net: MacHost, timing: Dot11aTiming, queue_limit: int,
                  rng: np.random.Generator):
         self.node = node
         self.net = net

@@ -46,7 +46,7 @@ def test_onnx_second_stage_gives_the_torch_looks():
     bound that still catches a wrong export (a missing layer, BN folded differently, a
     dropped output). The two-stage detections must be the same. (The batching of crop and
     mirror is shared by both backends and tested in test_detector_wing_head.)"""
-    from detectors.wing_head import load_wing
+    from detectors.wing_loader import load_wing
 
     det = UavDetector(load_weights())
     torch_stage, onnx_stage = load_wing("auto"), load_wing("auto", "onnxruntime", threads=1)
@@ -71,7 +71,7 @@ def test_onnx_second_stage_gives_the_torch_looks():
 
 def test_wing_backend_and_threads_are_checked():
     from detectors.errors import ModelConfigError
-    from detectors.wing_head import load_wing
+    from detectors.wing_loader import load_wing
 
     with pytest.raises(ModelConfigError, match="backend"):
         load_wing("auto", "tensorrt")

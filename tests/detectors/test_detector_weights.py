@@ -155,7 +155,8 @@ def test_shipped_second_stage_on_fresh_frames(small_set):
       pairs the standard error is ≈ 0.01 and the bound sits ≈ 2–3σ under 0.04–0.05);
     - the files' budget."""
     from detectors.evaluate import detections_for_ap, second_looks, with_second_look
-    from detectors.wing_head import SHIPPED_WING_HEADS, WingHead, load_wing
+    from detectors.wing_head import SHIPPED_WING_HEADS, WingHead
+    from detectors.wing_loader import load_wing
     from detectors.yolo.metrics import iou_matrix
 
     assert all(p.stat().st_size <= 2 * 1024 * 1024 for p in SHIPPED_WING_HEADS)
@@ -187,7 +188,7 @@ def test_vd_features_take_the_wing_heads_class(small_set):
     class stays. The box it reports is the refined one, still on the target (IoU ≥ 0.5 with the
     truth box it started from), and its P(multirotor) is high."""
     from detectors.vd_features import RangeModel, vd_features
-    from detectors.wing_head import load_wing
+    from detectors.wing_loader import load_wing
     from detectors.yolo.metrics import iou_matrix
 
     head, model = load_wing("auto"), RangeModel.load()
@@ -261,7 +262,7 @@ def test_two_stage_detector_matches_the_evaluated_second_stage(small_set):
     the frame, highest score first; a box the clipping emptied is passed through, not an
     error."""
     from detectors.evaluate import detections_for_ap, second_looks, with_second_look
-    from detectors.wing_head import load_wing
+    from detectors.wing_loader import load_wing
 
     det, head = UavDetector.load(), load_wing("auto")
     dets = detections_for_ap(det, small_set, progress=False)
