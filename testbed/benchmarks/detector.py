@@ -114,7 +114,7 @@ def latency_two_stage(ctx: BenchContext) -> list[BenchRow]:
     import torch
 
     from detectors.synth import iter_frames
-    from detectors.wing_head import load_wing
+    from detectors.wing_loader import load_wing
     from detectors.yolo.infer import UavDetector, load_weights
 
     head = load_wing("auto")
