@@ -10,13 +10,13 @@ import pytest
 
 from pipeline.pids import ADPID, VDPID, PolarMeasurement
 from testbed.errors import ConfigError
+from testbed.experiments.fault_recovery import recovery_study
 from testbed.trust.faults import (
     FaultConfig,
     FaultInjector,
     GilbertElliott,
     Manoeuvre,
     Span,
-    recovery_study,
 )
 
 COV = np.diag([5.0, 5.0, 10.0])
