@@ -1,15 +1,18 @@
 r"""Emergency communication (EC): who should hear a message, whom each method sends it to, scores.
 
-Paper §IV-B: "the approaching neighbours behind are denoted as intended receivers". Our rule
-(the same three predicates the :class:`~pipeline.mapper.DPIMapper` answers queries with, here
-vectorised over all candidates): node j is an intended receiver of sender s iff
+Paper §IV-B: "the approaching neighbours behind are denoted as intended receivers". Our rule,
+written once here (:func:`within_mask`, :func:`behind_mask`, :func:`approaching_mask`) and used
+both vectorised over candidates (:func:`intended_mask`) and as the per-track predicates
+:meth:`~pipeline.mapper.DPIMapper.select` takes (:func:`within`, :func:`behind`,
+:func:`approaching`, :func:`all_of`): node j is an intended receiver of sender s iff
 
 - **within**: ``|p_j − p_s| ≤ radius_m`` (3-D). The paper gives no radius; ``radius_m`` = 50 m
   is an assumption: at the 10–20 m/s closing speeds of the 5–20 m/s swarm it is a 2.5–5 s
   warning horizon, and it lies inside the VD reach (camera 80 m, radar 30 m), so a UAV can
   address its intended receivers from what it sees;
 - **behind**: the horizontal bearing of j from s, measured from s's backward axis
-  (heading + π, heading = atan2(v_y, v_x) of s's velocity), is within ``half_angle_rad``
+  (heading + π; heading = atan2(v_y, v_x) of s's velocity in :func:`intended_mask`, the
+  observer's ``heading`` in the predicate :func:`behind`), is within ``half_angle_rad``
   (π/2: the rear half plane);
 - **approaching**: the range rate is negative, ``(p_j − p_s)·(v_j − v_s) < 0``.
 
@@ -28,10 +31,13 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+from collections.abc import Callable
 
 import numpy as np
 
 from .errors import InputError
+from .pids import ObserverState
+from .tracks import Track
 
 
 @dataclasses.dataclass(frozen=True)
@@ -74,20 +80,75 @@ def intended_mask(sender_position, sender_velocity, positions, velocities,
     vs = np.broadcast_to(vs, p.shape)
     d = p - ps
     if distances is None:
-        dist = np.sqrt(np.einsum("ij,ij->i", d, d))
+        dist = offset_lengths(d)
     else:
         dist = np.asarray(distances, float).reshape(-1)
         if dist.shape[0] != p.shape[0]:
             raise InputError(f"distances: {dist.shape[0]} values for {p.shape[0]} candidates")
-    within = dist <= rule.radius_m
+    within = within_mask(dist, rule.radius_m)
+    behind = behind_mask(d, np.arctan2(vs[:, 1], vs[:, 0]), rule.half_angle_rad)
+    return within & behind & approaching_mask(d, v - vs)
+
+
+# -- the rule's three tests, on k candidates' offsets d = p_j − p_s (k, 3) -------------------
+def offset_lengths(d: np.ndarray) -> np.ndarray:
+    """|d| (k,) [m] of offsets ``d`` (k, 3)."""
+    return np.sqrt(np.einsum("ij,ij->i", d, d))
+
+
+def within_mask(dist: np.ndarray, radius_m: float) -> np.ndarray:
+    """**within**: distance (k,) [m] at most ``radius_m``."""
+    return dist <= radius_m
+
+
+def behind_mask(d: np.ndarray, heading: np.ndarray, half_angle_rad: float) -> np.ndarray:
+    """**behind**: the horizontal bearing of offset ``d`` (k, 3) from the backward axis of
+    ``heading`` (k,) [rad] (heading + π) is within ``half_angle_rad``; an offset with no
+    horizontal part is not behind."""
     h = np.hypot(d[:, 0], d[:, 1])
-    heading = np.arctan2(vs[:, 1], vs[:, 0])
     back = -np.stack([np.cos(heading), np.sin(heading)], axis=1)
     with np.errstate(invalid="ignore", divide="ignore"):
         cos_b = np.where(h > 0, np.einsum("ij,ij->i", d[:, :2], back) / h, -2.0)
-    behind = cos_b >= np.cos(rule.half_angle_rad) - 1e-12
-    approaching = np.einsum("ij,ij->i", d, v - vs) < 0
-    return within & behind & approaching
+    return cos_b >= np.cos(half_angle_rad) - 1e-12
+
+
+def approaching_mask(d: np.ndarray, dv: np.ndarray) -> np.ndarray:
+    """**approaching**: negative range rate, ``d · dv < 0`` with ``dv = v_j − v_s`` (k, 3)."""
+    return np.einsum("ij,ij->i", d, dv) < 0
+
+
+# -- the same tests as predicates on one track (DPIMapper.select) ----------------------------
+Predicate = Callable[[Track, ObserverState], bool]
+
+
+def _offset(tr: Track, o: ObserverState) -> np.ndarray:
+    return (tr.position - o.position)[None]
+
+
+def within(distance: float) -> Predicate:
+    """Neighbour within ``distance`` [m] of the observer (3-D)."""
+    if not distance > 0:
+        raise InputError(f"distance: must be > 0, got {distance!r}")
+    return lambda tr, o: bool(within_mask(offset_lengths(_offset(tr, o)), distance)[0])
+
+
+def behind(half_angle: float = np.pi / 2) -> Predicate:
+    """Neighbour behind the observer: the horizontal bearing of the neighbour, measured from the
+    observer's backward axis (its ``heading`` + π), is within ``half_angle`` [rad] (π/2 = the
+    rear half plane)."""
+    if not 0 < half_angle <= np.pi:
+        raise InputError(f"half_angle: must be in (0, π], got {half_angle!r}")
+    return lambda tr, o: bool(behind_mask(_offset(tr, o), np.array([o.heading]), half_angle)[0])
+
+
+def approaching() -> Predicate:
+    """Neighbour closing in: range rate (p − p_o)·(v − v_o) / |p − p_o| < 0."""
+    return lambda tr, o: bool(approaching_mask(_offset(tr, o), (tr.velocity - o.velocity)[None])[0])
+
+
+def all_of(*predicates: Predicate) -> Predicate:
+    """Conjunction of predicates."""
+    return lambda tr, o: all(p(tr, o) for p in predicates)
 
 
 def intended_receivers(sender: int, positions, velocities, rule: IntendedRule) -> np.ndarray:

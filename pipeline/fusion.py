@@ -1,0 +1,93 @@
+"""Measurement updates of the mapper's tracks: VD points at the step time (after association)
+and the beacons of mapped D-IDs at their own time stamps."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+import numpy as np
+from scipy.stats import chi2
+
+from .assignment import Matching
+from .kalman import H_BEACON_POSITION, H_BEACON_STATE, H_POSITION, H_STATE
+from .mapper_config import MapperConfig
+from .pids import ADPID
+from .tracks import TrackStore
+
+
+class VDUpdater:
+    """Associates this epoch's VD points with the tracks predicted to the step time, in the
+    observer-relative frame (``h = x̂ − o``, ``S = H P Hᵀ + R + Σ_own``), and later updates the
+    matched tracks with their points (world frame, the own fix's white error in R)."""
+
+    def __init__(self, associator: Callable[..., Matching]):
+        self.associator = associator
+
+    def associate(self, store: TrackStore, t: float, y: np.ndarray, R: np.ndarray,
+                  own_position: np.ndarray, own_white: np.ndarray):
+        """``(matching, track_of)``: the associator's pairs (rows: points, cols: tracks) and
+        per point (M,) its track's row, −1 for a point left over."""
+        n = len(store)
+        if n and len(y):
+            xp, Pp = store.bank.predicted(np.arange(n), t)
+            m = self.associator(y, R, xp[:, :3] - own_position, Pp[:, :3, :3] + own_white)
+        else:
+            m = Matching(np.zeros(0, np.intp), np.zeros(0, np.intp))
+        track_of = np.full(len(y), -1, np.int64)
+        track_of[m.rows] = m.cols
+        return m, track_of
+
+    def update(self, store: TrackStore, t: float, m: Matching, track_of: np.ndarray,
+               y: np.ndarray, own_position: np.ndarray, Rw: np.ndarray) -> None:
+        """Fuse the matched points (relative ``y`` plus ``own_position``, covariance ``Rw``)
+        into their tracks at ``t`` and mark every track with a point (born ones too) as seen."""
+        old = track_of[m.rows] if m.rows.size else np.zeros(0, np.int64)
+        if old.size:
+            store.bank.update(old, np.full(old.size, t), y[m.rows] + own_position, Rw[m.rows],
+                              store.vd_model, check=False)
+            store.hits[old] += 1
+        store.last_vd_t[track_of] = t
+
+
+class BeaconFuser:
+    """Fuses the beacons of mapped D-IDs into their tracks at the beacons' own time stamps
+    (position only, or position and velocity). A beacon whose NIS exceeds the χ²₃ quantile
+    ``beacon_gate_probability`` is not fused; one older than its track's state is fused out of
+    sequence within ``beacon_max_lag`` (:mod:`pipeline.kalman`). ``counters`` (the mapper's)
+    gets ``gated_beacons``, ``late_beacons`` and ``late_beacons_dropped``."""
+
+    def __init__(self, config: MapperConfig, counters: dict[str, int]):
+        self.config, self.counters = config, counters
+        self.gate = float(chi2.ppf(config.beacon_gate_probability, 3))
+
+    def fuse(self, store: TrackStore, fresh: Sequence[ADPID]) -> None:
+        if not fresh:
+            return
+        row_of = store.holders()
+        for with_vel in (False, True):
+            sel = [(row_of[b.d_id], b) for b in fresh
+                   if b.d_id in row_of and (b.velocity is not None) == with_vel]
+            if sel:
+                self._fuse(store, sel, with_vel)
+
+    def _fuse(self, store: TrackStore, sel: list[tuple[int, ADPID]], with_vel: bool) -> None:
+        rows = np.array([r for r, _ in sel], np.intp)
+        tb = np.array([b.t for _, b in sel])
+        split = self.config.gnss_split
+        if with_vel:
+            H = H_BEACON_STATE if store.biased else H_STATE
+            z = np.array([np.r_[b.position, b.velocity] for _, b in sel])
+            Rb = np.zeros((len(sel), 6, 6))
+            for k, (_, b) in enumerate(sel):
+                Rb[k, :3, :3] = split(b)[1]
+                Rb[k, 3:, 3:] = b.velocity_cov
+        else:
+            H = H_BEACON_POSITION if store.biased else H_POSITION
+            z = np.array([b.position for _, b in sel])
+            Rb = np.array([split(b)[1] for _, b in sel])
+        bank = store.bank
+        late0, rej0 = bank.late, bank.rejected
+        _, gated = bank.update_gated(rows, tb, z, Rb, H, self.gate, check=False)
+        self.counters["gated_beacons"] += int(gated.sum())
+        self.counters["late_beacons"] += bank.late - late0
+        self.counters["late_beacons_dropped"] += bank.rejected - rej0

@@ -1,0 +1,111 @@
+"""Parameters of :class:`~pipeline.mapper.DPIMapper` and the GNSS error split they imply."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from .errors import InputError
+
+
+@dataclasses.dataclass
+class MapperConfig:
+    """Parameters of :class:`DPIMapper` (defaults are the paper's where it gives them).
+
+    ``bim_alpha``, ``bim_epsilon``: BIM α = 1, ε = 0.02 (paper §IV-B). ``match_gate``: cost above
+    which a VD/AD pair is not mapped (dimensionless; 50 = the similarity below 0.02, an
+    assumption). ``weight_rule``: ``"paper"`` or ``"distinct"`` (:mod:`pipeline.similarity`).
+    ``mucm_variant``: see :func:`pipeline.mucm.convert`. ``ad_max_age`` [s]: AD P-IDs older than
+    this are not matched (3 s, assumption: three missed 1 Hz beacons).
+    ``beacon_gate_probability``: χ² gate of beacon fusion. ``sigma_a`` [m/s²]: CV model.
+    ``bim_input``: what stands for a VD P-ID's position and velocity in BIM — ``"measurement"``
+    (the paper: this epoch's converted point, velocity only if the sensor measured it) or
+    ``"track"`` (default, chosen by measurement: the track's VD-updated estimate at ``t``, its
+    position and velocity with their covariances; it carries earlier beacons of its D-ID too).
+
+    GNSS error model (:mod:`pipeline.mapper`, "Own position and GNSS bias"): ``gnss_bias_model``
+    (default True) estimates a Gauss–Markov bias per mapped D-ID jointly with its track;
+    ``gnss_tau`` [s], ``gnss_bias_sigma`` and ``gnss_white_sigma`` (E, N, U) [m] describe a GNSS
+    fix whose record does not give its own ``bias_sigma``/``white_sigma``: its ``position_cov``
+    is split per axis in the ratio bias² : white². Defaults = the testbed's standalone GNSS
+    (``testbed.sensing.gnss.GnssErrorModel``: bias 1.5 m horizontal, 3.0 m vertical per axis,
+    τ = 300 s, white 0.3 m / 0.5 m). ``beacon_max_lag`` [s]: a beacon older than its track's
+    state by at most this is fused out of sequence (retrodiction, :mod:`pipeline.kalman`),
+    older ones are dropped (1 s, an assumption: one beacon period). ``vd_time_tolerance`` [s]:
+    the largest |VDPID.t − t| accepted; a VD point is used as measured at ``t`` (5 ms: at a
+    40 m/s closing speed the position error stays below the radar's σ_r = 0.2 m).
+
+    ``range_scale_tau`` [s]: time constant of the range-scale registration of biased VD range
+    sensors against RSSI (:mod:`pipeline.range_scale`; None: off, a VD point's correlated range
+    error is then white noise in its σ_r). Default 10 s, an ASSUMPTION from the geometry it
+    stands for: the box-size shape factor changes with the view direction and the target's
+    attitude, and in the paper's scenario the line of sight turns by ≈ 30° in elevation over
+    the 10 s flight. Only VD P-IDs that declare ``polar.range_bias_sigma`` are affected.
+
+    ``bim_position_gate``: None (default: no gate, the paper's BIM) or a probability ``p``: a
+    VD/AD pair whose position difference ``Δ`` is implausible, ``|Δ|² / (σ²_vd + σ²_ad) >
+    χ²₃⁻¹(p)`` (σ² the per-axis position variances BIM's position feature uses, the AD's with
+    its GNSS error, extrapolation and the own fix's), is not offered to BIM (standard
+    validation gating before assignment: Bar-Shalom, Willett & Tian, *Tracking and Data
+    Fusion*, 2011, §3.2). The similarity alone does not keep such pairs out when the dynamic
+    weights give the position feature ~0 weight (the paper's weight rule does so whenever every
+    VD P-ID's position differs from all others).
+    """
+
+    bim_alpha: float = 1.0
+    bim_epsilon: float = 0.02
+    match_gate: float = 50.0
+    weight_rule: str = "paper"
+    mucm_variant: str = "mucm"
+    ad_max_age: float = 3.0
+    beacon_gate_probability: float = 0.9999
+    sigma_a: float = 2.0
+    bim_every_epoch: bool = False
+    bim_input: str = "track"
+    gnss_bias_model: bool = True
+    gnss_tau: float = 300.0
+    gnss_bias_sigma: tuple[float, float, float] = (1.5, 1.5, 3.0)
+    gnss_white_sigma: tuple[float, float, float] = (0.3, 0.3, 0.5)
+    beacon_max_lag: float = 1.0
+    vd_time_tolerance: float = 0.005
+    bim_position_gate: float | None = None
+    range_scale_tau: float | None = 10.0
+
+    def __post_init__(self):
+        if self.bim_input not in ("track", "measurement"):
+            raise InputError(f"bim_input: 'track' or 'measurement', not {self.bim_input!r}")
+        g = self.bim_position_gate
+        if g is not None and not (isinstance(g, (int, float)) and 0 < g < 1):
+            raise InputError(f"bim_position_gate: None or a probability in (0, 1), got {g!r}")
+        st = self.range_scale_tau
+        if st is not None and not (isinstance(st, (int, float)) and np.isfinite(st) and st > 0):
+            raise InputError(f"range_scale_tau: None or a finite number > 0 [s], got {st!r}")
+        for name in ("gnss_tau", "beacon_max_lag", "vd_time_tolerance"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0) or (
+                    name == "gnss_tau" and v <= 0):
+                bound = "> 0" if name == "gnss_tau" else ">= 0"
+                raise InputError(f"{name}: must be a finite number {bound}, got {v!r}")
+        for name in ("gnss_bias_sigma", "gnss_white_sigma"):
+            v = np.asarray(getattr(self, name), float)
+            if v.shape != (3,) or not np.isfinite(v).all() or (v < 0).any():
+                raise InputError(f"{name}: three finite stds >= 0 (E, N, U) [m], got "
+                                 f"{getattr(self, name)!r}")
+        b2, w2 = np.square(self.gnss_bias_sigma), np.square(self.gnss_white_sigma)
+        self._bias_fraction = np.divide(b2, b2 + w2, out=np.zeros(3), where=b2 + w2 > 0)
+
+    def gnss_split(self, record) -> tuple[np.ndarray, np.ndarray]:
+        """``(bias_var (3,) [m²], white_cov (3, 3) [m²])`` of a GNSS fix: an
+        :class:`ADPID` (its ``position_cov``) or an :class:`ObserverState`. The record's own
+        ``bias_sigma``/``white_sigma`` where given, else ``position_cov`` split per axis by the
+        config's bias² : white² ratio (white = D cov D with D = diag(√(1 − f)), bias variance
+        f·diag(cov)); without the bias model everything is white."""
+        cov = record.position_cov
+        if not self.gnss_bias_model:
+            return np.zeros(3), cov
+        if record.bias_sigma is not None:
+            return record.bias_sigma**2, np.diag(record.white_sigma**2)
+        f = self._bias_fraction
+        d = np.sqrt(1.0 - f)
+        return f * np.diagonal(cov), d[:, None] * cov * d[None, :]

@@ -1,0 +1,89 @@
+"""A mapper step's input: the checks that come before any state change, and VD records turned
+into relative points with covariances (MUCM for polar measurements)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from ._checks import check_covariance
+from .errors import InputError, OutOfOrderError
+from .features import VDBatch
+from .mucm import convert
+from .pids import ADPID, VDPID, ObserverState
+from .range_scale import RangeScaleRegistration
+
+
+def validate_step(t, observer, vd_pids, beacons, t_prev: float | None,
+                  vd_time_tolerance: float) -> tuple[float, list[VDPID], list[ADPID]]:
+    """``(t, vd_pids, beacons)`` as float and lists, after checking them: ``t`` finite and not
+    before ``t_prev`` (:class:`OutOfOrderError`), ``observer`` an :class:`ObserverState`, every
+    VD P-ID stamped within ``vd_time_tolerance`` [s] of ``t`` and no beacon from after ``t``
+    (:class:`InputError`)."""
+    t = float(t)
+    if not np.isfinite(t):
+        raise InputError("t: must be finite")
+    if not isinstance(observer, ObserverState):
+        raise InputError(f"observer: expected an ObserverState, got {type(observer).__name__}")
+    if t_prev is not None and t < t_prev:
+        raise OutOfOrderError(f"step at t={t} s after a step at t={t_prev} s")
+    vd_pids, beacons = list(vd_pids), list(beacons)
+    tol = vd_time_tolerance
+    for p in vd_pids:
+        if not isinstance(p, VDPID):
+            raise InputError(f"vd_pids: expected VDPID records, got {type(p).__name__}")
+        if abs(p.t - t) > tol:
+            raise InputError(f"vd_pids: a VD P-ID at t={p.t} s is {p.t - t:+.4g} s off the "
+                             f"step time {t} s (tolerance vd_time_tolerance = {tol} s)")
+    for b in beacons:
+        if not isinstance(b, ADPID):
+            raise InputError(f"beacons: expected ADPID records, got {type(b).__name__}")
+        if b.t > t + 1e-9:
+            raise InputError(f"beacon {b.d_id!r} at t={b.t} s is after the step time {t} s")
+    return t, vd_pids, beacons
+
+
+def convert_vd(vd_pids: Sequence[VDPID], t: float, variant: str,
+               registration: RangeScaleRegistration | None) -> tuple[VDBatch, np.ndarray]:
+    """:func:`vd_batch` of ``vd_pids`` after dividing biased ranges by their source's
+    registered scale (``registration``, read only), refusing a point or covariance that is not
+    finite or not positive definite (:class:`InputError`)."""
+    if registration is not None:
+        vd_pids = registration.correct(vd_pids, t)
+    vd, R = vd_batch(vd_pids, variant)
+    if not (np.isfinite(vd.position).all() and np.isfinite(R).all()):
+        raise InputError("vd_pids: a measurement converts to a non-finite point or "
+                         "covariance (magnitudes beyond float range)")
+    if len(vd):  # e.g. all σ = 0: round-off makes R indefinite, S could not be inverted
+        check_covariance("vd_pids (converted position covariance)", R, 3)
+    return vd, R
+
+
+def vd_batch(pids: Sequence[VDPID], variant: str = "mucm"):
+    """VD records → (:class:`VDBatch`, R (K, 3, 3)), positions relative [m]. A polar
+    measurement's correlated range error (``range_bias_sigma``) enters R as white
+    (:attr:`~pipeline.pids.PolarMeasurement.total_sigma_r`)."""
+    k = len(pids)
+    pos = np.empty((k, 3))
+    R = np.empty((k, 3, 3))
+    polar = [i for i, p in enumerate(pids) if p.polar is not None]
+    if polar:
+        pm = np.array([[pids[i].polar.r, pids[i].polar.theta, pids[i].polar.phi,
+                        pids[i].polar.total_sigma_r, pids[i].polar.sigma_theta,
+                        pids[i].polar.sigma_phi] for i in polar])
+        pos[polar], R[polar] = convert(*pm.T, variant=variant)
+    for i, p in enumerate(pids):
+        if p.polar is None:
+            pos[i], R[i] = p.position, p.position_cov
+    vel = np.full((k, 3), np.nan)
+    vvar = np.zeros(k)
+    for i, p in enumerate(pids):
+        if p.velocity is not None:
+            vel[i] = p.velocity
+            vvar[i] = np.trace(p.velocity_cov) / 3
+    batch = VDBatch(pos, np.trace(R, axis1=1, axis2=2) / 3, vel, vvar,
+                    [p.wing_type for p in pids], np.array([p.wing_confidence for p in pids]),
+                    [p.colour for p in pids], np.array([p.colour_confidence for p in pids]),
+                    pids)
+    return batch, R

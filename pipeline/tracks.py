@@ -1,0 +1,151 @@
+"""The mapper's tracks: the :class:`Track` record, the :class:`TrackStore` that keeps a
+:class:`~pipeline.kalman.KalmanBank` and each track's identity and bookkeeping row for row, and
+the birth/death rules (:class:`Initiator`, :class:`Deleter`)."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import numpy as np
+
+from .kalman import H_POSITION, H_VD_BIASED, KalmanBank
+
+
+class Track(NamedTuple):
+    """One neighbour seen in VD. ``p_id`` (int, stable), ``d_id`` (str or None yet), time ``t``
+    [s], state ``x`` (6,) world ENU [m, m/s] and ``P`` (6, 6), ``last_match_cost`` (BIM cost of
+    its D-ID, dimensionless, nan if never matched), ``vd_index`` (index into this step's VD
+    P-IDs that updated it, or None), ``hits`` (VD updates so far). Immutable and cheap to make
+    (a NamedTuple: every live track gets one each epoch)."""
+
+    p_id: int
+    d_id: str | None
+    t: float
+    x: np.ndarray
+    P: np.ndarray
+    last_match_cost: float
+    vd_index: int | None
+    hits: int
+
+    @property
+    def position(self) -> np.ndarray:
+        return self.x[:3]
+
+    @property
+    def velocity(self) -> np.ndarray:
+        return self.x[3:]
+
+
+@dataclasses.dataclass(frozen=True)
+class Initiator:
+    """Birth: a VD point not associated with any track starts one at its position; velocity =
+    the observer's plus the measured relative velocity if any, std ``sigma_v0`` [m/s] per axis
+    (default 10 m/s, an assumption: about half the swarm's top speed)."""
+
+    sigma_v0: float = 10.0
+
+    def initial(self, z_abs, R, v_abs):
+        """x0 (M, 6), P0 (M, 6, 6) from points (M, 3), covariances (M, 3, 3), velocities (M, 3)."""
+        m = z_abs.shape[0]
+        P0 = np.zeros((m, 6, 6))
+        P0[:, :3, :3] = R
+        P0[:, 3:, 3:] = self.sigma_v0**2 * np.eye(3)
+        return np.hstack([z_abs, v_abs]), P0
+
+
+@dataclasses.dataclass(frozen=True)
+class Deleter:
+    """Death: a track without a VD point for longer than ``max_coast`` [s] (default 1 s, an
+    assumption: ten missed camera frames at 10 Hz) is removed."""
+
+    max_coast: float = 1.0
+
+    def keep(self, t: float, last_vd_t: np.ndarray) -> np.ndarray:
+        return (t - last_vd_t) <= self.max_coast
+
+
+class TrackStore:
+    """The live tracks, one row each: the filter state in ``bank`` and, aligned with it,
+    ``p_ids`` (int64), ``d_ids`` (str or None), ``last_vd_t`` [s] (time of the last VD point),
+    ``last_cost`` (BIM cost of the held D-ID, nan if none) and ``hits`` (VD updates). Births
+    append to every column and removals mask every column, so the rows never drift apart."""
+
+    def __init__(self, bank: KalmanBank):
+        self.bank = bank
+        self.p_ids = np.zeros(0, np.int64)
+        self.d_ids: list[str | None] = []
+        self.last_vd_t = np.zeros(0)
+        self.last_cost = np.zeros(0)
+        self.hits = np.zeros(0, np.int64)
+        self.next_id = 0  # the P-ID the next birth gets
+
+    def __len__(self) -> int:
+        return len(self.bank)
+
+    @property
+    def biased(self) -> bool:
+        """Whether each track carries a GNSS bias state (the beacons' measurement model)."""
+        return self.bank.bias is not None
+
+    @property
+    def vd_model(self) -> np.ndarray:
+        """H of a VD point: the track position in the observer's fix frame."""
+        return H_VD_BIASED if self.biased else H_POSITION
+
+    def birth(self, x0: np.ndarray, P0: np.ndarray, t: float) -> np.ndarray:
+        """Start one track per row of ``x0`` (M, 6), ``P0`` (M, 6, 6) at ``t`` [s], each with a
+        new P-ID, no D-ID and one VD hit; returns their rows (M,)."""
+        k, n = x0.shape[0], len(self.bank)
+        self.bank.add(x0, P0, np.full(k, t))
+        ids = np.arange(self.next_id, self.next_id + k)
+        self.next_id += k
+        self.p_ids = np.concatenate([self.p_ids, ids])
+        self.d_ids.extend([None] * k)
+        self.last_vd_t = np.concatenate([self.last_vd_t, np.full(k, t)])
+        self.last_cost = np.concatenate([self.last_cost, np.full(k, np.nan)])
+        self.hits = np.concatenate([self.hits, np.ones(k, np.int64)])
+        return np.arange(n, n + k)
+
+    def remove(self, keep: np.ndarray) -> None:
+        """Keep only the rows where the bool mask ``keep`` (len(self),) is true."""
+        self.bank.remove(keep)
+        self.p_ids, self.last_vd_t = self.p_ids[keep], self.last_vd_t[keep]
+        self.last_cost, self.hits = self.last_cost[keep], self.hits[keep]
+        self.d_ids = [d for d, k in zip(self.d_ids, keep, strict=True) if k]
+
+    def holders(self) -> dict[str, int]:
+        """{D-ID: the row holding it} over the mapped tracks."""
+        return {d: k for k, d in enumerate(self.d_ids) if d is not None}
+
+    def coast_to(self, t: float) -> None:
+        """Predict every track not yet at ``t`` [s] to ``t``."""
+        coasting = np.flatnonzero(self.bank.t < t)
+        if coasting.size:
+            self.bank.predict_to(coasting, t)
+
+    def drift_own_bias(self, dt: float, own_bias_var: np.ndarray, tau: float) -> None:
+        """The own GNSS bias moves the frame of every track: over ``dt`` [s] it changes by a
+        Gauss–Markov increment of variance ``(1 − e^{−2dt/τ}) σ_bo²`` (``own_bias_var`` (3,)
+        [m²], ``tau`` [s]) that adds to the position and subtracts from the bias state."""
+        if not self.biased or not len(self.bank) or not dt > 0 or not own_bias_var.any():
+            return
+        d = -np.expm1(-2.0 * dt / tau) * own_bias_var
+        D = np.diag(d)
+        P = self.bank.P
+        P[:, :3, :3] += D
+        P[:, 6:, 6:] += D
+        P[:, :3, 6:] -= D
+        P[:, 6:, :3] -= D
+
+    def records(self, vd_index: np.ndarray) -> list[Track]:
+        """One :class:`Track` per row; ``vd_index`` (len(self),) is the VD point that updated
+        each row this step, −1 for none. Copies: records must not see later steps (the bias
+        states are not part of a Track)."""
+        xs, Ps = self.bank.x[:, :6].copy(), self.bank.P[:, :6, :6].copy()
+        return [
+            Track(int(self.p_ids[k]), self.d_ids[k], float(self.bank.t[k]), xs[k], Ps[k],
+                  float(self.last_cost[k]),
+                  None if vd_index[k] < 0 else int(vd_index[k]), int(self.hits[k]))
+            for k in range(len(self.bank))
+        ]
