@@ -1,0 +1,1 @@
+"""The YOLO-style UAV detector: model, label assignment, loss, training, inference, metrics."""
