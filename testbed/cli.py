@@ -1,17 +1,29 @@
 """The ``dpi-testbed`` command line.
 
-Commands live in :mod:`testbed.commands` (one module per command or group) and attach themselves
-to :data:`app` when imported. Input errors become one line on stderr and exit status 2, never a
-traceback.
+Commands live in :mod:`testbed.commands` (one module per command or group) and are registered on
+:data:`app` here, in one list, when this module is imported. Command modules import only typer
+and the standard library at import time; the heavy imports sit inside the command functions.
+Input errors become one line on stderr and exit status 2, never a traceback.
 """
 
 from __future__ import annotations
 
-import importlib
-import pkgutil
 import sys
 
 import typer
+
+from testbed.commands import (
+    attack,
+    bench,
+    calibrate_rssi,
+    detector,
+    figures,
+    fly,
+    keys,
+    regress,
+    replay,
+    swarm,
+)
 
 app = typer.Typer(
     name="dpi-testbed",
@@ -27,18 +39,33 @@ def _root() -> None:
     """DPI-Mapping testbed: simulated UAVs that communicate with what they see."""
 
 
-def _load_commands() -> None:
-    import testbed.commands as pkg
+#: every command (a function) and command group (a typer app), in the order of --help
+COMMANDS = (
+    ("attack", attack.attack),
+    ("bench", bench.bench),
+    ("calibrate-rssi", calibrate_rssi.calibrate_rssi),
+    ("detector", detector.detector_app),
+    ("figures", figures.figures),
+    ("fly", fly.fly),
+    ("keys", keys.keys_app),
+    ("regress", regress.regress),
+    ("replay", replay.replay),
+    ("swarm", swarm.swarm_app),
+    ("swarm-report", swarm.swarm_report),
+)
 
-    for info in sorted(pkgutil.iter_modules(pkg.__path__), key=lambda i: i.name):
-        importlib.import_module(f"{pkg.__name__}.{info.name}")
+for _name, _command in COMMANDS:
+    if isinstance(_command, typer.Typer):
+        app.add_typer(_command, name=_name)
+    else:
+        app.command(_name)(_command)
 
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the console script; returns the exit status."""
-    _load_commands()
     try:
-        app(args=argv, standalone_mode=False)
+        # without standalone mode, click returns the code of a typer.Exit raised by a command
+        code = app(args=argv, standalone_mode=False)
     except typer.Abort:
         print("dpi-testbed: aborted", file=sys.stderr)
         return 130
@@ -57,4 +84,4 @@ def main(argv: list[str] | None = None) -> int:
         msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         print(f"dpi-testbed: error: {msg}", file=sys.stderr)
         return 2
-    return 0
+    return code if isinstance(code, int) else 0

@@ -1,1 +1,1 @@
-"""CLI command modules. Each module adds its commands to :data:`testbed.cli.app` on import."""
+"""CLI command modules: one per command or group, registered on :data:`testbed.cli.app`."""

@@ -1,4 +1,4 @@
-"""``dpi-testbed bench``: run the registered benchmarks, print a table, write ``bench.json``."""
+"""``dpi-testbed bench``: run the registered benchmarks, print a table, write ``DIR/bench.json``."""
 
 from __future__ import annotations
 
@@ -6,22 +6,24 @@ import dataclasses
 import platform
 import time
 from pathlib import Path
+from typing import Annotated
 
 import typer
 
-from testbed.cli import app
+from testbed.commands.common import OutputFolder, out_option
 
 
-@app.command()
 def bench(
-    out: Path = typer.Option(Path("bench.json"), help="Where to write the JSON results."),
-    only: str = typer.Option("", help="Comma-separated group prefixes to run (default: all)."),
-    quick: bool = typer.Option(False, help="Fewer repeats: a smoke run, not for reporting."),
-    seed: int = typer.Option(0, help="Seed for every random input."),
+    out: Annotated[Path, out_option("Output folder (bench.json is written there).")] = Path(
+        "recordings/bench"),
+    only: Annotated[str, typer.Option(
+        help="Comma-separated group prefixes to run (default: all).")] = "",
+    quick: Annotated[bool, typer.Option(
+        help="Fewer repeats: a smoke run, not for reporting.")] = False,
+    seed: Annotated[int, typer.Option(help="Seed for every random input.")] = 0,
 ) -> None:
     """Time the testbed's stages; report medians (and ratios against in-process baselines)."""
     from rich.console import Console
-    from rich.table import Table
 
     from testbed.benchmarks.registry import BenchContext, discover
     from testbed.io import atomic
@@ -35,10 +37,24 @@ def bench(
         raise typer.BadParameter(f"--only {only!r} matches none of: {', '.join(registry)}")
     ctx = BenchContext(quick=quick, seed=seed)
     console = Console()
-    rows = []
-    for key, fn in selected.items():
-        console.print(f"[dim]running {key}…[/dim]")
-        rows.extend(fn(ctx))
+    with OutputFolder(out):
+        rows = []
+        for key, fn in selected.items():
+            console.print(f"[dim]running {key}…[/dim]")
+            rows.extend(fn(ctx))
+        console.print(_table(rows))
+        atomic.write_json(out / "bench.json", {
+            "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            "machine": {"python": platform.python_version(), "processor": platform.processor(),
+                        "machine": platform.machine()},
+            "quick": quick,
+            "rows": [dataclasses.asdict(r) for r in rows],
+        })
+
+
+def _table(rows):
+    from rich.table import Table
+
     table = Table(title="dpi-testbed bench (medians)")
     for col in ("group", "name", "value", "unit", "baseline", "ratio", "note"):
         table.add_column(col)
@@ -48,12 +64,4 @@ def bench(
             "" if r.baseline is None else f"{r.baseline:.4g}",
             "" if r.ratio is None else f"{r.ratio:.3g}", r.note,
         )
-    console.print(table)
-    atomic.write_json(out, {
-        "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-        "machine": {"python": platform.python_version(), "processor": platform.processor(),
-                    "machine": platform.machine()},
-        "quick": quick,
-        "rows": [dataclasses.asdict(r) for r in rows],
-    })
-    console.print(f"wrote {out}")
+    return table

@@ -8,21 +8,22 @@ fitted and true curves).
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Annotated
 
 import typer
 
-from testbed.cli import app
+from testbed.commands.common import OutputFolder, Sensors, out_option
 
 
-@app.command("calibrate-rssi")
 def calibrate_rssi(
-    out: Path = typer.Option(..., help="Output folder for rssi_fit.json and the plot."),
-    seed: int = typer.Option(0, help="Seed of the shadowing draws."),
-    config: Path = typer.Option(
-        None, help="Sensors TOML (its radio and calibration tables); default: built-ins."
-    ),
+    out: Annotated[Path, out_option("Output folder for rssi_fit.json and the plot.")],
+    seed: Annotated[int, typer.Option(help="Seed of the shadowing draws.")] = 0,
+    sensors: Sensors = None,
 ) -> None:
-    """Fit P0 and the path-loss exponent to a simulated calibration flight (paper Fig. 5a)."""
+    """Fit P0 and the path-loss exponent to a simulated calibration flight (paper Fig. 5a).
+
+    The radio and calibration tables of --sensors define the channel and the flight.
+    """
     import numpy as np
 
     from testbed.io import atomic
@@ -30,13 +31,12 @@ def calibrate_rssi(
     from testbed.sensing.radio import LogDistanceChannel
     from testbed.sensing.rssi_ranging import CalibrationPlan, fit_log_distance, simulate_calibration
 
-    tables = load_toml(config) if config is not None else {}
-    where = str(config) if config is not None else "defaults"
+    tables = load_toml(sensors) if sensors is not None else {}
+    where = str(sensors) if sensors is not None else "defaults"
     channel = from_mapping(LogDistanceChannel, tables.get("radio", {}), f"{where} [radio]")
     plan = from_mapping(CalibrationPlan, tables.get("calibration", {}), f"{where} [calibration]")
     data = simulate_calibration(channel, plan, np.random.default_rng(seed))
     fit = fit_log_distance(data.distance_m, data.rssi_dbm, channel.reference_distance_m)
-    out.mkdir(parents=True, exist_ok=True)
     result = {
         **fit.to_dict(),
         "lost": data.lost,
@@ -46,13 +46,13 @@ def calibrate_rssi(
         "plan": {"min_distance_m": plan.min_distance_m, "max_distance_m": plan.max_distance_m,
                  "steps": plan.steps, "beacons_per_step": plan.beacons_per_step},
     }
-    atomic.write_json(out / "rssi_fit.json", result)
-    _plot(out / "rssi_vs_distance.png", data, fit, channel)
-    typer.echo(
-        f"P0 = {fit.p0_dbm:.2f} ± {fit.p0_se_db:.2f} dBm (true {channel.p0_dbm:.2f}), "
-        f"n = {fit.exponent:.3f} ± {fit.exponent_se:.3f} (true {channel.exponent:.3f}), "
-        f"σ = {fit.sigma_db:.2f} dB, {fit.n_samples} samples → {out}"
-    )
+    with OutputFolder(out):
+        atomic.write_json(out / "rssi_fit.json", result)
+        _plot(out / "rssi_vs_distance.png", data, fit, channel)
+        typer.echo(
+            f"P0 = {fit.p0_dbm:.2f} ± {fit.p0_se_db:.2f} dBm (true {channel.p0_dbm:.2f}), "
+            f"n = {fit.exponent:.3f} ± {fit.exponent_se:.3f} (true {channel.exponent:.3f}), "
+            f"σ = {fit.sigma_db:.2f} dB, {fit.n_samples} samples")
 
 
 def _plot(path: Path, data, fit, channel) -> None:

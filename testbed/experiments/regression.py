@@ -16,15 +16,15 @@ replay is deterministic, the same code and seed on the same platform reproduce t
 exactly; the tolerances absorb platform-level floating-point differences only, while a change of a
 sensor σ moves the quantiles by many standard errors and fails.
 
-Make or refresh the reference (a documented command; see the README):
-``python -m testbed.experiments.regression make``.
+Compare a replay with the reference, or refresh it: ``dpi-testbed regress [--run DIR] [--short]
+[--update]`` (:mod:`testbed.commands.regress`).
 """
 
 from __future__ import annotations
 
+import csv
 import dataclasses
 import json
-import sys
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
@@ -125,15 +125,64 @@ def compare(rows: Iterable[Sequence], reference: dict) -> list[Check]:
     return checks
 
 
+def method_rows(checks: Iterable[Check]) -> list[dict]:
+    """The checks of :func:`compare` per method: its p50, p90 and KS distance, the reference's
+    p50 and p90, each tolerance and whether every check of the method passed."""
+    rows: dict[str, dict] = {}
+    for c in checks:
+        r = rows.setdefault(c.method, {"method": c.method, "passed": True})
+        r["passed"] = r["passed"] and c.passed
+        if c.quantity in ("p50", "p90"):
+            r[c.quantity], r[f"ref_{c.quantity}"] = c.value, c.reference
+            r[f"{c.quantity}_tol"] = c.tolerance
+        elif c.quantity == "ks":
+            r["ks"], r["ks_tol"] = c.value, c.tolerance
+        else:  # the method is missing from the run
+            r["missing"] = True
+    return list(rows.values())
+
+
 def load_reference(path: str | Path = REFERENCE_PATH) -> dict:
     path = Path(path)
     try:
         return json.loads(path.read_text())
     except FileNotFoundError:
-        raise ConfigError(f"{path}: reference not found (make it: python -m "
-                          "testbed.experiments.regression make)") from None
+        raise ConfigError(f"{path}: reference not found (make it: dpi-testbed regress "
+                          "--update)") from None
     except json.JSONDecodeError as exc:
         raise ConfigError(f"{path}: not valid JSON ({exc})") from None
+
+
+def read_errors(folder: str | Path) -> list[tuple]:
+    """The error rows (trial, t, method, range_true, range_est) of a replay folder's
+    ``errors.csv``."""
+    path = Path(folder) / "errors.csv"
+    try:
+        with open(path, newline="") as fh:
+            return [(int(r["trial"]), float(r["t"]), r["method"], float(r["range_true"]),
+                     float(r["range_est"])) for r in csv.DictReader(fh)]
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: not found (is {folder} a replay folder?)") from None
+    except (KeyError, ValueError) as exc:
+        raise ConfigError(f"{path}: not a replay errors.csv ({exc})") from None
+
+
+def config_of_run(folder: str | Path) -> str:
+    """The name of the :data:`CONFIGS` entry a replay folder's ``summary.json`` was run with."""
+    path = Path(folder) / "summary.json"
+    try:
+        summary = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: not found (is {folder} a replay folder?)") from None
+    except json.JSONDecodeError as exc:
+        raise ConfigError(f"{path}: not valid JSON ({exc})") from None
+    ran = {k: summary.get(k) for k in ("trials", "seed", "camera_hz")}
+    for name, params in CONFIGS.items():
+        if ran == params:
+            return name
+    known = "; ".join(f"{n}: {p}" for n, p in CONFIGS.items())
+    raise ConfigError(f"{path}: the run ({ran}) is none of the reference's configurations "
+                      f"({known})")
 
 
 def run_config(name: str, out: Path, **overrides):
@@ -145,24 +194,24 @@ def run_config(name: str, out: Path, **overrides):
 
     cfg = ReplayConfig(record=False, **{**CONFIGS[name], **overrides})
     run_replay(cfg, out, console=Console(quiet=True))
-    import csv
-
-    with open(Path(out) / "errors.csv", newline="") as fh:
-        return [(int(r["trial"]), float(r["t"]), r["method"], float(r["range_true"]),
-                 float(r["range_est"])) for r in csv.DictReader(fh)]
+    return read_errors(out)
 
 
-def make(out_root: Path = Path("recordings/regression")) -> Path:
+def update_reference(name: str, rows: Iterable[Sequence],
+                     path: str | Path = REFERENCE_PATH) -> Path:
+    """Replace configuration ``name``'s entry of the reference at ``path`` (created when
+    missing) by the reference of ``rows``; written atomically."""
+    path = Path(path)
+    doc = load_reference(path) if path.exists() else {
+        "about": "replay ranging-error reference; see testbed/experiments/regression.py",
+        "levels": LEVELS.tolist(), "configs": {}}
+    doc["configs"][name] = {"params": CONFIGS[name], "methods": build_reference(rows)}
+    return atomic.write_json(path, doc)
+
+
+def make(out_root: Path = Path("recordings/regression"),
+         path: str | Path = REFERENCE_PATH) -> Path:
     """Run every configuration and write the reference file (atomically)."""
-    doc = {"about": "replay ranging-error reference; see testbed/experiments/regression.py",
-           "levels": LEVELS.tolist(), "configs": {}}
-    for name, params in CONFIGS.items():
-        rows = run_config(name, out_root / name)
-        doc["configs"][name] = {"params": params, "methods": build_reference(rows)}
-    return atomic.write_json(REFERENCE_PATH, doc)
-
-
-if __name__ == "__main__":  # pragma: no cover - the documented command
-    if sys.argv[1:] != ["make"]:
-        sys.exit("usage: python -m testbed.experiments.regression make")
-    print(f"wrote {make()}")
+    for name in CONFIGS:
+        update_reference(name, run_config(name, out_root / name), path)
+    return Path(path)

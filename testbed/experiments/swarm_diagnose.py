@@ -40,7 +40,8 @@ follows r and the truth rule at the track's time accepts r), ``predicate_track_e
 The predicates are judged on the tracks and observer state the sender evaluated them on
 (:meth:`Probe.on_select`); "the track's time" is its last VD epoch.
 
-Positions [m], velocities [m/s], times [s], world ENU.
+Positions [m], velocities [m/s], times [s], world ENU. The command line is
+``dpi-testbed swarm diagnose`` (:mod:`testbed.commands.swarm`).
 """
 
 from __future__ import annotations
@@ -263,41 +264,3 @@ def diagnose_run(cfg, seed: int, run: int, method: str = "dpi") -> tuple[Breakdo
     sim = MethodSim(cfg, swarm, method, probe=probe)
     row = sim.run()
     return classify(sim, probe), row
-
-
-def main(argv=None) -> None:
-    """``python -m testbed.experiments.swarm_diagnose --uavs 40 --max-speed 20 --runs 2 [--method
-    dpi]
-    [--coverage ring] [--seed 0]``: the summed breakdown of the runs as JSON on stdout."""
-    import argparse
-    import json
-
-    from testbed.swarm.study import StudyConfig
-
-    ap = argparse.ArgumentParser(description=main.__doc__)
-    ap.add_argument("--uavs", type=int, default=40)
-    ap.add_argument("--max-speed", type=float, default=20.0)
-    ap.add_argument("--runs", type=int, default=1)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--method", default="dpi")
-    ap.add_argument("--coverage", default="ring")
-    ap.add_argument("--duration", type=float, default=10.0)
-    a = ap.parse_args(argv)
-    cfg = StudyConfig(uavs=a.uavs, max_speed=a.max_speed, duration_s=a.duration,
-                      methods=(a.method,),
-                      sensing=SensingConfig(vd_coverage=a.coverage))
-    total = None
-    rows = []
-    for run in range(a.runs):
-        b, row = diagnose_run(cfg, a.seed, run, a.method)
-        total = b if total is None else total + b
-        rows.append(row)
-    d = total.as_dict()
-    d["hit_rate"] = d["ri"] / (d["ri"] + d["ni"]) if d["ri"] + d["ni"] else None
-    d["disturbance_rate"] = d["ru"] / (d["ru"] + d["ri"]) if d["ru"] + d["ri"] else None
-    d["mapping_accuracy"] = float(np.nanmean([r["mapping_accuracy"] for r in rows]))
-    print(json.dumps(d, indent=1))
-
-
-if __name__ == "__main__":
-    main()

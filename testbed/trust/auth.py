@@ -88,6 +88,8 @@ from testbed.trust.wire import (
 #: signature schemes, and the default (module docstring says why)
 SCHEMES = ("ed25519", "hmac-sha256-128")
 DEFAULT_SCHEME = "ed25519"
+#: the schemes' names on the command line (``keys generate --scheme``, ``swarm --auth``)
+SCHEME_NAMES = {"ed25519": "ed25519", "hmac": "hmac-sha256-128"}
 #: domain-separation prefix of every signed message (never sent): a tag made for a beacon cannot
 #: be valid for another protocol that uses the same keys
 DOMAIN = b"dpi-testbed beacon v2\x00"
@@ -104,6 +106,15 @@ class KeyringError(ConfigError):
 
 
 # --------------------------------------------------------------------------- keyring
+
+
+def scheme_of(name: str, option: str = "scheme") -> str:
+    """The :data:`SCHEMES` entry of a command-line scheme name (:data:`SCHEME_NAMES`)."""
+    try:
+        return SCHEME_NAMES[name]
+    except KeyError:
+        raise ConfigError(f"{option}: unknown scheme {name!r} (known: "
+                          f"{', '.join(SCHEME_NAMES)})") from None
 
 
 @dataclasses.dataclass(frozen=True)

@@ -1,4 +1,4 @@
-r"""Fault injection for the DPI-Mapping streams (issue 8): a frozen :class:`FaultConfig` and a
+r"""Fault injection for the DPI-Mapping streams: a frozen :class:`FaultConfig` and a
 seeded :class:`FaultInjector` whose filters a caller applies to its beacon and VD streams.
 
 Faults (each off by default):
@@ -39,15 +39,15 @@ faults (GNSS outage, clock offset) to one fix before it is sent, and
 apply; empty = always. Every draw comes from the injector's own ``numpy.random.Generator``, so
 the faulted and the clean stream share the simulation's draws (a paired comparison).
 
-:func:`recovery_study` runs the demonstration of issue 8 on the synthetic swarm: a clean and a
-faulted mapper side by side, mapping accuracy per time bin, during the fault and after it.
+:func:`testbed.experiments.fault_recovery.recovery_study` measures how mapping recovers from
+them on the synthetic swarm.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 
 import numpy as np
 
@@ -330,84 +330,6 @@ class FaultInjector:
         return vd, [truth[i] for i in keep]
 
 
-def recovery_study(seeds: Sequence[int] = range(8), k: int = 20, duration: float = 40.0,
-                   fault: tuple[float, float] = (15.0, 25.0), packet_loss: float = 0.3,
-                   detector_miss: float = 0.2, burst: GilbertElliott | None = None,
-                   bin_s: float = 0.5, warmup: float = 5.0, spoof: bool = False) -> dict:
-    """Mapping accuracy of DPI-Mapping on the synthetic swarm (``k`` neighbours, the default
-    :class:`~testbed.experiments.synthetic_swarm.SwarmConfig` otherwise) with ``packet_loss`` and
-    ``detector_miss`` applied during ``fault`` = (start, end) [s], next to a clean mapper fed the
-    same swarm (paired: the faults draw from their own generator).
-
-    Accuracy = share of the epoch's VD P-IDs whose track carries the true D-ID (as
-    :func:`testbed.experiments.mapping_study.mapping_study`'s ``correct``). Returns ``bins_t`` [s]
-    (bin
-    starts), ``faulted`` and ``clean`` accuracy per bin (pooled over seeds), ``during`` (pooled
-    over the fault), ``normal`` (clean, pooled after ``warmup``), ``after`` (faulted, pooled
-    from 2 s after the fault), ``min_bin_during``, ``recovery_s`` (from the fault's end to the
-    start of the first bin from which every faulted bin is within ``tolerance`` of its clean
-    bin; ``tolerance`` = 3 binomial standard errors of a bin), counters. With ``spoof`` both
-    mappers carry a :class:`~pipeline.spoofing.SpoofDetector` (nominal Pd of the swarm, not told
-    of the fault) and ``spoof_flags`` counts the flags raised on these honest vehicles.
-    """
-    from pipeline.mapper import DPIMapper
-    from pipeline.spoofing import SpoofDetector, synthetic_visibility
-    from testbed.experiments.synthetic_swarm import SwarmConfig, SyntheticSwarm
-
-    fc = FaultConfig(packet_loss=packet_loss, detector_miss=detector_miss, burst=burst,
-                     active=(Span(*fault),))
-    nb = math.ceil(duration / bin_s)
-    hit = np.zeros((2, nb))
-    n = np.zeros((2, nb))
-    counters: dict[str, int] = {}
-    for seed in seeds:
-        sw = SyntheticSwarm(SwarmConfig(k=k), np.random.default_rng(seed))
-        inj = FaultInjector(fc, np.random.default_rng([seed, 1]))
-        dets = [SpoofDetector(synthetic_visibility(sw.c)) if spoof else None for _ in "cf"]
-        clean, faulted = (DPIMapper(spoof_detector=d) for d in dets)
-        for _ in range(round(duration / sw.c.dt)):
-            ep = sw.step()
-            b = min(int(ep.t / bin_s), nb - 1)
-            for j, (mapper, vd, truth, beacons) in enumerate((
-                    (clean, ep.vd_pids, ep.vd_truth, ep.beacons),
-                    (faulted, *inj.vd(ep.t, ep.vd_pids, ep.vd_truth),
-                     inj.beacons(ep.t, ep.beacons)))):
-                for tr in mapper.step(ep.t, ep.observer, vd, beacons):
-                    if tr.vd_index is not None:
-                        n[j, b] += 1
-                        hit[j, b] += tr.d_id == truth[tr.vd_index]
-        for key, v in inj.counters.items():
-            counters[key] = counters.get(key, 0) + v
-        if spoof:
-            for name, d in zip(("spoof_flags_clean", "spoof_flags_faulted"), dets, strict=True):
-                counters[name] = counters.get(name, 0) + sum(
-                    h[3] == "raised" for h in d.history)
-    acc = hit / np.maximum(n, 1)
-    t0 = np.arange(nb) * bin_s
-    during = (t0 >= fault[0]) & (t0 + bin_s <= fault[1])
-    after = t0 >= fault[1] + 2.0
-    normal = t0 >= warmup
-    se = np.sqrt(np.clip(acc[1] * (1 - acc[1]), 1e-6, None) / np.maximum(n[1], 1))
-    ok = acc[1] >= acc[0] - 3 * se
-    rec = None
-    for i in np.flatnonzero(t0 >= fault[1]):
-        if ok[i:].all():
-            rec = float(t0[i] - fault[1])
-            break
-
-    def pooled(j, mask):
-        return float(hit[j, mask].sum() / max(n[j, mask].sum(), 1))
-
-    return {"bins_t": t0.tolist(), "faulted": acc[1].tolist(), "clean": acc[0].tolist(),
-            "during": pooled(1, during), "clean_during": pooled(0, during),
-            "normal": pooled(0, normal), "after": pooled(1, after),
-            "clean_after": pooled(0, after),
-            "min_bin_during": float(acc[1][during].min()), "recovery_s": rec,
-            "counters": counters, "seeds": list(seeds), "k": k, "fault_s": list(fault),
-            "packet_loss": packet_loss, "detector_miss": detector_miss,
-            "burst": None if burst is None else dataclasses.asdict(burst)}
-
-
 def parse_span(text: str, option: str, target: str | None = None) -> Span:
     """``"START:END"`` [s] → :class:`Span` for ``target``; a :class:`ConfigError` naming
     ``option`` otherwise."""
@@ -418,30 +340,60 @@ def parse_span(text: str, option: str, target: str | None = None) -> Span:
     return Span(a, b, target)
 
 
-def _targeted(text: str, option: str, fields: int) -> tuple[str | None, list[str]]:
-    """``[D_ID:]F1:…:Fk`` → (D-ID or None, the k fields)."""
+def _targeted(text: str, option: str, fields: int, default_d_id: str | None = None,
+              senders: Collection[str] | None = None) -> tuple[str | None, list[str]]:
+    """``[D_ID:]F1:…:Fk`` → (D-ID, the k fields); no D-ID gives ``default_d_id``. With
+    ``senders``, a D-ID that is not one of them raises (the stream has no such sender)."""
     parts = text.split(":")
     if len(parts) == fields + 1:
-        return parts[0], parts[1:]
-    if len(parts) == fields:
-        return None, parts
-    raise ConfigError(f"{option} {text!r}: expected [D_ID:]{':'.join(['…'] * fields)}")
+        who, rest = parts[0], parts[1:]
+    elif len(parts) == fields:
+        who, rest = default_d_id, parts
+    else:
+        raise ConfigError(f"{option} {text!r}: expected [D_ID:]{':'.join(['…'] * fields)}")
+    if senders is not None and who not in senders:
+        raise ConfigError(f"{option} {text!r}: {who!r} sends no beacons here (senders: "
+                          f"{', '.join(sorted(senders))})")
+    return who, rest
+
+
+def _manoeuvre(text: str, senders: Collection[str] | None) -> Manoeuvre:
+    """``D_ID:T:DVE,DVN,DVU[:DURATION]`` [s, m/s] → :class:`Manoeuvre`."""
+    parts = text.split(":")
+    try:
+        if len(parts) not in (3, 4):
+            raise ValueError
+        dv = tuple(float(x) for x in parts[2].split(","))
+        if len(dv) != 3:
+            raise ValueError
+        move = Manoeuvre(parts[0], float(parts[1]), dv,
+                         float(parts[3]) if len(parts) == 4 else None)
+    except ValueError as exc:
+        if isinstance(exc, ConfigError):
+            raise
+        raise ConfigError(f"--manoeuvre {text!r}: expected D_ID:T:DVE,DVN,DVU[:DURATION]"
+                          ) from None
+    if senders is not None and move.d_id not in senders:
+        raise ConfigError(f"--manoeuvre {text!r}: {move.d_id!r} is not a vehicle here "
+                          f"(vehicles: {', '.join(sorted(senders))})")
+    return move
 
 
 def faults_from_options(packet_loss: float = 0.0, burst_length: float = 0.0,
                         detector_miss: float = 0.0, fault_span: str = "",
                         sensor_dropouts: Sequence[str] = (), gnss_outages: Sequence[str] = (),
                         gnss_outage_mode: str = "drop", clock_offsets: Sequence[str] = (),
-                        manoeuvres: Sequence[str] = ()) -> FaultConfig | None:
+                        manoeuvres: Sequence[str] = (), default_d_id: str | None = None,
+                        senders: Collection[str] | None = None) -> FaultConfig | None:
     """The :class:`FaultConfig` of CLI options (None when every one is off).
 
     ``burst_length`` > 0: Gilbert–Elliott bursts of that mean length [packets] at the mean loss
     ``packet_loss`` (:meth:`GilbertElliott.from_loss`); ``fault_span`` ``START:END`` [s]: when
     loss and misses apply; ``sensor_dropouts`` ``SENSOR:START:END`` (camera|radar);
-    ``gnss_outages`` ``[D_ID:]START:END`` (no D-ID: every vehicle); ``clock_offsets``
-    ``[D_ID:]SECONDS`` (no D-ID: every vehicle); ``manoeuvres``
-    ``D_ID:T:DVE,DVN,DVU[:DURATION]`` [s, m/s]. Bad text raises :class:`ConfigError` naming
-    the option."""
+    ``gnss_outages`` ``[D_ID:]START:END``; ``clock_offsets`` ``[D_ID:]SECONDS``; ``manoeuvres``
+    ``D_ID:T:DVE,DVN,DVU[:DURATION]`` [s, m/s]. No D-ID means ``default_d_id`` (None: every
+    vehicle); with ``senders`` (the D-IDs whose beacons the stream carries) any other D-ID is
+    refused. Bad text raises :class:`ConfigError` naming the option."""
     if not (packet_loss or burst_length or detector_miss or sensor_dropouts or gnss_outages
             or clock_offsets or manoeuvres):
         return None
@@ -458,31 +410,16 @@ def faults_from_options(packet_loss: float = 0.0, burst_length: float = 0.0,
         drops.append(parse_span(rest, "--sensor-dropout", sensor))
     outages = []
     for o in gnss_outages:
-        who, span = _targeted(o, "--gnss-outage", 2)
+        who, span = _targeted(o, "--gnss-outage", 2, default_d_id, senders)
         outages.append(parse_span(":".join(span), "--gnss-outage", who))
     offsets = []
     for c in clock_offsets:
-        who, (sec,) = _targeted(c, "--clock-offset", 1)
+        who, (sec,) = _targeted(c, "--clock-offset", 1, default_d_id, senders)
         try:
             offsets.append((who, float(sec)))
         except ValueError:
             raise ConfigError(f"--clock-offset {c!r}: SECONDS must be a number") from None
-    moves = []
-    for m in manoeuvres:
-        parts = m.split(":")
-        try:
-            if len(parts) not in (3, 4):
-                raise ValueError
-            dv = tuple(float(x) for x in parts[2].split(","))
-            if len(dv) != 3:
-                raise ValueError
-            moves.append(Manoeuvre(parts[0], float(parts[1]), dv,
-                                   float(parts[3]) if len(parts) == 4 else None))
-        except ValueError as exc:
-            if isinstance(exc, ConfigError):
-                raise
-            raise ConfigError(f"--manoeuvre {m!r}: expected D_ID:T:DVE,DVN,DVU[:DURATION]"
-                              ) from None
+    moves = [_manoeuvre(m, senders) for m in manoeuvres]
     return FaultConfig(
         packet_loss=packet_loss, burst=burst, detector_miss=detector_miss,
         active=(parse_span(fault_span, "--fault-span"),) if fault_span else (),

@@ -1,6 +1,6 @@
 """Authenticated beacons: the signed wire layout, keyrings, and the receiver's verdicts.
 
-Floors (issue 8): every honest beacon of a real sensor-suite flight and of a lossy, reordered
+Floors: every honest beacon of a real sensor-suite flight and of a lossy, reordered
 stream is accepted; every forged, replayed and stale one is rejected and counted by kind.
 """
 
@@ -221,14 +221,19 @@ def test_signer_needs_its_private_key():
 
 
 def test_keys_command_writes_loadable_keyrings(tmp_path, capsys):
-    out, pub = tmp_path / "ring.toml", tmp_path / "pub.toml"
+    out = tmp_path / "keys"
     assert main(["keys", "generate", "--out", str(out), "--vehicles", "10.0.0.1, 10.0.0.2",
-                 "--seed", "9", "--public-out", str(pub)]) == 0
-    ring = load_keyring(out)
+                 "--seed", "9", "--public"]) == 0
+    ring = load_keyring(out / "keyring.toml")
     assert ring == generate_keyring(["10.0.0.1", "10.0.0.2"], seed=9)
-    assert load_keyring(pub) == ring.public()
+    assert load_keyring(out / "public.toml") == ring.public()
+    assert f"wrote {out / 'keyring.toml'}" in capsys.readouterr().out
     assert main(["keys", "generate", "--out", str(out), "--vehicles", "10.0.0.1,x"]) == 2
     assert "vehicle[1].d_id" in capsys.readouterr().err
+    hmac = tmp_path / "hmac"
+    assert main(["keys", "generate", "--out", str(hmac), "--vehicles", "10.0.0.1",
+                 "--scheme", "hmac", "--seed", "9"]) == 0
+    assert load_keyring(hmac / "keyring.toml").scheme == "hmac-sha256-128"
 
 
 # ----------------------------------------------------------------------------- verdicts
