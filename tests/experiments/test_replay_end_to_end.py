@@ -3,7 +3,7 @@
 These run the real pipeline (physics, rendered frames, the shipped detector, radar, beacons, DPI)
 on short configurations, plus the full default replay against the committed reference
 (``recordings/reference/replay_reference.json``, made by
-``python -m testbed.experiments.regression make``).
+``dpi-testbed regress --update``).
 """
 
 from __future__ import annotations
