@@ -29,7 +29,12 @@ def calibrate_rssi(
     from testbed.io import atomic
     from testbed.io.config import from_mapping, load_toml
     from testbed.sensing.radio import LogDistanceChannel
-    from testbed.sensing.rssi_ranging import CalibrationPlan, fit_log_distance, simulate_calibration
+    from testbed.sensing.rssi_ranging import (
+        CalibrationPlan,
+        fit_log_distance,
+        plot_calibration,
+        simulate_calibration,
+    )
 
     tables = load_toml(sensors) if sensors is not None else {}
     where = str(sensors) if sensors is not None else "defaults"
@@ -48,39 +53,8 @@ def calibrate_rssi(
     }
     with OutputFolder(out):
         atomic.write_json(out / "rssi_fit.json", result)
-        _plot(out / "rssi_vs_distance.png", data, fit, channel)
+        plot_calibration(out / "rssi_vs_distance.png", data, fit, channel)
         typer.echo(
             f"P0 = {fit.p0_dbm:.2f} ± {fit.p0_se_db:.2f} dBm (true {channel.p0_dbm:.2f}), "
             f"n = {fit.exponent:.3f} ± {fit.exponent_se:.3f} (true {channel.exponent:.3f}), "
             f"σ = {fit.sigma_db:.2f} dB, {fit.n_samples} samples")
-
-
-def _plot(path: Path, data, fit, channel) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-
-    from testbed.io import atomic
-
-    d = np.geomspace(data.distance_m.min(), data.distance_m.max(), 200)
-    k = -10.0 * np.log10(d / fit.reference_distance_m)
-    fig, ax = plt.subplots(figsize=(6.4, 4.2), dpi=120)
-    ax.scatter(data.distance_m, data.rssi_dbm, s=6, alpha=0.4, label="received beacons")
-    ax.plot(d, fit.p0_dbm + fit.exponent * k, "C3",
-            label=f"fit: P0={fit.p0_dbm:.1f} dBm, n={fit.exponent:.2f}")
-    ax.fill_between(d, fit.p0_dbm + fit.exponent * k - fit.sigma_db,
-                    fit.p0_dbm + fit.exponent * k + fit.sigma_db, color="C3", alpha=0.15,
-                    label=f"±σ = {fit.sigma_db:.2f} dB")
-    ax.plot(d, channel.mean_rx_power_dbm(d), "k--", lw=1, label="true mean")
-    ax.set_xscale("log")
-    ax.set_xlabel("distance (m)")
-    ax.set_ylabel("RSSI (dBm)")
-    ax.set_title("Simulated RSSI calibration flight")
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    with atomic.atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png")
-    plt.close(fig)

@@ -147,3 +147,35 @@ def fit_log_distance(
         exponent_se=math.sqrt(cov[1, 1]), covariance=cov, sigma_db=math.sqrt(s2),
         n_samples=int(d.size), reference_distance_m=reference_distance_m,
     )
+
+
+def plot_calibration(path, data, fit, channel) -> None:
+    """RSSI against log distance: the beacons, the fit with a ±σ band and the true mean (PNG)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from testbed.io import atomic
+
+    d = np.geomspace(data.distance_m.min(), data.distance_m.max(), 200)
+    k = -10.0 * np.log10(d / fit.reference_distance_m)
+    fig, ax = plt.subplots(figsize=(6.4, 4.2), dpi=120)
+    ax.scatter(data.distance_m, data.rssi_dbm, s=6, alpha=0.4, label="received beacons")
+    ax.plot(d, fit.p0_dbm + fit.exponent * k, "C3",
+            label=f"fit: P0={fit.p0_dbm:.1f} dBm, n={fit.exponent:.2f}")
+    ax.fill_between(d, fit.p0_dbm + fit.exponent * k - fit.sigma_db,
+                    fit.p0_dbm + fit.exponent * k + fit.sigma_db, color="C3", alpha=0.15,
+                    label=f"±σ = {fit.sigma_db:.2f} dB")
+    ax.plot(d, channel.mean_rx_power_dbm(d), "k--", lw=1, label="true mean")
+    ax.set_xscale("log")
+    ax.set_xlabel("distance (m)")
+    ax.set_ylabel("RSSI (dBm)")
+    ax.set_title("Simulated RSSI calibration flight")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    with atomic.atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png")
+    plt.close(fig)

@@ -63,6 +63,7 @@ from testbed.io.geodesy import GeodeticOrigin
 from testbed.swarm.beacons import UDP_IPV4_HEADER_BYTES
 from testbed.swarm.sensing import GnssBeacon, SwarmGnss, d_id, node_of
 from testbed.trust.auth import (
+    SCHEME_NAMES,
     VERDICTS,
     BeaconSigner,
     BeaconVerifier,
@@ -84,7 +85,7 @@ from testbed.trust.wire import (
 
 #: ``--auth`` names → :mod:`testbed.trust.auth` schemes (None: unsigned beacons; ``unsigned``
 #: sends version-1 wire packets, ``none`` passes the fix as an object, as before)
-AUTH = {"none": None, "unsigned": None, "ed25519": "ed25519", "hmac": "hmac-sha256-128"}
+AUTH = {"none": None, "unsigned": None, **SCHEME_NAMES}
 #: swarm wing labels → wire airframe names (module docstring: no fixed-wing code on the wire)
 WIRE_AIRFRAME = {"quad": "quadrotor", "hex": "hexacopter", "fixed": "multirotor"}
 #: swarm colour labels → sRGB 0–255
