@@ -45,6 +45,17 @@ PAPER = {
     "ad_only_p90_m": round(0.68 / (1 - 0.5118), 4),
     "vd_only_p90_m": round(0.68 / (1 - 0.2549), 4),
 }
+#: One colour and line style per method, used by every plot of the replay. Colours from the
+#: colour-blind-safe Okabe–Ito palette; methods with neighbouring hues differ in line style.
+METHOD_STYLE: dict[str, dict[str, object]] = {
+    "ad_only": {"color": "#D55E00", "ls": "-"},  # vermillion
+    "vd_only": {"color": "#E69F00", "ls": "--"},  # orange
+    "radar_only": {"color": "#CC79A7", "ls": "-."},  # reddish purple
+    "dpi": {"color": "#0072B2", "ls": "-"},  # blue
+    "dpi_radar": {"color": "#009E73", "ls": "--"},  # bluish green
+    "vd_learned": {"color": "#56B4E9", "ls": ":"},  # sky blue
+    "dpi_learned": {"color": "#000000", "ls": (0, (5, 1, 1, 1, 1, 1))},  # black, dash-dot-dot
+}
 ERROR_COLUMNS = ["trial", "t", "method", "range_true", "range_est", "error"]
 LRF_COLUMNS = ["trial", "t", "lrf_range", "range_true"]
 
@@ -192,9 +203,6 @@ def plot_cdf(outcomes: list[TrialOutcome], summary: dict, path: Path) -> None:
 
     rows = [r for o in outcomes for r in o.rows]
     fig, ax = plt.subplots(figsize=(7, 4.5), dpi=120)
-    colours = {"ad_only": "tab:red", "vd_only": "tab:orange", "radar_only": "tab:purple",
-               "dpi": "tab:blue", "dpi_radar": "tab:green", "vd_learned": "tab:brown",
-               "dpi_learned": "tab:cyan"}
     xmax = 0.0
     for m in METHODS:
         a = np.sort(np.abs([est - true for (_, _, mm, true, est) in rows if mm == m]))
@@ -202,13 +210,16 @@ def plot_cdf(outcomes: list[TrialOutcome], summary: dict, path: Path) -> None:
             continue
         y = np.arange(1, a.size + 1) / a.size
         p90 = summary["methods"][m]["p90"]
-        ax.step(a, y, where="post", color=colours[m], label=f"{m} (p90 {p90:.2f} m)")
-        ax.plot([p90], [0.9], "o", color=colours[m])
+        style = METHOD_STYLE[m]
+        ax.step(a, y, where="post", color=style["color"], ls=style["ls"],
+                label=f"{m} (p90 {p90:.2f} m)")
+        ax.plot([p90], [0.9], "o", color=style["color"])
         xmax = max(xmax, float(np.percentile(a, 99)))
     for key, m in (("ad_only_p90_m", "ad_only"), ("vd_only_p90_m", "vd_only"),
                    ("dpi_p90_m", "dpi")):
-        ax.axvline(PAPER[key], color=colours[m], ls="--", lw=0.8, alpha=0.8)
-    ax.plot([], [], "k--", lw=0.8, label="paper's p90 (dashed)")
+        ax.axvline(PAPER[key], color=METHOD_STYLE[m]["color"], ls=(0, (2, 2)), lw=0.8,
+                   alpha=0.8)
+    ax.plot([], [], "k", ls=(0, (2, 2)), lw=0.8, label="paper's p90 (thin vertical)")
     ax.axhline(0.9, color="grey", lw=0.5)
     ax.set_xlim(0, max(xmax, PAPER["ad_only_p90_m"]) * 1.05)
     ax.set_ylim(0, 1.0)
@@ -294,7 +305,6 @@ def print_table(summary: dict, console) -> None:
 def run_replay(cfg: ReplayConfig, out: Path, console=None) -> dict:
     """Run the replay and write its outputs into ``out``; returns the summary."""
     from rich.console import Console
-    from tqdm import tqdm
 
     console = console or Console()
     out = Path(out)
@@ -311,12 +321,29 @@ def run_replay(cfg: ReplayConfig, out: Path, console=None) -> dict:
     if done:
         console.print(f"resuming: {len(done)} finished trial(s) found in {cache.folder}")
     t0 = time.perf_counter()
+    outcomes = list(done.values()) + _run_trials(cfg, todo, settings, fit, cache)
+    outcomes.sort(key=lambda o: o.index)
+    wall = time.perf_counter() - t0
+    summary = summarise(outcomes, cfg, wall)
+    # the real-time factor counts only the trials simulated by this invocation
+    sim_now = sum(o.sim_s for o in outcomes if o.index not in done)
+    summary["realtime_factor"] = sim_now / wall if sim_now > 0 else None
+    summary["resumed_trials"] = sorted(done)
+    write_outputs(outcomes, summary, cfg, out)
+    cache.clear()
+    print_table(summary, console)
+    return summary
+
+
+def _run_trials(cfg: ReplayConfig, todo: list[ScenarioTrial], settings: TrialSettings,
+                fit: RssiFit, cache: TrialCache) -> list[TrialOutcome]:
+    """Fly the trials ``todo`` in worker processes with a progress line each; every finished trial
+    goes into ``cache`` at once (it survives an interruption). Returns them as they finished."""
+    from testbed.io.progress import TrialProgress
+
     ctx = mp.get_context("spawn")
     progress_q = ctx.Queue()
-    bars = {t.index: tqdm(total=round(t.duration, 2), desc=f"trial {t.index}", unit="sim s",
-                          position=i, leave=True,
-                          bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} sim s [{elapsed}]")
-            for i, t in enumerate(todo)}
+    progress = TrialProgress({t.index: t.duration for t in todo})
     stop = threading.Event()
 
     def pump():
@@ -325,33 +352,32 @@ def run_replay(cfg: ReplayConfig, out: Path, console=None) -> dict:
                 idx, dt = progress_q.get(timeout=0.1)
             except queue.Empty:
                 continue
-            bars[idx].update(dt)
+            progress.update(idx, dt)
 
     pumper = threading.Thread(target=pump, daemon=True)
     pumper.start()
     workers = max(1, min(cfg.workers, len(todo), os.cpu_count() or 1))
-    outcomes = list(done.values())
+    outcomes = []
     previous = signal.signal(signal.SIGTERM, _raise_interrupt)
     try:
         if todo:
             with ctx.Pool(workers, initializer=_init_worker,
                          initargs=(progress_q, cfg.weights, cfg.range_model)) as pool:
                 for outcome in pool.imap_unordered(_work, [(t, settings, fit) for t in todo]):
-                    cache.save(outcome)  # a finished trial survives an interruption
+                    cache.save(outcome)
                     outcomes.append(outcome)
     finally:
         signal.signal(signal.SIGTERM, previous)
         stop.set()
         pumper.join()
-        for b in bars.values():
-            b.close()
-    outcomes.sort(key=lambda o: o.index)
-    wall = time.perf_counter() - t0
-    summary = summarise(outcomes, cfg, wall)
-    # the real-time factor counts only the trials simulated by this invocation
-    sim_now = sum(o.sim_s for o in outcomes if o.index not in done)
-    summary["realtime_factor"] = sim_now / wall if sim_now > 0 else None
-    summary["resumed_trials"] = sorted(done)
+        progress.close()
+    return outcomes
+
+
+def write_outputs(outcomes: list[TrialOutcome], summary: dict, cfg: ReplayConfig,
+                  out: Path) -> None:
+    """errors.csv, lrf.csv, the CDF plot, the recording (charged to the recording stage) and
+    summary.json, into ``out``."""
     rows = sorted((r for o in outcomes for r in o.rows), key=lambda r: (r[0], r[1], r[2]))
     atomic.write_csv(out / "errors.csv", ERROR_COLUMNS,
                      ([*r, r[4] - r[3]] for r in rows), "{!r}")
@@ -363,9 +389,6 @@ def run_replay(cfg: ReplayConfig, out: Path, console=None) -> dict:
         write_recording(outcomes, out / "replay.rrd", cfg.seed)
         summary["stage_cpu_s"]["recording"] += time.perf_counter() - t1
     atomic.write_json(out / "summary.json", summary)
-    cache.clear()
-    print_table(summary, console)
-    return summary
 
 
 def _raise_interrupt(signum, frame) -> None:

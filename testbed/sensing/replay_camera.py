@@ -1,15 +1,15 @@
 """The replay's camera images: the physics world seen through the M300's gimbal camera.
 
-Image formation is the detector's training renderer (:mod:`detectors.synth`) driven by the physics
-world: a render-only PyBullet client holds a copy of each airframe; every frame, each vehicle in
-view (all but the camera's host) is placed at its true pose and rendered by TinyRenderer into a
-window around its projection (the exact pinhole geometry of a full-frame render, anti-aliased, at
-a fraction of the cost: a full 640×480 TinyRenderer frame with the ground plane takes ≈ 200 ms
-here, a window a few ms — see ``dpi-testbed bench --only render``), composited far to near over a
-procedural sky/ground in the same camera geometry, then sensor noise is added. The background's
-weather and textures (:class:`detectors.synth.BackgroundStyle`) are drawn once per trial (seeded
-from the trial) and composed for each frame's camera attitude, so the horizon moves with the
-camera and nothing flickers; the sensor noise is drawn per frame.
+Image formation is the simulator's renderer (:mod:`testbed.sensing.render`, which the detector's
+training frames use too) driven by the physics world: a render-only PyBullet client holds a copy
+of each airframe; every frame, each vehicle in view (all but the camera's host) is placed at its
+true pose and rendered by TinyRenderer into a window around its projection (the exact pinhole
+geometry of a full-frame render, anti-aliased, at a fraction of its cost — see ``dpi-testbed bench
+--only render``), composited far to near over a procedural sky/ground in the same camera
+geometry, then sensor noise is added. The background's weather and textures
+(:class:`testbed.sensing.render.BackgroundStyle`) are drawn once per trial (seeded from the trial)
+and composed for each frame's camera attitude, so the horizon moves with the camera and nothing
+flickers; the sensor noise is drawn per frame.
 
 Ground-truth boxes come from each vehicle's composited coverage (pixels with coverage ≥ 0.3, as
 the training labels), with its visible fraction.
@@ -22,18 +22,16 @@ import math
 
 import numpy as np
 
-from detectors.synth import (
-    BackgroundStyle,
-    SceneRenderer,
-    SynthConfig,
-    TargetSpec,
-    paste_layer,
-)
 from testbed.sensing.camera import CameraPose
+from testbed.sensing.render import BackgroundStyle, BodyRenderer, TargetSpec, paste_layer
 from testbed.sim.airframe import Airframe
 from testbed.sim.state import VehicleState
 
 LABEL_COVERAGE = 0.3  # as the detector's training labels (SynthConfig.label_coverage)
+# render settings, as the detector's training frames (SynthConfig's defaults)
+SUPERSAMPLE_TARGET_PX = 96  # render windows at least this many px across
+MAX_SUPERSAMPLE = 8
+NEAR_CLIP_M = 0.05
 SENSOR_NOISE_SIGMA = 0.01  # photon-like noise std at full scale (assumption, mid of training range)
 
 
@@ -66,11 +64,11 @@ class ReplayCamera:
                  seed: int):
         self.K = np.asarray(K, float)
         self.width, self.height = int(width), int(height)
-        self.cfg = SynthConfig(width=self.width, height=self.height)
         specs = {af.name: TargetSpec(af.name, i, af.urdf_path, float(af.span_m))
                  for i, af in enumerate({a.name: a for a in airframes.values()}.values())}
-        self.renderer = SceneRenderer(self.cfg, targets=tuple(specs.values()), distractors=(),
-                                      K=self.K)
+        self.renderer = BodyRenderer(tuple(specs.values()), self.K, self.width, self.height,
+                                     supersample_target_px=SUPERSAMPLE_TARGET_PX,
+                                     max_supersample=MAX_SUPERSAMPLE, near_clip_m=NEAR_CLIP_M)
         self.radius = {name: 0.5 * float(af.span_m) * 1.15 for name, af in airframes.items()}
         self.body = {name: self.renderer.bodies[(af.name, 1.0)] for name, af in airframes.items()}
         self.background = BackgroundStyle.draw(np.random.default_rng([seed, 2]), self.width,

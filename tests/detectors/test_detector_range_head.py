@@ -14,7 +14,6 @@ from scipy import stats
 from detectors.errors import BoxError, DatasetError, ImageError, ModelConfigError, WeightsError
 from detectors.range_head import (
     RANGE_HEAD_PATH,
-    BoxGeometry,
     CropConfig,
     HeadConfig,
     RangeHead,
@@ -26,10 +25,10 @@ from detectors.range_head import (
     super_crop,
 )
 from detectors.range_train import BoxNoise, fit_sigma_scale
-from detectors.synth import gimbal_rotation
 from detectors.vd_features import RANGE_MODEL_PATH, RangeModel, vd_features
 from detectors.yolo.infer import Detection
 from testbed.sensing.camera import CameraIntrinsics
+from testbed.sensing.render import gimbal_rotation
 
 K = CameraIntrinsics().K
 R_LEVEL = gimbal_rotation(0.3, 0.1, 0.0)
@@ -179,4 +178,9 @@ def test_bad_inputs_raise_typed_errors(tmp_path, rng):
         RangeHead.load(tmp_path / "other.pt")
     with pytest.raises(WeightsError):
         RangeModel.load(RANGE_MODEL_PATH, head=tmp_path / "missing.pt")
-    assert isinstance(box_geometry(good, 0, K, R_LEVEL, (480, 640)), BoxGeometry)
+    with pytest.raises(BoxError):
+        box_geometry(good, 2, K, R_LEVEL, (480, 640))
+    geom = box_geometry(good, 0, K, R_LEVEL, (480, 640))  # the good box is accepted as it is
+    assert not geom.truncated  # 10 px from the frame's edges
+    assert geom.features[0] == pytest.approx(math.log(30.0 / 32.0))  # log(longer side / 32 px)
+    assert geom.features[1] == pytest.approx(math.log(30.0 / 20.0))  # log(w / h)

@@ -10,8 +10,9 @@ import pytest
 
 from detectors.dataset import CropConfig, DetectionDataset, random_crop, write_dataset
 from detectors.errors import DatasetError
-from detectors.synth import SceneRenderer, SynthConfig, TargetSpec, gimbal_rotation
+from detectors.synth import SceneRenderer, SynthConfig
 from testbed.sensing.camera import CameraPose, project_points
+from testbed.sensing.render import TargetSpec, gimbal_rotation
 
 
 @pytest.fixture(scope="module")

@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 
 from detectors.errors import BoxError, DatasetError
-from detectors.synth import gimbal_rotation
 from detectors.vd_features import (
     CalibrationError,
     CalibrationSigma,
@@ -21,6 +20,7 @@ from detectors.vd_features import (
 )
 from detectors.yolo.infer import Detection
 from testbed.sensing.camera import CameraIntrinsics, CameraPose, project_points
+from testbed.sensing.render import gimbal_rotation
 
 K = CameraIntrinsics().K
 MODEL = RangeModel(

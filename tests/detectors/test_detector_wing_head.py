@@ -13,7 +13,6 @@ import torch
 from detectors.errors import ModelConfigError, WeightsError
 from detectors.range_head import N_GEOM, CropConfig, box_geometry, flip_features
 from detectors.range_train import BoxNoise, CropSet
-from detectors.synth import gimbal_rotation
 from detectors.wing_head import (
     BACKGROUND,
     DELTA_STD,
@@ -29,6 +28,7 @@ from detectors.wing_head import (
 )
 from detectors.wing_train import WingTrainConfig, second_stage_loss, train_wing
 from testbed.sensing.camera import CameraIntrinsics
+from testbed.sensing.render import gimbal_rotation
 
 K = CameraIntrinsics().K
 R_LEVEL = gimbal_rotation(0.3, 0.1, 0.0)
@@ -118,7 +118,8 @@ def test_save_load_roundtrip_and_typed_errors(tmp_path, rng):
     old = WingHead.load(tmp_path / "v1.pt")
     assert (old.cfg.background, old.cfg.refine) == (False, False)
     np.testing.assert_array_equal(old.predict(crops, f).p_class, look.p_class)
-    from detectors.wing_head import WingEnsemble, load_wing
+    from detectors.wing_head import WingEnsemble
+    from detectors.wing_loader import load_wing
 
     assert isinstance(load_wing([path, tmp_path / "v1.pt"]), WingEnsemble)
     assert isinstance(load_wing([path]), WingHead) and load_wing(None) is None

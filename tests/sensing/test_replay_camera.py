@@ -5,9 +5,11 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
-from detectors.synth import BackgroundStyle, gimbal_rotation
+from testbed.errors import AssetError
 from testbed.sensing.camera import CameraIntrinsics, CameraPose, project_points
+from testbed.sensing.render import BackgroundStyle, BodyRenderer, TargetSpec, gimbal_rotation
 from testbed.sensing.replay_camera import ReplayCamera
 from testbed.sim.airframe import load_airframe
 from testbed.sim.state import VehicleState
@@ -84,3 +86,10 @@ def test_nearer_vehicle_occludes_the_farther_one_in_the_truth():
     assert vis.get("far", 0.0) < 0.5
     (far_alone,) = alone.truth
     assert far_alone.visible_fraction > 0.95
+
+
+def test_body_renderer_names_a_missing_urdf(tmp_path):
+    spec = TargetSpec("ghost", 0, tmp_path / "ghost.urdf", 1.0)
+    with pytest.raises(AssetError, match="ghost"):
+        BodyRenderer((spec,), CameraIntrinsics().K, 640, 480, supersample_target_px=96,
+                     max_supersample=8, near_clip_m=0.05)
