@@ -197,14 +197,33 @@ class SceneRenderer(BodyRenderer):
 
     # one frame ---------------------------------------------------------------------------------
     def frame(self, rng: np.random.Generator) -> Frame:
+        """One randomised frame: camera, bodies, background, occluders, labels, camera effects
+        (every draw from ``rng``, in this order)."""
         cfg = self.cfg
-        W, H, K = cfg.width, cfg.height, self.K
+        R_wc, cam_pos = self._draw_camera(rng)
+        bg = procedural_background(rng, self.K, R_wc, cfg.width, cfg.height)
+        specs = self._draw_specs(rng)
+        light = _draw_light(rng)
+        placed = [self._place(rng, spec, R_wc, cam_pos) for spec in specs]
+        placed.sort(key=lambda t: -t[0])  # far to near
+        img, layers = self._composite(bg, placed, R_wc, cam_pos, light)
+        img, visible = self._occlude(rng, img, layers)
+        objects = [self._label(layer, vis, R_wc, cam_pos)
+                   for layer, vis in zip(layers, visible, strict=True)]
+        image, q = _camera_effects(rng, img, cfg)
+        return Frame(image, self.K.copy(), R_wc, cam_pos, objects, q)
+
+    def _draw_camera(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """The gimbal's camera-to-world rotation and the camera position (5–60 m up)."""
+        cfg = self.cfg
         yaw = rng.uniform(-math.pi, math.pi)
         pitch = math.radians(rng.uniform(*cfg.camera_pitch_deg))
         roll = math.radians(rng.normal(0, cfg.camera_roll_sigma_deg))
-        R_wc = gimbal_rotation(yaw, pitch, roll)
-        cam_pos = np.array([0.0, 0.0, rng.uniform(5, 60)])
-        bg = procedural_background(rng, K, R_wc, W, H)
+        return gimbal_rotation(yaw, pitch, roll), np.array([0.0, 0.0, rng.uniform(5, 60)])
+
+    def _draw_specs(self, rng: np.random.Generator) -> list[TargetSpec]:
+        """The frame's targets (0–max_targets) and, sometimes, one or two distractors."""
+        cfg = self.cfg
         n_t = int(rng.choice(cfg.max_targets + 1, p=cfg.targets_p))
         specs = [self.targets[rng.integers(len(self.targets))] for _ in range(n_t)]
         if self.distractors and rng.random() < cfg.distractor_p:
@@ -212,38 +231,39 @@ class SceneRenderer(BodyRenderer):
                 self.distractors[rng.integers(len(self.distractors))]
                 for _ in range(1 + int(rng.random() < 0.25))
             ]
-        light = {
-            "lightDirection": (rng.normal(size=3) + np.array([0.0, 0.0, 1.5])).tolist(),
-            "lightColor": rng.uniform(0.85, 1.0, 3).tolist(),
-            "lightAmbientCoeff": float(rng.uniform(0.35, 0.8)),
-            "lightDiffuseCoeff": float(rng.uniform(0.3, 0.8)),
-            "lightSpecularCoeff": float(rng.uniform(0.0, 0.4)),
-        }
-        Kinv = np.linalg.inv(K)
-        placed = []
-        for spec in specs:
-            scale = spec.scales[rng.integers(len(spec.scales))]
-            lo, hi = cfg.range_m
-            r = (
-                rng.uniform(lo, hi)
-                if rng.random() < cfg.range_far_weight
-                else math.exp(rng.uniform(math.log(lo), math.log(hi)))
+        return specs
+
+    def _place(self, rng: np.random.Generator, spec: TargetSpec, R_wc: np.ndarray,
+               cam_pos: np.ndarray) -> tuple:
+        """A body's range, scale, position on the ray through a drawn pixel, and attitude."""
+        cfg = self.cfg
+        W, H = cfg.width, cfg.height
+        scale = spec.scales[rng.integers(len(spec.scales))]
+        lo, hi = cfg.range_m
+        r = (
+            rng.uniform(lo, hi)
+            if rng.random() < cfg.range_far_weight
+            else math.exp(rng.uniform(math.log(lo), math.log(hi)))
+        )
+        m = cfg.edge_margin
+        px = np.array([rng.uniform(-m * W, (1 + m) * W), rng.uniform(-m * H, (1 + m) * H), 1.0])
+        ray = R_wc @ (np.linalg.inv(self.K) @ px)
+        pos = cam_pos + r * ray / np.linalg.norm(ray)
+        if rng.random() < cfg.any_attitude_p:
+            quat = _random_quaternion(rng)
+        else:
+            rp = np.radians(rng.normal(0, cfg.tilt_sigma_deg, 2))
+            quat = np.asarray(
+                pb.getQuaternionFromEuler([rp[0], rp[1], rng.uniform(-math.pi, math.pi)])
             )
-            m = cfg.edge_margin
-            px = np.array([rng.uniform(-m * W, (1 + m) * W), rng.uniform(-m * H, (1 + m) * H), 1.0])
-            ray = R_wc @ (Kinv @ px)
-            pos = cam_pos + r * ray / np.linalg.norm(ray)
-            if rng.random() < cfg.any_attitude_p:
-                quat = _random_quaternion(rng)
-            else:
-                rp = np.radians(rng.normal(0, cfg.tilt_sigma_deg, 2))
-                quat = np.asarray(
-                    pb.getQuaternionFromEuler([rp[0], rp[1], rng.uniform(-math.pi, math.pi)])
-                )
-            placed.append((r, spec, scale, pos, quat))
-        placed.sort(key=lambda t: -t[0])  # far to near
+        return r, spec, scale, pos, quat
+
+    def _composite(self, bg: np.ndarray, placed: list, R_wc: np.ndarray, cam_pos: np.ndarray,
+                   light: dict) -> tuple[np.ndarray, list]:
+        """Render the bodies far to near over the background; the layers that reached the frame:
+        (spec, range, position, quaternion, u0, v0, alpha window)."""
         img = bg.copy()
-        layers = []  # (spec, r, pos, quat, u0, v0, alpha window)
+        layers = []
         for r, spec, scale, pos, quat in placed:
             body = self.bodies[(spec.name, scale)]
             out = self.render_body(
@@ -254,7 +274,14 @@ class SceneRenderer(BodyRenderer):
             u0, v0, prem, a = out
             paste_layer(img, u0, v0, prem, a)
             layers.append((spec, r, pos, quat, u0, v0, a))
-        # visible coverage of each layer: its alpha times the transparency of everything nearer
+        return img, layers
+
+    def _occlude(self, rng: np.random.Generator, img: np.ndarray,
+                 layers: list) -> tuple[np.ndarray, list[np.ndarray]]:
+        """Random occluding blobs over some targets; each layer's visible coverage: its alpha
+        times the transparency of everything nearer (the blobs included)."""
+        cfg = self.cfg
+        W, H = cfg.width, cfg.height
         vis_full = []
         for _spec, _r, _pos, _quat, u0, v0, a in layers:
             full = np.zeros((H, W), np.float32)
@@ -273,48 +300,55 @@ class SceneRenderer(BodyRenderer):
         for i in range(len(layers) - 1, -1, -1):  # nearest first
             visible[i] = vis_full[i] * transp
             transp = transp * (1.0 - vis_full[i])
-        objects = []
-        for i, (spec, r, pos, quat, _u0, _v0, a) in enumerate(layers):
-            total = float(a.sum())
-            vis = visible[i]
-            frac = float(vis.sum()) / total if total > 0 else 0.0
-            ys, xs = np.nonzero(vis >= cfg.label_coverage)
-            # outer edges of the extreme pixels, OpenCV centres (as
-            # testbed.sensing.camera.VehicleBox)
-            box = (
-                (
-                    float(xs.min()) - 0.5,
-                    float(ys.min()) - 0.5,
-                    float(xs.max()) + 0.5,
-                    float(ys.max()) + 0.5,
-                )
-                if xs.size
-                else (0.0, 0.0, 0.0, 0.0)
+        return img, visible
+
+    def _label(self, layer: tuple, vis: np.ndarray, R_wc: np.ndarray,
+               cam_pos: np.ndarray) -> ObjectLabel:
+        """The label of one layer from its visible coverage ``vis``."""
+        cfg, K = self.cfg, self.K
+        spec, r, pos, quat, _u0, _v0, a = layer
+        total = float(a.sum())
+        frac = float(vis.sum()) / total if total > 0 else 0.0
+        ys, xs = np.nonzero(vis >= cfg.label_coverage)
+        # outer edges of the extreme pixels, OpenCV centres (as testbed.sensing.camera.VehicleBox)
+        box = (
+            (
+                float(xs.min()) - 0.5,
+                float(ys.min()) - 0.5,
+                float(xs.max()) + 0.5,
+                float(ys.max()) + 0.5,
             )
-            small = min(box[2] - box[0], box[3] - box[1]) < cfg.ignore_min_px
-            p_cam = R_wc.T @ (pos - cam_pos)
-            centre = (
-                float(K[0, 0] * p_cam[0] / p_cam[2] + K[0, 2]),
-                float(K[1, 1] * p_cam[1] / p_cam[2] + K[1, 2]),
-            )
-            objects.append(
-                ObjectLabel(
-                    name=spec.name,
-                    class_id=spec.class_id,
-                    box=box,
-                    visible_fraction=frac,
-                    ignore=bool(frac < cfg.ignore_visible_fraction or small or not xs.size),
-                    range_m=float(r),
-                    position=tuple(float(x) for x in pos),
-                    quaternion=tuple(float(x) for x in quat),
-                    centre_px=centre,
-                )
-            )
-        image, q = _camera_effects(rng, img, cfg)
-        return Frame(image, K.copy(), R_wc, cam_pos, objects, q)
+            if xs.size
+            else (0.0, 0.0, 0.0, 0.0)
+        )
+        small = min(box[2] - box[0], box[3] - box[1]) < cfg.ignore_min_px
+        p_cam = R_wc.T @ (pos - cam_pos)
+        centre = (
+            float(K[0, 0] * p_cam[0] / p_cam[2] + K[0, 2]),
+            float(K[1, 1] * p_cam[1] / p_cam[2] + K[1, 2]),
+        )
+        return ObjectLabel(
+            name=spec.name,
+            class_id=spec.class_id,
+            box=box,
+            visible_fraction=frac,
+            ignore=bool(frac < cfg.ignore_visible_fraction or small or not xs.size),
+            range_m=float(r),
+            position=tuple(float(x) for x in pos),
+            quaternion=tuple(float(x) for x in quat),
+            centre_px=centre,
+        )
 
 
-
+def _draw_light(rng: np.random.Generator) -> dict:
+    """TinyRenderer lighting drawn per frame: direction (mostly from above), colour, shading."""
+    return {
+        "lightDirection": (rng.normal(size=3) + np.array([0.0, 0.0, 1.5])).tolist(),
+        "lightColor": rng.uniform(0.85, 1.0, 3).tolist(),
+        "lightAmbientCoeff": float(rng.uniform(0.35, 0.8)),
+        "lightDiffuseCoeff": float(rng.uniform(0.3, 0.8)),
+        "lightSpecularCoeff": float(rng.uniform(0.0, 0.4)),
+    }
 
 
 def _occluder_mask(rng: np.random.Generator, cov: np.ndarray, W: int, H: int) -> np.ndarray:
