@@ -1,8 +1,10 @@
 r"""Synthetic swarms for testing and studying DPI-Mapping (no physics: kinematics and noise).
 
 ``K`` neighbours and one observer fly 3-D random waypoint in the paper's 600 × 600 × 150 m box
-(speeds U[v_min, v_max], 5–20 m/s), steering towards the waypoint with an acceleration of at
-most ``a_max`` = 3 m/s² (an assumption: a multirotor does not turn instantly).
+(speeds U[v_min, v_max], 5–20 m/s; start, waypoints and speeds drawn by the swarm study's
+:class:`~testbed.swarm.mobility.WaypointDraws`), steering towards the waypoint with an
+acceleration of at most ``a_max`` = 3 m/s² (an assumption: a multirotor does not turn
+instantly).
 Every epoch (``dt`` = 0.1 s, a 10 Hz VD) the observer gets:
 
 * **VD P-IDs** of the neighbours it detects (probability ``p_detect``, 360° coverage — an
@@ -33,6 +35,7 @@ import dataclasses
 import numpy as np
 
 from pipeline.pids import ADPID, VDPID, ObserverState, PolarMeasurement
+from testbed.swarm.mobility import WaypointDraws
 
 WINGS = ("quad", "hex", "fixed")
 WING_P = (0.6, 0.3, 0.1)
@@ -105,10 +108,11 @@ class SyntheticSwarm:
     def __init__(self, config: SwarmConfig, rng: np.random.Generator):
         self.c, self.rng = config, rng
         n = config.k + 1
-        self.box = np.array(config.box)
-        self.pos = rng.uniform(0, 1, (n, 3)) * self.box
-        self.wp = rng.uniform(0, 1, (n, 3)) * self.box
-        self.speed = rng.uniform(config.v_min, config.v_max, n)
+        self.draws = WaypointDraws(rng, config.box, config.v_min, config.v_max)
+        self.box = self.draws.box
+        self.pos = self.draws.points(n)
+        self.wp = self.draws.points(n)
+        self.speed = self.draws.speeds(n)
         self.vel = self._towards()
         self.d_ids = [f"10.0.0.{i}" for i in range(n)]
         self.wing = rng.choice(WINGS, n, p=WING_P).tolist()
@@ -131,8 +135,8 @@ class SyntheticSwarm:
         reached = np.linalg.norm(self.wp - self.pos, axis=1) < self.speed * c.dt
         if reached.any():
             k = int(reached.sum())
-            self.wp[reached] = rng.uniform(0, 1, (k, 3)) * self.box
-            self.speed[reached] = rng.uniform(c.v_min, c.v_max, k)
+            self.wp[reached] = self.draws.points(k)
+            self.speed[reached] = self.draws.speeds(k)
         dv = self._towards() - self.vel  # steer towards the waypoint, acceleration-limited
         n = np.linalg.norm(dv, axis=1, keepdims=True)
         self.vel = self.vel + dv * np.minimum(1.0, c.a_max * c.dt / np.maximum(n, 1e-12))

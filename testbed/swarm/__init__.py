@@ -6,6 +6,9 @@
 - :mod:`~testbed.swarm.mac`: the 802.11 DCF of one node (event-driven backoff with freezing).
 - :mod:`~testbed.swarm.network`: nodes, queues, packet records, the upper-layer API.
 - :mod:`~testbed.swarm.beacons`: beacon load at the beacon module's adaptive interval.
+- :mod:`~testbed.swarm.study`, :mod:`~testbed.swarm.simulation` and :mod:`~testbed.swarm.methods`:
+  the EC study's run (swarm, paths, schedule), the shared network simulation of one method,
+  and one strategy class per EC method.
 - :mod:`~testbed.swarm.bianchi` and :mod:`~testbed.swarm.saturation`: Bianchi's saturation
   model and the saturated scenario that validates the MAC against it.
 """

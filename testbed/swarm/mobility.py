@@ -24,6 +24,10 @@ The stationary mean speed of the moving nodes is then ``(v_max − v_min) / ln(v
 (≈ 10.82 m/s for 5–20 m/s) from t = 0 on. ``init="uniform"`` gives the naive start (uniform
 position and speed), kept for comparison only.
 
+The draws of a new leg — a waypoint uniform in the box and a speed uniform in
+``[v_min, v_max]`` — are :class:`WaypointDraws`', shared with the steering random waypoint of
+the feature-level synthetic swarm (:mod:`testbed.experiments.synthetic_swarm`).
+
 Kinematics are exact along each leg: the state is advanced leg by leg (all nodes at once with
 numpy) and positions are interpolated linearly within the current leg. Queries must come in
 non-decreasing time order (the simulator's clock); earlier times raise :class:`MobilityError`.
@@ -99,6 +103,26 @@ def mean_leg_length(box_m: tuple[float, float, float], order: int = 48) -> float
     return float(np.sum(w3 * np.sqrt(d1**2 + d2**2 + d3**2)))
 
 
+class WaypointDraws:
+    """The random waypoint model's draws from ``rng``: waypoints uniform in the box ``box_m``
+    (m, corner at the origin) and leg speeds uniform in ``[v_min, v_max]`` (m/s). Every
+    random-waypoint generator of the testbed takes its waypoints and speeds from here, so one
+    stream of draws gives the same legs whichever consumes it."""
+
+    def __init__(self, rng: np.random.Generator, box_m, v_min: float, v_max: float):
+        self.rng = rng
+        self.box = np.asarray(box_m, dtype=float)
+        self.v_min, self.v_max = v_min, v_max
+
+    def points(self, k: int) -> np.ndarray:
+        """``k`` waypoints ``(k, 3)`` (m) uniform in the box."""
+        return self.rng.random((k, 3)) * self.box
+
+    def speeds(self, k: int) -> np.ndarray:
+        """``k`` speeds ``(k,)`` (m/s) uniform in ``[v_min, v_max]``."""
+        return self.v_min + (self.v_max - self.v_min) * self.rng.random(k)
+
+
 class RandomWaypoint:
     """Random waypoint state of ``n`` nodes; query :meth:`positions` / :meth:`velocities` at t.
 
@@ -112,7 +136,8 @@ class RandomWaypoint:
         self.n = int(n)
         self.config = config
         self._rng = rng
-        self._box = np.asarray(config.box_m, dtype=float)
+        self._draws = WaypointDraws(rng, config.box_m, config.v_min, config.v_max)
+        self._box = self._draws.box
         self._t = 0.0
         self._pos_cache: tuple[float, np.ndarray] | None = None
         self._vel_cache: tuple[float, np.ndarray] | None = None
@@ -122,13 +147,6 @@ class RandomWaypoint:
             self._init_uniform()
 
     # -- initial state -------------------------------------------------------------------------
-    def _uniform_points(self, k: int) -> np.ndarray:
-        return self._rng.random((k, 3)) * self._box
-
-    def _uniform_speeds(self, k: int) -> np.ndarray:
-        c = self.config
-        return c.v_min + (c.v_max - c.v_min) * self._rng.random(k)
-
     def _set_legs(self, start, dest, speed, t_depart) -> None:
         self._start = start
         self._dest = dest
@@ -138,8 +156,8 @@ class RandomWaypoint:
         self._t_leave = self._t_arrive + self.config.pause_s
 
     def _init_uniform(self) -> None:
-        start = self._uniform_points(self.n)
-        self._set_legs(start, self._uniform_points(self.n), self._uniform_speeds(self.n),
+        start = self._draws.points(self.n)
+        self._set_legs(start, self._draws.points(self.n), self._draws.speeds(self.n),
                        np.zeros(self.n))
 
     def _length_biased_legs(self, k: int) -> tuple[np.ndarray, np.ndarray]:
@@ -148,7 +166,7 @@ class RandomWaypoint:
         a_out, b_out, have = [], [], 0
         while have < k:
             m = max(2 * (k - have), 16)
-            a, b = self._uniform_points(m), self._uniform_points(m)
+            a, b = self._draws.points(m), self._draws.points(m)
             keep = self._rng.random(m) * diag < np.linalg.norm(b - a, axis=1)
             a_out.append(a[keep])
             b_out.append(b[keep])
@@ -174,7 +192,7 @@ class RandomWaypoint:
         self._set_legs(start, b, speed, np.zeros(n))
         if paused.any():
             k = int(paused.sum())
-            w = self._uniform_points(k)
+            w = self._draws.points(k)
             self._start[paused] = w
             self._dest[paused] = w
             self._t_arrive[paused] = 0.0
@@ -195,8 +213,8 @@ class RandomWaypoint:
                 return
             k = done.size
             start = self._dest[done]
-            dest = self._uniform_points(k)
-            speed = self._uniform_speeds(k)
+            dest = self._draws.points(k)
+            speed = self._draws.speeds(k)
             t0 = self._t_leave[done]
             self._start[done] = start
             self._dest[done] = dest

@@ -12,7 +12,9 @@ mean-latency reduction against feedback (1 − L_dpi / L_fb; paper 66.54 %), its
 disturbance-rate reduction against broadcast (1 − Dr_dpi / Dr_bc; paper 75.72 %) and against
 feedback (paper 36.29 %), and its hit-rate gain over feedback (Hr_dpi / Hr_fb − 1, paper
 16.14 %; the paper does not say whether its 36.29 % and 16.14 % are relative or in points, so
-both are given), plus the floors of issue 7.
+both are given), plus pass/fail floors: broadcast latency < 10 ms and DPI latency < 20 ms in
+every cell, DPI latency ≥ 60 % below feedback and disturbance rate ≥ 70 % below broadcast on
+average, and DPI's hit rate within 2 points of broadcast in every cell.
 """
 
 from __future__ import annotations

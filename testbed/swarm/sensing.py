@@ -1,7 +1,7 @@
 r"""Feature-level sensing for the swarm study: what each UAV's VD sees and what its AD says.
 
-No images are rendered at this scale: every UAV's **VD** is drawn from the measured (or, where
-not yet measured, documented) performance of our sensor models, vectorised over all
+No images are rendered at this scale: every UAV's **VD** is drawn from the performance of our
+sensor models (:class:`CameraPerformance`, the radar's parameters), vectorised over all
 observer/target pairs at each VD epoch; its **AD** is what the beacons it decoded through the
 simulated network say.
 

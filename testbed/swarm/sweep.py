@@ -32,8 +32,9 @@ from pathlib import Path
 
 from testbed.io import atomic
 from testbed.swarm.errors import SwarmError
+from testbed.swarm.methods import METHODS
 from testbed.swarm.sensing import CameraPerformance, SensingConfig
-from testbed.swarm.study import METHODS, StudyConfig, run_study
+from testbed.swarm.study import StudyConfig, run_study
 from testbed.swarm.trust import AUTH, check_targets
 from testbed.trust.faults import FaultConfig
 
@@ -49,7 +50,7 @@ when the sender's fix was taken as exact does not resume under the current model
 
 AD_SELECTION_MODEL = "beacon-probability"
 """How ``dpi_ad`` selects its beacon-only neighbours under ``select_probability``: by
-P(intended) under :meth:`~testbed.swarm.study.MethodSim.ad_candidates` (written to
+P(intended) under :meth:`~testbed.swarm.methods.DpiAd.ad_candidates` (written to
 ``sweep.json`` for sweeps with ``dpi_ad``: their folders made with the mean rule for those
 neighbours do not resume)."""
 

@@ -1,6 +1,6 @@
-r"""Trust in the swarm study (issue 8): fault injection and authenticated beacons on a run.
+r"""Trust in the swarm study: fault injection and authenticated beacons on a run.
 
-:class:`SwarmTrust` is what one method's simulation (:class:`~testbed.swarm.study.MethodSim`)
+:class:`SwarmTrust` is what one method's simulation (:class:`~testbed.swarm.simulation.MethodSim`)
 calls where each input enters; it is built only when the run's
 :class:`~testbed.swarm.study.StudyConfig` has ``faults`` or ``auth`` set (otherwise the study
 runs exactly as before, draw for draw).

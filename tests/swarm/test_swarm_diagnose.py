@@ -136,7 +136,7 @@ def test_beacon_candidate_covariance_is_the_gnss_error_of_the_relative_state():
     rel_true = np.r_[pj + (t - tb) * vj - ps, vj - vs]
     emp = np.cov((rel_hat - rel_true).T)
     beacon = ADPID("10.0.0.2", tb, pj, sim.gnss.position_cov, vj, sim.gnss.velocity_cov)
-    x, P = sim.ad_candidates([beacon], t)
+    x, P = sim.strategy.ad_candidates([beacon], t)
     assert np.allclose(x[0], np.r_[pj + (t - tb) * vj, vj])
     model_cov = P[0] + sim.gnss.fresh_state_cov
     se = np.sqrt((np.outer(np.diag(model_cov), np.diag(model_cov)) + model_cov**2) / M)
@@ -165,5 +165,5 @@ def test_dpi_ad_selects_a_beacon_only_neighbour_by_probability_like_its_tracks()
                       sim.gnss.position_cov, np.array([12.0, 0, 0]), sim.gnss.velocity_cov)
             mapper = DPIMapper(sim.cfg.mapper)
             mapper.step(t, obs, [], [b])
-            got.append(sim._ad_only(mapper, obs, t) == ["10.0.0.2"])
+            got.append(sim.strategy._ad_only(mapper, obs, t) == ["10.0.0.2"])
         assert got == [at_51, at_60], sp

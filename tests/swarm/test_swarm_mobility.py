@@ -13,6 +13,7 @@ from testbed.swarm.mobility import (
     RandomWaypoint,
     RandomWaypointConfig,
     StaticPositions,
+    WaypointDraws,
     mean_leg_length,
     stationary_mean_speed,
 )
@@ -146,3 +147,25 @@ def test_bad_queries_raise() -> None:
         RandomWaypoint(0, RandomWaypointConfig(), np.random.default_rng(0))
     with pytest.raises(MobilityError):
         StaticPositions(np.zeros((3, 2)))
+
+
+def test_every_random_waypoint_takes_its_legs_from_the_shared_draws() -> None:
+    # One stream of draws, three consumers: the bare draws, the naive-start random waypoint
+    # (start, destination, speed) and the synthetic swarm (position, waypoint, speed) read the
+    # same numbers from the same seed.
+    from testbed.experiments.synthetic_swarm import SwarmConfig, SyntheticSwarm
+
+    box, n = (600.0, 600.0, 150.0), 9
+    d = WaypointDraws(np.random.default_rng(5), box, 5.0, 40.0)
+    p, w, s = d.points(n), d.points(n), d.speeds(n)
+    assert np.all((p >= 0) & (p <= np.array(box))) and np.all((s >= 5.0) & (s <= 40.0))
+    mob = RandomWaypoint(n, RandomWaypointConfig(v_max=40.0, init="uniform"),
+                         np.random.default_rng(5))
+    np.testing.assert_array_equal(mob.positions(0.0), p)
+    np.testing.assert_allclose(mob.speeds(0.0), s, rtol=1e-12)  # |v| recomputed from the leg
+    np.testing.assert_allclose(mob.velocities(0.0) / s[:, None],
+                               (w - p) / np.linalg.norm(w - p, axis=1)[:, None], rtol=1e-12)
+    sw = SyntheticSwarm(SwarmConfig(k=n - 1, v_max=40.0), np.random.default_rng(5))
+    np.testing.assert_array_equal(sw.pos, p)
+    np.testing.assert_array_equal(sw.wp, w)
+    np.testing.assert_array_equal(sw.speed, s)

@@ -2,11 +2,13 @@
 timing bounds from 802.11a airtimes computed here from the standard's formula, determinism."""
 
 import math
+import re
 
 import numpy as np
 import pytest
 
 from testbed.errors import ConfigError
+from testbed.swarm.methods import METHODS, DpiMethod, FeedbackMethod, UnknownMethodError
 from testbed.swarm.mobility import RandomWaypoint, RandomWaypointConfig
 from testbed.swarm.study import (
     EC_MSDU_BYTES,
@@ -18,7 +20,7 @@ from testbed.swarm.study import (
     Swarm,
     run_study,
 )
-from testbed.swarm.sweep import jsonable
+from testbed.swarm.sweep import SweepError, SweepSpec, jsonable
 
 
 def airtime_us(msdu: int, rate: int = 6) -> float:
@@ -135,3 +137,26 @@ def test_select_probability_must_be_a_probability_or_none(p):
     with pytest.raises(ConfigError, match="select_probability"):
         StudyConfig(select_probability=p)
     assert StudyConfig(select_probability=None).select_probability is None
+
+
+@pytest.mark.parametrize("name", list(METHODS))
+def test_every_registered_method_builds_its_strategy_and_runs(name):
+    sim, row = _scripted(name)
+    assert type(sim.strategy) is METHODS[name] and row["method"] == name
+    assert row["messages"] == 1 and row["ri"] + row["ni"] == 1  # node 1, the one intended
+    # only the DPI strategies map; only the feedback ones exchange queries and replies
+    assert (sim.stats["mapper_steps"] > 0) == isinstance(sim.strategy, DpiMethod)
+    assert (row["feedback_replies"] > 0) == isinstance(sim.strategy, FeedbackMethod)
+
+
+def test_an_unknown_method_is_a_typed_error_everywhere():
+    cfg = StudyConfig(uavs=5, duration_s=1.0, methods=("broadcast",), ec_per_s=1)
+    sw = Swarm(LinearMotion(P0, V), ["quad"] * 5, ["black"] * 5, [(1.5, 0)],
+               tuple(np.random.SeedSequence(7).spawn(4)))
+    with pytest.raises(UnknownMethodError, match=re.escape("unknown ['dpi_x'], choose from")):
+        MethodSim(cfg, sw, "dpi_x")
+    assert issubclass(UnknownMethodError, ConfigError) and issubclass(ConfigError, ValueError)
+    with pytest.raises(ConfigError, match=re.escape("study.methods: unknown ['dpi_x']")):
+        StudyConfig(methods=("dpi", "dpi_x"))
+    with pytest.raises(SweepError, match=re.escape("sweep.methods: unknown ['dpi_x']")):
+        SweepSpec(uavs=(10,), max_speeds=(20.0,), runs=1, duration_s=1.0, methods=("dpi_x",))
