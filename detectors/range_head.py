@@ -233,8 +233,8 @@ def ln_shape_factor(geom: BoxGeometry, range_m: float, span_m: float) -> float:
 # -- network ------------------------------------------------------------------------------------
 @dataclasses.dataclass(frozen=True)
 class HeadConfig:
-    """Network widths (ASSUMPTION: the smallest setting tried that was not limited by capacity
-    on the validation split; ≈ 40 k parameters)."""
+    """Network widths (ASSUMPTION: a small network, ≈ 40 k parameters, whose validation error is
+    not limited by its capacity)."""
 
     widths: tuple[int, ...] = (12, 16, 24, 32, 32, 48)
     hidden: int = 48

@@ -78,7 +78,8 @@ def default_distractors() -> tuple[TargetSpec, ...]:
 @dataclasses.dataclass(frozen=True)
 class SynthConfig:
     """Generator settings. Every value here is an ASSUMPTION chosen for domain randomisation,
-    except the camera (H20 wide, DESIGN.md) and the range interval (the issue: 3–80 m)."""
+    except the camera (the DJI Zenmuse H20 wide camera) and the range interval (3–80 m, the
+    ranges the detector must cover)."""
 
     width: int = 640
     height: int = 480

@@ -54,8 +54,8 @@ from testbed.io.paths import DETECTORS_DIR
 WING_HEAD_PATH = DETECTORS_DIR / "wing_head.pt"
 SHIPPED_WING_HEADS: tuple[Path, ...] = (WING_HEAD_PATH,)
 """The second stage that ``load_wing("auto")`` uses: these heads, combined if several (one
-head, trained with the hard targets drawn three times; chosen on the validation split over
-ensembles with the earlier heads, MODEL_CARD)."""
+head, trained with the hard targets drawn three times per epoch; chosen on the validation
+split, ``assets/detectors/MODEL_CARD.md``)."""
 WING_FORMAT = "dpi-testbed-wing-head/2"  # /2: background and refinement outputs
 WING_FORMATS = (WING_FORMAT, "dpi-testbed-wing-head/1")  # /1: airframe classes only
 N_APPEARANCE_GEOM = N_GEOM - len(CLASS_NAMES)  # the geometry without the class one-hot

@@ -65,9 +65,8 @@ HISTORY_COLUMNS = ["epoch", "lr", "train_loss", "train_box_loss", "val_loss", "v
 class WingTrainConfig:
     """Recipe (ASSUMPTIONS chosen on the validation split, not on held-out frames)."""
 
-    # 40 epochs with hard_repeat 3 (4 800 steps): 16 epochs left the classes-only head
-    # under-fitted (train and validation CE alike, 0.112 / 0.119); 48 epochs without repeats
-    # (4 128 steps) gave AP50 at 3–40 m 0.937 on a 2000-frame validation split (seed 202).
+    # 40 epochs with hard_repeat 3 (4 800 steps): fewer epochs under-fit (train and validation
+    # loss alike); the validation comparison is on the detector results page.
     epochs: int = 40
     batch_size: int = 128
     lr: float = 3e-3
@@ -80,9 +79,8 @@ class WingTrainConfig:
     tail: tuple[float, float] | None = (0.4, 2.5)  # None: the measured noise as it is
     box_weight: float = 1.0
     # Each target that is not clean (truncated by the frame edge or < 95 % visible) is drawn
-    # this many times per epoch (1: once, like every other sample). 18 of the 23 wrong wing
-    # types left at 3–40 m on validation were on cut targets. Validation AP50 at 3–40 m:
-    # 1 → 0.937 (48 epochs), 3 → 0.947, 5 → 0.943 (40 epochs each; MODEL_CARD).
+    # this many times per epoch (1: once, like every other sample): most wrong wing types at
+    # 3–40 m on validation are on such cut targets.
     hard_repeat: int = 3
     net: WingConfig = dataclasses.field(default_factory=WingConfig)
 
@@ -97,10 +95,8 @@ class WingTrainConfig:
 
     @classmethod
     def classes_only(cls, **kw) -> WingTrainConfig:
-        """The recipe of an earlier classifier (``wing_classifier.pt``, shipped beside the
-        second stage until it was replaced; in the git history): 48 epochs, airframe
-        classes only (no background output or samples, no refinement) and the measured box
-        noise without the heavier tail."""
+        """A classifier-only recipe: 48 epochs, airframe classes only (no background output or
+        samples, no refinement) and the measured box noise without the heavier tail."""
         kw = {"epochs": 48, "hard_repeat": 1, **kw}
         return cls(tail=None, net=WingConfig(background=False, refine=False), **kw)
 

@@ -8,11 +8,11 @@ measurement rows to track columns; unmatched measurements start tracks.
 * :class:`CosineAssociator` — the paper's rule (eq. 6), read as "most similar": the cosine
   *distance* ``1 − cos(y_k, h_j)`` is the cost, pairs beyond ``gate`` are not associated, and
   conflicts (two measurements choosing one track, which the paper leaves open) are settled
-  greedily, most similar pair first. It looks at bearing only (DESIGN.md).
+  greedily, most similar pair first. It looks at bearing only: the cosine of two relative
+  positions ignores their ranges.
 * :class:`MahalanobisAssociator` — the improvement: ``d² = νᵀ S⁻¹ ν`` with ``ν = y − h`` and
   ``S = Ph + R``, gated at the χ²₃ quantile ``gate_probability`` (default 0.99999 → 25.90; the
-  wide gate and the cost below were chosen by measurement in
-  :mod:`testbed.experiments.mapping_study`),
+  wide gate and the cost below are compared in :mod:`testbed.experiments.mapping_study`),
   and a global minimum-sum assignment (``linear_sum_assignment``) of the negative Gaussian
   log-likelihood ``d² + ln det S`` (up to constants) over the gated pairs — a GNN tracker as
   in Stone Soup, DeepSORT's gated matching without the appearance term. (Plain Σ d² favours

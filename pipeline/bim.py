@@ -19,8 +19,7 @@ competition and their objects are reported unmatched (same result, no infinite a
 
    The paper increment uses the competitors' spread, not the bidder's own alternatives, so when
    two bats value an object alike its price creeps up by ≈ αε per bid: the number of bids grows
-   with (cost range)/(αε) (a 140×140 matrix with costs spanning 1…10⁶ takes ~2 s; the auction
-   increment 0.3 ms).
+   with (cost range)/(αε), so it is slow on costs that span several decades.
 
    Both terminate: every bid raises a price by ≥ αε, an object never bid on keeps price 0, and a
    bat only bids on ``j`` while ``c(i, j) + p_j`` ≤ its cost to an unheld object, so prices stay
@@ -34,13 +33,10 @@ competition and their objects are reported unmatched (same result, no infinite a
 
 ``gate``: a pair above it (or ``inf``) is left unmatched; such entries cost ``gate`` inside the
 auction, so leaving a P-ID unmatched is never worse than forcing a pair beyond the gate.
-The default increment is ``"auction"``, chosen by measurement (``python -m
-testbed.experiments.bim_study``;
-bench ``pipeline.bim_gaps``): over 1000 random 20×20 instances, costs U[1, 10], the mean f1 gap
-to ``linear_sum_assignment`` is 0.008 % without and 0.84 % with the exchange step, against
-22.7 % / 7.96 % for the paper increment. The exchange step lowers the mean worst cost
-(3.091 → 3.017) and f2 (0.1232 → 0.1202) for the price of that f1. Compiled with numba
-(``cache=True``); at K = 140 BIM takes ≈ 0.4× the time of ``linear_sum_assignment``.
+The default increment is ``"auction"``: its f1 stays close to ``linear_sum_assignment``'s
+while the paper increment's does not (``python -m testbed.experiments.bim_study`` compares
+them). The exchange step trades a little f1 for a lower worst cost and spread (f2), as the paper
+intends. Compiled with numba (``cache=True``).
 """
 
 from __future__ import annotations

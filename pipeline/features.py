@@ -1,6 +1,6 @@
 r"""Feature extractors (paper Remark 1: any distinguishable feature) and the per-feature D.
 
-The paper's D is the cosine of two feature vectors. Used literally it fails (DESIGN.md): the
+The paper's D is the cosine of two feature vectors. Used literally it fails: the
 cosine of scalars is ±1, of position vectors ignores range, and values ≤ 0 break the harmonic
 mean. Decided here — each feature is made a vector whose cosine is a similarity in (0, 1]:
 

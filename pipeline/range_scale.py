@@ -25,8 +25,8 @@ unregistered one (k̂ = 0, P = σ_k²).
 This is a *decoupled* (two-stage) bias estimate (Friedland, IEEE TAC 1969): ``k`` learns only
 from VD-versus-RSSI comparisons, not from the tracker's innovations. Estimated jointly in the
 track filter instead, ``e^k·r`` is pinned by 30 Hz VD while every range innovation (a
-manoeuvre the CV model lags, for instance) is split between range and scale: in the replay the
-joint estimate of ``k`` drifted by −0.06 within a second between beacons. Approximations: one
+manoeuvre the CV model lags, for instance) is split between range and scale, so the joint
+estimate of ``k`` drifts between beacons. Approximations: one
 scale per source, common to all targets (exact for the calibration part and for one neighbour,
 as in the replay; in a swarm it tracks the mean bias over the mapped neighbours), and the
 registration's error is not correlated with the track's.

@@ -1,84 +1,48 @@
-r"""Spoofing detection: AD P-IDs that what the observer sees does not confirm (issue 8).
+r"""Spoofing detection: AD P-IDs that what the observer sees does not confirm.
 
 "Communicate with what you see": a beacon is trusted only while the observer's VD can vouch for
 it. :class:`SpoofDetector` is an optional component of :class:`~pipeline.mapper.DPIMapper`
-(``DPIMapper(spoof_detector=SpoofDetector(visibility))``). The mapper hands it every accepted
-beacon and, once per step, the claims, this epoch's VD points and the current mapping; a flagged
-D-ID is kept out of BIM (never enters the D-ID ⇄ P-ID table), is taken off any track holding it,
-its beacons are not fused, and :meth:`~pipeline.mapper.DPIMapper.select` never returns it (no EC
-unicast reaches it).
+(``DPIMapper(spoof_detector=SpoofDetector(visibility))``). A flagged D-ID never enters the
+D-ID ⇄ P-ID table, is taken off any track holding it, its beacons are not fused, and
+:meth:`~pipeline.mapper.DPIMapper.select` never returns it (no EC unicast reaches it).
+Three rules, each with a threshold derived from a false-alarm budget (:class:`SpoofConfig`):
 
-Three rules, each with its threshold derived from a false-alarm budget
-(:class:`SpoofConfig`):
+**Unconfirmed** (ghost). The latest beacon of a D-ID is extrapolated to ``t`` (claim
+``p + v τ``, covariance ``C + τ² C_v + (½ a_max τ²)² I``); the visibility model gives the
+probability ``Pd`` that the VD detects a vehicle there (0 outside every sensor's FOV shrunk by
+a 3σ margin, or behind a nearer track). The claim is *confirmed* when a VD point lies inside
+its χ²₃ gate ``confirm_probability``. An honest vehicle misses a run of expected epochs with
+probability ``Π (1 − Pd_k)``; the D-ID is flagged when that product is ``≤ α`` and the run
+holds at least ``n_min = ⌈min_unconfirmed_time / epoch_period⌉`` epochs (``Pd = 0`` epochs
+are neutral). Such a run starts at most once per epoch, so ``α = false_alarm_per_s ·
+epoch_period`` bounds the honest false alarms per vehicle-second in view.
 
-**Unconfirmed** (ghost). Each epoch the latest beacon of a D-ID is extrapolated to ``t``
-(claim ``p + v τ``, covariance ``C + τ² C_v + (½ a_max τ²)² I``). The visibility model gives
-the probability ``Pd`` that the VD would detect a vehicle at the claim (0 outside every sensor's
-FOV and range shrunk by a 3σ margin of the claim, or behind a nearer track). The claim is
-*confirmed* when some VD point lies inside the χ²₃ gate ``confirm_probability`` of it
-(covariance claim + VD). Over a run of consecutive expected-but-unconfirmed epochs
-(``Pd > 0``; epochs with ``Pd = 0`` are neutral) an honest vehicle is missed with probability
-``Π (1 − Pd_k)``; the D-ID is flagged when that product is ``≤ α`` **and** the run holds at
-least ``n_min = ⌈min_unconfirmed_time / epoch_period⌉`` epochs. With independent misses a run
-that long starts at most once per epoch, so honest false alarms occur at most
-``α / epoch_period`` per vehicle-second in view: ``α = false_alarm_per_s · epoch_period``.
-Defaults: budget 1e-4 /s (ten times below the 1e-3 /s floor, the rest is margin for the
-gate's own misses and manoeuvres), 10 Hz → α = 1e-5; with Pd = 0.95 this takes
-N = ⌈ln α / ln 0.05⌉ = 4 misses, raised to n_min = 5 (0.5 s); with Pd = 0.7 (camera
-at 40–80 m) N = 10.
+**Liar** (position-shifting). For a D-ID with a VD point this epoch (its track's, or, when it
+is not mapped, the confirming point of smallest NIS) the residual ``claim − VD point`` and
+``S = C_claim + R_vd`` are kept for ``liar_window`` seconds; the D-ID is flagged when the mean
+residual's Mahalanobis distance exceeds the χ²₃ quantile ``liar_probability``. An honest
+residual is GNSS error plus VD noise, so its statistic is at most χ²₃. Limit: the GNSS bias
+is persistent (Gauss–Markov), so a constant offset of a few σ cannot be told from an honest
+bias of that size (detection ``ncx2.sf(χ²₃(p), 3, k²)`` at ``k σ``). A mapped pair whose
+single-epoch residual fails the confirmation gate is *vetoed* (:attr:`SpoofDetector.vetoed`):
+the mapper takes the D-ID off the track and the unconfirmed rule handles it.
 
-**Liar** (position-shifting). For a D-ID mapped to a track that has a VD point this epoch the
-residual ``claim − VD point`` and its covariance ``S = C_claim + R_vd`` are kept for the last
-``liar_window`` seconds; the D-ID is flagged when at least ``liar_min_samples`` are held and the
-mean residual's Mahalanobis distance ``r̄ᵀ S̄⁻¹ r̄`` exceeds the χ²₃ quantile
-``liar_probability``. An honest residual is the sender's GNSS error (bias + white noise), whose
-covariance is the reported ``C``, plus VD noise: averaging can only shrink its covariance below
-``S̄``, so an honest vehicle's statistic is at most χ²₃ and exceeds the gate in at most
-``1 − liar_probability`` of the time. **Limit**: the GNSS bias is persistent (Gauss–Markov,
-τ ≈ 100 s), so a liar's constant offset ``k σ`` is indistinguishable from an honest bias of
-the same size: even the Neyman–Pearson test with a known offset direction detects at most
-``Φ(k − z_α)`` where α is the share of honest vehicles that may be flagged at a time (k = 3,
-α = 1e-3: 0.46; 95 % needs k ≥ 4.7). This χ²₃ test (direction unknown) detects with
-probability ``ncx2.sf(χ²₃(0.999), 3, k²)`` when the VD point is precise: 0.23 at 3σ, 0.59 at
-4σ, 0.88 at 5σ, 0.985 at 6σ (less where VD noise adds to ``S``).
+**Jump** (D-ID thief, restamped replay). Consecutive beacons ``a``, ``b`` of one D-ID must be
+kinematically consistent. With both velocities, ``Δ = p_b − p_a − ½ (v_a + v_b) Δt`` with
+covariance ``G + ¼ Δt² (C_va + C_vb) + (¼ a_jump Δt²)² I`` (the trapezoid rule is off by at
+most ``a_jump Δt² / 4`` for ``|accel| ≤ a_jump``); otherwise ``Δ = p_b − p_a − v_a Δt`` with
+``G + Δt² C_v + (½ a_jump Δt²)² I``. ``G = C_a + C_b``, or, when both beacons carry the GNSS
+bias/white split, only what does not cancel between two fixes of one receiver:
+``W_a + W_b + 2 σ_b² (1 − e^{−Δt/τ})`` with ``τ = jump_bias_tau``. Flagged when
+``Δᵀ S⁻¹ Δ`` exceeds the χ²₃ quantile ``jump_probability``: two senders of one D-ID at
+different places alternate and jump at every switch.
 
-A mapped pair whose single-epoch residual fails the confirmation gate is not liar evidence:
-the detector *vetoes* that mapping (:attr:`SpoofDetector.vetoed`) and the mapper takes the D-ID
-off the track; a liar whose offset is that large is left without a confirming VD point where it
-claims to be and the unconfirmed rule flags it.
-
-**Jump** (D-ID thief, restamped replay). Consecutive beacons of one D-ID must be kinematically
-consistent: beacon ``b`` at ``t_b`` against the previous ``a`` at ``t_a``. When both carry a
-velocity, the trapezoid prediction ``Δ = p_b − p_a − ½ (v_a + v_b)(t_b − t_a)``, covariance
-``G + ¼ (t_b − t_a)² (C_va + C_vb) + (¼ a_jump (t_b − t_a)²)² I``: for any path with
-``|accel| ≤ a_jump`` the trapezoid rule is off by at most ``a_jump Δt² / 4`` (the worst case
-accelerates for half the gap and brakes for the other half), half the constant-velocity
-bound, and a second sender's own velocity enters the prediction (a thief tested against a
-fix a lost beacon left 2 s old is caught at its first beacon); otherwise with ``a``'s velocity,
-``Δ = p_b − p_a − v_a (t_b − t_a)``, covariance
-``G + (t_b − t_a)² C_v + (½ a_jump (t_b − t_a)²)² I``. ``G = C_a + C_b``, or — when both
-beacons carry the GNSS bias/white split (``bias_sigma``, ``white_sigma``) — only the parts that
-do not cancel between two fixes of one receiver, ``W_a + W_b + 2 σ_b² (1 − e^{−Δt/τ})``
-(``jump_bias_tau`` = 30 s, shorter than any GNSS bias correlation time we model, so the drift
-is over- rather than under-stated); the D-ID is flagged when
-``Δᵀ S⁻¹ Δ`` exceeds the χ²₃ quantile ``jump_probability`` (1 − 1e-7: at 1 Hz beacons an honest
-vehicle trips it once in 10⁷ s). Two senders of one D-ID at different places (a thief; a
-replayer re-stamping old fixes) alternate and jump at every switch.
-
-The liar test of a D-ID that is not mapped (or flagged, hence kept out of the table) uses the
-VD point that confirms its claim (smallest NIS), so a flagged liar keeps being tested.
-
-**Clearing**. A flag clears when no rule that fired on the D-ID has fired for ``clear_after``
-seconds (``jump_clear_after`` for the jump rule; doubled for each earlier flag of the same
-D-ID, at most ``clear_after_max``) and each has since seen ``clear_confirmations`` pieces of
-consistent evidence (VD confirmations for the unconfirmed rule, mean residuals inside the
-clearing gate for the liar rule, consecutive beacons inside the clearing gate for the jump
-rule: a near thief whose switches fall between the two gates restarts the count), **and** the
-last ``clear_confirmations`` liar tests of the D-ID, whichever rule flagged it, fell inside
-the stricter clearing gate (``clear_probability`` = 0.9; hysteresis: a claim that only just
-passes the confirmation gate does not earn trust back). So an honest vehicle whose beacons
-were once wrong recovers, and a ghost that is never seen stays flagged. State of a D-ID the
-mapper forgets is dropped.
+**Clearing**. A flag clears when none of its rules has fired for ``clear_after`` seconds
+(``jump_clear_after`` for the jump rule; doubled per earlier flag of the D-ID, at most
+``clear_after_max``), each has since seen ``clear_confirmations`` pieces of consistent
+evidence, and the last liar tests fell inside the stricter ``clear_probability`` gate
+(hysteresis). An honest vehicle once wrong recovers; a ghost never seen stays flagged. State
+of a D-ID the mapper forgets is dropped.
 
 Frames: world ENU [m, m/s], angles [rad]. Sensor angles are relative to the observer's heading
 (azimuth, counter-clockwise) and the local level (elevation).
@@ -195,11 +159,12 @@ class SpoofConfig:
     """Thresholds of :class:`SpoofDetector` (the module docstring derives them).
 
     ``false_alarm_per_s``: design budget of the unconfirmed rule per honest vehicle-second in
-    view (1e-4, ten times below the 1e-3 floor of issue 8). ``epoch_period`` [s]: VD epoch
-    (0.1 s, the synthetic swarm's 10 Hz). ``min_unconfirmed_time`` [s]: shortest unconfirmed run
-    that flags (0.5 s, issue 8). ``confirm_probability``: χ²₃ gate of a VD confirmation
-    (0.9999, the mapper's beacon gate). ``a_max`` [m/s²]: acceleration margin of a claim's
-    extrapolation (5 m/s², an assumption above the synthetic swarm's 3 m/s²).
+    view (1e-4, ten times below the required 1e-3 /s; the rest is margin for the gate's own
+    misses and manoeuvres). ``epoch_period`` [s]: VD epoch (0.1 s, the synthetic swarm's 10 Hz).
+    ``min_unconfirmed_time`` [s]: shortest unconfirmed run that flags (0.5 s).
+    ``confirm_probability``: χ²₃ gate of a VD confirmation (0.9999, the mapper's beacon gate).
+    ``a_max`` [m/s²]: acceleration margin of a claim's extrapolation (5 m/s², an assumption
+    above the synthetic swarm's 3 m/s²).
     ``liar_window`` [s], ``liar_min_samples``, ``liar_probability`` (0.999: ≤ 0.1 % of the time
     per honest vehicle). ``jump_probability`` (1 − 1e-7) and ``jump_a_max`` [m/s²] (10 m/s²: an
     aggressive multirotor manoeuvre, an assumption). ``clear_after`` [s] (3 s) and

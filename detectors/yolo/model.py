@@ -34,8 +34,8 @@ class ModelConfig:
     ``width`` scales the channel counts (64·width at the stem ... 1024·width at stride 32 in
     YOLOX); ``depth`` scales the number of bottlenecks per CSP block (3, 9, 9, 3 at depth 1).
     The defaults are our own "pico" setting, smaller than YOLOX-Nano (width 0.25, depth 0.33),
-    chosen for the ≤ 15 ms latency budget at 640×480 on two CPU threads (measured by
-    ``dpi-testbed bench --only detector``). ``depthwise`` uses depthwise-separable 3×3 convolutions
+    chosen for a ≤ 15 ms latency budget at 640×480 on two CPU threads (``dpi-testbed bench
+    --only detector`` times it). ``depthwise`` uses depthwise-separable 3×3 convolutions
     as YOLOX-Nano does.
     """
 

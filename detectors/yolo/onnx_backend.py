@@ -46,9 +46,7 @@ def open_session(path: str | Path, threads: int):
     """An ONNX Runtime CPU session of the graph at ``path`` with ``threads`` intra-op threads
     (one inter-op thread) that do not spin while idle; :class:`WeightsError` for bad
     ``threads``. Spinning threads of one session (ONNX Runtime's default) starve the next
-    one, or torch, on a small CPU. In one script run on this 2-core machine (not a bench row),
-    detector and second stage in two 2-thread sessions took 37.6 ms per frame with spinning
-    and 12.0 ms without; the detector alone 9.1 ms either way."""
+    one, or torch, on a small CPU."""
     ort = _require_onnxruntime()
     check_threads(threads, "ONNX backend")
     so = ort.SessionOptions()

@@ -1,7 +1,7 @@
 """YOLOv5n's network (the v6.0 layout of ``yolov5n.yaml``: width 0.25, depth 0.33), for latency
 comparison on this machine only.
 
-The issue quotes YOLOv5n at ≈ 45 ms per 640 px frame on a larger CPU; this module lets
+YOLOv5n's published CPU latency comes from a larger CPU; this module lets
 ``dpi-testbed bench --only detector`` time that architecture beside ours in the same process, on
 the same 640×480 input. The weights are random (nothing is downloaded; latency does not depend on
 the values), so it detects nothing. Built from our own blocks, which are YOLOv5's: ``ConvBNAct``

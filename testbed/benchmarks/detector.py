@@ -19,7 +19,8 @@ Rows (``dpi-testbed bench --only detector``):
 - ``detector.latency_vs_yolov5n``: our network alone (fused, no decode or NMS) on one rendered
   640×480 frame, against YOLOv5n's architecture (:mod:`detectors.yolo.yolov5n_arch`, random
   weights, fused, 2 classes) on the same input in the same process, 1 and 2 threads: the
-  comparison the issue asks for, on this machine rather than YOLOv5's quoted 45 ms.
+  latency comparison with YOLOv5n on this machine rather than on the CPU of its published
+  figure.
 - ``detector.render``: median ms per synthetic training frame (render + background + effects).
 """
 

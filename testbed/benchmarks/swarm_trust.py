@@ -1,5 +1,5 @@
-"""Cost of authenticated beacons in the swarm EC study (issue 8 floor: the real-time factor with
-authentication within 20 % of without).
+"""Cost of authenticated beacons in the swarm EC study: the real-time factor with authentication
+against without (the budget is 20 %).
 
 One ``dpi`` run of :func:`testbed.swarm.study.run_study` at 40 UAVs (max speed 60 m/s: the
 fastest cell, most beacons) per variant — ``auth`` none (baseline: the fix handed over as an
@@ -9,7 +9,7 @@ same seed,
 so every variant simulates the same swarm. The variants are interleaved round by round (a shared
 machine's load drifts alike for all) and each value is the median over the rounds of wall seconds
 per simulated second (warm-up and drain included); the note gives the CPU-time median too.
-``ratio`` is against ``none`` (the issue's "without authentication"); ``extra.ratio_vs_unsigned``
+``ratio`` is against ``none`` (without authentication); ``extra.ratio_vs_unsigned``
 against the unsigned wire (the cost of the signatures alone).
 """
 

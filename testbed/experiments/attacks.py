@@ -1,4 +1,4 @@
-r"""Attack scenarios on the synthetic swarm (feature level) and their scoring (issue 8).
+r"""Attack scenarios on the synthetic swarm (feature level) and their scoring.
 
 :class:`AttackedSwarm` wraps :class:`~testbed.experiments.synthetic_swarm.SyntheticSwarm`: the
 observer's VD is

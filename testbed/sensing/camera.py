@@ -117,8 +117,9 @@ def gl_projection_matrix(
     j = (y_ndc + 1)·H/2, then flips rows, so image column u = i and row v = H − 1 − j. Requiring
     u = fx·X/Z + cx and v = fy·Y/Z + cy gives P00 = 2fx/W, P02 = 1 − 2(cx + 0)/W,
     P11 = 2fy/H, P12 = 2(cy + 1)/H − 1 (the shifts :data:`TINY_U_SHIFT`, :data:`TINY_V_SHIFT`).
-    Checked by ``tests/test_camera_render.py``: a rendered box's mask equals, pixel for pixel, the
-    mask of pixel-centre rays (from K) that hit it. Depth rows are the standard perspective ones.
+    Checked by ``tests/sensing/test_camera_render.py``: a rendered box's mask equals, pixel for
+    pixel, the mask of pixel-centre rays (from K) that hit it. Depth rows are the standard
+    perspective ones.
     """
     fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
     P = np.zeros((4, 4))
@@ -343,7 +344,7 @@ def render(
     rgba = np.asarray(rgba, dtype=np.uint8).reshape(height, width, 4)
     zbuf = np.asarray(zbuf, dtype=np.float32).reshape(height, width)
     seg_arr = np.asarray(seg, dtype=np.int32).reshape(height, width) if segmentation else None
-    # cv2's SIMD channel drop is ~40× faster than numpy's strided copy of rgba[..., :3].
+    # cv2's SIMD channel drop is much faster than numpy's strided copy of rgba[..., :3].
     return (cv2.cvtColor(rgba, cv2.COLOR_RGBA2RGB) if rgb else rgba), zbuf, seg_arr
 
 

@@ -1,7 +1,7 @@
 """CSM (circular-scanning millimetre-wave) radar noise model with PyBullet occlusion.
 
 The radar sits at the observer's centre and reports, once per scan, unlabelled detections in the
-observer's local level frame (ENU axes at the observer; DESIGN.md):
+observer's local level frame (ENU axes at the observer, the frame of every relative measurement):
 
     r = |p|,   θ = atan2(p_y, p_x),   φ = asin(p_z / r),   v_r = (v_t − v_o)·p / r
 
@@ -70,10 +70,10 @@ class RadarConfig:
     """CSM radar parameters (degrees in the config, radians inside; all assumptions)."""
 
     min_range_m: float = 1.0  # near blind zone (assumption)
-    max_range_m: float = 30.0  # ≈ 30 m (DESIGN.md: CSM radar "up to ≈ 30 m")
+    max_range_m: float = 30.0  # assumption: a short-range CSM radar reaching ≈ 30 m
     elevation_min_deg: float = -15.0  # limited elevation FOV (assumption: ±15°)
     elevation_max_deg: float = 15.0
-    update_hz: float = 10.0  # ≈ 10 Hz scan rate (DESIGN.md)
+    update_hz: float = 10.0  # ≈ 10 Hz scan rate (assumption)
     sigma_range_m: float = 0.10  # assumption (FMCW range resolution of a few dm)
     sigma_azimuth_deg: float = 1.0  # assumption
     sigma_elevation_deg: float = 2.0  # assumption: coarser in elevation

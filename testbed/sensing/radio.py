@@ -45,7 +45,7 @@ def free_space_loss_db(distance_m: float, carrier_hz: float) -> float:
 class LogDistanceChannel:
     """Log-distance path loss with log-normal shadowing (all fields documented with sources).
 
-    Defaults describe an 802.11a link (the 802.11a timing the network model uses, DESIGN.md) in
+    Defaults describe an 802.11a link (the 802.11a timing the network model uses) in
     air-to-air line of sight:
 
     - ``tx_power_dbm`` = 20 dBm (100 mW): assumption — a typical 5 GHz Wi-Fi radio; below the
@@ -54,8 +54,8 @@ class LogDistanceChannel:
     - ``reference_loss_db``: ``None`` → Friis free-space loss at d0 = 1 m and ``carrier_hz``
       (46.7 dB at 5.18 GHz), so P0 ≈ −26.7 dBm. Give a number to override (e.g. from a
       calibration fit, :mod:`testbed.sensing.rssi_ranging`).
-    - ``exponent`` n = 2.0: free space; air-to-air LOS measurements report n ≈ 2–2.5
-      (DESIGN.md). Assumption within that range.
+    - ``exponent`` n = 2.0: free space; published air-to-air LOS measurements report
+      n ≈ 2–2.5. Assumption within that range.
     - ``shadowing_sigma_db`` = 5/√10 ≈ 1.58 dB: the paper's RSSI standard deviation (its §V,
       after EV-Loc).
     - ``sensitivity_dbm`` = −82 dBm: IEEE 802.11-2016 Table 17-18, minimum input sensitivity at

@@ -19,9 +19,10 @@ PyBullet's default link damping (0.04 linear and angular) is switched off: it wo
 unmodelled drag; the airframe's linear drag is the only one. The URDF is loaded with
 ``URDF_USE_INERTIA_FROM_FILE`` (otherwise PyBullet recomputes the inertia from the collision
 shapes). Torque frames: older PyBullet swapped ``LINK_FRAME`` and ``WORLD_FRAME`` in
-``applyExternalTorque`` for the base (bullet3 issue #1949, fixed by PR #3950); we rotate the torque
-into the world frame ourselves and ``tests/test_flight_physics.py`` checks the yaw sign on an
-upright and a tilted body. Everything is deterministic: no random draws.
+``applyExternalTorque`` for the base (github.com/bulletphysics/bullet3/issues/1949, fixed
+upstream in pull request 3950); we rotate the torque into the world frame ourselves and
+``tests/sim/test_flight_physics.py`` checks the yaw sign on an upright and a tilted body.
+Everything is deterministic: no random draws.
 
 The reference is sampled at ``world.time - t0``, where ``t0`` is the world time when it was set
 (the constructor's ``reference`` starts at construction), so a trajectory's own clock starts at 0.

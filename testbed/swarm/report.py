@@ -89,12 +89,13 @@ def compare(cells: Sequence[dict], dpi: str = "dpi") -> dict:
     """Per-cell and mean comparisons of the DPI variant ``dpi`` against feedback and broadcast,
     and the floors."""
     grid = sorted({(c["uavs"], c["max_speed"]) for c in cells})
-    methods = {c["method"] for c in cells}
+    names = {c["method"] for c in cells}
+    methods = sorted(names)  # a fixed key order in summary.json
     per = []
     for u, v in grid:
         g = {m: {k: _get(cells, m, u, v, k) for k in METRICS} for m in methods}
         row = {"uavs": u, "max_speed": v}
-        if {dpi, "feedback"} <= methods:
+        if {dpi, "feedback"} <= names:
             d, f = g[dpi], g["feedback"]
             row["latency_reduction_vs_feedback"] = 1 - d["latency_mean_ms"] / f["latency_mean_ms"]
             row["dr_improvement_vs_feedback"] = 1 - d["disturbance_rate"] / f["disturbance_rate"] \
@@ -103,7 +104,7 @@ def compare(cells: Sequence[dict], dpi: str = "dpi") -> dict:
             row["hr_improvement_vs_feedback"] = d["hit_rate"] / f["hit_rate"] - 1 \
                 if f["hit_rate"] else float("nan")
             row["hr_points_vs_feedback"] = d["hit_rate"] - f["hit_rate"]
-        if {dpi, "broadcast"} <= methods:
+        if {dpi, "broadcast"} <= names:
             d, b = g[dpi], g["broadcast"]
             row["dr_reduction_vs_broadcast"] = 1 - d["disturbance_rate"] / b["disturbance_rate"]
             row["hr_points_vs_broadcast"] = d["hit_rate"] - b["hit_rate"]

@@ -9,16 +9,14 @@ Schemes (one interface, :data:`SCHEMES`; default :data:`DEFAULT_SCHEME` = ``"ed2
 - ``ed25519`` — RFC 8032 signatures from the ``cryptography`` package, one key pair per vehicle.
   A receiver holds only public keys, so capturing one vehicle (or reading any receiver's
   keyring) lets an attacker sign as *that* vehicle only, whose key can then be revoked; every
-  beacon is attributable to one key (non-repudiation). Cost: a 64-byte tag (113-byte packet),
-  and ≈ 150 µs per verification, 50 µs per signature (``dpi-testbed bench --only trust`` on
-  the 2-core development machine; 35× a plain decode), i.e. ≈ 0.2 s of one core per second
-  for a receiver that hears all of 140 UAVs at 10 Hz — affordable on a companion computer, and
-  the receiver drops stale and replayed packets before the signature check.
+  beacon is attributable to one key (non-repudiation). Cost: a 64-byte tag (113-byte packet)
+  and a verification tens of times dearer than a plain decode (``dpi-testbed bench --only
+  trust`` times it) — affordable on a companion computer, and the receiver drops stale and
+  replayed packets before the signature check.
 - ``hmac-sha256-128`` — RFC 2104 HMAC-SHA256 truncated to 128 bits (RFC 4868) under one swarm
-  secret. Tag 16 bytes (65-byte packet), ≈ 2 µs per MAC (≈ 10–16 µs for the whole receiver
-  check, mostly Python parsing); but every member holds the secret, so one captured vehicle (a
-  D-ID thief) can forge beacons for *every* D-ID. Use it only where the airtime or CPU budget
-  rules Ed25519 out and members are trusted.
+  secret. Tag 16 bytes (65-byte packet), a MAC far cheaper than a signature; but every member
+  holds the secret, so one captured vehicle (a D-ID thief) can forge beacons for *every* D-ID.
+  Use it only where the airtime or CPU budget rules Ed25519 out and members are trusted.
 
 In a simulation every receiver of a broadcast checks the same bytes; a shared
 :class:`TagCache` checks each tag once (identical verdicts; :class:`~testbed.sensing.suite.
@@ -376,8 +374,8 @@ def compute_tag(keyring: Keyring, ed_key: Ed25519PrivateKey | None, prefix: byte
 class FreshnessPolicy:
     """Receiver-side windows (assumptions, reasoned here; configurable).
 
-    ``max_age_s`` = 0.5 s: ≫ the per-hop delay under load (several to tens of ms, DESIGN.md
-    network facts) and the 0.1 s beacon interval at 10 Hz, ≪ the time in which a position goes
+    ``max_age_s`` = 0.5 s: ≫ the per-hop delay under load (several to tens of ms on a loaded
+    802.11 link) and the 0.1 s beacon interval at 10 Hz, ≪ the time in which a position goes
     wrong by more than the ranging errors at stake (10 m at 20 m/s).
     ``max_clock_skew_s`` = 0.05 s: clocks are GNSS-disciplined (µs); 50 ms covers a receiver
     that loses GNSS time and free-runs for minutes at a 100 ppm crystal.
