@@ -300,52 +300,22 @@ class BodyRenderer:
         frustum); a rotation about the centre is a homography, H = K_out R_wcᵀ R_v K_v⁻¹, which
         maps that render into the frame window exactly (pinhole model), at ``ss``× resolution,
         before area-averaging down."""
-        c, K = self.client, self.K
         rel = pos - cam_pos
         dist = float(np.linalg.norm(rel))
         p_cam = R_wc.T @ rel
         if p_cam[2] <= radius + self.near_clip_m or dist <= radius + self.near_clip_m:
             return None
-        d = rel / dist
-        x = R_wc[:, 0] - (R_wc[:, 0] @ d) * d
-        x /= np.linalg.norm(x)
-        R_v = np.column_stack([x, np.cross(d, x), d])
-        half_ang = math.asin(min(0.999, radius / dist))
-        # frame-resolution half size of the window in the virtual camera, then its frame footprint
-        rho = K[0, 0] * math.tan(half_ang) + 2.0
-        Kv1 = np.array([[K[0, 0], 0, 0], [0, K[1, 1], 0], [0, 0, 1.0]])
-        corners = np.array([[-rho, -rho, 1], [rho, -rho, 1], [rho, rho, 1], [-rho, rho, 1]]).T
-        G = K @ R_wc.T @ R_v @ np.linalg.inv(Kv1)
-        pc = G @ corners
-        if np.any(pc[2] <= 0):
+        R_v, rho = self._virtual_camera(rel / dist, radius, dist, R_wc)
+        window = self._frame_window(R_wc, R_v, rho)
+        if window is None:
             return None
-        pc = pc[:2] / pc[2]
-        u0, v0 = math.floor(pc[0].min()), math.floor(pc[1].min())
-        w = math.ceil(pc[0].max()) - u0 + 1
-        h = math.ceil(pc[1].max()) - v0 + 1
-        if u0 >= self.width or v0 >= self.height or u0 + w <= 0 or v0 + h <= 0:
-            return None
+        u0, v0, w, h = window
         ss = int(np.clip(math.ceil(self.supersample_target_px / max(w, h)), 1,
                          self.max_supersample))
         n = math.ceil(2 * rho * ss * 1.05) + 2  # virtual render size (square)
+        K = self.K
         Kv = np.array([[K[0, 0] * ss, 0, (n - 1) / 2], [0, K[1, 1] * ss, (n - 1) / 2], [0, 0, 1.0]])
-        near = max(self.near_clip_m, dist - radius * 1.5)
-        far = dist + radius * 1.5
-        pb.resetBasePositionAndOrientation(body, pos.tolist(), quat.tolist(), physicsClientId=c)
-        img = pb.getCameraImage(
-            n,
-            n,
-            CameraPose(cam_pos, R_v).view_matrix(),
-            gl_projection_matrix(Kv, n, n, near, far),
-            renderer=pb.ER_TINY_RENDERER,
-            shadow=0,
-            physicsClientId=c,
-            **light,
-        )
-        pb.resetBasePositionAndOrientation(body, self._PARK, [0, 0, 0, 1], physicsClientId=c)
-        rgb = np.reshape(np.asarray(img[2], np.uint8), (n, n, 4))[..., :3].astype(np.float32) / 255
-        seg = np.reshape(np.asarray(img[4]), (n, n))
-        a = ((seg >= 0) & ((seg & ((1 << 24) - 1)) == body)).astype(np.float32)
+        rgb, a = self._render_virtual(body, pos, quat, cam_pos, R_v, Kv, n, dist, radius, light)
         # output sub-pixel j ↔ frame coordinate u0 + (j + 0.5)/ss − 0.5 (OpenCV pixel centres)
         Kout = K.copy()
         Kout[:2] *= ss
@@ -364,6 +334,59 @@ class BodyRenderer:
         if ss > 1:
             warped = cv2.resize(warped, (w, h), interpolation=cv2.INTER_AREA)
         return u0, v0, np.ascontiguousarray(warped[..., :3]), np.ascontiguousarray(warped[..., 3])
+
+    def _virtual_camera(self, d: np.ndarray, radius: float, dist: float,
+                        R_wc: np.ndarray) -> tuple[np.ndarray, float]:
+        """The virtual camera's rotation (boresight ``d`` on the body, x as close to the frame's
+        x as possible) and the half size ``rho`` [frame px] of the window it renders."""
+        x = R_wc[:, 0] - (R_wc[:, 0] @ d) * d
+        x /= np.linalg.norm(x)
+        R_v = np.column_stack([x, np.cross(d, x), d])
+        half_ang = math.asin(min(0.999, radius / dist))
+        return R_v, self.K[0, 0] * math.tan(half_ang) + 2.0
+
+    def _frame_window(self, R_wc: np.ndarray, R_v: np.ndarray,
+                      rho: float) -> tuple[int, int, int, int] | None:
+        """The frame-pixel footprint (u0, v0, w, h) of the virtual window; None if it lies behind
+        the camera or outside the frame."""
+        K = self.K
+        Kv1 = np.array([[K[0, 0], 0, 0], [0, K[1, 1], 0], [0, 0, 1.0]])
+        corners = np.array([[-rho, -rho, 1], [rho, -rho, 1], [rho, rho, 1], [-rho, rho, 1]]).T
+        G = K @ R_wc.T @ R_v @ np.linalg.inv(Kv1)
+        pc = G @ corners
+        if np.any(pc[2] <= 0):
+            return None
+        pc = pc[:2] / pc[2]
+        u0, v0 = math.floor(pc[0].min()), math.floor(pc[1].min())
+        w = math.ceil(pc[0].max()) - u0 + 1
+        h = math.ceil(pc[1].max()) - v0 + 1
+        if u0 >= self.width or v0 >= self.height or u0 + w <= 0 or v0 + h <= 0:
+            return None
+        return u0, v0, w, h
+
+    def _render_virtual(self, body: int, pos, quat, cam_pos, R_v, Kv, n: int, dist: float,
+                        radius: float, light: dict) -> tuple[np.ndarray, np.ndarray]:
+        """TinyRenderer's (n, n) RGB [0, 1] and coverage of ``body`` alone, placed at ``pos``
+        for the render and parked again after it."""
+        c = self.client
+        near = max(self.near_clip_m, dist - radius * 1.5)
+        far = dist + radius * 1.5
+        pb.resetBasePositionAndOrientation(body, pos.tolist(), quat.tolist(), physicsClientId=c)
+        img = pb.getCameraImage(
+            n,
+            n,
+            CameraPose(cam_pos, R_v).view_matrix(),
+            gl_projection_matrix(Kv, n, n, near, far),
+            renderer=pb.ER_TINY_RENDERER,
+            shadow=0,
+            physicsClientId=c,
+            **light,
+        )
+        pb.resetBasePositionAndOrientation(body, self._PARK, [0, 0, 0, 1], physicsClientId=c)
+        rgb = np.reshape(np.asarray(img[2], np.uint8), (n, n, 4))[..., :3].astype(np.float32) / 255
+        seg = np.reshape(np.asarray(img[4]), (n, n))
+        a = ((seg >= 0) & ((seg & ((1 << 24) - 1)) == body)).astype(np.float32)
+        return rgb, a
 
 
 def _window_slices(u0: int, v0: int, h: int, w: int, H: int, W: int):
