@@ -246,6 +246,7 @@ def write_recording(outcomes: list[TrialOutcome], path: Path, seed: int) -> Path
             af = load_airframe(name)
             rec.log_airframe(name, af.rotor_positions, 0.5 * af.geometry.prop_diameter,
                              af.colour)
+        rec.log_series_styles({m: str(s["color"]) for m, s in METHOD_STYLE.items()})
         for o in sorted(outcomes, key=lambda o: o.index):
             rec.set_time(o.index * slot)
             rec.restart_paths()

@@ -11,7 +11,8 @@ Entity tree (everything in the world ENU frame, metres):
 - ``world/beacons`` — the positions beacons claim, with ``world/beacons/gnss_error`` lines from the
   true position to the claimed one.
 - ``world/tracks`` — fused tracks: centres labelled with their D-ID and covariance ellipsoids.
-- ``plots/range_error/<method>`` — time series of each method's signed range error (m).
+- ``plots/range_error/<method>`` — time series of each method's signed range error (m), with a
+  static line style (colour, legend name) per method.
 
 The file is written atomically: the recording goes to a temporary file beside the target, which
 replaces the target on :meth:`Recorder.close` only.
@@ -34,21 +35,48 @@ from testbed.io.atomic import default_mode as atomic_mode
 TIMELINE = "sim"
 
 
-def default_blueprint() -> rrb.Blueprint:
-    """3-D world on the left; camera image and range-error plots stacked on the right."""
+def default_blueprint(eye_position: Sequence[float] | None = None,
+                      eye_target: Sequence[float] | None = None) -> rrb.Blueprint:
+    """3-D world on the left; camera image and range-error plots stacked on the right.
+
+    The time cursor follows the newest data, so a finished recording opens at its end (every
+    series complete, tracks with their mapped D-IDs) rather than playing from its first frame.
+    The 3-D view has a bright background: the ZF-F1200's airframe is near-black.
+    ``eye_position`` and ``eye_target`` (ENU, m) fix the 3-D view's camera; without them the
+    viewer frames the whole scene.
+    """
+    eye = None
+    if eye_position is not None or eye_target is not None:
+        eye = rrb.EyeControls3D(position=eye_position, look_target=eye_target, eye_up=[0, 0, 1])
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Spatial3DView(name="world (ENU, m)", origin="world"),
+            rrb.Spatial3DView(name="world (ENU, m)", origin="world", eye_controls=eye,
+                              background=rrb.BackgroundKind.GradientBright),
             rrb.Vertical(
                 rrb.Spatial2DView(name="gimbal camera", origin="world/camera/image"),
-                rrb.TimeSeriesView(name="range error (m)", origin="plots/range_error"),
+                rrb.TimeSeriesView(name="range error (m)", origin="plots/range_error",
+                                   plot_legend=rrb.PlotLegend(corner="RightTop")),
             ),
             column_shares=[3, 2],
         ),
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
-        rrb.TimePanel(state="collapsed"),
+        rrb.TimePanel(state="collapsed", play_state="following"),
     )
+
+
+def viewer_rgba(rgb: Sequence[int]) -> list[int]:
+    """Opaque RGBA of ``rgb`` (0–255) for the viewer's dark background: near-black is inverted."""
+    rgb = [int(c) for c in rgb[:3]]
+    if max(rgb) < 0x40:
+        rgb = [255 - c for c in rgb]
+    return [*rgb, 255]
+
+
+def hex_rgb(colour: str) -> list[int]:
+    """``#RRGGBB`` as three 0–255 ints."""
+    digits = colour.lstrip("#")
+    return [int(digits[i:i + 2], 16) for i in (0, 2, 4)]
 
 
 def covariance_ellipsoid(cov: np.ndarray, n_sigma: float = 2.0) -> tuple[np.ndarray, np.ndarray]:
@@ -189,6 +217,15 @@ class Recorder:
                      rr.Ellipsoids3D(centers=means, half_sizes=np.asarray(halves).reshape(-1, 3),
                                      quaternions=quats, labels=list(labels),
                                      colors=[[80, 160, 255, 120]]))
+
+    def log_series_styles(self, colours: Mapping[str, str],
+                          prefix: str = "plots/range_error") -> None:
+        """Static line style of each series ``<prefix>/<key>``: its ``#RRGGBB`` colour (see
+        :func:`viewer_rgba`) and the key as its legend name, so each method keeps one colour
+        across recordings instead of one picked from its entity path."""
+        for key, colour in colours.items():
+            self.rec.log(f"{prefix}/{key}", rr.SeriesLines(colors=[viewer_rgba(hex_rgb(colour))],
+                                                           names=[key]), static=True)
 
     def log_scalars(self, values: Mapping[str, float], prefix: str = "plots/range_error") -> None:
         """One scalar per key at ``<prefix>/<key>`` (NaN values are skipped)."""

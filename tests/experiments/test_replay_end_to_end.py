@@ -17,6 +17,7 @@ from rerun.chunk import RrdReader
 
 from testbed.experiments.regression import CONFIGS, compare, load_reference, run_config
 from testbed.experiments.replay import ReplayConfig, run_replay
+from testbed.experiments.replay_trial import METHODS
 from testbed.sensing.suite import SensorsConfig
 
 
@@ -31,6 +32,7 @@ def reference():
     return load_reference()
 
 
+@pytest.mark.slow
 def test_recording_reads_back_with_tree_timeline_and_d_id_labels(tmp_path):
     cfg = ReplayConfig(trials=1, seed=3, camera_hz=5.0, workers=1, record=True)
     summary = run_replay(cfg, tmp_path, console=_quiet())
@@ -45,6 +47,12 @@ def test_recording_reads_back_with_tree_timeline_and_d_id_labels(tmp_path):
                  "/world/tracks", "/world/tracks/covariance", "/plots/range_error/dpi",
                  "/plots/range_error/vd_only", "/plots/range_error/ad_only"):
         assert path in entities, path
+    for method in METHODS:  # every method has a series and a static legend entry
+        chunks = entities[f"/plots/range_error/{method}"]
+        names = [row for c in chunks if c.is_static
+                 for row in c.to_record_batch().column("SeriesLines:names").to_pylist()]
+        assert names == [[method]], method
+        assert any(not c.is_static for c in chunks), method
     timelines = {tl for chunks in entities.values() for c in chunks for tl in c.timeline_names}
     assert timelines == {"sim"}
     labels = set()
@@ -55,6 +63,7 @@ def test_recording_reads_back_with_tree_timeline_and_d_id_labels(tmp_path):
     assert summary["methods"]["dpi"]["n"] > 0
 
 
+@pytest.mark.slow
 def test_same_seed_gives_identical_numbers(tmp_path):
     cfg = ReplayConfig(trials=1, seed=5, camera_hz=10.0, workers=1, record=False)
     run_replay(cfg, tmp_path / "a", console=_quiet())
@@ -66,6 +75,7 @@ def test_same_seed_gives_identical_numbers(tmp_path):
     assert {r["method"] for r in rows} >= {"ad_only", "vd_only", "dpi"}
 
 
+@pytest.mark.slow
 def test_short_replay_matches_reference_and_a_sigma_change_fails(tmp_path, reference):
     ref = reference["configs"]["short"]["methods"]
     rows = run_config("short", tmp_path / "same")
