@@ -173,59 +173,13 @@ def evaluate_detections(
     truths, near = truth_sets(ds)
     summary = evaluate_ap(dets, truths, len(CLASS_NAMES))
     summary_near = evaluate_ap(dets, near, len(CLASS_NAMES))
-    # class-agnostic AP: detection alone, the wing type not required to be right
-    one = [ImageDetections(d.boxes, d.scores, np.zeros(len(d.scores), np.int64)) for d in dets]
-    summary_agn = evaluate_ap(
-        one, [ImageTruth(t.boxes, np.zeros(len(t.classes), np.int64), t.ignore) for t in truths], 1
-    )
-    summary_agn_near = evaluate_ap(
-        one, [ImageTruth(t.boxes, np.zeros(len(t.classes), np.int64), t.ignore) for t in near], 1
-    )
-    matches: list[TruthMatch] = []
-    for k, (d, t) in enumerate(zip(dets, truths, strict=True)):
-        m = match_agnostic(d, t, 0.5, operating_score)
-        for g, ann in enumerate(ds.annotations[k]):
-            j = int(m.gt_det[g])
-            matches.append(
-                TruthMatch(
-                    k,
-                    g,
-                    ann.class_id,
-                    ann.range_m,
-                    ann.ignore,
-                    bool(m.gt_matched[g]),
-                    d.boxes[j].copy() if j >= 0 else None,
-                    int(d.classes[j]) if j >= 0 else None,
-                    float(d.scores[j]) if j >= 0 else None,
-                    float(ann.visible_fraction),
-                )
-            )
-    bins = []
-    for lo, hi in RANGE_BINS_M:
-        sel = [
-            m
-            for m in matches
-            if lo <= m.range_m < hi or (hi == RANGE_BINS_M[-1][1] and m.range_m == hi)
-        ]
-        req = [m for m in sel if not m.ignore]
-        bins.append(
-            {
-                "range_m": [lo, hi],
-                "n": len(req),
-                "n_ignored": len(sel) - len(req),
-                "recall": (sum(m.matched for m in req) / len(req)) if req else None,
-            }
-        )
+    summary_agn, summary_agn_near = _agnostic_ap(dets, truths, near)
+    matches = _truth_matches(ds, dets, truths, operating_score)
+    bins = _recall_by_range(matches)
     tp = [m for m in matches if m.matched and not m.ignore]
     acc = _class_accuracy(tp)
-    per_class_acc = {}
-    for c, name in enumerate(CLASS_NAMES):
-        tc = [m for m in tp if m.class_id == c]
-        per_class_acc[name] = (sum(m.det_class == c for m in tc) / len(tc)) if tc else None
-    n_fp = 0
-    for d, t in zip(dets, truths, strict=True):
-        m = match_agnostic(d, ImageTruth(t.boxes, t.classes), 0.5, operating_score)
-        n_fp += int(((np.asarray(d.scores) >= operating_score) & ~m.det_tp).sum())
+    per_class_acc = _per_class_accuracy(tp)
+    n_fp = _false_positives(dets, truths, operating_score)
     metrics = {
         "frames": len(ds),
         "truths_required": sum(not m.ignore for m in matches),
@@ -247,6 +201,93 @@ def evaluate_detections(
         "false_positives_per_frame": n_fp / max(1, len(ds)),
     }
     return metrics, matches
+
+
+def _agnostic_ap(
+    dets: list[ImageDetections], truths: list[ImageTruth], near: list[ImageTruth]
+) -> tuple[dict, dict]:
+    """Class-agnostic AP summaries over ``truths`` and ``near``: detection alone, the wing type
+    not required to be right."""
+    one = [ImageDetections(d.boxes, d.scores, np.zeros(len(d.scores), np.int64)) for d in dets]
+    summary_agn = evaluate_ap(
+        one, [ImageTruth(t.boxes, np.zeros(len(t.classes), np.int64), t.ignore) for t in truths], 1
+    )
+    summary_agn_near = evaluate_ap(
+        one, [ImageTruth(t.boxes, np.zeros(len(t.classes), np.int64), t.ignore) for t in near], 1
+    )
+    return summary_agn, summary_agn_near
+
+
+def _truth_matches(
+    ds: DetectionDataset,
+    dets: list[ImageDetections],
+    truths: list[ImageTruth],
+    operating_score: float,
+) -> list[TruthMatch]:
+    """Every annotated truth with the detection matched to it (class-agnostic, IoU ≥ 0.5, score
+    ≥ ``operating_score``), if any."""
+    matches: list[TruthMatch] = []
+    for k, (d, t) in enumerate(zip(dets, truths, strict=True)):
+        m = match_agnostic(d, t, 0.5, operating_score)
+        for g, ann in enumerate(ds.annotations[k]):
+            j = int(m.gt_det[g])
+            matches.append(
+                TruthMatch(
+                    k,
+                    g,
+                    ann.class_id,
+                    ann.range_m,
+                    ann.ignore,
+                    bool(m.gt_matched[g]),
+                    d.boxes[j].copy() if j >= 0 else None,
+                    int(d.classes[j]) if j >= 0 else None,
+                    float(d.scores[j]) if j >= 0 else None,
+                    float(ann.visible_fraction),
+                )
+            )
+    return matches
+
+
+def _recall_by_range(matches: list[TruthMatch]) -> list[dict]:
+    """Per :data:`RANGE_BINS_M` bin (the last one closed): required truths ``n``, ignored
+    ``n_ignored`` and the recall of the required ones."""
+    bins = []
+    for lo, hi in RANGE_BINS_M:
+        sel = [
+            m
+            for m in matches
+            if lo <= m.range_m < hi or (hi == RANGE_BINS_M[-1][1] and m.range_m == hi)
+        ]
+        req = [m for m in sel if not m.ignore]
+        bins.append(
+            {
+                "range_m": [lo, hi],
+                "n": len(req),
+                "n_ignored": len(sel) - len(req),
+                "recall": (sum(m.matched for m in req) / len(req)) if req else None,
+            }
+        )
+    return bins
+
+
+def _per_class_accuracy(tp: list[TruthMatch]) -> dict[str, float | None]:
+    """Per class of the truth: the share of its true positives detected with that class."""
+    per_class_acc = {}
+    for c, name in enumerate(CLASS_NAMES):
+        tc = [m for m in tp if m.class_id == c]
+        per_class_acc[name] = (sum(m.det_class == c for m in tc) / len(tc)) if tc else None
+    return per_class_acc
+
+
+def _false_positives(
+    dets: list[ImageDetections], truths: list[ImageTruth], operating_score: float
+) -> int:
+    """Detections at or above ``operating_score`` that match no truth, ignored ones included."""
+    n_fp = 0
+    for d, t in zip(dets, truths, strict=True):
+        m = match_agnostic(d, ImageTruth(t.boxes, t.classes), 0.5, operating_score)
+        n_fp += int(((np.asarray(d.scores) >= operating_score) & ~m.det_tp).sum())
+    return n_fp
 
 
 def _class_accuracy(tp: list[TruthMatch]) -> float | None:

@@ -1,4 +1,9 @@
-"""Shared fixtures. Tests never touch the network and write only under ``tmp_path``."""
+"""Shared fixtures. Tests never touch the network and write only under ``tmp_path``.
+
+Inner loop: ``.venv/bin/python -m pytest -n 2 -m "not slow" -q`` leaves out the tests marked
+``slow`` (each takes more than a few seconds: replays, training, many rendered frames); the full
+suite, CI included, runs them all.
+"""
 
 from __future__ import annotations
 
@@ -11,7 +16,7 @@ def rng() -> np.random.Generator:
     return np.random.default_rng(12345)
 
 
-# Fuzz profiles (tests/test_trust_fuzz_*.py): DPI_FUZZ=long → 10 000 examples per suite; the
+# Fuzz profiles (tests/trust/test_trust_fuzz_*.py): DPI_FUZZ=long → 10 000 examples per suite; the
 # default "short" runs a few hundred so CI stays fast. Registered only: other hypothesis tests keep
 # their own settings; the fuzz modules apply the selected profile with @settings(parent=...).
 def _register_fuzz_profiles() -> None:

@@ -1,7 +1,7 @@
 <?xml version="1.0"?>
 <!-- zf_f1200: geometry for rendering and contact, written by generate_urdf.py from zf_f1200.toml
      (edit the TOML and rerun it). Physics parameters live in the TOML; the inertial block equals
-     its [body] table (checked by testbed.airframe.load_airframe). One rigid link: arms, motors,
+     its [body] table (checked by testbed.sim.airframe.load_airframe). One rigid link: arms, motors,
      propeller discs (visual rotor_<i> at TOML rotor i) and landing gear are fixed visuals of the
      body. Collision: body box + two skids. -->
 <robot name="zf_f1200">

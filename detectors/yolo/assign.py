@@ -69,13 +69,36 @@ def simota_assign(
     """
     cfg = cfg or AssignConfig()
     n = grids.shape[0]
-    g = gt_boxes.shape[0]
     fg = torch.zeros(n, dtype=torch.bool, device=grids.device)
     gt_index = torch.full((n,), -1, dtype=torch.long, device=grids.device)
     ious_out = torch.zeros(n, dtype=torch.float32, device=grids.device)
-    if g == 0:
+    if gt_boxes.shape[0] == 0:
         return Assignment(fg, gt_index, ious_out)
+    found = _candidates(grids, gt_boxes, cfg.centre_radius)
+    if found is None:  # every truth off the grid: nothing to assign
+        return Assignment(fg, gt_index, ious_out)
+    cand_idx, in_both = found
+    ious, cost = _pair_costs(cand_idx, in_both, pred_boxes, obj_logits, cls_logits, gt_boxes,
+                             gt_classes, cfg)
+    matching = _dynamic_k_matching(ious, cost, cfg.topq)
+    _resolve_conflicts(matching, cost)
+    _feed_starved_truths(matching, cost)
 
+    pos_m = matching.any(0)  # (M,)
+    owner = matching.float().argmax(0)  # (M,)
+    pos_idx = cand_idx[pos_m]
+    fg[pos_idx] = True
+    gt_index[pos_idx] = owner[pos_m]
+    ious_out[pos_idx] = ious[owner[pos_m], torch.nonzero(pos_m).squeeze(1)]
+    return Assignment(fg, gt_index, ious_out)
+
+
+def _candidates(
+    grids: torch.Tensor, gt_boxes: torch.Tensor, centre_radius: float
+) -> tuple[torch.Tensor, torch.Tensor] | None:
+    """Grid points inside some truth's box or within ``centre_radius`` strides of its centre:
+    their indices (M,) and whether each is in both regions of each truth (G, M); None if there
+    are none."""
     stride = grids[:, 2]
     cx = (grids[:, 0] + 0.5) * stride  # (N,)
     cy = (grids[:, 1] + 0.5) * stride
@@ -87,14 +110,27 @@ def simota_assign(
     )  # (G, N)
     gcx = (gt_boxes[:, 0] + gt_boxes[:, 2]) / 2
     gcy = (gt_boxes[:, 1] + gt_boxes[:, 3]) / 2
-    r = cfg.centre_radius * stride[None]
+    r = centre_radius * stride[None]
     in_centre = ((cx[None] - gcx[:, None]).abs() < r) & ((cy[None] - gcy[:, None]).abs() < r)
     cand = (in_box | in_centre).any(0)  # (N,)
-    if not bool(cand.any()):  # every truth off the grid: nothing to assign
-        return Assignment(fg, gt_index, ious_out)
+    if not bool(cand.any()):
+        return None
     cand_idx = torch.nonzero(cand).squeeze(1)
-    in_both = (in_box & in_centre)[:, cand_idx]  # (G, M)
+    return cand_idx, (in_box & in_centre)[:, cand_idx]  # (M,), (G, M)
 
+
+def _pair_costs(
+    cand_idx: torch.Tensor,
+    in_both: torch.Tensor,
+    pred_boxes: torch.Tensor,
+    obj_logits: torch.Tensor,
+    cls_logits: torch.Tensor,
+    gt_boxes: torch.Tensor,
+    gt_classes: torch.Tensor,
+    cfg: AssignConfig,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """IoU of each truth with each candidate's prediction and the pairing cost (both (G, M))."""
+    g = gt_boxes.shape[0]
     ious = pairwise_iou(gt_boxes, pred_boxes[cand_idx].float())  # (G, M)
     iou_cost = -torch.log(ious + 1e-8)
     num_classes = cls_logits.shape[1]
@@ -105,31 +141,36 @@ def simota_assign(
         p[None].expand(g, -1, -1), target[:, None].expand(-1, p.shape[0], -1), reduction="none"
     ).sum(-1)  # (G, M)
     cost = cls_cost + cfg.iou_weight * iou_cost + cfg.outside_cost * (~in_both).float()
+    return ious, cost
 
-    m = cand_idx.numel()
-    q = min(cfg.topq, m)
+
+def _dynamic_k_matching(ious: torch.Tensor, cost: torch.Tensor, topq: int) -> torch.Tensor:
+    """Each truth's ``k_g`` cheapest candidates, ``k_g = max(1, ⌊Σ top-q IoU⌋)``: (G, M) bool."""
+    m = ious.shape[1]
+    q = min(topq, m)
     dyn_k = torch.topk(ious, q, dim=1).values.sum(1).int().clamp(min=1, max=m)  # (G,)
     matching = torch.zeros_like(cost, dtype=torch.bool)
-    for gi in range(g):
+    for gi in range(cost.shape[0]):
         idx = torch.topk(cost[gi], int(dyn_k[gi]), largest=False).indices
         matching[gi, idx] = True
+    return matching
+
+
+def _resolve_conflicts(matching: torch.Tensor, cost: torch.Tensor) -> None:
+    """A candidate claimed by several truths goes to the cheapest one (in place)."""
     multi = matching.sum(0) > 1
     if bool(multi.any()):
         best = cost[:, multi].argmin(0)
         matching[:, multi] = False
         matching[best, torch.nonzero(multi).squeeze(1)] = True
-    # Every truth keeps at least one positive: give a starved truth its cheapest free candidate.
+
+
+def _feed_starved_truths(matching: torch.Tensor, cost: torch.Tensor) -> None:
+    """Every truth keeps at least one positive: a starved truth gets its cheapest free candidate
+    (in place)."""
     for gi in torch.nonzero(matching.sum(1) == 0).squeeze(1).tolist():
         free = ~matching.any(0)
         if not bool(free.any()):
             break
         c = torch.where(free, cost[gi], torch.full_like(cost[gi], float("inf")))
         matching[gi, int(c.argmin())] = True
-
-    pos_m = matching.any(0)  # (M,)
-    owner = matching.float().argmax(0)  # (M,)
-    pos_idx = cand_idx[pos_m]
-    fg[pos_idx] = True
-    gt_index[pos_idx] = owner[pos_m]
-    ious_out[pos_idx] = ious[owner[pos_m], torch.nonzero(pos_m).squeeze(1)]
-    return Assignment(fg, gt_index, ious_out)

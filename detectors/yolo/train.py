@@ -39,7 +39,7 @@ EVAL_SEED = 909  # never used in training
 
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
-    epochs: int = 22  # the shipped recipe: ≈ 50 min on the 2-core CPU (MODEL_CARD.md)
+    epochs: int = 22  # the shipped recipe
     batch_size: int = 32
     lr: float = 3e-3
     weight_decay: float = 5e-4
@@ -166,6 +166,187 @@ HISTORY_COLUMNS = [
 ]
 
 
+@dataclasses.dataclass
+class _Run:
+    """What one training run carries from epoch to epoch (and through a checkpoint)."""
+
+    model: YoloDetector
+    opt: torch.optim.Optimizer
+    ema: ModelEMA
+    history: list[dict]
+    start_epoch: int = 0
+    wall_before: float = 0.0  # training wall time of the epochs before a resume, s
+
+
+def _load_datasets(
+    cfg: TrainConfig, data_dir: Path, progress: bool
+) -> tuple[DetectionDataset, DetectionDataset]:
+    """The training and validation sets, rendered into ``data_dir`` unless already there."""
+    synth = SynthConfig()
+    train_ds = ensure_dataset(
+        data_dir / f"train_s{cfg.data_seed_train}_n{cfg.train_frames}",
+        cfg.train_frames,
+        cfg.data_seed_train,
+        synth,
+        progress,
+    )
+    val_ds = ensure_dataset(
+        data_dir / f"val_s{cfg.data_seed_val}_n{cfg.val_frames}",
+        cfg.val_frames,
+        cfg.data_seed_val,
+        synth,
+        progress,
+    )
+    return train_ds, val_ds
+
+
+def _new_run(cfg: TrainConfig, seed: int) -> _Run:
+    """The seeded model, its AdamW optimiser and the EMA of its weights."""
+    torch.manual_seed(seed)
+    model = YoloDetector(cfg.model)
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    return _Run(model, opt, ModelEMA(model, cfg.ema_decay), [])
+
+
+def _resume(run: _Run, ckpt_path: Path, seed: int) -> None:
+    """Load ``ckpt_path`` into ``run``; raises :class:`WeightsError` if it cannot be read or was
+    made with another seed."""
+    try:
+        ck = torch.load(ckpt_path, map_location="cpu", weights_only=True)
+        run.model.load_state_dict(ck["model"])
+        run.opt.load_state_dict(ck["optimizer"])
+        run.ema.ema.load_state_dict(ck["ema"])
+        run.ema.updates = int(ck["ema_updates"])
+        run.history = list(ck["history"])
+        run.start_epoch = int(ck["epoch"]) + 1
+        run.wall_before = float(ck.get("train_wall_s", 0.0))
+    except Exception as exc:
+        raise WeightsError(f"checkpoint {ckpt_path}: cannot resume ({exc})") from None
+    if int(ck.get("seed", seed)) != seed:
+        raise WeightsError(
+            f"checkpoint {ckpt_path}: made with seed {ck.get('seed')}, not {seed}"
+        )
+
+
+def _train_epoch(
+    run: _Run, train_ds: DetectionDataset, cfg: TrainConfig, seed: int, epoch: int, iters: int,
+    progress: bool,
+) -> tuple[np.ndarray, float, float]:
+    """One pass over the training crops of ``epoch``: loss sums (total, box, obj, cls), the
+    number of positives, and the last learning rate."""
+    model, opt = run.model, run.opt
+    model.train()
+    rng = np.random.default_rng([seed, epoch])
+    sums = np.zeros(4)
+    n_fg = 0.0
+    bar = tqdm(
+        _batches(train_ds, rng, cfg),
+        total=iters,
+        disable=not progress,
+        desc=f"epoch {epoch + 1}/{cfg.epochs}",
+        unit="batch",
+    )
+    for b, (x, t, grids) in enumerate(bar):
+        lr = lr_at(cfg, epoch * iters + b, iters)
+        for g in opt.param_groups:
+            g["lr"] = lr
+        parts = detection_loss(model(x), grids, t, cfg.loss)
+        opt.zero_grad(set_to_none=True)
+        parts.total.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
+        opt.step()
+        run.ema.update(model)
+        sums += [float(parts.total.detach()), parts.box, parts.obj, parts.cls]
+        n_fg += parts.num_fg
+        bar.set_postfix(loss=f"{sums[0] / (b + 1):.3f}", lr=f"{lr:.2e}")
+    return sums, n_fg, lr
+
+
+def _validate(ema: ModelEMA, val_ds: DetectionDataset) -> dict:
+    """AP of a copy of the EMA weights on the validation set."""
+    val, _ = evaluate(UavDetector(copy.deepcopy(ema.ema)), val_ds, progress=False)
+    return val
+
+
+def _history_row(
+    epoch: int, sums: np.ndarray, n_fg: float, lr: float, val: dict, iters: int,
+    cfg: TrainConfig, epoch_s: float, wall_s: float,
+) -> dict:
+    """One :data:`HISTORY_COLUMNS` row: per-batch mean losses, positives per image, AP."""
+    row = {
+        "epoch": epoch + 1,
+        "loss": sums[0] / iters,
+        "loss_box": sums[1] / iters,
+        "loss_obj": sums[2] / iters,
+        "loss_cls": sums[3] / iters,
+        "positives_per_image": n_fg / (iters * cfg.batch_size),
+        "lr": lr,
+        "val_ap50": val["ap50"],
+        "val_ap50_95": val["ap50_95"],
+        "epoch_s": epoch_s,
+        "wall_s": wall_s,
+    }
+    row = {k: float(v) for k, v in row.items()}
+    row["epoch"] = int(row["epoch"])
+    return row
+
+
+def _save_checkpoint(path: Path, run: _Run, epoch: int, seed: int, wall_s: float) -> None:
+    """Everything :func:`_resume` needs, written atomically."""
+    with atomic.atomic_path(path) as tmp:
+        torch.save(
+            {
+                "model": run.model.state_dict(),
+                "optimizer": run.opt.state_dict(),
+                "ema": run.ema.ema.state_dict(),
+                "ema_updates": run.ema.updates,
+                "epoch": epoch,
+                "history": run.history,
+                "seed": seed,
+                "train_wall_s": wall_s,
+            },
+            tmp,
+        )
+
+
+def _write_history(out: Path, history: list[dict]) -> None:
+    atomic.write_csv(
+        out / "history.csv", HISTORY_COLUMNS, [[h[c] for c in HISTORY_COLUMNS] for h in history]
+    )
+    _plot(history, out / "curves.png")
+
+
+def _export(out: Path, run: _Run, cfg: TrainConfig, seed: int, t_data: float) -> Path:
+    """Write the EMA weights and ``train_summary.json``; returns the weights' path."""
+    final = run.history[-1] if run.history else {}
+    weights = save_weights(
+        out / "weights.pt",
+        run.ema.ema,
+        extra={
+            "seed": seed,
+            "epochs": cfg.epochs,
+            "train_frames": cfg.train_frames,
+            "data_seed_train": cfg.data_seed_train,
+            "data_seed_val": cfg.data_seed_val,
+            "val_ap50": final.get("val_ap50"),
+            "val_ap50_95": final.get("val_ap50_95"),
+        },
+    )
+    atomic.write_json(
+        out / "train_summary.json",
+        {
+            "seed": seed,
+            "config": dataclasses.asdict(cfg),
+            "parameters": num_parameters(run.model),
+            "data_render_s": t_data,
+            "train_wall_s": final.get("wall_s"),
+            "final": final,
+            "weights": str(weights),
+        },
+    )
+    return weights
+
+
 def train(
     out: str | Path,
     cfg: TrainConfig | None = None,
@@ -186,143 +367,30 @@ def train(
     data_dir = Path(data_dir) if data_dir is not None else out / "data"
     torch.set_num_threads(cfg.threads)
     t_start = time.time()
-    synth = SynthConfig()
-    train_ds = ensure_dataset(
-        data_dir / f"train_s{cfg.data_seed_train}_n{cfg.train_frames}",
-        cfg.train_frames,
-        cfg.data_seed_train,
-        synth,
-        progress,
-    )
-    val_ds = ensure_dataset(
-        data_dir / f"val_s{cfg.data_seed_val}_n{cfg.val_frames}",
-        cfg.val_frames,
-        cfg.data_seed_val,
-        synth,
-        progress,
-    )
+    train_ds, val_ds = _load_datasets(cfg, data_dir, progress)
     t_data = time.time() - t_start
 
-    torch.manual_seed(seed)
-    model = YoloDetector(cfg.model)
-    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    ema = ModelEMA(model, cfg.ema_decay)
-    history: list[dict] = []
-    start_epoch = 0
-    wall_before = 0.0
+    run = _new_run(cfg, seed)
     ckpt_path = out / "checkpoint.pt"
     if resume and ckpt_path.exists():
-        try:
-            ck = torch.load(ckpt_path, map_location="cpu", weights_only=True)
-            model.load_state_dict(ck["model"])
-            opt.load_state_dict(ck["optimizer"])
-            ema.ema.load_state_dict(ck["ema"])
-            ema.updates = int(ck["ema_updates"])
-            history = list(ck["history"])
-            start_epoch = int(ck["epoch"]) + 1
-            wall_before = float(ck.get("train_wall_s", 0.0))
-        except Exception as exc:
-            raise WeightsError(f"checkpoint {ckpt_path}: cannot resume ({exc})") from None
-        if int(ck.get("seed", seed)) != seed:
-            raise WeightsError(
-                f"checkpoint {ckpt_path}: made with seed {ck.get('seed')}, not {seed}"
-            )
+        _resume(run, ckpt_path, seed)
     iters = len(train_ds) // cfg.batch_size
     t_train0 = time.time()
-    for epoch in range(start_epoch, cfg.epochs):
+    for epoch in range(run.start_epoch, cfg.epochs):
         t_ep = time.time()
-        model.train()
-        rng = np.random.default_rng([seed, epoch])
-        sums = np.zeros(4)
-        n_fg = 0.0
-        bar = tqdm(
-            _batches(train_ds, rng, cfg),
-            total=iters,
-            disable=not progress,
-            desc=f"epoch {epoch + 1}/{cfg.epochs}",
-            unit="batch",
-        )
-        for b, (x, t, grids) in enumerate(bar):
-            lr = lr_at(cfg, epoch * iters + b, iters)
-            for g in opt.param_groups:
-                g["lr"] = lr
-            parts = detection_loss(model(x), grids, t, cfg.loss)
-            opt.zero_grad(set_to_none=True)
-            parts.total.backward()
-            torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
-            opt.step()
-            ema.update(model)
-            sums += [float(parts.total.detach()), parts.box, parts.obj, parts.cls]
-            n_fg += parts.num_fg
-            bar.set_postfix(loss=f"{sums[0] / (b + 1):.3f}", lr=f"{lr:.2e}")
-        det = UavDetector(copy.deepcopy(ema.ema))
-        val, _ = evaluate(det, val_ds, progress=False)
-        row = {
-            "epoch": epoch + 1,
-            "loss": sums[0] / iters,
-            "loss_box": sums[1] / iters,
-            "loss_obj": sums[2] / iters,
-            "loss_cls": sums[3] / iters,
-            "positives_per_image": n_fg / (iters * cfg.batch_size),
-            "lr": lr,
-            "val_ap50": val["ap50"],
-            "val_ap50_95": val["ap50_95"],
-            "epoch_s": time.time() - t_ep,
-            "wall_s": wall_before + time.time() - t_train0,
-        }
-        row = {k: float(v) for k, v in row.items()}
-        row["epoch"] = int(row["epoch"])
-        history.append(row)
-        with atomic.atomic_path(ckpt_path) as tmp:
-            torch.save(
-                {
-                    "model": model.state_dict(),
-                    "optimizer": opt.state_dict(),
-                    "ema": ema.ema.state_dict(),
-                    "ema_updates": ema.updates,
-                    "epoch": epoch,
-                    "history": history,
-                    "seed": seed,
-                    "train_wall_s": row["wall_s"],
-                },
-                tmp,
-            )
-        atomic.write_csv(
-            out / "history.csv", HISTORY_COLUMNS, [[h[c] for c in HISTORY_COLUMNS] for h in history]
-        )
-        _plot(history, out / "curves.png")
+        sums, n_fg, lr = _train_epoch(run, train_ds, cfg, seed, epoch, iters, progress)
+        val = _validate(run.ema, val_ds)
+        row = _history_row(epoch, sums, n_fg, lr, val, iters, cfg, time.time() - t_ep,
+                           run.wall_before + time.time() - t_train0)
+        run.history.append(row)
+        _save_checkpoint(ckpt_path, run, epoch, seed, row["wall_s"])
+        _write_history(out, run.history)
         if progress:
             tqdm.write(
                 f"epoch {epoch + 1}: loss {row['loss']:.3f}  val AP50 {row['val_ap50']:.3f}  "
                 f"AP50:95 {row['val_ap50_95']:.3f}  ({row['epoch_s']:.0f} s)"
             )
-    final = history[-1] if history else {}
-    weights = save_weights(
-        out / "weights.pt",
-        ema.ema,
-        extra={
-            "seed": seed,
-            "epochs": cfg.epochs,
-            "train_frames": cfg.train_frames,
-            "data_seed_train": cfg.data_seed_train,
-            "data_seed_val": cfg.data_seed_val,
-            "val_ap50": final.get("val_ap50"),
-            "val_ap50_95": final.get("val_ap50_95"),
-        },
-    )
-    atomic.write_json(
-        out / "train_summary.json",
-        {
-            "seed": seed,
-            "config": dataclasses.asdict(cfg),
-            "parameters": num_parameters(model),
-            "data_render_s": t_data,
-            "train_wall_s": final.get("wall_s"),
-            "final": final,
-            "weights": str(weights),
-        },
-    )
-    return weights
+    return _export(out, run, cfg, seed, t_data)
 
 
 def read_history(path: str | Path) -> list[dict]:

@@ -1,40 +1,28 @@
 """Cascaded multirotor flight control: position → velocity → attitude → body rates → rotor speeds.
 
-Design (thrust-vector / geometric attitude control after Lee, Leok & McClamroch 2010, with the
-PX4-style P/PI cascade on top):
+Thrust-vector / geometric attitude control (Lee, Leok & McClamroch 2010) under a PX4-style P/PI
+cascade, one named method per stage:
 
-1. Position (P): ``v_cmd = v_ref + Kp ⊙ (p_ref - p)``; the correction term is clamped to
+1. Position (P): ``v_cmd = v_ref + Kp ⊙ (p_ref - p)``; the correction is clamped to
    ``max_speed_xy`` (horizontal norm) and ``max_speed_z``.
-2. Velocity (PI): ``a_cmd = a_ref + Kv ⊙ (v_cmd - v) + Ki ⊙ ∫(v_cmd - v) dt``; each integral term is
-   clamped to ``vel_i_limit`` (m/s², anti-windup). The integral removes steady errors such as a
-   mass or drag mismatch. It is kept small (0.05 /s² horizontally): the loop's characteristic
-   polynomial ``s³ + Kv s² + (Kv Kp + Ki) s + Ki Kp`` has a slow pole near ``Ki / Kv`` whose
-   creep after a disturbance grows with ``Ki``; the model feeds weight and drag forward, so the
-   integral only trims. With the shipped gains (Kp 0.6, Kv 1.6) the P/P part is damped at
-   ζ = ½√(Kv/Kp) ≈ 0.8 before the attitude lag, and a 1 m step does not overshoot.
-3. Thrust vector: ``f = m (a_cmd + g e_z) + D_w v`` (the linear drag, known from the airframe, is
-   fed forward). Its tilt from vertical is limited to ``max_tilt`` by shortening the horizontal
-   part. The desired body z axis is ``b3 = f / |f|``; the desired attitude ``R_d`` has that z axis
-   and the body x axis as close to the reference yaw as it allows. The collective thrust is the
-   projection on the current body z axis, ``T = f · R e_z`` (less thrust while still tilting).
-4. Attitude (P on SO(3)): ``e_R = ½ vee(R_dᵀ R - Rᵀ R_d)``,
-   ``ω_cmd = -K_att ⊙ e_R + Rᵀ R_d ω_d`` (body rad/s), clamped to ``max_rate``. This geometric
-   error is well defined for any attitude error. ``ω_d`` is the feed-forward rate at which the
-   desired thrust direction turns, from the reference jerk (differential flatness, Mellinger &
-   Kumar 2011); :class:`testbed.sim.vehicle.Vehicle` supplies the jerk as a one-period forward
-   difference of the reference acceleration. Without it the tilt lags the reference
-   acceleration by the attitude loop's ~0.4 s and a 2.5 m/s manoeuvre leaves ~0.4 m of error.
+2. Velocity (PI): ``a_cmd = a_ref + Kv ⊙ (v_cmd - v) + Ki ⊙ ∫(v_cmd - v) dt``, each integral term
+   clamped to ``vel_i_limit`` (anti-windup). Weight and drag are fed forward, so the small
+   integral only trims steady errors such as a mass or drag mismatch.
+3. Thrust vector: ``f = m (a_cmd + g e_z) + D_w v`` (the airframe's linear drag fed forward), its
+   tilt limited to ``max_tilt``. The desired attitude ``R_d`` has body z ``b3 = f / |f|`` and its
+   x axis as close to the reference yaw as allowed; the collective thrust is ``T = f · R e_z``.
+4. Attitude (P on SO(3)): ``e_R = ½ vee(R_dᵀ R - Rᵀ R_d)``, ``ω_cmd = -K_att ⊙ e_R + Rᵀ R_d ω_d``
+   clamped to ``max_rate``. ``ω_d`` is the rate at which the desired thrust direction turns,
+   from the reference jerk (differential flatness, Mellinger & Kumar 2011); without it the tilt
+   lags the reference acceleration by the attitude loop's delay.
 5. Rate (P + rigid-body feed-forward): ``τ = J (K_rate ⊙ (ω_cmd - ω)) + ω × J ω`` (body N·m).
-6. Mixer (:mod:`testbed.sim.mixer`): ``[T, τ]`` → squared rotor speeds with saturation priorities,
-   then ``omega_cmd = sqrt(u)``.
+6. Mixer (:mod:`testbed.sim.mixer`): ``[T, τ]`` → squared rotor speeds with saturation
+   priorities, then ``omega_cmd = sqrt(u)``.
 
-The whole cascade runs at ``gains.control_hz`` (240 Hz by default: every physics step) with a
-zero-order hold in between; the motor lag and physics run at the world rate. The controller is
-pure (no PyBullet): it takes arrays, so it can be tested and reused on its own. Steps 1-5 are
-written out in scalar Python floats: for 3-vectors that is ~3× faster than numpy's per-call
-overhead, and the controller is most of the cost of a physics step (``testbed/benchmarks/
-physics.py``); ``tests/test_flight_control.py`` checks them against a numpy transcription of the
-equations above. The inertia is diagonal (the airframe loader requires principal axes).
+The cascade runs at ``gains.control_hz`` with a zero-order hold in between. The controller is
+pure (no PyBullet). Stages 1-5 are written in scalar Python floats, which for 3-vectors is
+faster than numpy's per-call overhead; ``tests/sim/test_flight_control.py`` checks them against
+a numpy transcription of the equations. The inertia is diagonal (principal axes).
 """
 
 from __future__ import annotations
@@ -48,6 +36,9 @@ from testbed.sim.mixer import Mixer, allocation_matrix
 from testbed.sim.setpoints import ReferencePoint
 
 GRAVITY = 9.80665  # m/s², the world's standard gravity (testbed.sim.world.WorldConfig default)
+
+Vec3 = tuple[float, float, float]
+Rot9 = tuple[float, float, float, float, float, float, float, float, float]  # row-major
 
 
 class CascadedController:
@@ -96,25 +87,42 @@ class CascadedController:
         each rotor's present maximum speed; ``jerk`` (3,) m/s³ the reference jerk for the body
         rate feed-forward (None: no feed-forward). Returns the rotor speed command (N,) rad/s.
         """
-        px, py, pz = np.asarray(position, dtype=float).tolist()
-        vx, vy, vz = np.asarray(velocity, dtype=float).tolist()
-        r00, r01, r02, r10, r11, r12, r20, r21, r22 = np.asarray(
-            rotation, dtype=float).ravel().tolist()
-        wx, wy, wz = np.asarray(omega_body, dtype=float).tolist()
+        p = tuple(np.asarray(position, dtype=float).tolist())
+        v = tuple(np.asarray(velocity, dtype=float).tolist())
+        rot = tuple(np.asarray(rotation, dtype=float).ravel().tolist())
+        w = tuple(np.asarray(omega_body, dtype=float).tolist())
+        err = self._velocity_error(ref, p, v)
+        acc = self._acceleration_command(ref, err, dt)
+        f = self._thrust_vector(acc, v, rot)
+        b1, b2, b3, fn = self._desired_axes(f, ref.yaw, rot)
+        thrust = max(f[0] * rot[2] + f[1] * rot[5] + f[2] * rot[8], 0.0)
+        rate = self._rate_command(b1, b2, b3, rot)
+        if jerk is not None:
+            rate = self._add_rate_feed_forward(rate, jerk, fn, b1, b2, b3, rot)
+        rate = self._clamp_rate(rate)
+        torque = self._torque(rate, w)
+        return self._mix(thrust, torque, rate, omega_limit)
+
+    def _velocity_error(self, ref: ReferencePoint, p: Vec3, v: Vec3) -> Vec3:
+        """Stage 1, position loop: ``v_cmd − v`` with ``v_cmd`` the feed-forward plus the
+        clamped P correction."""
+        px, py, pz = p
+        vx, vy, vz = v
         qx, qy, qz = np.asarray(ref.position, dtype=float).tolist()
         ux, uy, uz = np.asarray(ref.velocity, dtype=float).tolist()
-        ax, ay, az = np.asarray(ref.acceleration, dtype=float).tolist()
-        kp, kv, ki, lim = self.kp, self.kv, self.ki, self.ki_lim
-        m = self.mass
-
-        # 1. position loop: velocity command = feed-forward + clamped P correction
+        kp = self.kp
         cx, cy, cz = kp[0] * (qx - px), kp[1] * (qy - py), kp[2] * (qz - pz)
         h = math.hypot(cx, cy)
         if h > self.max_xy:
             cx, cy = cx * self.max_xy / h, cy * self.max_xy / h
         cz = min(max(cz, -self.max_z), self.max_z)
-        ex, ey, ez = ux + cx - vx, uy + cy - vy, uz + cz - vz
-        # 2. velocity loop (PI, clamped integral)
+        return ux + cx - vx, uy + cy - vy, uz + cz - vz
+
+    def _acceleration_command(self, ref: ReferencePoint, err: Vec3, dt: float) -> Vec3:
+        """Stage 2, velocity loop (PI, clamped integral): the commanded acceleration."""
+        ex, ey, ez = err
+        ax, ay, az = np.asarray(ref.acceleration, dtype=float).tolist()
+        kv, ki, lim = self.kv, self.ki, self.ki_lim
         it = self.integral
         it[0] = min(max(it[0] + ki[0] * ex * dt, -lim), lim)
         it[1] = min(max(it[1] + ki[1] * ey * dt, -lim), lim)
@@ -122,7 +130,14 @@ class CascadedController:
         ax += kv[0] * ex + it[0]
         ay += kv[1] * ey + it[1]
         az += kv[2] * ez + it[2]
-        # 3. thrust vector f = m (a + g e_z) + R diag(d) Rᵀ v, tilt-limited
+        return ax, ay, az
+
+    def _thrust_vector(self, acc: Vec3, v: Vec3, rot: Rot9) -> Vec3:
+        """Stage 3a: ``f = m (a + g e_z) + R diag(d) Rᵀ v``, tilt-limited to ``max_tilt``."""
+        ax, ay, az = acc
+        vx, vy, vz = v
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = rot
+        m = self.mass
         dx, dy, dz = self.drag
         bx = dx * (r00 * vx + r10 * vy + r20 * vz)
         by = dy * (r01 * vx + r11 * vy + r21 * vz)
@@ -133,9 +148,17 @@ class CascadedController:
         h = math.hypot(fx, fy)
         if h > fz * self.tan_tilt:
             fx, fy = fx * fz * self.tan_tilt / h, fy * fz * self.tan_tilt / h
+        return fx, fy, fz
+
+    @staticmethod
+    def _desired_axes(f: Vec3, yaw: float, rot: Rot9) -> tuple[Vec3, Vec3, Vec3, float]:
+        """Stage 3b: the desired body axes b1, b2, b3 (b3 along ``f``, b1 towards ``yaw``) and
+        ``|f|``."""
+        fx, fy, fz = f
+        r00, _, _, r10, _, _, r20, _, _ = rot
         fn = math.sqrt(fx * fx + fy * fy + fz * fz)
         z0, z1, z2 = fx / fn, fy / fn, fz / fn  # desired body z (b3)
-        c0, c1 = math.cos(ref.yaw), math.sin(ref.yaw)
+        c0, c1 = math.cos(yaw), math.sin(yaw)
         y0, y1, y2 = -z2 * c1, z2 * c0, z0 * c1 - z1 * c0  # b3 × (cos ψ, sin ψ, 0)
         n = math.sqrt(y0 * y0 + y1 * y1 + y2 * y2)
         if n < 1e-6:  # thrust along the yaw direction (tilt 90°): keep the present heading
@@ -143,8 +166,15 @@ class CascadedController:
             n = math.sqrt(y0 * y0 + y1 * y1 + y2 * y2)
         y0, y1, y2 = y0 / n, y1 / n, y2 / n  # b2
         x0, x1, x2 = y1 * z2 - y2 * z1, y2 * z0 - y0 * z2, y0 * z1 - y1 * z0  # b1 = b2 × b3
-        thrust = max(fx * r02 + fy * r12 + fz * r22, 0.0)
-        # 4. attitude loop: e_R = ½ vee(R_dᵀ R − Rᵀ R_d); (R_dᵀ R)_ij = b_i · (column j of R)
+        return (x0, x1, x2), (y0, y1, y2), (z0, z1, z2), fn
+
+    def _rate_command(self, b1: Vec3, b2: Vec3, b3: Vec3, rot: Rot9) -> Vec3:
+        """Stage 4, attitude loop: ``-K_att ⊙ e_R`` with ``e_R = ½ vee(R_dᵀ R − Rᵀ R_d)``;
+        ``(R_dᵀ R)_ij = b_i · (column j of R)``."""
+        x0, x1, x2 = b1
+        y0, y1, y2 = b2
+        z0, z1, z2 = b3
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = rot
         m21 = z0 * r01 + z1 * r11 + z2 * r21
         m12 = y0 * r02 + y1 * r12 + y2 * r22
         m02 = x0 * r02 + x1 * r12 + x2 * r22
@@ -155,30 +185,51 @@ class CascadedController:
         sx = -ka[0] * 0.5 * (m21 - m12)
         sy = -ka[1] * 0.5 * (m02 - m20)
         sz = -ka[2] * 0.5 * (m10 - m01)
-        if jerk is not None:
-            # feed-forward: ḃ3 = (ḟ − (b3·ḟ) b3) / |f| with ḟ = m j; ω_d = (−b2·ḃ3, b1·ḃ3, 0)
-            jx, jy, jz = np.asarray(jerk, dtype=float).tolist()
-            jx, jy, jz = m * jx / fn, m * jy / fn, m * jz / fn
-            dot = z0 * jx + z1 * jy + z2 * jz
-            d0, d1, d2 = jx - dot * z0, jy - dot * z1, jz - dot * z2
-            w1 = -(y0 * d0 + y1 * d1 + y2 * d2)
-            w2 = x0 * d0 + x1 * d1 + x2 * d2
-            g0, g1, g2 = x0 * w1 + y0 * w2, x1 * w1 + y1 * w2, x2 * w1 + y2 * w2  # R_d ω_d
-            sx += r00 * g0 + r10 * g1 + r20 * g2  # Rᵀ (R_d ω_d)
-            sy += r01 * g0 + r11 * g1 + r21 * g2
-            sz += r02 * g0 + r12 * g1 + r22 * g2
+        return sx, sy, sz
+
+    def _add_rate_feed_forward(self, rate: Vec3, jerk: np.ndarray, fn: float, b1: Vec3,
+                               b2: Vec3, b3: Vec3, rot: Rot9) -> Vec3:
+        """Stage 4 feed-forward: ``rate + Rᵀ R_d ω_d``, where ``ḃ3 = (ḟ − (b3·ḟ) b3) / |f|`` with
+        ``ḟ = m j`` and ``ω_d = (−b2·ḃ3, b1·ḃ3, 0)``."""
+        sx, sy, sz = rate
+        x0, x1, x2 = b1
+        y0, y1, y2 = b2
+        z0, z1, z2 = b3
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = rot
+        m = self.mass
+        jx, jy, jz = np.asarray(jerk, dtype=float).tolist()
+        jx, jy, jz = m * jx / fn, m * jy / fn, m * jz / fn
+        dot = z0 * jx + z1 * jy + z2 * jz
+        d0, d1, d2 = jx - dot * z0, jy - dot * z1, jz - dot * z2
+        w1 = -(y0 * d0 + y1 * d1 + y2 * d2)
+        w2 = x0 * d0 + x1 * d1 + x2 * d2
+        g0, g1, g2 = x0 * w1 + y0 * w2, x1 * w1 + y1 * w2, x2 * w1 + y2 * w2  # R_d ω_d
+        sx += r00 * g0 + r10 * g1 + r20 * g2  # Rᵀ (R_d ω_d)
+        sy += r01 * g0 + r11 * g1 + r21 * g2
+        sz += r02 * g0 + r12 * g1 + r22 * g2
+        return sx, sy, sz
+
+    def _clamp_rate(self, rate: Vec3) -> Vec3:
+        sx, sy, sz = rate
         mr = self.max_rate
-        sx = min(max(sx, -mr[0]), mr[0])
-        sy = min(max(sy, -mr[1]), mr[1])
-        sz = min(max(sz, -mr[2]), mr[2])
-        # 5. rate loop: τ = J K_rate (ω_cmd − ω) + ω × J ω
-        jx_, jy_, jz_ = self.J
+        return (min(max(sx, -mr[0]), mr[0]), min(max(sy, -mr[1]), mr[1]),
+                min(max(sz, -mr[2]), mr[2]))
+
+    def _torque(self, rate: Vec3, w: Vec3) -> Vec3:
+        """Stage 5, rate loop: ``τ = J K_rate (ω_cmd − ω) + ω × J ω``."""
+        sx, sy, sz = rate
+        wx, wy, wz = w
+        jx, jy, jz = self.J
         kr = self.krate
-        tx = jx_ * kr[0] * (sx - wx) + (jz_ - jy_) * wy * wz
-        ty = jy_ * kr[1] * (sy - wy) + (jx_ - jz_) * wz * wx
-        tz = jz_ * kr[2] * (sz - wz) + (jy_ - jx_) * wx * wy
-        # 6. mixer
-        wrench = np.array([thrust, tx, ty, tz])
+        tx = jx * kr[0] * (sx - wx) + (jz - jy) * wy * wz
+        ty = jy * kr[1] * (sy - wy) + (jx - jz) * wz * wx
+        tz = jz * kr[2] * (sz - wz) + (jy - jx) * wx * wy
+        return tx, ty, tz
+
+    def _mix(self, thrust: float, torque: Vec3, rate: Vec3,
+             omega_limit: np.ndarray) -> np.ndarray:
+        """Stage 6, mixer: the wrench to rotor speeds; records ``last_wrench``/``last_rate_cmd``."""
+        wrench = np.array([thrust, *torque])
         self.last_wrench = wrench
-        self.last_rate_cmd = np.array([sx, sy, sz])
+        self.last_rate_cmd = np.array(rate)
         return np.sqrt(self.mixer.mix(wrench, np.asarray(omega_limit) ** 2))

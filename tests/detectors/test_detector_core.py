@@ -18,7 +18,7 @@ from detectors.yolo.postprocess import NMSConfig, decode_boxes, nms, postprocess
 def test_model_size_output_shape_and_fused_equivalence():
     torch.manual_seed(0)
     m = YoloDetector()
-    assert num_parameters(m) <= 1_500_000  # the Nano budget
+    assert num_parameters(m) <= 1_500_000  # a Nano-sized detector: at most 1.5 M parameters
     x = torch.rand(2, 3, 96, 128)
     with torch.no_grad():
         m.train()
@@ -209,6 +209,7 @@ def test_ap_duplicate_detection_is_a_false_positive():
     assert average_precision([d3], [t], 1, 0.5) == pytest.approx(0.5)  # FP first: P = ½ at R = 1
 
 
+@pytest.mark.slow
 def test_loss_decreases_on_tiny_overfit_set():
     torch.manual_seed(0)
     H, W = 64, 96

@@ -11,6 +11,7 @@ from detectors.yolo.infer import UavDetector, load_weights
 from detectors.yolo.onnx_backend import OnnxDetector, export_onnx  # onnxruntime: [test] extra
 
 
+@pytest.mark.slow
 def test_onnx_backend_gives_the_torch_detections():
     """The same fused network in two runtimes: only float32 round-off of differently ordered
     sums differs (relative ≈ 1e-6, i.e. ≈ 1e-4 px on a 640 px frame and ≈ 1e-6 in a score), so

@@ -5,8 +5,12 @@ from __future__ import annotations
 import csv
 import json
 
+import pytest
+
 from detectors.range_head import RangeHead
 from testbed.cli import main
+
+pytestmark = pytest.mark.slow
 
 
 def test_cli_train_range_writes_a_loadable_head(tmp_path):

@@ -2,14 +2,12 @@
 model; σ calibration; seeded training is reproducible.
 
 The rendered set: TEST_FRAMES frames from seed 5151 (not a training 101, validation 202,
-evaluation 909 or weights-test 4242 seed) with targets at 3–20 m only (the issue's range for
-the floor), clean targets (visible ≥ 0.95, box not at the frame edge), as in
+evaluation 909 or weights-test 4242 seed) with targets at 3–20 m only (the range the floor is
+stated for), clean targets (visible ≥ 0.95, box not at the frame edge), as in
 :func:`detectors.evaluate.vd_errors`.
 """
 
 from __future__ import annotations
-
-import dataclasses
 
 import numpy as np
 import pytest
@@ -18,7 +16,7 @@ from scipy import stats
 
 from detectors.dataset import DetectionDataset, write_dataset
 from detectors.evaluate import evaluate
-from detectors.range_head import HeadConfig, RangeNet
+from detectors.range_head import HeadConfig
 from detectors.range_train import (
     BoxNoise,
     RangeTrainConfig,
@@ -29,6 +27,8 @@ from detectors.range_train import (
 from detectors.synth import SynthConfig
 from detectors.vd_features import RangeModel, vd_features
 from detectors.yolo.infer import Detection, UavDetector
+
+pytestmark = pytest.mark.slow
 
 TEST_SEED = 5151
 TEST_FRAMES = 200
@@ -150,4 +150,3 @@ def test_training_is_reproducible_with_a_seed(near_set):
     assert all(torch.equal(a[n], b[n]) for n in a) and ka == kb
     assert [h["train_nll"] for h in ha] == [h["train_nll"] for h in hb]
     assert not all(torch.equal(a[n], c[n]) for n in a)
-    assert isinstance(RangeNet(cfg.head), RangeNet) and dataclasses.is_dataclass(cfg)

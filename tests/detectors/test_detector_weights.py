@@ -31,11 +31,12 @@ def test_shipped_weights_fit_the_budget():
     assert num_parameters(load_weights()) <= 1_500_000
 
 
+@pytest.mark.slow
 def test_shipped_weights_reach_ap50_on_fresh_frames(small_set):
     """48 fresh frames (≈ 45 required targets at 3–80 m). On 800 held-out frames (MODEL_CARD.md)
     the shipped weights reach AP50 0.908 at 3–40 m (class-agnostic 0.957) and 0.946 wing-type
-    accuracy — the class-aware figure is *below* the issue's 0.95 floor, which is reported as
-    missed. The issue's test floor (AP50 ≥ 0.9 on a small set) is asserted on detection
+    accuracy — the class-aware figure is *below* the 0.95 target, which is reported as
+    missed. The small-set floor (AP50 ≥ 0.9) is asserted on detection
     (class-agnostic AP50 at 3–40 m); class-aware AP50 and the wing type guard regressions. 48
     frames have a sampling spread of about ±0.06 in AP and ±0.05 in accuracy (binomial, ≈ 45
     true positives), so those bounds sit ≈ 2σ under the held-out values."""
@@ -59,6 +60,7 @@ def test_shipped_weights_reach_ap50_on_fresh_frames(small_set):
     assert [b["n"] for b in bins] == counts.tolist()
 
 
+@pytest.mark.slow
 def test_multi_label_detections_and_the_detectors_settings(small_set):
     """``detections_for_ap(..., multi_label=True)``: per-class NMS (no two boxes of one class
     overlap above the NMS IoU); each frame's best single-label detection is there with its class
@@ -88,6 +90,7 @@ def test_multi_label_detections_and_the_detectors_settings(small_set):
     assert n_two > 0  # some box carries both classes
 
 
+@pytest.mark.slow
 def test_detect_api_and_input_errors(small_set, tmp_path):
     det = UavDetector.load()
     k = next(k for k in range(len(small_set)) if len(small_set.annotations[k]))
@@ -110,6 +113,7 @@ def test_detect_api_and_input_errors(small_set, tmp_path):
         load_weights(bad)
 
 
+@pytest.mark.slow
 def test_cli_train_resume_and_eval(tmp_path, capsys):
     run = tmp_path / "run"
     args = ["detector", "train", "--out", str(run), "--epochs", "1", "--train-frames", "32",
@@ -141,6 +145,7 @@ def test_cli_train_resume_and_eval(tmp_path, capsys):
     assert "training/validation seed" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_shipped_second_stage_on_fresh_frames(small_set):
     """The shipped second stage (``wing_head.pt``, MODEL_CARD) on the same 48 fresh frames,
     against the detector alone on them:
@@ -181,6 +186,7 @@ def test_shipped_second_stage_on_fresh_frames(small_set):
     assert len(gain) >= 30 and np.mean(gain) >= 0.02, np.mean(gain)
 
 
+@pytest.mark.slow
 def test_vd_features_take_the_wing_heads_class(small_set):
     """Given a detection with the wrong class, ``vd_features(..., wing=head)`` reports the
     shipped second stage's class (and with it the span for the range) for clean targets at
@@ -212,6 +218,7 @@ def test_vd_features_take_the_wing_heads_class(small_set):
     assert n >= 5
 
 
+@pytest.mark.slow
 def test_background_items_are_distractors_and_false_alarms(small_set):
     """The second stage's background samples on the 48 fresh frames: every distractor body the
     labels list (visible ≥ 0.25, sides ≥ 2 px) that overlaps no truth (IoU < 0.1) is one, and
@@ -253,6 +260,7 @@ def test_background_items_are_distractors_and_false_alarms(small_set):
     assert np.all(np.isnan(cs.target)) and not cs.clean.any()
 
 
+@pytest.mark.slow
 def test_two_stage_detector_matches_the_evaluated_second_stage(small_set):
     """``SecondStage.second_stage`` (the operating two-stage detector: the detector's output at
     the operating score looked at in one batch) gives, frame by frame, the boxes, scores and

@@ -160,6 +160,7 @@ def _toy_set(rng, n: int, shift: float = 0.0) -> CropSet:
                    cls >= 0, np.where(cls[:, None] >= 0, truth, np.nan))
 
 
+@pytest.mark.slow
 def test_training_learns_class_background_and_box(rng):
     """What the crop shows plainly is learned within a few epochs: the class (bright vs dark
     body; accuracy ≥ 0.95 where chance is 0.5), background (no body; ≥ 0.9 rejected where the

@@ -14,6 +14,7 @@ from testbed.experiments.flight import TRUTH_COLUMNS
 from testbed.experiments.fly_run import run_fly
 
 
+@pytest.mark.slow
 def test_fly_writes_truth_deterministically(tmp_path):
     a = run_fly("paper", trials=1, seed=3, out=tmp_path / "a", truth_hz=10.0)
     b = run_fly("paper", trials=1, seed=3, out=tmp_path / "b", truth_hz=10.0)
@@ -27,9 +28,9 @@ def test_fly_writes_truth_deterministically(tmp_path):
     # 10 Hz over the trial, both vehicles, both ends included
     assert len(rows) - 1 == 2 * (round(a["sim_s"] * 10) + 1)
     for v in a["per_trial"][0]["vehicles"].values():
-        assert v["rms_error_m"] <= 0.3  # issue 2 floor: RMS error vs. reference per trial
+        assert v["rms_error_m"] <= 0.3  # tracking floor: RMS error vs. reference per trial
     assert a["per_trial"][0]["vehicles"] == b["per_trial"][0]["vehicles"]
-    # issue 3: every flight also writes the sensors' per-epoch records, with the trial column
+    # every flight also writes the sensors' per-epoch records, with the trial column
     for name in ("radar.csv", "beacons.csv", "lrf.csv", "gnss.csv"):
         da = (tmp_path / "a" / name).read_bytes()
         assert da == (tmp_path / "b" / name).read_bytes(), name

@@ -96,8 +96,8 @@ def test_full_default_replay_matches_reference(tmp_path, reference):
     rows = run_config("full", tmp_path)
     checks = compare(rows, reference["configs"]["full"]["methods"])
     assert all(c.passed for c in checks), "\n".join(map(str, checks))
-    # the floor: the paper's ordering at the 90th percentile, dpi < vd_only < ad_only
-    # (measured 1.140 < 1.221 < 2.059 m; the regression tolerance above keeps it from drifting)
+    # the paper's ordering at the 90th percentile, dpi < vd_only < ad_only
+    # (the regression tolerance above keeps it from drifting)
     summary = json.loads((tmp_path / "summary.json").read_text())
     p90 = {m: summary["methods"][m]["p90"] for m in ("dpi", "vd_only", "ad_only")}
     assert p90["dpi"] < p90["vd_only"] < p90["ad_only"], p90

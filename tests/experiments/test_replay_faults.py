@@ -5,12 +5,14 @@ from __future__ import annotations
 import subprocess
 import sys
 
+import pytest
 from rich.console import Console
 
 from testbed.experiments.replay import ReplayConfig, run_replay
 from testbed.trust.faults import FaultConfig, Span
 
 
+@pytest.mark.slow
 def test_replay_under_loss_and_misses_degrades_and_counts(tmp_path):
     base = ReplayConfig(trials=1, seed=2, camera_hz=5.0, workers=1, record=False)
     clean = run_replay(base, tmp_path / "clean", console=Console(quiet=True))
@@ -30,6 +32,7 @@ def test_replay_under_loss_and_misses_degrades_and_counts(tmp_path):
     assert faulty["faults"]["packet_loss"] == 0.5
 
 
+@pytest.mark.slow
 def test_fault_options_are_checked_on_the_cli(tmp_path):
     for args in (["--sensor-dropout", "lidar:1:2"], ["--fault-span", "1-2", "--packet-loss", "0.1"],
                  ["--burst-length", "4"], ["--packet-loss", "1.5"]):

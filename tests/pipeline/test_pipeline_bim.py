@@ -50,6 +50,7 @@ def cost_matrices(draw):
     return c
 
 
+@pytest.mark.slow
 @settings(max_examples=300, deadline=None)
 @given(cost_matrices(), st.sampled_from(["auction", "paper"]), st.booleans(),
        st.sampled_from([None, 5.0]))
@@ -80,8 +81,9 @@ def test_auction_is_within_n_epsilon_of_the_optimum():
         assert c[m.rows, m.cols].sum() - c[r, s].sum() <= min(n, k) * 0.02 + 1e-9
 
 
+@pytest.mark.slow
 def test_default_bim_f1_within_one_percent_of_optimum():
-    # Floor from the issue: 1000 random 20x20 instances, costs U[1, 10], exchange step included.
+    # Floor: 1000 random 20x20 instances, costs U[1, 10], exchange step included.
     res = f1_gap_study(n_instances=1000, size=20, seed=0)
     assert res["bim-auction+exchange"]["f1_gap"] < 0.01
     # the exchange step lowers the mean worst cost (its purpose)

@@ -258,6 +258,7 @@ def test_update_validates_inputs_and_add_rejects_indefinite_covariances():
     bank.add(np.zeros((1, 6)), np.zeros((1, 6, 6)), np.array([0.0]))  # singular PSD is fine
 
 
+@pytest.mark.slow
 def test_nees_with_a_gauss_markov_gnss_bias():
     """M runs of a CV target observed only by 1 Hz GNSS beacons whose error is a first-order
     Gauss–Markov bias (σ 2/2/3 m, τ = 100 s, drawn from its stationary law) plus white noise

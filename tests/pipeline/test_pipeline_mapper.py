@@ -35,6 +35,7 @@ def _poisson_upper(n: int) -> float:
     return float(chi2.ppf(0.9973, 2 * (n + 1)) / 2)
 
 
+@pytest.mark.slow
 def test_maps_a_synthetic_swarm_every_matcher_above_its_floor():
     from testbed.experiments.mapping_study import mapping_table
 
@@ -80,6 +81,7 @@ def _run_scored(observer_gnss: bool, seed: int, n: int = 400, k: int = 20):
     return sw_n, dsw_n, means
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [3, 4])
 def test_observer_gnss_error_keeps_tracks_and_consistent_covariances(seed):
     """Own GNSS error (Gauss–Markov bias 2/2/3 m, τ 100 s, + white 1 m, reported in
@@ -100,6 +102,7 @@ def test_observer_gnss_error_keeps_tracks_and_consistent_covariances(seed):
     assert abs(nees.mean() - 3.0) <= 3 * se, (nees.mean(), se)
 
 
+@pytest.mark.slow
 def test_gauss_markov_beacon_bias_gives_consistent_nees():
     """Exact own position, beacons with the swarm's Gauss–Markov bias (σ 2/2/3 m, τ 100 s) +
     white 1 m: the mapper's bias states make the per-UAV mean position NEES consistent with 3

@@ -117,6 +117,7 @@ def _scene(registration: bool, seed: int, k_true: float = 0.11, seconds: int = 2
     return float(np.linalg.norm(tr[0].position)) - r
 
 
+@pytest.mark.slow
 def test_mapper_removes_a_camera_range_bias_with_rssi():
     """Legacy: the track inherits the camera's bias, ≈ (e^0.11 − 1)·9.6 = 1.1 m. Registered:
     after 20 beacons the posterior σ of k is (1/0.12² + 20/0.171²)^-½ = 0.036, so the error is

@@ -158,6 +158,7 @@ def test_visible_fraction_and_occlusion_against_ray_casting(world):
     assert occ.visible_fraction == 1.0 and occ.occluded is False and occ.truncated is False
 
 
+@pytest.mark.slow
 def test_truncated_at_the_frame_edge_counts_pixels_beyond_it(world):
     cam = Camera(world)
     K = cam.intrinsics.K

@@ -38,6 +38,7 @@ def _scans(cfg: RadarConfig, targets, n: int, seed: int):
     return [radar.scan(0.1 * k, pos, vel, targets) for k in range(n)]
 
 
+@pytest.mark.slow
 def test_measurement_moments_within_99_percent_bounds():
     cfg = RadarConfig(clutter_rate_per_scan=0.0, pd_max=1.0, pd_r50_m=1e3)
     truth = np.array([12.0, math.radians(30.0), math.radians(5.0), -2.5])
@@ -52,6 +53,7 @@ def test_measurement_moments_within_99_percent_bounds():
     np.testing.assert_array_less(np.abs(m.std(0, ddof=1) - sig), Z99 * sig / math.sqrt(2 * (n - 1)))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("r, el_deg, expected", [
     (12.0, 0.0, None), (25.0, 3.0, None), (29.0, -10.0, None), (31.0, 0.0, 0.0),
     (10.0, 20.0, 0.0), (0.5, 0.0, 0.0),
@@ -70,6 +72,7 @@ def test_detection_rate_matches_pd_within_binomial_bounds(r, el_deg, expected):
         assert lo <= hits <= hi, (r, hits, p)
 
 
+@pytest.mark.slow
 def test_clutter_rate_and_volume_uniformity():
     cfg = RadarConfig(clutter_rate_per_scan=2.0)
     n = 10_000

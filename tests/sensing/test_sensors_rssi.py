@@ -93,6 +93,7 @@ def test_fit_rejects_bad_input():
         CalibrationPlan(min_distance_m=10.0, max_distance_m=5.0)
 
 
+@pytest.mark.slow
 def test_calibrate_rssi_command_writes_fit_and_plot(tmp_path):
     from testbed.cli import main
 

@@ -51,6 +51,7 @@ def _fly(seed: int, epochs: int = 100):
         return suite, log, obs, zf.airframe.span_m
 
 
+@pytest.mark.slow
 def test_hovering_pair_observations_match_their_models(tmp_path):
     suite, log, obs, zf_span = _fly(seed=3)
     cfg = suite.config

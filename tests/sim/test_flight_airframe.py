@@ -23,7 +23,8 @@ def test_shipped_airframes_load_with_their_documented_facts():
     m300, zf, octo = (load_airframe(n) for n in SHIPPED)
     assert (m300.kind, m300.n_rotors, zf.kind, zf.n_rotors, octo.n_rotors) == (
         "quadrotor", 4, "hexacopter", 6, 8)
-    # DESIGN.md facts: M300 diagonal wheelbase 0.895 m (arm 0.4475 m); ZF arm 0.6 m, 60° apart
+    # the airframes' published geometry: M300 diagonal wheelbase 0.895 m (arm 0.4475 m);
+    # ZF-F1200 arm 0.6 m, arms 60° apart
     assert np.allclose(np.hypot(*m300.rotor_positions[:, :2].T), 0.4475, atol=1e-4)
     assert np.allclose(np.hypot(*zf.rotor_positions[:, :2].T), 0.6, atol=1e-5)
     ang = np.sort(np.degrees(np.arctan2(zf.rotor_positions[:, 1], zf.rotor_positions[:, 0])) % 360)

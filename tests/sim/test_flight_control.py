@@ -175,6 +175,7 @@ def _fly_probing(world, vehicle, seconds, probe):
 BRISK = SmoothClimb((0.0, 0.0, 10.0), (2.5, 0.0, 2.5), t_ramp=1.0)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("factor", [0.7, 0.5])
 def test_hexacopter_holds_altitude_and_tracks_with_a_speed_limited_rotor(factor):
     """Rotor 0's maximum speed cut by 30 % (and, harder, by 50 %). The mixer knows the limit (as
@@ -240,6 +241,7 @@ def _efficiency_offset_oracle(af, rotor, factor):
     return max(a_h - g.vel_i_limit, 0.0) / (g.vel_p[0] * g.pos_p[0])
 
 
+@pytest.mark.slow
 def test_hexacopter_with_an_unknown_thrust_loss_holds_altitude_but_not_position():
     """Plain-meaning fault: rotor 0's propeller makes 30 % less thrust (kf × 0.7) and nobody
     tells the controller or mixer (``Vehicle.set_rotor_efficiency``). What the shipped gains do:
@@ -371,6 +373,7 @@ def test_controller_scalar_code_matches_a_numpy_transcription_of_its_equations(n
         assert np.allclose(ctrl.last_rate_cmd, rate, rtol=1e-9, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_paper_scenario_all_ten_trials_are_tracked():
     """The real paper scenario (testbed.sim.trajectories.paper): 10 trials, M300 and ZF-F1200 in one
     world from drawn initial locations and headings. Each vehicle tracks its reference within the

@@ -180,7 +180,7 @@ def test_committed_example_files_describe_the_same_flight():
 
     from testbed.sim.trajectories import paper_trial
 
-    data = Path(__file__).parent / "data"
+    data = Path(__file__).parents[1] / "data"
     enu = load_csv_trajectory(data / "zf_f1200_enu.csv")
     geo = load_csv_trajectory(data / "zf_f1200_wgs84.csv", GeodeticOrigin())
     ref = paper_trial(0, seed=0).vehicle("zf_f1200").reference

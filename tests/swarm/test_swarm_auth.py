@@ -88,6 +88,7 @@ def test_receivers_beyond_the_gate_discard_the_packet_unverified():
     assert row["auth_gated_unverified"] == 2 and row["auth_accepted"] == 1
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("auth", ["ed25519", "hmac"])
 def test_honest_run_rejects_nothing_and_verifies_every_reception_inside_the_gate(auth):
     cfg = StudyConfig(uavs=20, duration_s=1.0, methods=("dpi",), auth=auth)

@@ -45,6 +45,7 @@ def test_single_station_throughput_is_exact_cycle_arithmetic() -> None:
 # (asserted below 1.5 %), so the 5 % tolerance is > 3 standard errors; the rest of the budget
 # covers the model's own approximations (its chain decrements the counter in busy slots too,
 # which overstates τ; measured deviations are −2.4 % … +3.5 % over seeds and cases).
+@pytest.mark.slow
 @pytest.mark.parametrize(("n", "msdu", "rate"),
                          [(5, 1500, 54), (10, 1500, 54), (20, 1500, 54), (50, 1500, 54),
                           (20, 264, 6)])

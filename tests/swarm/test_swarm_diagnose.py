@@ -7,6 +7,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+import pytest
 from test_swarmstudy_study import LinearMotion  # constant-velocity nodes
 
 from pipeline.mapper import MapperConfig
@@ -48,6 +49,7 @@ def test_intended_receiver_above_the_camera_band_is_outside_vd():
     assert dict(b.missed) == {"outside_vd": 1}
 
 
+@pytest.mark.slow
 def test_breakdown_accounts_for_every_miss_and_disturbance_and_gate_removes_clutter():
     base = StudyConfig(uavs=40, max_speed=20.0, duration_s=4.0, methods=("dpi",))
     paper = dataclasses.replace(base, mapper=MapperConfig())  # the paper's BIM, no gate

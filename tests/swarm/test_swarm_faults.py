@@ -88,6 +88,7 @@ def test_manoeuvre_moves_the_shared_paths_by_the_analytic_displacement():
         np.testing.assert_allclose(dv, np.array(m.delta_v) * (1.5 <= t < 2.5), atol=1e-12)
 
 
+@pytest.mark.slow
 def test_detector_misses_remove_the_binomial_share_of_vd_detections():
     cfg = StudyConfig(uavs=20, duration_s=1.0, methods=("dpi",),
                       faults=FaultConfig(detector_miss=0.2))
@@ -98,6 +99,7 @@ def test_detector_misses_remove_the_binomial_share_of_vd_detections():
     assert abs(_z(missed, missed + kept, 0.2)) < 4
 
 
+@pytest.mark.slow
 def test_every_fault_at_once_runs_to_finite_scores_and_counts_each_fault():
     faults = faults_from_options(
         packet_loss=0.3, burst_length=3.0, detector_miss=0.2, fault_span="1:2.5",

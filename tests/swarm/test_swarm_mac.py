@@ -54,7 +54,7 @@ def test_unicast_on_idle_channel_takes_data_sifs_ack() -> None:
 
 def test_frame_arriving_before_difs_waits_difs_without_backoff() -> None:
     # At t = 0 the medium has been idle for 0 s: the frame waits DIFS, then goes (518 µs total,
-    # DESIGN.md's "≈ 0.54 ms with its ACK").
+    # about 0.54 ms with its ACK).
     net, _ = _net([[0, 0, 0], [10, 0, 0]])
     p = net.send(0, 1, 264)
     net.run(0.01)
@@ -149,6 +149,7 @@ def test_capture_of_the_stronger_first_frame() -> None:
     assert [(d.packet.pid, d.receivers.tolist()) for d in got] == [(0, [1])]
 
 
+@pytest.mark.slow
 def test_backoff_freezes_while_the_medium_is_busy() -> None:
     # Each round: A broadcasts; B and C get a frame during A's transmission, find the medium
     # busy and draw counters k_B, k_C ~ U{0..15}. The smaller one transmits at
@@ -298,6 +299,7 @@ def test_an_overheard_ack_for_another_station_is_not_taken_as_ours() -> None:
     assert sorted(d.packet.pid for d in got) == [0, 1]
 
 
+@pytest.mark.slow
 def test_no_frame_is_ever_stuck_in_a_busy_network_with_hidden_terminals() -> None:
     # Liveness: 60 nodes in a 1500 m box (many hidden pairs), per-packet shadowing, mixed
     # broadcasts and unicasts at 6 and 24 Mbit/s. Every packet queued more than 0.5 s before the

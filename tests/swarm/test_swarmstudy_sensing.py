@@ -44,6 +44,7 @@ def test_h20_fov_consistent_with_diagonal():
     assert t(h) / t(v) == pytest.approx(4 / 3)
 
 
+@pytest.mark.slow
 def test_camera_recall_per_bin_and_range_noise():
     # Observer at the origin heading east; targets on the x axis in each distance bin (and one
     # beyond the last bin). Six cameras cover every azimuth.

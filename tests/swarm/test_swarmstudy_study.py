@@ -106,6 +106,7 @@ def test_dpi_unicasts_to_what_it_sees():
     assert lo <= 1000 * row["latency_mean_ms"]
 
 
+@pytest.mark.slow
 def test_same_seed_same_rows_and_paths_shared():
     cfg = StudyConfig(uavs=12, duration_s=1.0, warmup_s=0.5, drain_s=0.2,
                       methods=("broadcast", "feedback", "dpi"))

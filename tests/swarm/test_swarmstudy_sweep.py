@@ -26,6 +26,7 @@ def _cmd(out):
     return [sys.executable, "-m", "testbed", "swarm", "--out", str(out), *ARGS]
 
 
+@pytest.mark.slow
 def test_killed_sweep_resumes_with_every_run_once(tmp_path):
     killed, whole = tmp_path / "killed", tmp_path / "whole"
     proc = subprocess.Popen(_cmd(killed), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,

@@ -1,5 +1,5 @@
 """Fault injection (testbed.trust.faults): each fault against its probability model, and the
-recovery demonstration of issue 8 on the synthetic swarm through the mapper."""
+recovery of the mapping under faults on the synthetic swarm through the mapper."""
 
 from __future__ import annotations
 
@@ -103,9 +103,10 @@ def test_manoeuvres_due_and_bad_configs():
         GilbertElliott(0.0, 0.0)
 
 
+@pytest.mark.slow
 def test_mapping_survives_30pct_loss_and_20pct_misses_and_recovers_within_2s():
-    # Issue 8's claim, measured: 20 neighbours, fault (30 % beacon loss on top of the swarm's
-    # 5 %, 20 % detector misses) from 8 s to 16 s, paired with a clean mapper on the same swarm.
+    # 20 neighbours, fault (30 % beacon loss on top of the swarm's 5 %, 20 % detector misses)
+    # from 8 s to 16 s, paired with a clean mapper on the same swarm.
     # Floors: ≥ 0.90 accuracy pooled over the fault and in every 0.5 s bin of it; back within
     # 3 binomial SE of the clean mapper per bin within 2 s of the fault's end.
     r = recovery_study(seeds=range(2), k=20, duration=22.0, fault=(8.0, 16.0))
@@ -114,6 +115,7 @@ def test_mapping_survives_30pct_loss_and_20pct_misses_and_recovers_within_2s():
     assert r["counters"]["lost"] > 0 and r["counters"]["missed"] > 0
 
 
+@pytest.mark.slow
 def test_every_fault_at_once_degrades_and_recovers_without_a_crash():
     # All faults together on a 10-neighbour swarm (mapper with the spoof detector): bursts
     # (mean loss 0.3, bursts of 3 beacons), 20 % misses, radar dropout, a GNSS outage with held

@@ -11,6 +11,7 @@ import os
 import struct
 import zlib
 
+import pytest
 from fuzz.mutations import mutate, operations
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
@@ -104,6 +105,7 @@ finite_or_not = st.one_of(st.floats(allow_nan=True, allow_infinity=True),
                           st.integers(-(2**70), 2**70), st.text(max_size=5), st.none())
 
 
+@pytest.mark.slow
 @FUZZ
 @given(d_id=st.one_of(st.just("10.0.0.1"), st.text(max_size=20), st.integers()),
        seq=st.one_of(st.integers(-5, 2**33), st.floats(), st.text(max_size=3)),

@@ -136,9 +136,23 @@ def _load_sensors(path: Path) -> None:
         event("refused")  # --hypothesis-show-statistics shows how often each outcome came up
         return
     event("loaded")
-    assert isinstance(cfg, SensorsConfig)
+    # the loader refuses non-finite numbers, so every float it lets through is finite
+    assert all(math.isfinite(v) for v in _floats(cfg))
 
 
+def _floats(node: Any):
+    """Every float in a (nested) dataclass of settings."""
+    if dataclasses.is_dataclass(node):
+        for f in dataclasses.fields(node):
+            yield from _floats(getattr(node, f.name))
+    elif isinstance(node, tuple | list):
+        for v in node:
+            yield from _floats(v)
+    elif isinstance(node, float):
+        yield node
+
+
+@pytest.mark.slow
 @FUZZ
 @given(doc=sensors_documents())
 def test_sensors_config_documents_only_raise_config_error(scratch, doc):
@@ -210,6 +224,7 @@ def _load_airframe(path: Path, check_urdf: bool) -> None:
     assert a.mass > 0 and np.all(np.isfinite(a.rotor_positions))
 
 
+@pytest.mark.slow
 @FUZZ
 @given(ops=st.lists(airframe_op, min_size=1, max_size=3), check_urdf=st.booleans())
 def test_mutated_airframe_documents_only_raise_asset_error(scratch, ops, check_urdf):
@@ -224,6 +239,7 @@ def test_mutated_airframe_documents_only_raise_asset_error(scratch, ops, check_u
     _load_airframe(target, check_urdf)
 
 
+@pytest.mark.slow
 @FUZZ
 @given(ops=text_ops, check_urdf=st.booleans())
 @example(ops=[("insert", 0, b"\x80")], check_urdf=True)  # not UTF-8: was UnicodeDecodeError
@@ -239,6 +255,7 @@ KEYRING_TEXT = {s: generate_keyring(["10.0.0.1", "10.0.0.2"], s, seed=6).to_toml
                 for s in ("ed25519", "hmac-sha256-128")}
 
 
+@pytest.mark.slow
 @FUZZ
 @given(scheme=st.sampled_from(sorted(KEYRING_TEXT)), ops=text_ops)
 def test_mutated_keyrings_only_raise_config_error(scratch, scheme, ops):

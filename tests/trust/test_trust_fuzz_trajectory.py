@@ -19,7 +19,7 @@ from testbed.errors import TrajectoryFileError
 from testbed.sim.trajectories.recorded import load_csv_trajectory
 
 FUZZ = settings.get_profile("dpi-fuzz-" + os.environ.get("DPI_FUZZ", "short"))
-DATA = Path(__file__).parent / "data"
+DATA = Path(__file__).parents[1] / "data"
 VALID = {name: (DATA / name).read_bytes() for name in ("zf_f1200_enu.csv", "zf_f1200_wgs84.csv")}
 
 
@@ -56,6 +56,7 @@ header = st.lists(st.sampled_from(["t", "x", "y", "z", "lat", "lon", "alt", "yaw
                                    "T", " t"]), min_size=0, max_size=8)
 
 
+@pytest.mark.slow
 @FUZZ
 @given(head=header, rows=st.lists(st.lists(cell, max_size=8), max_size=12),
        newline=st.sampled_from(["\n", "\r\n", "\r"]), bom=st.booleans())
@@ -73,6 +74,7 @@ extreme = st.one_of(
 spikes = st.lists(st.tuples(st.integers(0, 39), extreme), max_size=2)
 
 
+@pytest.mark.slow
 @FUZZ
 @given(head=st.sampled_from([["t", "x", "y", "z"], ["t", "lat", "lon", "alt", "yaw"]]),
        times=st.lists(st.floats(0, 100), min_size=4, max_size=10, unique=True).map(sorted),
@@ -105,6 +107,7 @@ def test_numeric_extremes_only_raise_the_typed_error(scratch, head, times, coord
     _load_and_check(scratch, "\n".join(lines).encode(), smoothing)
 
 
+@pytest.mark.slow
 @FUZZ
 @given(name=st.sampled_from(sorted(VALID)),
        ops=operations(("delete", "insert", "replace", "swap_lines", "duplicate_line"), 5, 4))

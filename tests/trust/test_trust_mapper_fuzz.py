@@ -118,6 +118,7 @@ def _same(a, b) -> bool:
     return True
 
 
+@pytest.mark.slow
 @pytest.mark.filterwarnings("ignore::RuntimeWarning")  # overflow in MUCM, then refused
 @settings(FUZZ)
 @given(t=times, obs=observers(), vd=st.lists(vd_items(), max_size=8),

@@ -57,6 +57,7 @@ def _beacon(d, t, p):
     return ADPID(d, t, np.asarray(p, float), GNSS, np.zeros(3), 0.01 * np.eye(3))
 
 
+@pytest.mark.slow
 def test_miss_run_rule_fires_at_the_rate_of_n_misses_in_a_row():
     # Oracle: with independent misses (prob q) the last N epochs are all misses with
     # probability q^N, so the rule fires on a share q^N of the epochs. Pd = 0.5, α = 0.13 → N = 3
@@ -153,6 +154,7 @@ def test_bad_configuration_is_a_typed_error():
         SpoofDetector("not callable")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("scenario", ["ghost", "thief"])
 def test_mapper_flags_attackers_and_never_selects_them(scenario):
     # Short trials (attack from 3 s, 8 s long) of the attack study: detected within 1 s of the
@@ -165,6 +167,7 @@ def test_mapper_flags_attackers_and_never_selects_them(scenario):
         assert r["false_alarms"] == 0
 
 
+@pytest.mark.slow
 def test_undefended_mapper_sends_to_the_thief():
     # The same trials without the detector: the stolen D-ID receives ECs (what the detector
     # prevents); seeds 0–1 of the thief scenario, measured 92 and 100 messages over 15 s.
@@ -172,6 +175,7 @@ def test_undefended_mapper_sends_to_the_thief():
     assert r["ec_to_attacker_undefended"] > 0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("k", [0.0, 3.0, 6.0])
 def test_liar_rule_power_matches_the_noncentral_chi2(k):
     # Oracle: with a precise VD point (cov 0.01 m² I) the residual is offset + bias, the bias

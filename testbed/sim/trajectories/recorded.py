@@ -37,9 +37,9 @@ from testbed.sim.setpoints import ReferencePoint
 
 MIN_ROWS = 4  # fewest samples for a genuinely cubic not-a-knot spline
 MIN_ROWS_SMOOTHING = 5  # scipy's make_smoothing_spline needs five
-# Sanity ranges that keep the splines far from float64 overflow (values beyond them made scipy
-# raise or the reference return inf; found by tests/test_trust_fuzz_trajectory.py). None limits
-# a real flight log: 1 µs between samples, 31.7 years in all, 100 000 km, 2 777 turns.
+# Sanity ranges that keep the splines far from float64 overflow (beyond them scipy raises or the
+# reference returns inf). None limits a real flight log: 1 µs between samples, 31.7 years in all,
+# 100 000 km, 2 777 turns.
 MIN_TIME_STEP_S = 1e-6
 MAX_DURATION_S = 1e9
 MAX_ABS_COORDINATE_M = 1e8
@@ -131,6 +131,22 @@ def load_csv_trajectory(
     if not rows:
         raise TrajectoryFileError(path, None, None, "empty file (expected a header row)")
     header_row, header = rows[0]
+    coords, wanted = _columns(path, header_row, header)
+    data = rows[1:]
+    _check_row_count(path, len(data), smoothing)
+    values = _parse_values(path, header, wanted, data)
+    t = values[:, 0]
+    xyz = values[:, 1:4]
+    if coords == GEODETIC_COLUMNS:
+        xyz = (origin or GeodeticOrigin()).to_enu(xyz)
+    yaws = np.radians(values[:, 4]) if "yaw" in wanted else None
+    return RecordedTrajectory(t, xyz, yaws, t0=float(t[0]), default_yaw=default_yaw,
+                              smoothing=smoothing, source=str(path))
+
+
+def _columns(path: Path, header_row: int, header: list[str]) -> tuple[tuple[str, ...], list[str]]:
+    """Validate the header; returns the coordinate set used and the columns read, in order
+    (``t``, the three coordinates, then ``yaw`` if present)."""
     seen: set[str] = set()
     for name in header:
         if name in seen:
@@ -150,55 +166,66 @@ def load_csv_trajectory(
     for name in coords:
         if name not in seen:
             raise TrajectoryFileError(path, header_row, name, "missing required column")
-    wanted = ["t", *coords] + (["yaw"] if "yaw" in seen else [])
-    index = {name: header.index(name) for name in wanted}
+    return coords, ["t", *coords] + (["yaw"] if "yaw" in seen else [])
 
-    data = rows[1:]
-    if len(data) < MIN_ROWS:
+
+def _check_row_count(path: Path, n_rows: int, smoothing: float | None) -> None:
+    if n_rows < MIN_ROWS:
         raise TrajectoryFileError(path, None, None,
-                                  f"needs at least {MIN_ROWS} data rows, has {len(data)}")
-    if smoothing is not None and len(data) < MIN_ROWS_SMOOTHING:  # scipy would raise
+                                  f"needs at least {MIN_ROWS} data rows, has {n_rows}")
+    if smoothing is not None and n_rows < MIN_ROWS_SMOOTHING:  # scipy would raise
         raise TrajectoryFileError(path, None, None, f"smoothing needs at least "
-                                  f"{MIN_ROWS_SMOOTHING} data rows, has {len(data)}")
+                                  f"{MIN_ROWS_SMOOTHING} data rows, has {n_rows}")
+
+
+def _parse_values(path: Path, header: list[str], wanted: list[str],
+                  data: list[tuple[int, list[str]]]) -> np.ndarray:
+    """The ``wanted`` columns of every data row as floats (rows, columns), each cell checked
+    (:func:`_parse_cell`) and the times checked to increase (:func:`_check_time`)."""
+    index = {name: header.index(name) for name in wanted}
     values = np.empty((len(data), len(wanted)))
     for r, (lineno, cells) in enumerate(data):
         if len(cells) != len(header):
             raise TrajectoryFileError(path, lineno, None,
                                       f"expected {len(header)} cells, got {len(cells)}")
         for c, name in enumerate(wanted):
-            cell = cells[index[name]]
-            try:
-                v = float(cell)
-            except ValueError:
-                problem = "empty cell" if cell == "" else f"not a number: {cell!r}"
-                raise TrajectoryFileError(path, lineno, name, problem) from None
-            if not math.isfinite(v):
-                raise TrajectoryFileError(path, lineno, name, f"not finite: {cell!r}")
-            if name == "lat" and not -90.0 <= v <= 90.0:
-                raise TrajectoryFileError(path, lineno, name, f"latitude {v} outside [-90, 90]")
-            if name == "lon" and not -180.0 <= v <= 180.0:
-                raise TrajectoryFileError(path, lineno, name, f"longitude {v} outside [-180, 180]")
-            if name in ("x", "y", "z", "alt") and not abs(v) <= MAX_ABS_COORDINATE_M:
-                raise TrajectoryFileError(path, lineno, name,
-                                          f"{v} m outside ±{MAX_ABS_COORDINATE_M} m")
-            if name == "yaw" and not abs(v) <= MAX_ABS_YAW_DEG:
-                raise TrajectoryFileError(path, lineno, name, f"{v}° outside ±{MAX_ABS_YAW_DEG}°")
-            values[r, c] = v
-        if r > 0 and values[r, 0] <= values[r - 1, 0]:
-            raise TrajectoryFileError(
-                path, lineno, "t",
-                f"time {values[r, 0]} is not after the previous row's {values[r - 1, 0]}",
-            )
-        if r > 0 and values[r, 0] - values[r - 1, 0] < MIN_TIME_STEP_S:
-            raise TrajectoryFileError(path, lineno, "t", f"time {values[r, 0]} is less than "
-                                      f"{MIN_TIME_STEP_S} s after the previous row's")
-        if values[r, 0] - values[0, 0] > MAX_DURATION_S:
-            raise TrajectoryFileError(path, lineno, "t", f"time {values[r, 0]} is more than "
-                                      f"{MAX_DURATION_S} s after the first row's")
-    t = values[:, 0]
-    xyz = values[:, 1:4]
-    if has_geo:
-        xyz = (origin or GeodeticOrigin()).to_enu(xyz)
-    yaws = np.radians(values[:, 4]) if "yaw" in index else None
-    return RecordedTrajectory(t, xyz, yaws, t0=float(t[0]), default_yaw=default_yaw,
-                              smoothing=smoothing, source=str(path))
+            values[r, c] = _parse_cell(path, lineno, name, cells[index[name]])
+        _check_time(path, lineno, values, r)
+    return values
+
+
+def _parse_cell(path: Path, lineno: int, name: str, cell: str) -> float:
+    """One cell of column ``name`` as a finite float within that column's range."""
+    try:
+        v = float(cell)
+    except ValueError:
+        problem = "empty cell" if cell == "" else f"not a number: {cell!r}"
+        raise TrajectoryFileError(path, lineno, name, problem) from None
+    if not math.isfinite(v):
+        raise TrajectoryFileError(path, lineno, name, f"not finite: {cell!r}")
+    if name == "lat" and not -90.0 <= v <= 90.0:
+        raise TrajectoryFileError(path, lineno, name, f"latitude {v} outside [-90, 90]")
+    if name == "lon" and not -180.0 <= v <= 180.0:
+        raise TrajectoryFileError(path, lineno, name, f"longitude {v} outside [-180, 180]")
+    if name in ("x", "y", "z", "alt") and not abs(v) <= MAX_ABS_COORDINATE_M:
+        raise TrajectoryFileError(path, lineno, name,
+                                  f"{v} m outside ±{MAX_ABS_COORDINATE_M} m")
+    if name == "yaw" and not abs(v) <= MAX_ABS_YAW_DEG:
+        raise TrajectoryFileError(path, lineno, name, f"{v}° outside ±{MAX_ABS_YAW_DEG}°")
+    return v
+
+
+def _check_time(path: Path, lineno: int, values: np.ndarray, r: int) -> None:
+    """Row ``r``'s time (column 0 of ``values``) is after the previous row's by at least
+    :data:`MIN_TIME_STEP_S` and within :data:`MAX_DURATION_S` of the first."""
+    if r > 0 and values[r, 0] <= values[r - 1, 0]:
+        raise TrajectoryFileError(
+            path, lineno, "t",
+            f"time {values[r, 0]} is not after the previous row's {values[r - 1, 0]}",
+        )
+    if r > 0 and values[r, 0] - values[r - 1, 0] < MIN_TIME_STEP_S:
+        raise TrajectoryFileError(path, lineno, "t", f"time {values[r, 0]} is less than "
+                                  f"{MIN_TIME_STEP_S} s after the previous row's")
+    if values[r, 0] - values[0, 0] > MAX_DURATION_S:
+        raise TrajectoryFileError(path, lineno, "t", f"time {values[r, 0]} is more than "
+                                  f"{MAX_DURATION_S} s after the first row's")
