@@ -21,7 +21,7 @@ def _scene(ground: bool):
 
     world = World(WorldConfig(ground_plane=ground))
     for v in paper_trial(0).vehicles:
-        Vehicle(world, v.airframe, v.name, v.position, v.yaw, v.reference)
+        Vehicle(world, v.airframe, v.name, v.position, v.yaw, v.trajectory)
     cam = GimbalCamera(world, "m300", gimbal=GimbalConfig(mode="look_at", target="zf_f1200"))
     return world, cam
 

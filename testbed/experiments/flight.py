@@ -2,7 +2,7 @@
 
 One trial = one :class:`~testbed.sim.world.World` seeded from ``(run seed, trial index)``, the
 trial's
-vehicles on their references, stepped for the trial's duration. Observers (camera, sensors) attach
+vehicles on their trajectories, stepped for the trial's duration. Observers (camera, sensors) attach
 as epoch tasks through :class:`~testbed.experiments.clock.EpochClock`, so this module is the shared
 core of ``fly`` and ``replay``.
 """
@@ -25,16 +25,16 @@ TRUTH_COLUMNS = ["trial", "t", "vehicle", "x", "y", "z", "vx", "vy", "vz", "qx",
 
 @dataclasses.dataclass
 class VehicleTrack:
-    """Ground truth of one vehicle sampled at the truth rate, with its reference."""
+    """Ground truth of one vehicle sampled at the truth rate, with its setpoints."""
 
     times: list[float] = dataclasses.field(default_factory=list)
     states: list[VehicleState] = dataclasses.field(default_factory=list)
-    reference: list[np.ndarray] = dataclasses.field(default_factory=list)
+    setpoints: list[np.ndarray] = dataclasses.field(default_factory=list)
 
     def position_errors(self) -> np.ndarray:
-        """(T,) distance between true and reference position, m."""
+        """(T,) distance between true and setpoint position, m."""
         p = np.array([s.position for s in self.states])
-        r = np.array(self.reference)
+        r = np.array(self.setpoints)
         return np.linalg.norm(p - r, axis=1)
 
     def max_tilt_deg(self) -> float:
@@ -62,7 +62,7 @@ class TrialFlight:
         return rows
 
     def summary(self) -> dict[str, dict[str, float]]:
-        """Per vehicle: RMS and max position error vs. the reference (m), max tilt (deg),
+        """Per vehicle: RMS and max position error vs. the trajectory (m), max tilt (deg),
         minimum height (m)."""
         out = {}
         for name, tr in self.tracks.items():
@@ -80,7 +80,7 @@ def build_world(trial: ScenarioTrial, config: WorldConfig | None = None) -> tupl
     """A fresh world seeded from ``(trial.seed, trial.index)`` with the trial's vehicles."""
     seed = int(np.random.SeedSequence((trial.seed, trial.index)).generate_state(1)[0])
     world = World(config, seed=seed)
-    vehicles = {v.name: Vehicle(world, v.airframe, v.name, v.position, v.yaw, v.reference)
+    vehicles = {v.name: Vehicle(world, v.airframe, v.name, v.position, v.yaw, v.trajectory)
                 for v in trial.vehicles}
     return world, vehicles
 
@@ -92,7 +92,7 @@ def fly_trial(
     attach: Callable[[World, dict[str, Vehicle], EpochClock], None] | None = None,
     progress: Callable[[float], None] | None = None,
 ) -> TrialFlight:
-    """Fly ``trial`` to the end of its references and return the sampled ground truth.
+    """Fly ``trial`` to the end of its trajectories and return the sampled ground truth.
 
     ``attach(world, vehicles, clock)`` may register observer tasks (camera, sensors) on the clock
     before the flight starts; ``progress(dt)`` is called with each truth epoch's sim-time step.
@@ -109,7 +109,7 @@ def fly_trial(
                 tr = tracks[name]
                 tr.times.append(t)
                 tr.states.append(st)
-                tr.reference.append(np.asarray(v.reference.sample(t).position, float))
+                tr.setpoints.append(np.asarray(v.trajectory.sample(t).position, float))
             if progress is not None:
                 progress(t - last[0])
                 last[0] = t

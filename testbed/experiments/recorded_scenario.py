@@ -1,9 +1,9 @@
 """Recorded flights (CSV, one file per vehicle) as replay trials.
 
 The first file is the M300 (observer), the second the ZF-F1200; each becomes the vehicle's
-reference (:func:`testbed.sim.trajectories.load_csv_trajectory`), and the vehicles start where their
-recordings start. The same flights are flown ``trials`` times; trial ``i`` draws its sensor noise
-and calibration error from ``(seed, i)``, so the repetitions differ in noise only.
+trajectory (:func:`testbed.sim.trajectories.load_csv_trajectory`), and the vehicles start where
+their recordings start. The same flights are flown ``trials`` times; trial ``i`` draws its sensor
+noise and calibration error from ``(seed, i)``, so the repetitions differ in noise only.
 """
 
 from __future__ import annotations

@@ -10,11 +10,11 @@ cascade, one named method per stage:
    integral only trims steady errors such as a mass or drag mismatch.
 3. Thrust vector: ``f = m (a_cmd + g e_z) + D_w v`` (the airframe's linear drag fed forward), its
    tilt limited to ``max_tilt``. The desired attitude ``R_d`` has body z ``b3 = f / |f|`` and its
-   x axis as close to the reference yaw as allowed; the collective thrust is ``T = f · R e_z``.
+   x axis as close to the setpoint yaw as allowed; the collective thrust is ``T = f · R e_z``.
 4. Attitude (P on SO(3)): ``e_R = ½ vee(R_dᵀ R - Rᵀ R_d)``, ``ω_cmd = -K_att ⊙ e_R + Rᵀ R_d ω_d``
    clamped to ``max_rate``. ``ω_d`` is the rate at which the desired thrust direction turns,
-   from the reference jerk (differential flatness, Mellinger & Kumar 2011); without it the tilt
-   lags the reference acceleration by the attitude loop's delay.
+   from the setpoint jerk (differential flatness, Mellinger & Kumar 2011); without it the tilt
+   lags the setpoint acceleration by the attitude loop's delay.
 5. Rate (P + rigid-body feed-forward): ``τ = J (K_rate ⊙ (ω_cmd - ω)) + ω × J ω`` (body N·m).
 6. Mixer (:mod:`testbed.sim.mixer`): ``[T, τ]`` → squared rotor speeds with saturation
    priorities, then ``omega_cmd = sqrt(u)``.
@@ -33,7 +33,7 @@ import numpy as np
 
 from testbed.sim.airframe import Airframe
 from testbed.sim.mixer import Mixer, allocation_matrix
-from testbed.sim.setpoints import ReferencePoint
+from testbed.sim.setpoints import Setpoint
 
 GRAVITY = 9.80665  # m/s², the world's standard gravity (testbed.sim.world.WorldConfig default)
 
@@ -74,17 +74,17 @@ class CascadedController:
         self.last_rate_cmd = np.zeros(3)
 
     def reset(self) -> None:
-        """Forget the integrator state (e.g. when a new reference starts far away)."""
+        """Forget the integrator state (e.g. when a new trajectory starts far away)."""
         self.integral = [0.0, 0.0, 0.0]
 
-    def update(self, ref: ReferencePoint, position: np.ndarray, velocity: np.ndarray,
+    def update(self, ref: Setpoint, position: np.ndarray, velocity: np.ndarray,
                rotation: np.ndarray, omega_body: np.ndarray, dt: float,
                omega_limit: np.ndarray, jerk: np.ndarray | None = None) -> np.ndarray:
         """One control step.
 
         ``position``, ``velocity`` (3,) ENU m, m/s; ``rotation`` (3, 3) body→world;
         ``omega_body`` (3,) body FLU rad/s; ``dt`` control period s; ``omega_limit`` (N,) rad/s
-        each rotor's present maximum speed; ``jerk`` (3,) m/s³ the reference jerk for the body
+        each rotor's present maximum speed; ``jerk`` (3,) m/s³ the setpoint jerk for the body
         rate feed-forward (None: no feed-forward). Returns the rotor speed command (N,) rad/s.
         """
         p = tuple(np.asarray(position, dtype=float).tolist())
@@ -103,7 +103,7 @@ class CascadedController:
         torque = self._torque(rate, w)
         return self._mix(thrust, torque, rate, omega_limit)
 
-    def _velocity_error(self, ref: ReferencePoint, p: Vec3, v: Vec3) -> Vec3:
+    def _velocity_error(self, ref: Setpoint, p: Vec3, v: Vec3) -> Vec3:
         """Stage 1, position loop: ``v_cmd − v`` with ``v_cmd`` the feed-forward plus the
         clamped P correction."""
         px, py, pz = p
@@ -118,7 +118,7 @@ class CascadedController:
         cz = min(max(cz, -self.max_z), self.max_z)
         return ux + cx - vx, uy + cy - vy, uz + cz - vz
 
-    def _acceleration_command(self, ref: ReferencePoint, err: Vec3, dt: float) -> Vec3:
+    def _acceleration_command(self, ref: Setpoint, err: Vec3, dt: float) -> Vec3:
         """Stage 2, velocity loop (PI, clamped integral): the commanded acceleration."""
         ex, ey, ez = err
         ax, ay, az = np.asarray(ref.acceleration, dtype=float).tolist()

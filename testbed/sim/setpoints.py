@@ -1,6 +1,6 @@
-"""Time-parametrised reference trajectories, the contract between trajectories and control.
+"""Time-parametrised trajectories of setpoints, the contract between trajectories and control.
 
-A reference is anything with ``sample(t) -> ReferencePoint`` and a ``duration``. The controller
+A trajectory is anything with ``sample(t) -> Setpoint`` and a ``duration``. The controller
 tracks position with velocity and acceleration feed-forward, and the yaw angle.
 """
 
@@ -13,7 +13,7 @@ import numpy as np
 
 
 @dataclasses.dataclass(frozen=True)
-class ReferencePoint:
+class Setpoint:
     """Desired state at one instant.
 
     ENU position (m), velocity (m/s), acceleration (m/s²), yaw (rad, CCW from east).
@@ -25,22 +25,22 @@ class ReferencePoint:
     yaw: float = 0.0
 
 
-class Reference(Protocol):
+class Trajectory(Protocol):
     """A time-parametrised trajectory; ``sample`` holds the last point after ``duration``."""
 
     duration: float
 
-    def sample(self, t: float) -> ReferencePoint: ...
+    def sample(self, t: float) -> Setpoint: ...
 
 
 @dataclasses.dataclass(frozen=True)
-class HoldReference:
+class HoldSetpoint:
     """Hold a fixed position and yaw forever (hover)."""
 
     position: tuple[float, float, float]
     yaw: float = 0.0
     duration: float = float("inf")
 
-    def sample(self, t: float) -> ReferencePoint:
+    def sample(self, t: float) -> Setpoint:
         z = np.zeros(3)
-        return ReferencePoint(np.asarray(self.position, dtype=float), z, z.copy(), self.yaw)
+        return Setpoint(np.asarray(self.position, dtype=float), z, z.copy(), self.yaw)

@@ -8,11 +8,11 @@ to the world** (do not call ``world.add`` again). ``world.remove(name)`` removes
 Physics per world step (240 Hz by default):
 
 * ``pre_step``: every ``physics_hz / control_hz`` steps the controller reads the ground-truth state
-  and the reference and sets new rotor speed commands. Then each rotor's thrust ``kf ω_i²`` is
-  applied along body +z **at its own position** (``applyExternalForce``, link frame), the summed
-  reaction yaw torque ``-Σ spin_i km ω_i²`` about body z (``applyExternalTorque``, rotated to the
-  world frame by us — see the note below) and the linear drag ``-R diag(d) Rᵀ v`` at the centre of
-  mass (world frame).
+  and the trajectory's setpoint and sets new rotor speed commands. Then each rotor's thrust
+  ``kf ω_i²`` is applied along body +z **at its own position** (``applyExternalForce``, link
+  frame), the summed reaction yaw torque ``-Σ spin_i km ω_i²`` about body z
+  (``applyExternalTorque``, rotated to the world frame by us — see the note below) and the linear
+  drag ``-R diag(d) Rᵀ v`` at the centre of mass (world frame).
 * ``post_step``: the rotor speeds follow their commands through the first-order motor lag.
 
 PyBullet's default link damping (0.04 linear and angular) is switched off: it would be an
@@ -24,9 +24,9 @@ upstream in pull request 3950); we rotate the torque into the world frame oursel
 ``tests/sim/test_flight_physics.py`` checks the yaw sign on an upright and a tilted body.
 Everything is deterministic: no random draws.
 
-The reference is sampled at ``world.time - t0``, where ``t0`` is the world time when it was set
-(the constructor's ``reference`` starts at construction), so a trajectory's own clock starts at 0.
-Without a reference the vehicle holds its initial position and yaw.
+The trajectory is sampled at ``world.time - t0``, where ``t0`` is the world time when it was set
+(the constructor's ``trajectory`` starts at construction), so a trajectory's own clock starts at 0.
+Without a trajectory the vehicle holds its initial position and yaw.
 """
 
 from __future__ import annotations
@@ -40,7 +40,7 @@ from testbed.errors import ConfigError
 from testbed.sim.airframe import Airframe, ControlGains, load_airframe
 from testbed.sim.control import CascadedController
 from testbed.sim.rotor import RotorBank
-from testbed.sim.setpoints import HoldReference, Reference
+from testbed.sim.setpoints import HoldSetpoint, Trajectory
 from testbed.sim.state import VehicleState
 from testbed.sim.world import World
 
@@ -62,13 +62,13 @@ class Vehicle:
         (3,) initial centre-of-mass position, ENU m.
     yaw:
         Initial heading of the body x axis, rad CCW from east (level attitude).
-    reference:
-        Trajectory to track (:class:`testbed.sim.setpoints.Reference`); default: hold the start.
+    trajectory:
+        Trajectory to track (:class:`testbed.sim.setpoints.Trajectory`); default: hold the start.
     """
 
     def __init__(self, world: World, airframe: Airframe | str | Path, name: str,
                  position: np.ndarray | tuple[float, float, float], yaw: float = 0.0,
-                 reference: Reference | None = None):
+                 trajectory: Trajectory | None = None):
         if name in world:
             raise ConfigError(f"vehicle: a participant named {name!r} already exists")
         self.world = world
@@ -99,23 +99,23 @@ class Vehicle:
         self.rotors.command[:] = self.rotors.omega
         self._positions = [tuple(p) for p in af.rotor_positions.tolist()]
         self._drag = np.array(af.drag)
-        self._ref: Reference = HoldReference(tuple(pos.tolist()), float(yaw))
+        self._ref: Trajectory = HoldSetpoint(tuple(pos.tolist()), float(yaw))
         self._t0 = world.time
         self._manual: np.ndarray | None = None
-        if reference is not None:
-            self.set_reference(reference)
+        if trajectory is not None:
+            self.set_trajectory(trajectory)
         world.claim_body(self.body_id, name)
         world.add(self)
 
-    # -- reference ----------------------------------------------------------------------------
+    # -- trajectory ---------------------------------------------------------------------------
     @property
-    def reference(self) -> Reference:
+    def trajectory(self) -> Trajectory:
         return self._ref
 
-    def set_reference(self, ref: Reference, t0: float | None = None) -> None:
+    def set_trajectory(self, ref: Trajectory, t0: float | None = None) -> None:
         """Track ``ref`` from now on; it is sampled at ``world.time - t0`` (default t0 = now)."""
         if not hasattr(ref, "sample"):
-            raise ConfigError(f"vehicle {self.name!r}: reference {ref!r} has no sample(t)")
+            raise ConfigError(f"vehicle {self.name!r}: trajectory {ref!r} has no sample(t)")
         self._ref = ref
         self._t0 = self.world.time if t0 is None else float(t0)
 
@@ -195,7 +195,7 @@ class Vehicle:
             t_ref = world.time - self._t0
             period = dt * self._decimation
             ref = self._ref.sample(t_ref)
-            # reference jerk by a one-period forward difference of the reference acceleration
+            # setpoint jerk by a one-period forward difference of the setpoint acceleration
             jerk = (self._ref.sample(t_ref + period).acceleration - ref.acceleration) / period
             cmd = self.controller.update(
                 ref, np.array(pos), vel, rot, rot.T @ np.array(ang), period,

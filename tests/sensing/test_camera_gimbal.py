@@ -88,7 +88,7 @@ def test_look_at_centres_the_target_and_respects_the_tilt_limit(world):
 def test_box_of_the_zf_f1200_contains_its_rotor_hubs_in_the_paper_scenario():
     trial = paper_trial(3, seed=0)
     with World() as world:  # with the ground plane, as in the experiments
-        vehicles = {v.name: Vehicle(world, v.airframe, v.name, v.position, v.yaw, v.reference)
+        vehicles = {v.name: Vehicle(world, v.airframe, v.name, v.position, v.yaw, v.trajectory)
                     for v in trial.vehicles}
         cam = GimbalCamera(world, "m300",
                            gimbal=GimbalConfig(mode="look_at", target="zf_f1200"))

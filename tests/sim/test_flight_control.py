@@ -13,7 +13,7 @@ import math
 import numpy as np
 import pytest
 
-from testbed.sim.setpoints import HoldReference, ReferencePoint
+from testbed.sim.setpoints import HoldSetpoint, Setpoint
 from testbed.sim.vehicle import Vehicle
 from testbed.sim.world import World
 
@@ -34,7 +34,7 @@ class SmoothClimb:
     duration: float = 13.0
     yaw: float = 0.0
 
-    def sample(self, t: float) -> ReferencePoint:
+    def sample(self, t: float) -> Setpoint:
         p0, ve, T = np.array(self.start), np.array(self.v_end), self.t_ramp
         tau = min(max((t - self.t_hold) / T, 0.0), 1.0)
         s = 10 * tau**3 - 15 * tau**4 + 6 * tau**5
@@ -42,8 +42,8 @@ class SmoothClimb:
         integral = 2.5 * tau**4 - 3 * tau**5 + tau**6  # ∫₀^τ s, so position = T·∫ + cruise
         cruise = max(min(t, self.duration) - self.t_hold - T, 0.0)
         if t > self.duration:
-            return ReferencePoint(p0 + ve * (T * 0.5 + cruise), np.zeros(3), np.zeros(3), self.yaw)
-        return ReferencePoint(p0 + ve * (T * integral + cruise), ve * s, ve * ds, self.yaw)
+            return Setpoint(p0 + ve * (T * 0.5 + cruise), np.zeros(3), np.zeros(3), self.yaw)
+        return Setpoint(p0 + ve * (T * integral + cruise), ve * s, ve * ds, self.yaw)
 
 
 def _fly(world, vehicles, seconds):
@@ -72,7 +72,7 @@ def test_hover_holds_10_m_within_5_cm_with_thrust_equal_to_weight(name):
     import pybullet as pb
 
     with World() as w:
-        v = Vehicle(w, name, name, (3.0, -2.0, 10.0), reference=HoldReference((3.0, -2.0, 10.0)))
+        v = Vehicle(w, name, name, (3.0, -2.0, 10.0), trajectory=HoldSetpoint((3.0, -2.0, 10.0)))
         pb.resetBaseVelocity(v.body_id, [0.5, -0.5, 0.3], [0.3, -0.3, 0.2],
                              physicsClientId=w.client)
         w.step(3 * 240)  # settle time: 3 s
@@ -93,7 +93,7 @@ def _step_error(name, axis):
         start = np.array([0.0, 0.0, 10.0])
         goal = start.copy()
         goal[axis] += 1.0
-        v = Vehicle(w, name, name, start, reference=HoldReference(tuple(goal)))
+        v = Vehicle(w, name, name, start, trajectory=HoldSetpoint(tuple(goal)))
         _, pos, tilt = _fly(w, [v], 12.0)
         return pos[name][:, axis] - goal[axis], tilt[name]
 
@@ -127,7 +127,7 @@ def test_smooth_paper_like_manoeuvre_is_tracked_within_0_3_m_rms(name):
     (altitude never below the start) and no flip (tilt well under 35°)."""
     ref = SmoothClimb((0.0, 0.0, 10.0), (2.5, 0.0, 2.5))
     with World() as w:
-        v = Vehicle(w, name, name, ref.start, reference=ref)
+        v = Vehicle(w, name, name, ref.start, trajectory=ref)
         times, pos, tilt = _fly(w, [v], ref.duration)
         want = np.array([ref.sample(t).position for t in times])
         err = np.linalg.norm(pos[name] - want, axis=1)
@@ -142,7 +142,7 @@ def test_yaw_step_turns_the_right_way_and_settles():
     keep the position within 5 cm."""
     with World() as w:
         v = Vehicle(w, "zf_f1200", "zf", (0.0, 0.0, 10.0))
-        v.set_reference(HoldReference((0.0, 0.0, 10.0), yaw=math.pi / 2))
+        v.set_trajectory(HoldSetpoint((0.0, 0.0, 10.0), yaw=math.pi / 2))
         yaw = []
         for _ in range(8 * 240):
             w.step()
@@ -203,7 +203,7 @@ def test_hexacopter_holds_altitude_and_tracks_with_a_speed_limited_rotor(factor)
             assert v.rotor_speeds[0] == pytest.approx(limit, rel=1e-6)
         else:
             assert v.rotor_speeds[0] < 0.9 * limit  # hover leaves the 0.7 limit untouched
-        v.set_reference(BRISK)
+        v.set_trajectory(BRISK)
         times, pos, tilt, cmd0 = _fly_probing(w, v, BRISK.duration,
                                               lambda veh: veh.rotors.command[0])
         saturated = cmd0 >= limit * (1.0 - 1e-9)
@@ -277,7 +277,7 @@ def test_hexacopter_with_an_unknown_thrust_loss_holds_altitude_but_not_position(
         assert np.hypot(offset[0], offset[1]) == pytest.approx(predicted, abs=0.01)
         assert math.hypot(*v.controller.integral[:2]) == pytest.approx(
             v.airframe.gains.vel_i_limit, rel=1e-6)
-        v.set_reference(ref)
+        v.set_trajectory(ref)
         times, pos, tilt = _fly(w, [v], ref.duration)
         err = pos["zf"] - np.array([ref.sample(t - times[0] + w.dt).position for t in times])
         assert math.sqrt(np.mean(err[:, 2] ** 2)) < 0.3
@@ -312,8 +312,8 @@ def test_two_vehicles_fly_the_paper_formation_together():
     refs = {"m300": SmoothClimb((0.0, 0.0, 15.0), (2.0, 0.0, 2.0)),
             "zf": SmoothClimb((-8.0, 0.0, 10.0), (2.5, 0.0, 2.5))}
     with World() as w:
-        vs = [Vehicle(w, "m300", "m300", refs["m300"].start, reference=refs["m300"]),
-              Vehicle(w, "zf_f1200", "zf", refs["zf"].start, reference=refs["zf"])]
+        vs = [Vehicle(w, "m300", "m300", refs["m300"].start, trajectory=refs["m300"]),
+              Vehicle(w, "zf_f1200", "zf", refs["zf"].start, trajectory=refs["zf"])]
         times, pos, _ = _fly(w, vs, 12.0)
         for name, ref in refs.items():
             want = np.array([ref.sample(t).position for t in times])
@@ -362,7 +362,7 @@ def test_controller_scalar_code_matches_a_numpy_transcription_of_its_equations(n
     af = load_airframe(name)
     for _ in range(40):
         ctrl = CascadedController(af, gravity=G)
-        ref = ReferencePoint(rng.normal(0, 3, 3), rng.normal(0, 2, 3), rng.normal(0, 2, 3),
+        ref = Setpoint(rng.normal(0, 3, 3), rng.normal(0, 2, 3), rng.normal(0, 2, 3),
                              float(rng.uniform(-math.pi, math.pi)))
         p, v = rng.normal(0, 3, 3), rng.normal(0, 2, 3)
         rot = Rotation.from_rotvec(rng.normal(0, 0.4, 3)).as_matrix()
@@ -388,17 +388,17 @@ def test_paper_scenario_all_ten_trials_are_tracked():
     for trial in paper_scenario(10, seed=0):
         with World() as w:
             vs = [Vehicle(w, sv.airframe, sv.name, sv.position, yaw=sv.yaw,
-                          reference=sv.reference) for sv in trial.vehicles]
+                          trajectory=sv.trajectory) for sv in trial.vehicles]
             times, pos, tilt = _fly(w, vs, trial.duration + 2.0)
             for sv, v in zip(trial.vehicles, vs, strict=True):
-                want = np.array([sv.reference.sample(t).position for t in times])
+                want = np.array([sv.trajectory.sample(t).position for t in times])
                 err = np.linalg.norm(pos[sv.name] - want, axis=1)
                 assert math.sqrt(np.mean(err**2)) < 0.3, (trial.index, sv.name)
                 assert err.max() < 0.3, (trial.index, sv.name)
                 assert tilt[sv.name].max() < math.radians(30.0)
                 yaw_err = (v.state().yaw - sv.yaw + math.pi) % (2 * math.pi) - math.pi
                 assert abs(yaw_err) < 0.02
-                assert np.linalg.norm(pos[sv.name][-1] - sv.reference.end) < 0.05
+                assert np.linalg.norm(pos[sv.name][-1] - sv.trajectory.end) < 0.05
 
 
 def test_outer_loops_may_run_slower_than_physics_and_bad_rates_are_refused():
@@ -411,7 +411,7 @@ def test_outer_loops_may_run_slower_than_physics_and_bad_rates_are_refused():
     slow = dataclasses.replace(af, gains=dataclasses.replace(af.gains, control_hz=120.0))
     ref = SmoothClimb((0.0, 0.0, 10.0), (2.5, 0.0, 2.5))
     with World() as w:
-        v = Vehicle(w, slow, "m300", ref.start, reference=ref)
+        v = Vehicle(w, slow, "m300", ref.start, trajectory=ref)
         times, pos, _ = _fly(w, [v], ref.duration)
         want = np.array([ref.sample(t).position for t in times])
         assert math.sqrt(np.mean(np.sum((pos["m300"] - want) ** 2, axis=1))) < 0.3

@@ -183,7 +183,7 @@ def test_committed_example_files_describe_the_same_flight():
     data = Path(__file__).parents[1] / "data"
     enu = load_csv_trajectory(data / "zf_f1200_enu.csv")
     geo = load_csv_trajectory(data / "zf_f1200_wgs84.csv", GeodeticOrigin())
-    ref = paper_trial(0, seed=0).vehicle("zf_f1200").reference
+    ref = paper_trial(0, seed=0).vehicle("zf_f1200").trajectory
     for t in enu.times:
         truth = ref.sample(t).position
         assert np.max(np.abs(enu.sample(t).position - truth)) < 1e-4

@@ -8,7 +8,7 @@ import pytest
 from testbed.errors import ConfigError
 from testbed.sim.trajectories import (
     PaperScenarioConfig,
-    RampedVelocityReference,
+    RampedVelocityTrajectory,
     paper_scenario,
     paper_trial,
 )
@@ -44,7 +44,7 @@ def test_initial_geometry_matches_the_paper():
         assert np.all(np.abs(m300.position[:2]) <= cfg.area_half_width)
         assert m300.yaw == zf.yaw == trial.heading
         for v in (m300, zf):  # the reference starts where the vehicle is spawned, hovering
-            p = v.reference.sample(0.0)
+            p = v.trajectory.sample(0.0)
             np.testing.assert_array_equal(p.position, v.position)
             assert np.all(p.velocity == 0) and p.yaw == trial.heading
 
@@ -55,8 +55,8 @@ def test_end_state_matches_the_paper_numbers():
     for trial in paper_scenario(10, seed=1):
         fwd = np.array([np.cos(trial.heading), np.sin(trial.heading), 0.0])
         m300, zf = trial.vehicle("m300"), trial.vehicle("zf_f1200")
-        pm = m300.reference.sample(trial.duration + 5.0)
-        pz = zf.reference.sample(trial.duration + 5.0)
+        pm = m300.trajectory.sample(trial.duration + 5.0)
+        pz = zf.trajectory.sample(trial.duration + 5.0)
         assert pm.position[2] == pytest.approx(35.0, abs=1e-9)
         assert pz.position[2] == pytest.approx(35.0, abs=1e-9)
         assert (pm.position - m300.position) @ fwd == pytest.approx(20.0, abs=1e-9)
@@ -65,13 +65,13 @@ def test_end_state_matches_the_paper_numbers():
         assert np.all(pm.velocity == 0) and np.all(pz.velocity == 0)
         # Between the ramps the velocity is exactly the paper's.
         t_mid = trial.motion_start + 5.0
-        np.testing.assert_allclose(zf.reference.sample(t_mid).velocity, 2.5 * fwd + [0, 0, 2.5])
-        np.testing.assert_allclose(m300.reference.sample(t_mid).velocity, 2.0 * fwd + [0, 0, 2.0])
+        np.testing.assert_allclose(zf.trajectory.sample(t_mid).velocity, 2.5 * fwd + [0, 0, 2.5])
+        np.testing.assert_allclose(m300.trajectory.sample(t_mid).velocity, 2.0 * fwd + [0, 0, 2.0])
 
 
 def test_reference_is_smooth_and_self_consistent():
     trial = paper_trial(0, seed=0)
-    ref = trial.vehicle("zf_f1200").reference
+    ref = trial.vehicle("zf_f1200").trajectory
     cfg = PaperScenarioConfig()
     dt = 1e-3
     ts = np.arange(-0.5, ref.duration + 0.5, dt)
@@ -97,9 +97,9 @@ def test_reference_is_smooth_and_self_consistent():
 
 def test_ramped_reference_rejects_bad_timing():
     with pytest.raises(ConfigError, match="cruise_time"):
-        RampedVelocityReference((0, 0, 0), (1, 0, 0), ramp_start=1, ramp_time=3, cruise_time=2)
+        RampedVelocityTrajectory((0, 0, 0), (1, 0, 0), ramp_start=1, ramp_time=3, cruise_time=2)
     with pytest.raises(ConfigError, match="ramp_time"):
-        RampedVelocityReference((0, 0, 0), (1, 0, 0), ramp_start=1, ramp_time=0, cruise_time=2)
+        RampedVelocityTrajectory((0, 0, 0), (1, 0, 0), ramp_start=1, ramp_time=0, cruise_time=2)
     with pytest.raises(ConfigError, match="trials"):
         paper_scenario(0)
     with pytest.raises(ConfigError, match="ramp_time"):

@@ -381,7 +381,7 @@ def _paper_pair_flight(keyring, seed=11, steps=180, replay=False):
         t = 0.1 * k
         states = []
         for v in trial.vehicles:
-            r = v.reference.sample(t)
+            r = v.trajectory.sample(t)
             states.append(VehicleState(v.name, t, r.position, r.velocity, q, np.zeros(3)))
         new = suite.observe(t, states).beacons
         recs.extend(new)

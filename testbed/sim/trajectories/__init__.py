@@ -1,4 +1,4 @@
-"""Reference trajectories that implement :class:`testbed.sim.setpoints.Reference`.
+"""Reference trajectories that implement :class:`testbed.sim.setpoints.Trajectory`.
 
 - :mod:`~testbed.sim.trajectories.profiles` — smooth scalar ramps (quintic smootherstep, minimum
   jerk).
@@ -9,7 +9,7 @@
 
 from testbed.sim.trajectories.paper import (
     PaperScenarioConfig,
-    RampedVelocityReference,
+    RampedVelocityTrajectory,
     ScenarioTrial,
     ScenarioVehicle,
     paper_scenario,
@@ -20,7 +20,7 @@ from testbed.sim.trajectories.waypoints import WaypointTrajectory
 
 __all__ = [
     "PaperScenarioConfig",
-    "RampedVelocityReference",
+    "RampedVelocityTrajectory",
     "RecordedTrajectory",
     "ScenarioTrial",
     "ScenarioVehicle",

@@ -6,7 +6,7 @@ horizontally behind the former. Then we let them move towards the positive direc
 trajectory is repeated 10 times with different initial locations."
 
 What this module changes, and why: the paper gives constant velocities that start and stop
-instantly, which no multirotor can fly. Each vehicle's reference here is
+instantly, which no multirotor can fly. Each vehicle's trajectory here is
 
 1. a hover of ``hover_time`` s at the start point (lets the controller settle after spawn),
 2. a velocity ramp of ``ramp_time`` s from rest to the paper's velocity, shaped by the quintic
@@ -38,12 +38,12 @@ import dataclasses
 import numpy as np
 
 from testbed.errors import ConfigError
-from testbed.sim.setpoints import Reference, ReferencePoint
+from testbed.sim.setpoints import Setpoint, Trajectory
 from testbed.sim.trajectories.profiles import smootherstep, smootherstep_integral
 
 
 @dataclasses.dataclass(frozen=True)
-class RampedVelocityReference:
+class RampedVelocityTrajectory:
     """Rest → smooth ramp → constant velocity → smooth ramp → rest, along a straight line.
 
     Parameters (SI): ``start`` (3,) ENU m; ``velocity`` (3,) ENU m/s, the cruise velocity;
@@ -79,29 +79,29 @@ class RampedVelocityReference:
         """Final hover point (3,) m: start + velocity × cruise_time."""
         return np.asarray(self.start, float) + np.asarray(self.velocity, float) * self.cruise_time
 
-    def sample(self, t: float) -> ReferencePoint:
+    def sample(self, t: float) -> Setpoint:
         p0 = np.asarray(self.start, dtype=float)
         v = np.asarray(self.velocity, dtype=float)
         T = self.ramp_time
         down = self.ramp_start + self.cruise_time  # start of the ramp-down
         t = float(t)
         if t <= self.ramp_start:
-            return ReferencePoint(p0, np.zeros(3), np.zeros(3), self.yaw)
+            return Setpoint(p0, np.zeros(3), np.zeros(3), self.yaw)
         if t < self.ramp_start + T:
             tau = (t - self.ramp_start) / T
             s, ds, _ = smootherstep(tau)
             pos = p0 + v * T * float(smootherstep_integral(tau))
-            return ReferencePoint(pos, v * float(s), v * float(ds) / T, self.yaw)
+            return Setpoint(pos, v * float(s), v * float(ds) / T, self.yaw)
         if t < down:
             pos = p0 + v * (T / 2.0 + (t - self.ramp_start - T))
-            return ReferencePoint(pos, v.copy(), np.zeros(3), self.yaw)
+            return Setpoint(pos, v.copy(), np.zeros(3), self.yaw)
         if t < down + T:
             tau = (t - down) / T
             s, ds, _ = smootherstep(tau)
             gained = tau - float(smootherstep_integral(tau))
             pos = p0 + v * (self.cruise_time - T / 2.0) + v * T * gained
-            return ReferencePoint(pos, v * (1.0 - float(s)), -v * float(ds) / T, self.yaw)
-        return ReferencePoint(self.end, np.zeros(3), np.zeros(3), self.yaw)
+            return Setpoint(pos, v * (1.0 - float(s)), -v * float(ds) / T, self.yaw)
+        return Setpoint(self.end, np.zeros(3), np.zeros(3), self.yaw)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -137,21 +137,21 @@ class PaperScenarioConfig:
 @dataclasses.dataclass(frozen=True)
 class ScenarioVehicle:
     """One vehicle of a trial: participant ``name``, ``airframe`` (``load_airframe`` name), initial
-    ``position`` (3,) ENU m, ``yaw`` rad (CCW from east) and its ``reference``."""
+    ``position`` (3,) ENU m, ``yaw`` rad (CCW from east) and its ``trajectory``."""
 
     name: str
     airframe: str
     position: np.ndarray
     yaw: float
-    reference: Reference
+    trajectory: Trajectory
 
 
 @dataclasses.dataclass(frozen=True)
 class ScenarioTrial:
     """One repetition: ``index``, the run ``seed``, the drawn ``heading`` (rad) and the vehicles.
 
-    ``motion_start`` is the paper's t = 0 of the motion (the centre of the ramp-up) in reference
-    time; ``duration`` the time until every reference is back at rest.
+    ``motion_start`` is the paper's t = 0 of the motion (the centre of the ramp-up) in trajectory
+    time; ``duration`` the time until every trajectory is back at rest.
     """
 
     index: int
@@ -162,7 +162,7 @@ class ScenarioTrial:
 
     @property
     def duration(self) -> float:
-        return max(v.reference.duration for v in self.vehicles)
+        return max(v.trajectory.duration for v in self.vehicles)
 
     def vehicle(self, name: str) -> ScenarioVehicle:
         """The vehicle called ``name`` (``"m300"`` or ``"zf_f1200"``)."""
@@ -195,7 +195,7 @@ def paper_trial(
         ("m300", "m300", m300_start, cfg.m300_speed, cfg.m300_climb),
         ("zf_f1200", "zf_f1200", zf_start, cfg.zf_speed, cfg.zf_climb),
     ):
-        ref = RampedVelocityReference(
+        ref = RampedVelocityTrajectory(
             start=tuple(start),
             velocity=tuple(speed * fwd + climb * up),
             ramp_start=cfg.hover_time,

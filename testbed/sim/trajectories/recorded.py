@@ -1,8 +1,8 @@
-"""Recorded flights imported from CSV, interpolated into smooth references.
+"""Recorded flights imported from CSV, interpolated into smooth trajectories.
 
 File format (one file per vehicle; UTF-8 text, comma-separated, first line a header):
 
-- ``t`` — time in seconds, strictly increasing (any origin; the reference starts at the first row),
+- ``t`` — time in seconds, strictly increasing (any origin; the trajectory starts at the first row),
   at least ``MIN_TIME_STEP_S`` = 1 µs apart and spanning at most ``MAX_DURATION_S`` = 10⁹ s.
 - either ``x, y, z`` — world ENU position in metres,
   or ``lat, lon, alt`` — WGS84 latitude and longitude in degrees and height above the WGS84
@@ -19,7 +19,7 @@ Interpolation: scipy ``CubicSpline`` (not-a-knot ends) through every sample of e
 passes through the recorded points with continuous velocity and acceleration. With
 ``smoothing=λ`` a cubic smoothing spline (``scipy.interpolate.make_smoothing_spline``, penalty λ
 on ∫f''²) is fitted instead, for noisy logs (GNSS): it no longer passes through the points. Before
-the first and after the last sample the reference holds the end point at rest.
+the first and after the last sample the trajectory holds the end point at rest.
 """
 
 from __future__ import annotations
@@ -33,12 +33,12 @@ from scipy.interpolate import CubicSpline, make_smoothing_spline
 
 from testbed.errors import TrajectoryFileError
 from testbed.io.geodesy import GeodeticOrigin
-from testbed.sim.setpoints import ReferencePoint
+from testbed.sim.setpoints import Setpoint
 
 MIN_ROWS = 4  # fewest samples for a genuinely cubic not-a-knot spline
 MIN_ROWS_SMOOTHING = 5  # scipy's make_smoothing_spline needs five
 # Sanity ranges that keep the splines far from float64 overflow (beyond them scipy raises or the
-# reference returns inf). None limits a real flight log: 1 µs between samples, 31.7 years in all,
+# trajectory returns inf). None limits a real flight log: 1 µs between samples, 31.7 years in all,
 # 100 000 km, 2 777 turns.
 MIN_TIME_STEP_S = 1e-6
 MAX_DURATION_S = 1e9
@@ -49,10 +49,10 @@ GEODETIC_COLUMNS = ("lat", "lon", "alt")
 
 
 class RecordedTrajectory:
-    """A smooth reference through samples ``times`` (N,) s and ``positions`` (N, 3) ENU m.
+    """A smooth trajectory through samples ``times`` (N,) s and ``positions`` (N, 3) ENU m.
 
     ``yaws`` (N,) rad or None (then ``default_yaw`` rad throughout); ``t0`` is the original time
-    of the first sample (the reference's time 0); ``smoothing`` as in the module docstring.
+    of the first sample (the trajectory's time 0); ``smoothing`` as in the module docstring.
     """
 
     def __init__(
@@ -90,12 +90,12 @@ class RecordedTrajectory:
             return self.default_yaw
         return float(np.angle(np.exp(1j * float(self._yaw(t)))))
 
-    def sample(self, t: float) -> ReferencePoint:
+    def sample(self, t: float) -> Setpoint:
         t = min(max(float(t), 0.0), self.duration)
         pos = np.asarray(self._pos(t), dtype=float)
         if t <= 0.0 or t >= self.duration:
-            return ReferencePoint(pos, np.zeros(3), np.zeros(3), self._yaw_at(t))
-        return ReferencePoint(pos, np.asarray(self._vel(t), float), np.asarray(self._acc(t), float),
+            return Setpoint(pos, np.zeros(3), np.zeros(3), self._yaw_at(t))
+        return Setpoint(pos, np.asarray(self._vel(t), float), np.asarray(self._acc(t), float),
                               self._yaw_at(t))
 
 
@@ -120,7 +120,7 @@ def load_csv_trajectory(
     default_yaw: float = 0.0,
     smoothing: float | None = None,
 ) -> RecordedTrajectory:
-    """Read one vehicle's recorded flight (format in the module docstring) into a reference.
+    """Read one vehicle's recorded flight (format in the module docstring) into a trajectory.
 
     ``origin``: geodetic origin of the world for ``lat, lon, alt`` files (default
     ``GeodeticOrigin()``). Raises :class:`~testbed.errors.TrajectoryFileError` naming file, row and

@@ -1,4 +1,4 @@
-"""Waypoint lists as smooth, time-parametrised references (one quintic polynomial per segment).
+"""Waypoint lists as smooth, time-parametrised trajectories (one quintic polynomial per segment).
 
 Each segment between waypoints ``p_i`` and ``p_{i+1}`` is the quintic polynomial that matches
 position, velocity and acceleration at both ends (quintic Hermite interpolation). Knot
@@ -23,7 +23,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from testbed.errors import ConfigError
-from testbed.sim.setpoints import ReferencePoint
+from testbed.sim.setpoints import Setpoint
 from testbed.sim.trajectories.profiles import smootherstep
 
 
@@ -104,12 +104,12 @@ class WaypointTrajectory:
         ])  # (N-1, 6, 3)
         self.duration = float(knots[-1])
 
-    def sample(self, t: float) -> ReferencePoint:
+    def sample(self, t: float) -> Setpoint:
         t = float(t)
         if t <= 0.0 or t >= self.duration:
             k = 0 if t <= 0.0 else -1
             yaw = float(np.angle(np.exp(1j * self.yaws[k])))
-            return ReferencePoint(self.points[k].copy(), np.zeros(3), np.zeros(3), yaw)
+            return Setpoint(self.points[k].copy(), np.zeros(3), np.zeros(3), yaw)
         i = int(np.searchsorted(self.times, t, side="right")) - 1
         h = self.times[i + 1] - self.times[i]
         tau = (t - self.times[i]) / h
@@ -122,4 +122,4 @@ class WaypointTrajectory:
         acc = ddk @ c[2:] / (h * h)
         s, _, _ = smootherstep(tau)
         yaw = self.yaws[i] + float(s) * (self.yaws[i + 1] - self.yaws[i])
-        return ReferencePoint(pos, vel, acc, float(np.angle(np.exp(1j * yaw))))
+        return Setpoint(pos, vel, acc, float(np.angle(np.exp(1j * yaw))))
