@@ -52,6 +52,7 @@ nav:
   - Home: index.md
   - Tutorials:
       - The replay and the rerun viewer: tutorials/replay.md
+      - Recorded flights (DJI logs): tutorials/recorded-flights.md
       - Regression against the reference: tutorials/regression.md
       - Training the detector: tutorials/detector.md
       - The EC study (swarm sweeps): tutorials/swarm.md
@@ -70,6 +71,7 @@ nav:
       - Sensor configuration: reference/sensors-config.md
       - Airframes and the camera: reference/airframes-camera.md
       - Output files: reference/outputs.md
+      - Flight-log formats: reference/flight-logs.md
       - Wire formats: reference/wire-formats.md
       - API:
           - pipeline: reference/api/pipeline.md

@@ -72,3 +72,43 @@ def check_trajectory(paths: Sequence[Path] | None) -> tuple[str, str] | None:
             "--trajectory: give two files, the observer's (M300) then the target's (ZF-F1200)"
             f"; got {len(paths)}")
     return str(paths[0]), str(paths[1])
+
+
+class RecordedOptionError(ConfigError):
+    """A recorded-flight option (``--smoothing``, ``--follow``, …) is malformed or given
+    without ``--trajectory``."""
+
+
+def parse_smoothing(text: str | None, follow: str):
+    """``--smoothing``: ``auto`` (GCV), ``none`` (the exact spline) or a penalty λ ≥ 0; not
+    given (None): the follow mode's default (``auto`` when flown, ``none`` when kinematic)."""
+    import math
+
+    from testbed.experiments.recorded_scenario import default_smoothing
+    from testbed.sim.trajectories.recorded import AUTO
+
+    if text is None:
+        return default_smoothing(follow)
+    word = text.strip().lower()
+    if word == AUTO:
+        return AUTO
+    if word == "none":
+        return None
+    try:
+        lam = float(word)
+    except ValueError:
+        raise RecordedOptionError(f"--smoothing {text!r}: expected auto, none or a number "
+                                  ">= 0") from None
+    if not (math.isfinite(lam) and lam >= 0):
+        raise RecordedOptionError(f"--smoothing {text!r}: λ must be a finite number >= 0")
+    return lam
+
+
+def check_recorded_options(trajectory: object, given: dict[str, object]) -> None:
+    """Options that only mean something for recorded flights (``given``: option → value, None
+    when not given) are refused without ``--trajectory``."""
+    if trajectory:
+        return
+    for option, value in given.items():
+        if value is not None:
+            raise RecordedOptionError(f"{option}: only with --trajectory (recorded flights)")

@@ -21,7 +21,13 @@ from testbed.commands.common import (
     out_option,
     with_fault_options,
 )
-from testbed.commands.inputs import check_range_model, check_trajectory, check_weights
+from testbed.commands.inputs import (
+    check_range_model,
+    check_recorded_options,
+    check_trajectory,
+    check_weights,
+    parse_smoothing,
+)
 
 
 @with_fault_options
@@ -34,8 +40,28 @@ def replay(
     height: Annotated[int, typer.Option(help="Camera image height (px).")] = 480,
     trajectory: Annotated[list[Path] | None, typer.Option(
         exists=True, dir_okay=False,
-        help="Replay recorded flights instead (CSV import format): give it twice, the M300's "
-             "file then the ZF-F1200's.")] = None,
+        help="Replay recorded flights instead: give it twice, the M300's log then the "
+             "ZF-F1200's (see --trajectory-format).")] = None,
+    trajectory_format: Annotated[str | None, typer.Option(
+        help="Recorded logs' format: auto (detected), testbed, airdata, ros_pose or ulog.",
+        rich_help_panel="Recorded flights")] = None,
+    origin: Annotated[str | None, typer.Option(
+        help="World geodetic origin LAT,LON[,ALT] for lat/lon logs (default: the first fix).",
+        rich_help_panel="Recorded flights")] = None,
+    align: Annotated[str | None, typer.Option(
+        help="Put the logs on one clock: start (both from t = 0), utc (absolute time stamps) or "
+             "OFFSET s (the second log's τ plays at τ − OFFSET).",
+        rich_help_panel="Recorded flights")] = None,
+    follow: Annotated[str | None, typer.Option(
+        help="flown (the controller flies the shaped log; default) or kinematic (bodies placed "
+             "on the recorded path every step).", rich_help_panel="Recorded flights")] = None,
+    smoothing: Annotated[str | None, typer.Option(
+        help="Reference shaping: auto (smoothing spline, λ by GCV; default when flown), none "
+             "(exact spline; default when kinematic) or a penalty λ.",
+        rich_help_panel="Recorded flights")] = None,
+    strict: Annotated[bool | None, typer.Option(
+        "--strict", help="Exit 1 when a vehicle's simulated truth strays from its recording "
+        "(deviation p95 above the threshold).", rich_help_panel="Recorded flights")] = None,
     rrd: Annotated[bool, typer.Option(help="Write the rerun recording replay.rrd.")] = True,
     workers: Annotated[int, typer.Option(
         min=1, help="Worker processes (one trial each at a time).")] = 2,
@@ -58,6 +84,10 @@ def replay(
     fault_config = faults.config(default_d_id=zf, senders={zf}, unsupported={
         "manoeuvre": "the replay flies fixed trajectories"})
     traj = check_trajectory(trajectory)
+    check_recorded_options(traj, {"--trajectory-format": trajectory_format, "--origin": origin,
+                                  "--align": align, "--follow": follow,
+                                  "--smoothing": smoothing, "--strict": strict})
+    recorded = _recorded_options(trajectory_format, origin, align, follow, smoothing)
     check_weights(weights)
     check_range_model(range_model)
     cfg = ReplayConfig(trials=trials, seed=seed, camera_hz=camera_hz, width=width,
@@ -65,6 +95,23 @@ def replay(
                        sensors=load_sensors_config(sensors),
                        calibration_error=calibration_error, faults=fault_config,
                        weights=None if weights is None else str(weights),
-                       range_model=None if range_model is None else str(range_model))
+                       range_model=None if range_model is None else str(range_model),
+                       recorded=recorded)
     with OutputFolder(out):
-        run_replay(cfg, out)
+        summary = run_replay(cfg, out)
+    if strict and not all(f["ok"] for f in (summary.get("fidelity") or {}).values()):
+        raise typer.Exit(1)
+
+
+def _recorded_options(fmt: str | None, origin: str | None, align: str | None,
+                      follow: str | None, smoothing: str | None):
+    """The :class:`~testbed.experiments.recorded_scenario.RecordedOptions` of the command line
+    (defaults for what is not given)."""
+    from testbed.experiments.recorded_scenario import RecordedOptions
+    from testbed.io.geodesy import parse_origin
+
+    follow = follow or "flown"
+    return RecordedOptions(follow=follow, smoothing=parse_smoothing(smoothing, follow),
+                           fmt=fmt or "auto",
+                           origin=None if origin is None else parse_origin(origin),
+                           align=align or "start")

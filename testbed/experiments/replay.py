@@ -12,6 +12,12 @@ processes, one trial per task, so both cores work — and writes to ``out``:
 - ``replay.rrd`` (unless ``record=False``): the rerun recording (:mod:`testbed.io.recorder`), trials
   one after another on the ``sim`` timeline (trial k starts at k·slot seconds, ``slot`` = the
   longest trial rounded up to whole seconds, + 1 s).
+
+Recorded flights (``trajectory``, :mod:`testbed.experiments.recorded_scenario`): no paper figures
+in the summary, table or plot (the paper flew another scenario); instead ``summary.json`` gains
+``fidelity`` (per vehicle, the simulated truth's deviation from its recording and the shaping
+report, :mod:`testbed.experiments.replay_fidelity`), ``fidelity.png`` plots it, and each vehicle
+whose deviation exceeds the threshold gets a one-line warning on stderr.
 """
 
 from __future__ import annotations
@@ -22,6 +28,7 @@ import multiprocessing as mp
 import os
 import queue
 import signal
+import sys
 import threading
 import time
 from pathlib import Path
@@ -29,6 +36,8 @@ from pathlib import Path
 import numpy as np
 
 from testbed.errors import ConfigError
+from testbed.experiments.recorded_scenario import RecordedOptions, RecordedPlan, recorded_plan
+from testbed.experiments.replay_fidelity import fidelity_summary, fidelity_warnings, plot_fidelity
 from testbed.experiments.replay_trial import METHODS, STAGES, TrialOutcome, TrialSettings
 from testbed.io import atomic
 from testbed.sensing.rssi_ranging import RssiFit, fit_log_distance, simulate_calibration
@@ -78,6 +87,7 @@ class ReplayConfig:
     faults: FaultConfig | None = None  # fault injection on the observer's inputs
     weights: str | None = None  # detector weights (default: the shipped assets/detectors file)
     range_model: str | None = None  # range-from-box constants (default: the shipped file)
+    recorded: RecordedOptions = dataclasses.field(default_factory=RecordedOptions)  # trajectory
 
     def __post_init__(self) -> None:
         if self.trials < 1:
@@ -97,13 +107,26 @@ def calibrate_rssi(sensors: SensorsConfig, seed: int) -> RssiFit:
     return fit_log_distance(data.distance_m, data.rssi_dbm)
 
 
-def plan_trials(cfg: ReplayConfig) -> list[ScenarioTrial]:
-    """The paper scenario's trials, or the recorded flights replayed ``trials`` times."""
+def plan_trials(cfg: ReplayConfig) -> tuple[list[ScenarioTrial], RecordedPlan | None]:
+    """The paper scenario's trials, or the recorded flights replayed ``trials`` times with their
+    plan (shaping, samples, origin; None for the paper)."""
     if cfg.trajectory is None:
-        return paper_scenario(trials=cfg.trials, seed=cfg.seed)
-    from testbed.experiments.recorded_scenario import recorded_trials
+        return paper_scenario(trials=cfg.trials, seed=cfg.seed), None
+    plan = recorded_plan(cfg.trajectory, cfg.trials, cfg.seed, cfg.recorded)
+    return plan.trials, plan
 
-    return recorded_trials(cfg.trajectory, cfg.trials, cfg.seed)
+
+def trial_settings(cfg: ReplayConfig, plan: RecordedPlan | None) -> TrialSettings:
+    """What every trial worker needs; recorded flights add the world's origin and the samples
+    the truth is scored against."""
+    settings = TrialSettings(camera_hz=cfg.camera_hz, width=cfg.width, height=cfg.height,
+                             sensors=cfg.sensors, calibration_error=cfg.calibration_error,
+                             record=cfg.record, record_image_hz=cfg.record_image_hz,
+                             faults=cfg.faults)
+    if plan is None:
+        return settings
+    refs = {n: (s.sample_times, s.samples) for n, s in plan.shaping.items()}
+    return dataclasses.replace(settings, origin=plan.origin, fidelity_refs=refs)
 
 
 # -- workers -------------------------------------------------------------------------------------
@@ -193,9 +216,29 @@ def summarise(outcomes: list[TrialOutcome], cfg: ReplayConfig, wall_s: float) ->
     }
 
 
+#: summary keys that compare with the paper's figures (left out for recorded flights)
+PAPER_KEYS = ("paper", "p90_reduction_vs_ad", "p90_reduction_vs_vd")
+
+
+def recorded_summary(summary: dict, outcomes: list[TrialOutcome], plan: RecordedPlan) -> dict:
+    """``summary`` of a recorded-flight run: the paper's figures out, the logs and the
+    ``fidelity`` block in."""
+    out = {k: v for k, v in summary.items() if k not in PAPER_KEYS}
+    out["trajectory"] = {n: s.source for n, s in plan.shaping.items()}
+    out["follow"] = next(iter(plan.shaping.values())).follow
+    out["origin"] = None if plan.origin is None else dataclasses.asdict(plan.origin)
+    out["fidelity"] = fidelity_summary([o.fidelity for o in outcomes], plan.shaping)
+    return out
+
+
+def _recorded_title(summary: dict) -> str:
+    return ", ".join(f"{Path(p).name} ({n})" for n, p in summary["trajectory"].items())
+
+
 # -- outputs -------------------------------------------------------------------------------------
 def plot_cdf(outcomes: list[TrialOutcome], summary: dict, path: Path) -> None:
-    """CDF of |error| per method, p90 marked; the paper's p90s as dashed lines."""
+    """CDF of |error| per method, p90 marked; the paper's p90s as dashed lines (not for recorded
+    flights, whose files the title names)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -215,18 +258,24 @@ def plot_cdf(outcomes: list[TrialOutcome], summary: dict, path: Path) -> None:
                 label=f"{m} (p90 {p90:.2f} m)")
         ax.plot([p90], [0.9], "o", color=style["color"])
         xmax = max(xmax, float(np.percentile(a, 99)))
-    for key, m in (("ad_only_p90_m", "ad_only"), ("vd_only_p90_m", "vd_only"),
-                   ("dpi_p90_m", "dpi")):
-        ax.axvline(PAPER[key], color=METHOD_STYLE[m]["color"], ls=(0, (2, 2)), lw=0.8,
-                   alpha=0.8)
-    ax.plot([], [], "k", ls=(0, (2, 2)), lw=0.8, label="paper's p90 (thin vertical)")
+    paper = "paper" in summary
+    if paper:
+        for key, m in (("ad_only_p90_m", "ad_only"), ("vd_only_p90_m", "vd_only"),
+                       ("dpi_p90_m", "dpi")):
+            ax.axvline(PAPER[key], color=METHOD_STYLE[m]["color"], ls=(0, (2, 2)), lw=0.8,
+                       alpha=0.8)
+        ax.plot([], [], "k", ls=(0, (2, 2)), lw=0.8, label="paper's p90 (thin vertical)")
     ax.axhline(0.9, color="grey", lw=0.5)
-    ax.set_xlim(0, max(xmax, PAPER["ad_only_p90_m"]) * 1.05)
+    ax.set_xlim(0, max(xmax, PAPER["ad_only_p90_m"] if paper else 0.0) * 1.05 or 1.0)
     ax.set_ylim(0, 1.0)
     ax.set_xlabel("absolute ranging error |r̂ − r| (m)")
     ax.set_ylabel("CDF")
-    ax.set_title(f"Ranging error, {summary['trials']} trials, seed {summary['seed']} "
-                 "(paper Fig. 5b)")
+    if paper:
+        ax.set_title(f"Ranging error, {summary['trials']} trials, seed {summary['seed']} "
+                     "(paper Fig. 5b)")
+    else:
+        ax.set_title(f"Ranging error, {summary['trials']} trial(s), seed {summary['seed']}\n"
+                     f"recorded: {_recorded_title(summary)}", fontsize=9)
     ax.legend(loc="lower right", fontsize=8)
     ax.grid(alpha=0.3)
     fig.tight_layout()
@@ -270,33 +319,61 @@ def write_recording(outcomes: list[TrialOutcome], path: Path, seed: int) -> Path
     return path
 
 
+def _fmt(v) -> str:
+    return "—" if v is None else f"{v:.3f}"
+
+
+def _pct(v) -> str:
+    return "—" if v is None else f"{100 * v:.2f} %"
+
+
 def print_table(summary: dict, console) -> None:
+    """The methods' errors (the paper's p90s beside, for the paper scenario), then the
+    reductions, the fidelity of recorded flights and the run's speed."""
     from rich.table import Table
 
-    table = Table(title=f"Ranging error vs. physics truth — {summary['trials']} trials, "
-                        f"seed {summary['seed']} (paper §IV-A beside)")
-    for col in ("method", "n", "p50 (m)", "p90 (m)", "RMSE (m)", "paper p90 (m)"):
+    paper = "paper" in summary
+    title = (f"Ranging error vs. physics truth — {summary['trials']} trials, seed "
+             f"{summary['seed']} " + ("(paper §IV-A beside)" if paper else
+                                      f"— recorded: {_recorded_title(summary)}"))
+    table = Table(title=title)
+    cols = ("method", "n", "p50 (m)", "p90 (m)", "RMSE (m)") + (("paper p90 (m)",) if paper
+                                                                else ())
+    for col in cols:
         table.add_column(col, justify="right" if col != "method" else "left")
     paper_p90 = {"ad_only": PAPER["ad_only_p90_m"], "vd_only": PAPER["vd_only_p90_m"],
                  "dpi": PAPER["dpi_p90_m"]}
-
-    def fmt(v):
-        return "—" if v is None else f"{v:.3f}"
-
     for m, s in summary["methods"].items():
-        table.add_row(m, str(s["n"]), fmt(s["p50"]), fmt(s["p90"]), fmt(s["rmse"]),
-                      fmt(paper_p90.get(m)))
+        row = [m, str(s["n"]), _fmt(s["p50"]), _fmt(s["p90"]), _fmt(s["rmse"])]
+        table.add_row(*row, *((_fmt(paper_p90.get(m)),) if paper else ()))
     console.print(table)
+    if paper:
+        console.print(f"dpi p90 reduction vs ad_only: {_pct(summary['p90_reduction_vs_ad'])} "
+                      f"(paper 51.18 %); vs vd_only: {_pct(summary['p90_reduction_vs_vd'])} "
+                      f"(paper 25.49 %)")
+    else:
+        print_fidelity(summary["fidelity"], console)
+    _print_tail(summary, console)
 
-    def pct(v):
-        return "—" if v is None else f"{100 * v:.2f} %"
 
-    console.print(f"dpi p90 reduction vs ad_only: {pct(summary['p90_reduction_vs_ad'])} "
-                  f"(paper 51.18 %); vs vd_only: {pct(summary['p90_reduction_vs_vd'])} "
-                  f"(paper 25.49 %)")
+def print_fidelity(fidelity: dict, console) -> None:
+    """One line per vehicle: deviation from its recording, shaping, peak acceleration."""
+    for name, f in fidelity.items():
+        lam = "" if f["lambda"] is None else " λ " + "/".join(f"{v:.3g}" for v in f["lambda"])
+        console.print(
+            f"fidelity {name} ({f['follow']}, smoothing {f['smoothing']}{lam}): deviation from "
+            f"the recording p50 {_fmt(f['p50_m'])} p95 {_fmt(f['p95_m'])} max {_fmt(f['max_m'])} "
+            f"m ({'ok' if f['ok'] else 'ABOVE'} {f['threshold_m']} m); reference peak accel "
+            f"{f['peak_accel_m_s2']:.2f}/{f['accel_limit_m_s2']:.2f} m/s², jerk "
+            f"{f['peak_jerk_m_s3']:.1f}/{f['jerk_limit_m_s3']:.1f} m/s³, tilt "
+            f"{f['peak_tilt_deg']:.1f}/{f['tilt_limit_deg']:.0f}°")
+
+
+def _print_tail(summary: dict, console) -> None:
+    """The learned range's reductions and the run's real-time factor."""
     console.print(f"learned range (ours): vd_learned p90 reduction vs vd_only: "
-                  f"{pct(summary['vd_learned_p90_reduction_vs_vd'])}; dpi_learned vs vd_learned: "
-                  f"{pct(summary['dpi_learned_p90_reduction_vs_vd_learned'])}")
+                  f"{_pct(summary['vd_learned_p90_reduction_vs_vd'])}; dpi_learned vs "
+                  f"vd_learned: {_pct(summary['dpi_learned_p90_reduction_vs_vd_learned'])}")
     rtf = summary["realtime_factor"]
     console.print(f"{summary['sim_s']:.1f} sim s, {summary['wall_s']:.1f} s wall: real-time "
                   f"factor {'—' if rtf is None else f'{rtf:.2f}'} with {summary['workers']} "
@@ -310,12 +387,9 @@ def run_replay(cfg: ReplayConfig, out: Path, console=None) -> dict:
     console = console or Console()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    trials = plan_trials(cfg)
+    trials, plan = plan_trials(cfg)
     fit = calibrate_rssi(cfg.sensors, cfg.seed)
-    settings = TrialSettings(camera_hz=cfg.camera_hz, width=cfg.width, height=cfg.height,
-                             sensors=cfg.sensors, calibration_error=cfg.calibration_error,
-                             record=cfg.record, record_image_hz=cfg.record_image_hz,
-                             faults=cfg.faults)
+    settings = trial_settings(cfg, plan)
     cache = TrialCache(out, cfg)
     done = cache.load()
     todo = [t for t in trials if t.index not in done]
@@ -330,9 +404,13 @@ def run_replay(cfg: ReplayConfig, out: Path, console=None) -> dict:
     sim_now = sum(o.sim_s for o in outcomes if o.index not in done)
     summary["realtime_factor"] = sim_now / wall if sim_now > 0 else None
     summary["resumed_trials"] = sorted(done)
+    if plan is not None:
+        summary = recorded_summary(summary, outcomes, plan)
     write_outputs(outcomes, summary, cfg, out)
     cache.clear()
     print_table(summary, console)
+    for line in fidelity_warnings(summary.get("fidelity") or {}):
+        print(line, file=sys.stderr)
     return summary
 
 
@@ -385,6 +463,8 @@ def write_outputs(outcomes: list[TrialOutcome], summary: dict, cfg: ReplayConfig
     atomic.write_csv(out / "lrf.csv", LRF_COLUMNS,
                      (r for o in outcomes for r in o.lrf), "{!r}")
     plot_cdf(outcomes, summary, out / "ranging_cdf.png")
+    if "fidelity" in summary:
+        plot_fidelity([o.fidelity for o in outcomes], summary["fidelity"], out / "fidelity.png")
     if cfg.record:
         t1 = time.perf_counter()
         write_recording(outcomes, out / "replay.rrd", cfg.seed)

@@ -47,6 +47,7 @@ import time
 from collections.abc import Callable
 
 import numpy as np
+import pybullet as pb
 
 from detectors.vd_features import CalibrationError, CalibrationSigma, RangeModel
 from detectors.yolo.infer import UavDetector
@@ -54,8 +55,10 @@ from pipeline.mapper import DPIMapper
 from testbed.experiments.clock import EpochClock
 from testbed.experiments.flight import build_world
 from testbed.experiments.fly_run import OBSERVER, PAPER_D_IDS, TARGET, paper_sensor_suite
+from testbed.experiments.recorded_scenario import Delayed
 from testbed.experiments.replay_epoch import BOX, LEARNED
 from testbed.experiments.replay_estimators import EstimatorSettings, build_estimators
+from testbed.experiments.replay_fidelity import FidelityProbe
 from testbed.experiments.replay_stages import (
     DetectStage,
     EpochLog,
@@ -71,13 +74,15 @@ from testbed.experiments.replay_stages import (
     StageTimer,
     TrialRecord,
 )
+from testbed.io.geodesy import GeodeticOrigin
 from testbed.sensing.camera import CameraIntrinsics
 from testbed.sensing.gimbal import GimbalCamera, GimbalConfig
 from testbed.sensing.replay_camera import ReplayCamera
 from testbed.sensing.rssi_ranging import RssiFit
 from testbed.sensing.suite import SensorsConfig
+from testbed.sim.kinematic import KinematicPath, KinematicVehicle
 from testbed.sim.trajectories import ScenarioTrial
-from testbed.sim.world import World
+from testbed.sim.world import World, WorldConfig
 from testbed.trust.faults import FaultConfig, FaultInjector
 
 METHODS = ("ad_only", "vd_only", "radar_only", "dpi", "dpi_radar", "vd_learned", "dpi_learned")
@@ -102,6 +107,9 @@ class TrialSettings:
     record: bool = False
     record_image_hz: float = 5.0
     faults: FaultConfig | None = None  # fault injection on the M300's inputs (testbed.trust.faults)
+    origin: GeodeticOrigin | None = None  # the world's geodetic origin (None: the default)
+    # recorded flights: vehicle → (sample times s, samples (N, 3) ENU m) to score the truth against
+    fidelity_refs: dict[str, tuple[np.ndarray, np.ndarray]] | None = None
 
 
 @dataclasses.dataclass
@@ -117,6 +125,8 @@ class TrialOutcome:
     calibration: CalibrationError
     log: list[EpochLog]
     counters: dict[str, int]
+    # recorded flights: vehicle → (sample times s, |simulated − recorded| m); None otherwise
+    fidelity: dict[str, tuple[np.ndarray, np.ndarray]] | None = None
 
 
 @dataclasses.dataclass
@@ -186,13 +196,32 @@ def _counters(obs: _Observer) -> dict[str, int]:
     return out
 
 
+def replay_world(trial: ScenarioTrial, settings: TrialSettings) -> tuple[World, dict]:
+    """The trial's world (:func:`~testbed.experiments.flight.build_world`, with the settings'
+    geodetic origin); a vehicle whose trajectory is a :class:`KinematicPath` is placed on it
+    every step (:class:`KinematicVehicle`) instead of flying it; one flying a recorded flight
+    (:class:`Delayed`) starts at the recording's velocity."""
+    if settings.origin is None:
+        world, vehicles = build_world(trial)
+    else:
+        world, vehicles = build_world(trial, WorldConfig(origin=settings.origin))
+    for v in trial.vehicles:
+        if isinstance(v.trajectory, KinematicPath):
+            world.remove(v.name)
+            vehicles[v.name] = KinematicVehicle(world, v.airframe, v.name, v.trajectory)
+        elif isinstance(v.trajectory, Delayed):  # a recorded flight starts at its own velocity
+            pb.resetBaseVelocity(vehicles[v.name].body_id, v.trajectory.initial_velocity.tolist(),
+                                 [0.0, 0.0, 0.0], physicsClientId=world.client)
+    return world, vehicles
+
+
 def run_trial(trial: ScenarioTrial, settings: TrialSettings, rssi_fit: RssiFit,
               detector: UavDetector, range_model: RangeModel,
               progress: Callable[[float], None] | None = None) -> TrialOutcome:
     """Replay ``trial``; see the module docstring."""
     wall0 = time.perf_counter()
     stage = dict.fromkeys(STAGES, 0.0)
-    world, vehicles = build_world(trial)
+    world, vehicles = replay_world(trial, settings)
     camera = None
     try:
         sense = SenseStage(paper_sensor_suite(world, vehicles, settings.sensors, world.seed))
@@ -203,6 +232,9 @@ def run_trial(trial: ScenarioTrial, settings: TrialSettings, rssi_fit: RssiFit,
         observer = _wire_observer(trial, settings, world, camera, gimbal, rssi_fit, detector,
                                   range_model, OBSERVER, TARGET)
         timer = StageTimer(stage)
+        probe = (None if settings.fidelity_refs is None else FidelityProbe(
+            world, {n: vehicles[n].body_id for n in settings.fidelity_refs},
+            settings.fidelity_refs))
         last_t = [0.0]
 
         def on_epoch(t: float) -> None:
@@ -220,7 +252,7 @@ def run_trial(trial: ScenarioTrial, settings: TrialSettings, rssi_fit: RssiFit,
         rec = observer.record
         return TrialOutcome(trial.index, rec.rows, rec.lrf, stage, world.time,
                             time.perf_counter() - wall0, observer.cal, rec.log,
-                            _counters(observer))
+                            _counters(observer), None if probe is None else probe.result())
     finally:
         if camera is not None:
             camera.close()

@@ -15,25 +15,35 @@ File format (one file per vehicle; UTF-8 text, comma-separated, first line a hea
 Other columns are ignored. Blank lines are skipped. At least :data:`MIN_ROWS` data rows.
 Rows in error messages are line numbers of the file (the header is row 1).
 
-Interpolation: scipy ``CubicSpline`` (not-a-knot ends) through every sample of each axis, which
-passes through the recorded points with continuous velocity and acceleration. With
-``smoothing=λ`` a cubic smoothing spline (``scipy.interpolate.make_smoothing_spline``, penalty λ
-on ∫f''²) is fitted instead, for noisy logs (GNSS): it no longer passes through the points. Before
-the first and after the last sample the trajectory holds the end point at rest.
+Interpolation (``smoothing``): ``None`` — scipy ``CubicSpline`` (not-a-knot ends) through every
+sample of each axis, which passes through the recorded points with continuous velocity and
+acceleration. ``λ`` (a number ≥ 0) — a cubic smoothing spline
+(``scipy.interpolate.make_smoothing_spline``, penalty λ on ∫f''²) instead, for noisy logs (GNSS):
+it no longer passes through the points. ``"auto"`` — the smoothing spline with λ chosen per axis by
+generalised cross-validation (GCV). Before the first and after the last sample the trajectory holds
+the end point at rest.
+
+Reference shaping: measurement noise and time quantisation make an exact spline through raw samples
+ask for accelerations no airframe can fly. :func:`check_limits` compares a trajectory's peak
+speed, acceleration, jerk and tilt with what an airframe can do (:class:`FlightLimits`).
 """
 
 from __future__ import annotations
 
 import csv
+import dataclasses
 import math
 from pathlib import Path
 
 import numpy as np
 from scipy.interpolate import CubicSpline, make_smoothing_spline
 
-from testbed.errors import TrajectoryFileError
+from testbed.errors import ConfigError, TrajectoryFileError
 from testbed.io.geodesy import GeodeticOrigin
 from testbed.sim.setpoints import Setpoint
+
+AUTO = "auto"  # smoothing: λ by generalised cross-validation
+Smoothing = float | str | None  # None (exact), a λ ≥ 0, or AUTO
 
 MIN_ROWS = 4  # fewest samples for a genuinely cubic not-a-knot spline
 MIN_ROWS_SMOOTHING = 5  # scipy's make_smoothing_spline needs five
@@ -48,11 +58,56 @@ ENU_COLUMNS = ("x", "y", "z")
 GEODETIC_COLUMNS = ("lat", "lon", "alt")
 
 
+class SmoothingError(ConfigError):
+    """A ``smoothing`` value that is neither None, ``"auto"`` nor a number ≥ 0."""
+
+
+def smoothing_mode(smoothing: Smoothing) -> str:
+    """``"none"``, ``"auto"`` or ``"lambda"`` for a ``smoothing`` value (raises if invalid)."""
+    if smoothing is None:
+        return "none"
+    if isinstance(smoothing, str):
+        if smoothing == AUTO:
+            return "auto"
+        raise SmoothingError(f"smoothing: {smoothing!r} is not 'auto', 'none' or a number")
+    if not (math.isfinite(float(smoothing)) and float(smoothing) >= 0.0):
+        raise SmoothingError(f"smoothing: λ must be a finite number >= 0, got {smoothing}")
+    return "lambda"
+
+
+def _spline(tr: np.ndarray, values: np.ndarray, smoothing: Smoothing):
+    """The interpolant of ``values`` (N,) or (N, k) over ``tr`` for ``smoothing``."""
+    mode = smoothing_mode(smoothing)
+    if mode == "none":
+        return CubicSpline(tr, values, axis=0)
+    return make_smoothing_spline(tr, values, lam=None if mode == "auto" else float(smoothing),
+                                 axis=0)
+
+
+def smoothing_lambda(spline, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """The penalty λ (one per column of ``y``) of a smoothing spline fitted to ``(x, y)``.
+
+    At the optimum of Σ(yᵢ − f(xᵢ))² + λ∫f''², the third derivative of ``f`` jumps at every
+    interior xᵢ by the residual over λ, so λ = Σr² / Σ r·jump. This recovers the λ that GCV chose
+    (scipy does not return it).
+    """
+    y = np.asarray(y, float).reshape(len(x), -1)
+    r = (y - np.asarray(spline(x)).reshape(len(x), -1))[1:-1]
+    d3 = spline.derivative(3)
+    xi = x[1:-1]
+    eps = 1e-9 * max(1.0, float(np.max(np.abs(x))))
+    jump = (np.asarray(d3(xi + eps)) - np.asarray(d3(xi - eps))).reshape(len(xi), -1)
+    den = np.sum(r * jump, axis=0)
+    safe = np.where(den != 0, den, 1.0)
+    return np.where(den != 0, np.sum(r * r, axis=0) / safe, 0.0)
+
+
 class RecordedTrajectory:
     """A smooth trajectory through samples ``times`` (N,) s and ``positions`` (N, 3) ENU m.
 
     ``yaws`` (N,) rad or None (then ``default_yaw`` rad throughout); ``t0`` is the original time
-    of the first sample (the trajectory's time 0); ``smoothing`` as in the module docstring.
+    of the first sample (the trajectory's time 0); ``smoothing`` as in the module docstring
+    (``lambdas``: the λ used per axis, None for the exact spline).
     """
 
     def __init__(
@@ -63,7 +118,7 @@ class RecordedTrajectory:
         *,
         t0: float = 0.0,
         default_yaw: float = 0.0,
-        smoothing: float | None = None,
+        smoothing: Smoothing = None,
         source: str = "<arrays>",
     ):
         self.times = np.asarray(times, dtype=float)
@@ -72,18 +127,35 @@ class RecordedTrajectory:
         self.t0 = float(t0)
         self.default_yaw = float(default_yaw)
         self.source = source
+        self.smoothing = smoothing
+        self.mode = smoothing_mode(smoothing)
         self.duration = float(self.times[-1] - self.times[0])
         tr = self.times - self.times[0]
         self._tr = tr
-        if smoothing is None:
-            self._pos = CubicSpline(tr, self.positions, axis=0)
-            self._yaw = None if self.yaws is None else CubicSpline(tr, self.yaws)
-        else:
-            self._pos = make_smoothing_spline(tr, self.positions, lam=smoothing, axis=0)
-            self._yaw = (None if self.yaws is None
-                         else make_smoothing_spline(tr, self.yaws, lam=smoothing))
+        self._pos = _spline(tr, self.positions, smoothing)
+        self._yaw = None if self.yaws is None else _spline(tr, self.yaws, smoothing)
+        self.lambdas: tuple[float, ...] | None = None
+        if self.mode == "auto":
+            self.lambdas = tuple(float(v) for v in smoothing_lambda(self._pos, tr, self.positions))
+        elif self.mode == "lambda":
+            self.lambdas = (float(smoothing),) * 3
         self._vel = self._pos.derivative(1)
         self._acc = self._pos.derivative(2)
+
+    @property
+    def sample_times(self) -> np.ndarray:
+        """(N,) the samples' times on the trajectory's own clock (the first sample at 0)."""
+        return self._tr
+
+    @property
+    def has_yaw(self) -> bool:
+        """Whether the yaw comes from the recording (else it is ``default_yaw`` throughout)."""
+        return self._yaw is not None
+
+    def derivative_at(self, t: np.ndarray, n: int) -> np.ndarray:
+        """(T, 3) the ``n``-th derivative of the position (0: the position) at times ``t`` (T,),
+        inside the recording (no hold at the ends)."""
+        return np.asarray(self._pos(np.asarray(t, float), n), float)
 
     def _yaw_at(self, t: float) -> float:
         if self._yaw is None:
@@ -99,7 +171,96 @@ class RecordedTrajectory:
                               self._yaw_at(t))
 
 
-def _read_rows(path: Path) -> list[tuple[int, list[str]]]:
+# -- reference shaping: what an airframe can fly -----------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class FlightLimits:
+    """What an airframe's controller can follow (SI units, angles in rad).
+
+    ``accel``: g·tan(max_tilt), the horizontal acceleration at the tilt limit with the weight
+    carried. ``jerk``: g·max_rate (roll/pitch), the thrust vector (≈ g per unit mass) turning at the
+    rate limit. ``jerk_window``: the attitude loop's time constant 1/att_p, over which the jerk is
+    averaged (the tilt cannot follow faster changes, so shorter spikes do not count). Speeds: the
+    controller's ``max_speed_xy`` / ``max_speed_z``.
+    """
+
+    accel: float
+    jerk: float
+    tilt: float
+    speed_xy: float
+    speed_z: float
+    jerk_window: float
+    gravity: float
+
+    @classmethod
+    def of(cls, airframe, gravity: float = 9.80665) -> FlightLimits:
+        """The limits of an :class:`~testbed.sim.airframe.Airframe` (its ``[control]`` table)."""
+        g = airframe.gains
+        return cls(accel=gravity * math.tan(g.max_tilt), jerk=gravity * min(g.max_rate[:2]),
+                   tilt=g.max_tilt, speed_xy=g.max_speed_xy, speed_z=g.max_speed_z,
+                   jerk_window=1.0 / min(g.att_p[:2]), gravity=gravity)
+
+
+@dataclasses.dataclass(frozen=True)
+class LimitCheck:
+    """Peak values of a trajectory beside an airframe's :class:`FlightLimits`."""
+
+    peak_accel: float
+    peak_jerk: float
+    peak_tilt: float
+    peak_speed_xy: float
+    peak_speed_z: float
+    limits: FlightLimits
+
+    @property
+    def exceeded(self) -> list[str]:
+        """Names of the limits the trajectory exceeds (empty: the airframe can fly it)."""
+        lim = self.limits
+        pairs = (("accel", self.peak_accel, lim.accel), ("jerk", self.peak_jerk, lim.jerk),
+                 ("tilt", self.peak_tilt, lim.tilt),
+                 ("speed_xy", self.peak_speed_xy, lim.speed_xy),
+                 ("speed_z", self.peak_speed_z, lim.speed_z))
+        return [name for name, peak, limit in pairs if peak > limit]
+
+    @property
+    def ok(self) -> bool:
+        return not self.exceeded
+
+    def as_dict(self) -> dict:
+        """The peaks and limits in report units (m/s, m/s², m/s³, degrees)."""
+        lim = self.limits
+        return {"peak_accel_m_s2": self.peak_accel, "accel_limit_m_s2": lim.accel,
+                "peak_jerk_m_s3": self.peak_jerk, "jerk_limit_m_s3": lim.jerk,
+                "peak_tilt_deg": math.degrees(self.peak_tilt),
+                "tilt_limit_deg": math.degrees(lim.tilt),
+                "peak_speed_xy_m_s": self.peak_speed_xy, "speed_xy_limit_m_s": lim.speed_xy,
+                "peak_speed_z_m_s": self.peak_speed_z, "speed_z_limit_m_s": lim.speed_z,
+                "limits_ok": self.ok, "limits_exceeded": self.exceeded}
+
+
+def check_limits(traj: RecordedTrajectory, limits: FlightLimits, rate_hz: float = 240.0,
+                 window: tuple[float, float] | None = None) -> LimitCheck:
+    """Peak speed, acceleration, windowed jerk and tilt of ``traj`` sampled at ``rate_hz`` over
+    ``window`` (start, end) s of its own clock (default: all of it), against ``limits``."""
+    t_start, t_end = window if window is not None else (0.0, traj.duration)
+    t_end = min(t_end, traj.duration)
+    t = np.arange(t_start, t_end, 1.0 / rate_hz)
+    if t.size == 0:
+        t = np.array([t_start])
+    vel = traj.derivative_at(t, 1)
+    acc = traj.derivative_at(t, 2)
+    half = 0.5 * limits.jerk_window
+    tj = np.clip(t, t_start + half, max(t_start + half, t_end - half))
+    jerk = (traj.derivative_at(tj + half, 2) - traj.derivative_at(tj - half, 2)) / (2 * half)
+    tilt = np.arctan2(np.linalg.norm(acc[:, :2], axis=1), limits.gravity + acc[:, 2])
+    return LimitCheck(peak_accel=float(np.max(np.linalg.norm(acc, axis=1))),
+                      peak_jerk=float(np.max(np.linalg.norm(jerk, axis=1))),
+                      peak_tilt=float(np.max(np.abs(tilt))),
+                      peak_speed_xy=float(np.max(np.linalg.norm(vel[:, :2], axis=1))),
+                      peak_speed_z=float(np.max(np.abs(vel[:, 2]))), limits=limits)
+
+
+def read_csv_rows(path: Path) -> list[tuple[int, list[str]]]:
+    """The non-blank lines of a UTF-8 CSV file as (line number, stripped cells), header included."""
     try:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
@@ -118,7 +279,7 @@ def load_csv_trajectory(
     origin: GeodeticOrigin | None = None,
     *,
     default_yaw: float = 0.0,
-    smoothing: float | None = None,
+    smoothing: Smoothing = None,
 ) -> RecordedTrajectory:
     """Read one vehicle's recorded flight (format in the module docstring) into a trajectory.
 
@@ -127,14 +288,7 @@ def load_csv_trajectory(
     column for every malformed input.
     """
     path = Path(path)
-    rows = _read_rows(path)
-    if not rows:
-        raise TrajectoryFileError(path, None, None, "empty file (expected a header row)")
-    header_row, header = rows[0]
-    coords, wanted = _columns(path, header_row, header)
-    data = rows[1:]
-    _check_row_count(path, len(data), smoothing)
-    values = _parse_values(path, header, wanted, data)
+    coords, wanted, values, _ = read_csv_samples(path, smoothing)
     t = values[:, 0]
     xyz = values[:, 1:4]
     if coords == GEODETIC_COLUMNS:
@@ -142,6 +296,27 @@ def load_csv_trajectory(
     yaws = np.radians(values[:, 4]) if "yaw" in wanted else None
     return RecordedTrajectory(t, xyz, yaws, t0=float(t[0]), default_yaw=default_yaw,
                               smoothing=smoothing, source=str(path))
+
+
+def read_csv_samples(
+    path: Path, smoothing: float | None = None
+) -> tuple[tuple[str, ...], list[str], np.ndarray, np.ndarray]:
+    """The validated samples of one file in this module's format, before any conversion.
+
+    Returns the coordinate set (:data:`ENU_COLUMNS` or :data:`GEODETIC_COLUMNS`), the columns
+    read in order (``t``, the three coordinates, then ``yaw`` if present), their values (rows,
+    columns) as written in the file, and each row's line number in the file. ``smoothing`` only
+    sets the minimum row count.
+    """
+    rows = read_csv_rows(path)
+    if not rows:
+        raise TrajectoryFileError(path, None, None, "empty file (expected a header row)")
+    header_row, header = rows[0]
+    coords, wanted = _columns(path, header_row, header)
+    data = rows[1:]
+    _check_row_count(path, len(data), smoothing)
+    lines = np.array([lineno for lineno, _ in data])
+    return coords, wanted, _parse_values(path, header, wanted, data), lines
 
 
 def _columns(path: Path, header_row: int, header: list[str]) -> tuple[tuple[str, ...], list[str]]:
