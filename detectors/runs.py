@@ -144,10 +144,7 @@ def _plot_recall(metrics: dict, path: Path) -> None:
     ax.set_xticks([b["range_m"][0] for b in bins] + [bins[-1]["range_m"][1]])
     ax.set_title(f"held-out recall vs distance (AP50 {metrics['ap50']:.3f})")
     ax.grid(alpha=0.3, axis="y")
-    fig.tight_layout()
-    with atomic.atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=100)
-    plt.close(fig)
+    atomic.write_figure(fig, path, dpi=100)
 
 
 def evaluate_on_heldout(

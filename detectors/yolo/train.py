@@ -145,10 +145,7 @@ def _plot(history: list[dict], path: Path) -> None:
     ax[1].set_ylim(0, 1)
     ax[1].grid(alpha=0.3)
     ax[1].legend()
-    fig.tight_layout()
-    with atomic.atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=100)
-    plt.close(fig)
+    atomic.write_figure(fig, path, dpi=100)
 
 
 HISTORY_COLUMNS = [

@@ -278,10 +278,7 @@ def plot_cdf(outcomes: list[TrialOutcome], summary: dict, path: Path) -> None:
                      f"recorded: {_recorded_title(summary)}", fontsize=9)
     ax.legend(loc="lower right", fontsize=8)
     ax.grid(alpha=0.3)
-    fig.tight_layout()
-    with atomic.atomic_path(path) as tmp:
-        fig.savefig(tmp)
-    plt.close(fig)
+    atomic.write_figure(fig, path)
 
 
 def write_recording(outcomes: list[TrialOutcome], path: Path, seed: int) -> Path:

@@ -51,6 +51,18 @@ def atomic_path(target: str | os.PathLike[str], suffix: str | None = None) -> It
             tmp_path.unlink()
 
 
+def write_figure(fig, target: str | os.PathLike[str], **savefig_kwargs: Any) -> Path:
+    """Lay out the matplotlib figure ``fig`` tightly, save it to ``target`` atomically (the
+    format from the suffix, ``savefig_kwargs`` passed on) and close it."""
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    with atomic_path(target) as tmp:
+        fig.savefig(tmp, **savefig_kwargs)
+    plt.close(fig)
+    return Path(target)
+
+
 _TEMP_NAME = re.compile(r"^\.(?P<target>.+)\.[a-z0-9_]{8}(\.[^.]*)?$")
 
 

@@ -175,7 +175,4 @@ def plot_calibration(path, data, fit, channel) -> None:
     ax.set_title("Simulated RSSI calibration flight")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    with atomic.atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png")
-    plt.close(fig)
+    atomic.write_figure(fig, path, format="png")

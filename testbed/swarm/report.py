@@ -172,10 +172,7 @@ def _plot(cells, names, ylabels, path: Path, title: str) -> Path:
             if i == len(names) - 1:
                 ax.set_xlabel("number of UAVs")
     axes[0][0].legend(fontsize=8)
-    fig.tight_layout()
-    with atomic.atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110)
-    plt.close(fig)
+    atomic.write_figure(fig, path, dpi=110)
     return path
 
 
