@@ -13,6 +13,7 @@ import dataclasses
 from collections.abc import Callable
 
 import numpy as np
+import pybullet as pb
 
 from testbed.experiments.clock import EpochClock
 from testbed.sim.state import VehicleState
@@ -77,12 +78,23 @@ class TrialFlight:
 
 
 def build_world(trial: ScenarioTrial, config: WorldConfig | None = None) -> tuple[World, dict]:
-    """A fresh world seeded from ``(trial.seed, trial.index)`` with the trial's vehicles."""
+    """A fresh world seeded from ``(trial.seed, trial.index)`` with the trial's vehicles, which
+    do not collide with each other (:func:`disable_vehicle_contacts`)."""
     seed = int(np.random.SeedSequence((trial.seed, trial.index)).generate_state(1)[0])
     world = World(config, seed=seed)
     vehicles = {v.name: Vehicle(world, v.airframe, v.name, v.position, v.yaw, v.trajectory)
                 for v in trial.vehicles}
+    disable_vehicle_contacts(world, [v.body_id for v in vehicles.values()])
     return world, vehicles
+
+
+def disable_vehicle_contacts(world: World, body_ids: list[int]) -> None:
+    """No contact between any two of ``body_ids`` (single-link bodies): vehicles on crossing or
+    shared paths pass through each other instead of knocking each other off course. Ray casts
+    ignore collision filters, so the sensors still see every body."""
+    for i, a in enumerate(body_ids):
+        for b in body_ids[i + 1:]:
+            pb.setCollisionFilterPair(a, b, -1, -1, 0, physicsClientId=world.client)
 
 
 def fly_trial(

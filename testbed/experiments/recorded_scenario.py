@@ -25,6 +25,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from testbed.errors import ConfigError
+from testbed.experiments.replay_fidelity import FIDELITY_THRESHOLD_M
 from testbed.io.geodesy import GeodeticOrigin
 from testbed.sim.airframe import load_airframe
 from testbed.sim.kinematic import AttitudeSeries, KinematicPath
@@ -38,6 +39,7 @@ from testbed.sim.trajectories.recorded import (
     RecordedTrajectory,
     Smoothing,
     check_limits,
+    shape_to_limits,
     smoothing_mode,
 )
 
@@ -128,18 +130,22 @@ def load_logs(paths: Sequence[str], opts: RecordedOptions
     return load_flight_logs(list(paths), fmt=opts.fmt, origin=opts.origin, align=opts.align)
 
 
-def _follow(log: FlightLog, opts: RecordedOptions,
-            delay: float) -> tuple[Trajectory, RecordedTrajectory]:
-    """What the vehicle follows and the reference that the limit check judges."""
+def _follow(log: FlightLog, opts: RecordedOptions, delay: float,
+            limits: FlightLimits) -> tuple[Trajectory, RecordedTrajectory, LimitCheck]:
+    """What the vehicle follows, the reference that the limit check judges, and the check. A
+    flown GCV reference has its λ raised towards the airframe's ``limits``
+    (:func:`~testbed.sim.trajectories.recorded.shape_to_limits`)."""
     t = np.asarray(log.times, float)
     ref = RecordedTrajectory(t, log.positions, log.yaws, t0=float(t[0]),
                              smoothing=opts.smoothing, source=str(log.source))
     if opts.follow == "flown":
-        return Delayed(ref, delay), ref
+        ref, check = shape_to_limits(ref, limits, FIDELITY_THRESHOLD_M)
+        return Delayed(ref, delay), ref, check
     tilt = ref if ref.mode != "none" else RecordedTrajectory(
         t, log.positions, log.yaws, t0=float(t[0]), smoothing=AUTO, source=str(log.source))
     series = None if log.attitudes is None else AttitudeSeries(t - t[0] + delay, log.attitudes)
-    return KinematicPath(Delayed(ref, delay), Delayed(tilt, delay), series, ref.has_yaw), ref
+    return (KinematicPath(Delayed(ref, delay), Delayed(tilt, delay), series, ref.has_yaw), ref,
+            check_limits(ref, limits))
 
 
 def recorded_plan(paths: Sequence[str], trials: int, seed: int,
@@ -153,8 +159,8 @@ def recorded_plan(paths: Sequence[str], trials: int, seed: int,
     vehicles, shaping = [], {}
     for (name, airframe), log in zip(VEHICLES, logs, strict=True):
         t = np.asarray(log.times, float)
-        follow, ref = _follow(log, opts, float(t[0]) - start)
-        check = check_limits(ref, FlightLimits.of(load_airframe(airframe), gravity))
+        limits = FlightLimits.of(load_airframe(airframe), gravity)
+        follow, ref, check = _follow(log, opts, float(t[0]) - start, limits)
         shaping[name] = VehicleShaping(str(log.source), opts.follow, ref.mode, ref.lambdas, check,
                                        t - start, np.asarray(log.positions, float))
         p0 = follow.sample(0.0)

@@ -14,11 +14,13 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pybullet as pb
 import pytest
 from scipy.interpolate import make_smoothing_spline
 from scipy.spatial.transform import Rotation
 
 from testbed.cli import main
+from testbed.experiments.flight import disable_vehicle_contacts
 from testbed.experiments.recorded_scenario import RecordedOptions, recorded_plan
 from testbed.experiments.replay import ReplayConfig, plan_trials, trial_settings
 from testbed.experiments.replay_fidelity import (
@@ -36,8 +38,12 @@ from testbed.sim.trajectories.recorded import (
     FlightLimits,
     RecordedTrajectory,
     check_limits,
+    fixable_limits,
+    shape_to_limits,
+    shaping_error_p95,
     smoothing_lambda,
 )
+from testbed.sim.vehicle import Vehicle
 from testbed.sim.world import World
 
 DATA = Path(__file__).parents[1] / "data"
@@ -111,6 +117,81 @@ def test_limit_check_flags_the_exact_spline_and_passes_the_gcv_one():
     # a circle of 10 m at 1 m/s: 0.1 m/s² centripetal
     assert shaped.peak_accel == pytest.approx(0.1, abs=0.1)
     assert shaped.as_dict()["limits_ok"] is True
+
+
+def _aggressive_step(sigma: float = 0.02):
+    """10 Hz samples of a 3 m sideways dash (tanh, 0.5 s) with light noise: GCV keeps more
+    acceleration than a 35° tilt gives."""
+    t = np.arange(0.0, 12.0, 0.1)
+    x = 3.0 * np.tanh((t - 6.0) / 0.5)
+    pos = np.column_stack([x, np.zeros_like(t), np.full_like(t, 10.0)])
+    return t, pos + np.random.default_rng(2).normal(0.0, sigma, pos.shape)
+
+
+def test_lambda_raise_stops_at_the_first_doubling_within_the_limits():
+    t, pos = _aggressive_step()
+    limits = FlightLimits.of(load_airframe("m300"))
+    gcv = RecordedTrajectory(t, pos, smoothing=AUTO)
+    assert not check_limits(gcv, limits).ok
+    shaped, check = shape_to_limits(gcv, limits, FIDELITY_THRESHOLD_M)
+    assert check.ok, check.as_dict()
+    ratio = np.array(shaped.lambdas) / np.array(gcv.lambdas)
+    doublings = np.log2(ratio)
+    np.testing.assert_allclose(doublings, np.round(doublings), atol=1e-9)
+    assert np.all(ratio > 1.0)  # accel and tilt involve every axis
+    half = RecordedTrajectory(t, pos, smoothing=AUTO,
+                              axis_lambdas=tuple(np.array(shaped.lambdas) / 2))
+    assert not check_limits(half, limits).ok  # one doubling fewer still exceeds a limit
+    assert shaping_error_p95(shaped) <= FIDELITY_THRESHOLD_M
+    assert check_limits(shaped, limits).as_dict() == check.as_dict()
+
+
+def test_lambda_raise_stops_before_the_shaping_error_exceeds_its_budget():
+    t, pos = _aggressive_step()
+    limits = FlightLimits.of(load_airframe("m300"))
+    gcv = RecordedTrajectory(t, pos, smoothing=AUTO)
+    shaped, check = shape_to_limits(gcv, limits, 0.06)
+    assert not check.ok and shaping_error_p95(shaped) <= 0.06
+    doubled = RecordedTrajectory(t, pos, smoothing=AUTO,
+                                 axis_lambdas=tuple(np.array(shaped.lambdas) * 2))
+    assert shaping_error_p95(doubled) > 0.06
+
+
+def test_a_gcv_fit_within_the_limits_is_kept_and_a_sustained_climb_is_not_smoothed():
+    t, noisy, _ = _noisy_circle()
+    limits = FlightLimits.of(load_airframe("m300"))
+    gcv = RecordedTrajectory(t, noisy, smoothing=AUTO)
+    assert shape_to_limits(gcv, limits, FIDELITY_THRESHOLD_M)[0] is gcv
+    climb = noisy + np.column_stack([np.zeros_like(t), np.zeros_like(t), 6.0 * t])
+    steep = RecordedTrajectory(t, climb, smoothing=AUTO)
+    check = check_limits(steep, limits)
+    assert "speed_z" in check.exceeded and "speed_z" not in fixable_limits(steep, check)
+    shaped, after = shape_to_limits(steep, limits, FIDELITY_THRESHOLD_M)
+    assert shaped.lambdas == steep.lambdas and after.exceeded == ["speed_z"]
+
+
+def _two_hovering_on_one_spot(filtered: bool):
+    """Two vehicles hovering at one point for 1 s; their bodies' contact points and the largest
+    drift from the point (m)."""
+    world = World(seed=0)
+    try:
+        a = Vehicle(world, "m300", "a", (0.0, 0.0, 10.0), 0.0)
+        b = Vehicle(world, "zf_f1200", "b", (0.0, 0.0, 10.0), 0.0)
+        if filtered:
+            disable_vehicle_contacts(world, [a.body_id, b.body_id])
+        world.run_until(1.0)
+        contacts = pb.getContactPoints(a.body_id, b.body_id, physicsClientId=world.client)
+        drift = max(float(np.linalg.norm(v.state().position - [0.0, 0.0, 10.0])) for v in (a, b))
+        hit = pb.rayTest([0.0, 0.0, 20.0], [0.0, 0.0, 0.5], physicsClientId=world.client)[0][0]
+        return len(contacts), drift, hit in (a.body_id, b.body_id)
+    finally:
+        world.close()
+
+
+def test_vehicles_on_one_path_pass_through_each_other_and_rays_still_see_them():
+    assert _two_hovering_on_one_spot(False)[1] > 0.1  # unfiltered, the bodies push apart
+    contacts, drift, seen = _two_hovering_on_one_spot(True)
+    assert contacts == 0 and drift < 1e-6 and seen
 
 
 # -- kinematic mode -----------------------------------------------------------------------------

@@ -36,7 +36,7 @@ import math
 from pathlib import Path
 
 import numpy as np
-from scipy.interpolate import CubicSpline, make_smoothing_spline
+from scipy.interpolate import BSpline, CubicSpline, make_smoothing_spline
 
 from testbed.errors import ConfigError, TrajectoryFileError
 from testbed.io.geodesy import GeodeticOrigin
@@ -84,6 +84,14 @@ def _spline(tr: np.ndarray, values: np.ndarray, smoothing: Smoothing):
                                  axis=0)
 
 
+def _axis_smoothing_spline(tr: np.ndarray, values: np.ndarray, lambdas) -> BSpline:
+    """One smoothing spline of ``values`` (N, k) over ``tr`` with its own λ per column. The
+    splines share their knots (the sample times), so their coefficients stack into one."""
+    parts = [make_smoothing_spline(tr, values[:, k], lam=float(lam))
+             for k, lam in enumerate(lambdas)]
+    return BSpline(parts[0].t, np.stack([s.c for s in parts], axis=1), parts[0].k, axis=0)
+
+
 def smoothing_lambda(spline, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """The penalty λ (one per column of ``y``) of a smoothing spline fitted to ``(x, y)``.
 
@@ -107,7 +115,8 @@ class RecordedTrajectory:
 
     ``yaws`` (N,) rad or None (then ``default_yaw`` rad throughout); ``t0`` is the original time
     of the first sample (the trajectory's time 0); ``smoothing`` as in the module docstring
-    (``lambdas``: the λ used per axis, None for the exact spline).
+    (``lambdas``: the λ used per axis, None for the exact spline). ``axis_lambdas`` (3,): with
+    ``smoothing="auto"``, the position's λ per axis instead of the GCV choice (the yaw keeps GCV).
     """
 
     def __init__(
@@ -120,6 +129,7 @@ class RecordedTrajectory:
         default_yaw: float = 0.0,
         smoothing: Smoothing = None,
         source: str = "<arrays>",
+        axis_lambdas: tuple[float, float, float] | None = None,
     ):
         self.times = np.asarray(times, dtype=float)
         self.positions = np.asarray(positions, dtype=float)
@@ -132,10 +142,15 @@ class RecordedTrajectory:
         self.duration = float(self.times[-1] - self.times[0])
         tr = self.times - self.times[0]
         self._tr = tr
-        self._pos = _spline(tr, self.positions, smoothing)
+        if axis_lambdas is not None and self.mode != "auto":
+            raise SmoothingError("axis_lambdas: only with smoothing='auto'")
+        self._pos = (_spline(tr, self.positions, smoothing) if axis_lambdas is None else
+                     _axis_smoothing_spline(tr, self.positions, axis_lambdas))
         self._yaw = None if self.yaws is None else _spline(tr, self.yaws, smoothing)
         self.lambdas: tuple[float, ...] | None = None
-        if self.mode == "auto":
+        if axis_lambdas is not None:
+            self.lambdas = tuple(float(v) for v in axis_lambdas)
+        elif self.mode == "auto":
             self.lambdas = tuple(float(v) for v in smoothing_lambda(self._pos, tr, self.positions))
         elif self.mode == "lambda":
             self.lambdas = (float(smoothing),) * 3
@@ -257,6 +272,64 @@ def check_limits(traj: RecordedTrajectory, limits: FlightLimits, rate_hz: float 
                       peak_tilt=float(np.max(np.abs(tilt))),
                       peak_speed_xy=float(np.max(np.linalg.norm(vel[:, :2], axis=1))),
                       peak_speed_z=float(np.max(np.abs(vel[:, 2]))), limits=limits)
+
+
+# -- raising λ until the airframe can fly the reference -----------------------------------------
+MAX_LAMBDA_DOUBLINGS = 40  # λ × 2⁴⁰ at most: far past any useful smoothing of a real log
+SUSTAINED_WINDOW_S = 1.0  # a speed the samples hold over this long is the flight's, not noise
+_AXES_OF_LIMIT = {"accel": (0, 1, 2), "jerk": (0, 1, 2), "tilt": (0, 1, 2),
+                  "speed_xy": (0, 1), "speed_z": (2,)}
+
+
+def shaping_error_p95(traj: RecordedTrajectory) -> float:
+    """p95 (m) of the distance between the trajectory and its own samples."""
+    d = np.linalg.norm(traj.derivative_at(traj.sample_times, 0) - traj.positions, axis=1)
+    return float(np.percentile(d, 95))
+
+
+def sustained_speeds(traj: RecordedTrajectory, window: float = SUSTAINED_WINDOW_S
+                     ) -> tuple[float, float]:
+    """The samples' largest mean horizontal and vertical speed (m/s) over any ``window`` s: what
+    the recorded flight itself did, which no smoothing removes."""
+    t, p = traj.sample_times, traj.positions
+    j = np.searchsorted(t, t + window)
+    ok = j < t.size
+    if not ok.any():
+        return 0.0, 0.0
+    i, j = np.nonzero(ok)[0], j[ok]
+    d = (p[j] - p[i]) / (t[j] - t[i])[:, None]
+    return float(np.max(np.linalg.norm(d[:, :2], axis=1))), float(np.max(np.abs(d[:, 2])))
+
+
+def fixable_limits(traj: RecordedTrajectory, check: LimitCheck) -> list[str]:
+    """The exceeded limits that smoothing can remove: all but a speed the recording sustains."""
+    vxy, vz = sustained_speeds(traj)
+    held = {"speed_xy": vxy > check.limits.speed_xy, "speed_z": vz > check.limits.speed_z}
+    return [name for name in check.exceeded if not held.get(name, False)]
+
+
+def shape_to_limits(traj: RecordedTrajectory, limits: FlightLimits, max_shaping_error: float
+                    ) -> tuple[RecordedTrajectory, LimitCheck]:
+    """A GCV-smoothed ``traj`` with λ doubled, per axis involved, while it exceeds a limit that
+    smoothing can remove (:func:`fixable_limits`) and its shaping error p95 stays within
+    ``max_shaping_error`` m; with its limit check. Any other trajectory comes back unchanged."""
+    check = check_limits(traj, limits)
+    if traj.mode != "auto" or traj.lambdas is None:
+        return traj, check
+    lam = np.array(traj.lambdas, float)
+    for _ in range(MAX_LAMBDA_DOUBLINGS):
+        fixable = fixable_limits(traj, check)
+        if not fixable:
+            break
+        axes = sorted({a for name in fixable for a in _AXES_OF_LIMIT[name]})
+        lam[axes] *= 2.0
+        candidate = RecordedTrajectory(
+            traj.times, traj.positions, traj.yaws, t0=traj.t0, default_yaw=traj.default_yaw,
+            smoothing=AUTO, source=traj.source, axis_lambdas=tuple(lam.tolist()))
+        if shaping_error_p95(candidate) > max_shaping_error:
+            break
+        traj, check = candidate, check_limits(candidate, limits)
+    return traj, check
 
 
 def read_csv_rows(path: Path) -> list[tuple[int, list[str]]]:
