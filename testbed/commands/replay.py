@@ -56,7 +56,7 @@ def replay(
         help="flown (the controller flies the shaped log; default) or kinematic (bodies placed "
              "on the recorded path every step).", rich_help_panel="Recorded flights")] = None,
     smoothing: Annotated[str | None, typer.Option(
-        help="Reference shaping: auto (smoothing spline, λ by GCV; default when flown), none "
+        help="Trajectory shaping: auto (smoothing spline, λ by GCV; default when flown), none "
              "(exact spline; default when kinematic) or a penalty λ.",
         rich_help_panel="Recorded flights")] = None,
     strict: Annotated[bool | None, typer.Option(

@@ -3,14 +3,14 @@
 The first log is the M300 (observer), the second the ZF-F1200. Each log's samples become what its
 vehicle follows, in one of two ways (:class:`RecordedOptions`):
 
-- ``follow="flown"``: the airframe's controller flies the shaped reference — by default a
+- ``follow="flown"``: the airframe's controller flies the shaped trajectory — by default a
   smoothing spline with λ chosen by GCV (``smoothing="auto"``), since an exact spline through
   noisy samples asks for accelerations no airframe has.
 - ``follow="kinematic"``: the body is placed on the path every physics step
   (:class:`testbed.sim.kinematic.KinematicVehicle`); the path is the exact interpolant by default,
-  its attitude the log's or, by flatness, that of the GCV-shaped reference.
+  its attitude the log's or, by flatness, that of the GCV-shaped trajectory.
 
-Each vehicle's reference is checked against its airframe's limits
+Each vehicle's trajectory is checked against its airframe's limits
 (:func:`testbed.sim.trajectories.recorded.check_limits`); the plan keeps the recorded samples for
 the fidelity report. The logs share one clock: a log that starts later holds its first point until
 then. The same flights are flown ``trials`` times; trial ``i`` draws its sensor noise and
@@ -100,7 +100,7 @@ class Delayed:
 
 @dataclasses.dataclass(frozen=True)
 class VehicleShaping:
-    """One vehicle's reference: its ``source`` file, the smoothing used (``mode``: none, auto or
+    """One vehicle's trajectory: its ``source`` file, the smoothing used (``mode``: none, auto or
     lambda; ``lambdas`` per axis), the limit check of what it follows, and the recorded samples
     (``sample_times`` on the run's clock, ``samples`` (N, 3) ENU m) for the fidelity report."""
 
@@ -132,8 +132,8 @@ def load_logs(paths: Sequence[str], opts: RecordedOptions
 
 def _follow(log: FlightLog, opts: RecordedOptions, delay: float,
             limits: FlightLimits) -> tuple[Trajectory, RecordedTrajectory, LimitCheck]:
-    """What the vehicle follows, the reference that the limit check judges, and the check. A
-    flown GCV reference has its λ raised towards the airframe's ``limits``
+    """What the vehicle follows, the trajectory that the limit check judges, and the check. A
+    flown GCV trajectory has its λ raised towards the airframe's ``limits``
     (:func:`~testbed.sim.trajectories.recorded.shape_to_limits`)."""
     t = np.asarray(log.times, float)
     ref = RecordedTrajectory(t, log.positions, log.yaws, t0=float(t[0]),

@@ -129,7 +129,7 @@ def fidelity_warnings(fidelity: Mapping[str, dict]) -> list[str]:
         if f["ok"]:
             continue
         p95 = "—" if f["p95_m"] is None else f"{f['p95_m']:.2f} m"
-        hint = ("; the reference exceeds the airframe's limits (" +
+        hint = ("; the trajectory exceeds the airframe's limits (" +
                 ", ".join(f["limits_exceeded"]) + "): try --smoothing auto or --follow kinematic"
                 if f["limits_exceeded"] else "")
         lines.append(f"warning: {name} strays from its recording {f['source']}: deviation p95 "

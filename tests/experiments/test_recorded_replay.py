@@ -1,4 +1,4 @@
-"""Recorded flights replayed faithfully: reference shaping (GCV, airframe limits), the kinematic
+"""Recorded flights replayed faithfully: trajectory shaping (GCV, airframe limits), the kinematic
 follow mode, the fidelity report with its warning and ``--strict``, and the paper replay untouched.
 
 Real data: the NTU VIRAL total-station excerpt in ``tests/data`` (see its README); its copy

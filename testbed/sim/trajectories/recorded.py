@@ -23,7 +23,7 @@ it no longer passes through the points. ``"auto"`` — the smoothing spline with
 generalised cross-validation (GCV). Before the first and after the last sample the trajectory holds
 the end point at rest.
 
-Reference shaping: measurement noise and time quantisation make an exact spline through raw samples
+Trajectory shaping: measurement noise and time quantisation make an exact spline through raw samples
 ask for accelerations no airframe can fly. :func:`check_limits` compares a trajectory's peak
 speed, acceleration, jerk and tilt with what an airframe can do (:class:`FlightLimits`).
 """
@@ -186,7 +186,7 @@ class RecordedTrajectory:
                               self._yaw_at(t))
 
 
-# -- reference shaping: what an airframe can fly -----------------------------------------------
+# -- trajectory shaping: what an airframe can fly -----------------------------------------------
 @dataclasses.dataclass(frozen=True)
 class FlightLimits:
     """What an airframe's controller can follow (SI units, angles in rad).
@@ -274,7 +274,7 @@ def check_limits(traj: RecordedTrajectory, limits: FlightLimits, rate_hz: float 
                       peak_speed_z=float(np.max(np.abs(vel[:, 2]))), limits=limits)
 
 
-# -- raising λ until the airframe can fly the reference -----------------------------------------
+# -- raising λ until the airframe can fly the trajectory -----------------------------------------
 MAX_LAMBDA_DOUBLINGS = 40  # λ × 2⁴⁰ at most: far past any useful smoothing of a real log
 SUSTAINED_WINDOW_S = 1.0  # a speed the samples hold over this long is the flight's, not noise
 _AXES_OF_LIMIT = {"accel": (0, 1, 2), "jerk": (0, 1, 2), "tilt": (0, 1, 2),
