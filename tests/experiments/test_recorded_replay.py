@@ -7,6 +7,7 @@ displaced 8 m is written per test (two bodies on one path would collide).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import subprocess
@@ -341,3 +342,31 @@ def test_recorded_options_need_a_trajectory_and_a_valid_smoothing(tmp_path, caps
                  "-1", "--out", out]) == 2
     assert "--smoothing '-1': λ must be a finite number >= 0" in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
+
+
+def test_jerk_is_judged_at_the_logs_sample_spacing():
+    """A 10 Hz log whose horizontal acceleration flips −2 → +2 m/s² within two samples (a jerk
+    of ≈ 90 m/s³ in the spline, over three times g·max_rate) drives the controller's jerk
+    feed-forward into its rate clamp. Averaged over the attitude loop's 1/att_p = 0.33 s it would
+    pass (≈ 14 m/s³); judged over the 0.1 s sample spacing it is flagged, and auto shaping smooths
+    it below the limit within the shaping budget."""
+    limits = FlightLimits.of(load_airframe("m300"))
+    t = np.arange(0.0, 12.0, 0.1)
+    acc = np.zeros_like(t)
+    acc[(t >= 6.0) & (t < 6.1)] = -2.0
+    acc[(t >= 6.1) & (t < 6.2)] = 2.0
+    pos = np.zeros((t.size, 3))
+    pos[:, 1] = np.cumsum(np.cumsum(acc) * 0.1) * 0.1
+    pos[:, 2] = 10.0
+    exact = RecordedTrajectory(t, pos)
+    half = 0.5 * limits.jerk_window
+    tt = np.arange(0.2, 11.8, 1 / 240)
+    averaged = (exact.derivative_at(tt + half, 2) - exact.derivative_at(tt - half, 2)) / (2 * half)
+    assert np.max(np.linalg.norm(averaged, axis=1)) < limits.jerk  # the 0.33 s view passes it
+    assert check_limits(exact, limits).exceeded == ["jerk"]
+    wide = dataclasses.replace(limits, jerk_window=1.0)  # a window longer than the spacing
+    assert check_limits(exact, wide).peak_jerk == pytest.approx(
+        check_limits(exact, limits).peak_jerk)  # the spacing (0.1 s) decides, not the window
+    shaped, check = shape_to_limits(RecordedTrajectory(t, pos, smoothing=AUTO), limits, 0.5)
+    assert check.peak_jerk <= limits.jerk
+    assert shaping_error_p95(shaped) <= 0.5

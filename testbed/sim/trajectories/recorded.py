@@ -107,7 +107,8 @@ def smoothing_lambda(spline, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     jump = (np.asarray(d3(xi + eps)) - np.asarray(d3(xi - eps))).reshape(len(xi), -1)
     den = np.sum(r * jump, axis=0)
     safe = np.where(den != 0, den, 1.0)
-    return np.where(den != 0, np.sum(r * r, axis=0) / safe, 0.0)
+    # an axis the spline fits exactly (a constant, a noiseless log) leaves only round-off: λ ≥ 0
+    return np.maximum(np.where(den != 0, np.sum(r * r, axis=0) / safe, 0.0), 0.0)
 
 
 class RecordedTrajectory:
@@ -193,9 +194,10 @@ class FlightLimits:
 
     ``accel``: g·tan(max_tilt), the horizontal acceleration at the tilt limit with the weight
     carried. ``jerk``: g·max_rate (roll/pitch), the thrust vector (≈ g per unit mass) turning at the
-    rate limit. ``jerk_window``: the attitude loop's time constant 1/att_p, over which the jerk is
-    averaged (the tilt cannot follow faster changes, so shorter spikes do not count). Speeds: the
-    controller's ``max_speed_xy`` / ``max_speed_z``.
+    rate limit. ``jerk_window``: the attitude loop's time constant 1/att_p, the longest span the
+    jerk is averaged over; :func:`check_limits` averages over the log's sample spacing where that
+    is shorter, because the controller's jerk feed-forward sees every change of the setpoint
+    acceleration between samples. Speeds: the controller's ``max_speed_xy`` / ``max_speed_z``.
     """
 
     accel: float
@@ -263,7 +265,8 @@ def check_limits(traj: RecordedTrajectory, limits: FlightLimits, rate_hz: float 
         t = np.array([t_start])
     vel = traj.derivative_at(t, 1)
     acc = traj.derivative_at(t, 2)
-    half = 0.5 * limits.jerk_window
+    spacing = float(np.median(np.diff(traj.sample_times))) if traj.sample_times.size > 1 else 0.0
+    half = 0.5 * (min(limits.jerk_window, spacing) if spacing > 0 else limits.jerk_window)
     tj = np.clip(t, t_start + half, max(t_start + half, t_end - half))
     jerk = (traj.derivative_at(tj + half, 2) - traj.derivative_at(tj - half, 2)) / (2 * half)
     tilt = np.arctan2(np.linalg.norm(acc[:, :2], axis=1), limits.gravity + acc[:, 2])
@@ -276,6 +279,7 @@ def check_limits(traj: RecordedTrajectory, limits: FlightLimits, rate_hz: float 
 
 # -- raising λ until the airframe can fly the trajectory -----------------------------------------
 MAX_LAMBDA_DOUBLINGS = 40  # λ × 2⁴⁰ at most: far past any useful smoothing of a real log
+MIN_RAISED_LAMBDA = 1e-9  # where a raise starts from an exact fit (λ = 0)
 SUSTAINED_WINDOW_S = 1.0  # a speed the samples hold over this long is the flight's, not noise
 _AXES_OF_LIMIT = {"accel": (0, 1, 2), "jerk": (0, 1, 2), "tilt": (0, 1, 2),
                   "speed_xy": (0, 1), "speed_z": (2,)}
@@ -322,7 +326,7 @@ def shape_to_limits(traj: RecordedTrajectory, limits: FlightLimits, max_shaping_
         if not fixable:
             break
         axes = sorted({a for name in fixable for a in _AXES_OF_LIMIT[name]})
-        lam[axes] *= 2.0
+        lam[axes] = np.maximum(lam[axes] * 2.0, MIN_RAISED_LAMBDA)  # from 0 too
         candidate = RecordedTrajectory(
             traj.times, traj.positions, traj.yaws, t0=traj.t0, default_yaw=traj.default_yaw,
             smoothing=AUTO, source=traj.source, axis_lambdas=tuple(lam.tolist()))
