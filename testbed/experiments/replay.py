@@ -360,7 +360,7 @@ def print_fidelity(fidelity: dict, console) -> None:
         console.print(
             f"fidelity {name} ({f['follow']}, smoothing {f['smoothing']}{lam}): deviation from "
             f"the recording p50 {_fmt(f['p50_m'])} p95 {_fmt(f['p95_m'])} max {_fmt(f['max_m'])} "
-            f"m ({'ok' if f['ok'] else 'ABOVE'} {f['threshold_m']} m); reference peak accel "
+            f"m ({'ok' if f['ok'] else 'ABOVE'} {f['threshold_m']} m); trajectory peak accel "
             f"{f['peak_accel_m_s2']:.2f}/{f['accel_limit_m_s2']:.2f} m/s², jerk "
             f"{f['peak_jerk_m_s3']:.1f}/{f['jerk_limit_m_s3']:.1f} m/s³, tilt "
             f"{f['peak_tilt_deg']:.1f}/{f['tilt_limit_deg']:.0f}°")
