@@ -63,6 +63,10 @@ from .pids import ADPID, ObserverState
 
 RULES = ("unconfirmed", "liar", "jump")
 
+#: beyond this gap [s] between two fixes of a D-ID the jump rule does not apply: its
+#: acceleration bound ½·a·Δt² has long outgrown any jump (and would overflow past ~1e76 s)
+JUMP_HORIZON_S = 1e6
+
 
 @dataclasses.dataclass(frozen=True)
 class SensorFOV:
@@ -338,6 +342,8 @@ class SpoofDetector:
             # an older (stale) beacon is tested backwards from the newest: a second sender
             # whose fixes always arrive just before the owner's would otherwise stay hidden
             dt = abs(b.t - a.t)
+            if dt > JUMP_HORIZON_S:  # fixes from different flights: no jump to test
+                continue
             S = self._jump_noise(a, b, dt)
             if a.velocity is not None and b.velocity is not None:
                 # trapezoid: both ends' velocities; |accel| ≤ a_jump bounds its error by

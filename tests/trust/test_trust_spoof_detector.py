@@ -235,3 +235,20 @@ def test_jump_rule_with_the_gnss_split_and_stale_second_sender(rng):
     sd.on_beacons(10.0, [beacon(10.0, v * 10, True)])
     sd.on_beacons(10.1, [beacon(9.95, v * 9.95 + np.array([30.0, 0, 0]), True)])
     assert sd.is_flagged("h")
+
+
+@pytest.mark.parametrize("velocity", [None, np.zeros(3)])
+def test_a_fix_from_another_flight_is_not_jump_tested(velocity):
+    """Two fixes of one D-ID 5e76 s apart (found by the mapper fuzz test): ½·a·Δt² alone
+    overflows float64, so the jump rule must not be applied; the newer fix stays the held one and
+    nothing is flagged."""
+    sd = SpoofDetector(VisibilityModel((SensorFOV("all", 100.0),)))
+    cov = np.diag([5.0, 5.0, 10.0])
+    vcov = None if velocity is None else 0.01 * np.eye(3)
+    now = ADPID("10.0.0.1", 2.6, np.array([10.0, 20.0, 50.0]), cov, velocity, vcov)
+    ancient = ADPID("10.0.0.1", -5.1783796558272163e76, np.array([10.0, 20.0, 50.0]), cov,
+                    velocity, vcov)
+    sd.on_beacons(2.6, [now])
+    sd.on_beacons(2.6, [ancient])
+    assert not sd.is_flagged("10.0.0.1")
+    assert not sd.flagged
