@@ -24,24 +24,16 @@ def calibrate_rssi(
 
     The radio and calibration tables of --sensors define the channel and the flight.
     """
-    import numpy as np
-
     from testbed.io import atomic
     from testbed.io.config import from_mapping, load_toml
     from testbed.sensing.radio import LogDistanceChannel
-    from testbed.sensing.rssi_ranging import (
-        CalibrationPlan,
-        fit_log_distance,
-        plot_calibration,
-        simulate_calibration,
-    )
+    from testbed.sensing.rssi_ranging import CalibrationPlan, calibrate, plot_calibration
 
     tables = load_toml(sensors) if sensors is not None else {}
     where = str(sensors) if sensors is not None else "defaults"
     channel = from_mapping(LogDistanceChannel, tables.get("radio", {}), f"{where} [radio]")
     plan = from_mapping(CalibrationPlan, tables.get("calibration", {}), f"{where} [calibration]")
-    data = simulate_calibration(channel, plan, np.random.default_rng(seed))
-    fit = fit_log_distance(data.distance_m, data.rssi_dbm, channel.reference_distance_m)
+    data, fit = calibrate(channel, plan, seed)
     result = {
         **fit.to_dict(),
         "lost": data.lost,

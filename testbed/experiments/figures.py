@@ -74,19 +74,11 @@ def make_figures(out: Path, quick: bool = False, progress: bool = True,
 
 def rssi_figure(folder: Path, seed: int) -> Path:
     """Fig. 5a as ``calibrate-rssi`` draws it, with the built-in radio and calibration plan."""
-    import numpy as np
-
     from testbed.sensing.radio import LogDistanceChannel
-    from testbed.sensing.rssi_ranging import (
-        CalibrationPlan,
-        fit_log_distance,
-        plot_calibration,
-        simulate_calibration,
-    )
+    from testbed.sensing.rssi_ranging import CalibrationPlan, calibrate, plot_calibration
 
-    channel, plan = LogDistanceChannel(), CalibrationPlan()
-    data = simulate_calibration(channel, plan, np.random.default_rng(seed))
-    fit = fit_log_distance(data.distance_m, data.rssi_dbm, channel.reference_distance_m)
+    channel = LogDistanceChannel()
+    data, fit = calibrate(channel, CalibrationPlan(), seed)
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / "rssi_vs_distance.png"
     plot_calibration(path, data, fit, channel)

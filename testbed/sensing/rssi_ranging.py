@@ -149,6 +149,13 @@ def fit_log_distance(
     )
 
 
+def calibrate(channel: LogDistanceChannel, plan: CalibrationPlan, seed: int):
+    """The calibration flight of ``plan`` over ``channel`` (shadowing seeded by ``seed``) and
+    its least-squares fit: ``(data, fit)``."""
+    data = simulate_calibration(channel, plan, np.random.default_rng(seed))
+    return data, fit_log_distance(data.distance_m, data.rssi_dbm, channel.reference_distance_m)
+
+
 def plot_calibration(path, data, fit, channel) -> None:
     """RSSI against log distance: the beacons, the fit with a ±σ band and the true mean (PNG)."""
     import matplotlib
