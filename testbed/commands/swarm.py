@@ -63,7 +63,8 @@ def swarm(
     workers: Annotated[int, typer.Option(
         min=1, help="LocalCluster workers (ignored with --scheduler).")] = 1,
     scheduler: Annotated[str, typer.Option(
-        help="Dask scheduler address, e.g. tcp://HOST:8786.")] = "",
+        help="Dask scheduler address, e.g. tcp://HOST:8786: runs go to its workers (which "
+             "need this package installed); an error if it does not answer within 5 s.")] = "",
     processes: Annotated[bool | None, typer.Option(
         "--processes/--threads", help="Worker processes or threads (default: threads for one "
         "worker, processes for more).")] = None,

@@ -18,8 +18,14 @@ worker a thread in this process (``processes=False``: no start-up cost, nothing 
 with more workers, worker processes (one thread each: a run is pure-Python work that holds the
 GIL, so threads would not run in parallel). ``scheduler="tcp://HOST:8786"`` submits the same
 tasks to a running cluster (e.g. one started by dask-jobqueue on Slurm/PBS); the workers need
-this package installed. A run's seed depends only on (seed, uavs, max_speed, run), so results do
+this package installed; an address where no scheduler answers within a few seconds is a
+:class:`SweepError`. A run's seed depends only on (seed, uavs, max_speed, run), so results do
 not depend on the worker or the order of completion.
+
+Workers may die: Dask runs a dead worker's tasks again on the others, and the client writes each
+run once, as its task first completes, then releases the task (a run already on disk is not
+recomputed when the worker that held its result dies). A progress bar over runs goes to stderr
+(plain lines when stderr is not a terminal), and the dashboard's address when there is one.
 """
 
 from __future__ import annotations
@@ -27,8 +33,10 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TextIO
 
 from testbed.io import atomic
 from testbed.swarm.errors import SwarmError
@@ -169,16 +177,19 @@ def one_run(spec: SweepSpec, key: tuple[int, float, int]) -> tuple[list[dict], d
 
 
 def _check_folder(spec: SweepSpec, out: Path) -> None:
+    """Refuse ``out`` when it holds another sweep (nothing is written)."""
     meta = out / "sweep.json"
-    want = spec.to_json()
     if meta.exists():
         have = json.loads(meta.read_text())
-        if have != want:
+        if have != spec.to_json():
             raise SweepError(f"{out}: holds a different sweep ({have}); use another --out")
-    else:
-        out.mkdir(parents=True, exist_ok=True)
-        atomic.write_json(meta, want)
-    (out / "runs").mkdir(exist_ok=True)
+
+
+def _init_folder(spec: SweepSpec, out: Path) -> None:
+    """Create ``out/runs`` and write ``out/sweep.json`` if it is not there yet."""
+    (out / "runs").mkdir(parents=True, exist_ok=True)
+    if not (out / "sweep.json").exists():
+        atomic.write_json(out / "sweep.json", spec.to_json())
 
 
 def pending(spec: SweepSpec, out: Path) -> list[tuple[int, float, int]]:
@@ -186,15 +197,47 @@ def pending(spec: SweepSpec, out: Path) -> list[tuple[int, float, int]]:
     return [k for k in spec.keys() if not run_file(out, k).exists()]
 
 
+CONNECT_TIMEOUT_S = 5
+"""How long a sweep waits for the scheduler at ``scheduler=`` to answer before giving up."""
+
+
 def _client(workers: int, scheduler: str | None, processes: bool | None):
     from dask.distributed import Client, LocalCluster
 
     if scheduler:
-        return Client(scheduler), None
+        return _connect(scheduler), None
     procs = workers > 1 if processes is None else processes
+    # the dashboard on a free local port: sweeps side by side do not fight over 8787
     cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=procs,
-                           dashboard_address=None)
+                           dashboard_address=":0")
     return Client(cluster), cluster
+
+
+def _connect(address: str):
+    """A client of the scheduler at ``address``; a :class:`SweepError` naming the address when
+    it is malformed or nothing answers within :data:`CONNECT_TIMEOUT_S`."""
+    from dask.distributed import Client
+
+    try:
+        return Client(address, timeout=CONNECT_TIMEOUT_S)
+    except ValueError as exc:
+        raise SweepError(f"scheduler {address}: not a Dask address ({_first_line(exc)})") from None
+    except OSError as exc:  # TimeoutError included
+        raise SweepError(f"scheduler {address}: no answer within {CONNECT_TIMEOUT_S} s "
+                         f"({_first_line(exc)})") from None
+
+
+def _first_line(exc: Exception) -> str:
+    return str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+
+
+def dashboard_link(client) -> str | None:
+    """The address of the scheduler's dashboard (its HTTP server; without bokeh there its
+    page says what to install), or None when the scheduler serves none."""
+    try:
+        return client.dashboard_link or None
+    except KeyError:  # the scheduler runs no HTTP server
+        return None
 
 
 def run_sweep(spec: SweepSpec, out: str | Path, workers: int = 1, scheduler: str | None = None,
@@ -204,8 +247,8 @@ def run_sweep(spec: SweepSpec, out: str | Path, workers: int = 1, scheduler: str
 
     ``workers``: LocalCluster workers (ignored with ``scheduler``); ``processes``: force worker
     processes (True) or threads (False); default: threads for 1 worker, else processes.
-    ``limit``: run at most this many pending runs (then merge what exists) — for tests and
-    benchmarks.
+    ``progress``: a bar over runs on stderr. ``limit``: run at most this many pending runs (then
+    merge what exists) — for tests and benchmarks.
     """
     out = Path(out)
     if isinstance(workers, bool) or int(workers) != workers or workers < 1:
@@ -213,28 +256,87 @@ def run_sweep(spec: SweepSpec, out: str | Path, workers: int = 1, scheduler: str
     _check_folder(spec, out)
     atomic.remove_temporaries(out / "runs")  # left by a killed sweep; finished runs are whole
     todo = pending(spec, out)
+    total = len(spec.keys())
+    done = total - len(todo)
     if limit is not None:
         todo = todo[:limit]
-    if todo:
-        from dask.distributed import as_completed
-        from tqdm import tqdm
-
-        client, cluster = _client(workers, scheduler, processes)
-        try:
-            futs = {client.submit(one_run, spec, k, pure=False): k for k in todo}
-            bar = tqdm(total=len(spec.keys()), initial=len(spec.keys()) - len(pending(spec, out)),
-                       desc="swarm runs", unit="run", disable=not progress)
-            for fut in as_completed(futs):
-                rows, timing = fut.result()
-                atomic.write_json(run_file(out, futs[fut]),
-                                  jsonable({"rows": rows, "timing": timing}))
-                bar.update(1)
-            bar.close()
-        finally:
-            client.close()
-            if cluster is not None:
-                cluster.close()
+    if not todo:
+        _init_folder(spec, out)
+        return merge(spec, out)
+    # connect before writing anything: a scheduler that does not answer leaves no folder behind
+    client, cluster = _client(workers, scheduler, processes)
+    bar = run_progress(total, done, progress)
+    try:
+        _init_folder(spec, out)
+        if link := dashboard_link(client):
+            print(f"Dask dashboard: {link}", file=sys.stderr, flush=True)
+        _collect(client, spec, todo, out, bar)
+    finally:
+        bar.close()
+        client.close()
+        if cluster is not None:
+            cluster.close()
     return merge(spec, out)
+
+
+def _collect(client, spec: SweepSpec, todo: list, out: Path, bar) -> None:
+    """Submit one task per run of ``todo`` and keep each result as its task completes.
+
+    A worker that dies takes its tasks with it and Dask runs them again elsewhere; a future is
+    released once its run is on disk, so a dead worker's copy of it is not recomputed."""
+    from dask.distributed import as_completed
+
+    futs = {client.submit(one_run, spec, k, pure=False): k for k in todo}
+    for fut in as_completed(list(futs)):
+        key = futs.pop(fut)
+        rows, timing = fut.result()
+        fut.release()
+        keep_run(out, key, rows, timing)
+        bar.update(1)
+
+
+def keep_run(out: Path, key: tuple[int, float, int], rows: list[dict], timing: dict) -> bool:
+    """Write run ``key``'s result under ``out`` atomically unless it is there already (a run
+    finished by a second completion or a concurrent sweep of the same folder keeps its first
+    result). True when written."""
+    target = run_file(out, key)
+    if target.exists():
+        return False
+    atomic.write_json(target, jsonable({"rows": rows, "timing": timing}))
+    return True
+
+
+class PlainProgress:
+    """Progress over runs as plain lines, for a log file or a pipe (where a bar's carriage
+    returns pile up on one line): a line at each tenth of the runs and at the end."""
+
+    def __init__(self, total: int, done: int, stream: TextIO):
+        self.total, self.done, self.stream = total, done, stream
+        self._shown = self._tenth()
+
+    def update(self, n: int = 1) -> None:
+        self.done += n
+        if (tenth := self._tenth()) > self._shown:
+            self._shown = tenth
+            print(f"swarm runs: {self.done}/{self.total}", file=self.stream, flush=True)
+
+    def close(self) -> None:
+        """Nothing to close: every line is already written."""
+
+    def _tenth(self) -> int:
+        return self.done * 10 // self.total if self.done < self.total else 10
+
+
+def run_progress(total: int, done: int, enabled: bool, stream: TextIO | None = None):
+    """A progress bar over ``total`` runs with ``done`` finished, on ``stream`` (stderr): a tqdm
+    bar on a terminal, :class:`PlainProgress` elsewhere; a silent one when not ``enabled``."""
+    from tqdm import tqdm
+
+    stream = stream if stream is not None else sys.stderr
+    if enabled and not getattr(stream, "isatty", lambda: False)():
+        return PlainProgress(total, done, stream)
+    return tqdm(total=total, initial=done, desc="swarm runs", unit="run", file=stream,
+                disable=not enabled)
 
 
 def load_runs(spec: SweepSpec, out: Path) -> tuple[list[dict], list[dict]]:
