@@ -85,6 +85,7 @@ nav:
   - Results:
       - Replay ranging error: results/replay.md
       - Detector: results/detector.md
+      - Detector on real footage: results/detector-real.md
       - Pipeline studies: results/pipeline.md
       - EC study: results/swarm.md
       - Attacks and faults: results/attacks-faults.md

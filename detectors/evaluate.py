@@ -348,16 +348,18 @@ def second_stage(ds: DetectionDataset, dets: list[ImageDetections], wing,
 
 
 def detections_for_ap(detector: UavDetector, ds: DetectionDataset,
-                      progress: bool = True, multi_label: bool = False) -> list[ImageDetections]:
+                      progress: bool = True, multi_label: bool = False,
+                      batch: int = 4) -> list[ImageDetections]:
     """``detector``'s detections on ``ds`` down to the AP threshold (score ≥ 0.01; its own
     NMS settings are restored afterwards). ``multi_label``: YOLOv5's protocol (per-class NMS,
-    every class above the threshold; :class:`NMSConfig`)."""
+    every class above the threshold; :class:`NMSConfig`). ``batch``: frames per forward pass
+    (frames of one batch must share a size)."""
     own = detector.nms
     detector.nms = dataclasses.replace(
         own, score_threshold=0.01,
         **({"multi_label": True, "class_agnostic": False} if multi_label else {}))
     try:
-        return run_detector(detector, ds, progress=progress)
+        return run_detector(detector, ds, batch=batch, progress=progress)
     finally:
         detector.nms = own
 

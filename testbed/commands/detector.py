@@ -13,6 +13,10 @@
   ``wing_train_summary.json``.
 - ``eval --out DIR [--weights] [--wing PATH ...] [--frames] [--seed]``: a fresh held-out set
   (seed never used in training) → ``DIR/detector_eval.json`` and ``DIR/recall_vs_range.png``.
+  With ``--images DIR --labels PATH [--format yolo|coco] [--resize WxH] [--iou T ...]
+  [--sequences FILE]``: that labelled set instead, class-agnostic, per sequence and pooled with
+  a sequence-bootstrap CI (:mod:`detectors.labelled_eval`) → ``DIR/detector_eval_real.json``,
+  ``DIR/precision_recall_real.png``, ``DIR/frames_real.png``.
 
 Model files given on the command line are read before any frame is rendered, so a wrong file
 fails at once with one line.
@@ -171,11 +175,13 @@ def train_wing(
 
 @detector_app.command("eval")
 def eval_cmd(
-    out: Annotated[Path, out_option("Folder for detector_eval.json and the plot.")],
+    out: Annotated[Path, out_option(
+        "Folder for detector_eval.json (detector_eval_real.json with --images) and the plots.")],
     weights: Weights = None,
     frames: Annotated[int, typer.Option(min=1, help="Held-out frames to render.")] = 1000,
     seed: Annotated[int, typer.Option(
-        help="Held-out generator seed (never used in training).")] = 909,
+        help="Held-out generator seed (never used in training); with --images the seed of the "
+             "sequence bootstrap.")] = 909,
     range_model: Annotated[Path | None, typer.Option(
         help="range_model.json (default: the shipped one).")] = None,
     calibration_seed: Annotated[int, typer.Option(
@@ -183,13 +189,68 @@ def eval_cmd(
     wing: Annotated[list[Path] | None, typer.Option(
         help="Second-stage head file; repeat for an ensemble (default: the shipped second "
              "stage). Reported under 'wing_head'.")] = None,
+    images: Annotated[Path | None, typer.Option(
+        help="Evaluate this labelled image folder instead of rendering (needs --labels).",
+        rich_help_panel="Labelled set")] = None,
+    labels: Annotated[Path | None, typer.Option(
+        help="Labels of --images: a folder of YOLO NAME.txt files or a COCO JSON file.",
+        rich_help_panel="Labelled set")] = None,
+    label_format: Annotated[str | None, typer.Option(
+        "--format", help="yolo or coco (default: yolo for a folder, coco for a file).",
+        rich_help_panel="Labelled set")] = None,
+    resize: Annotated[str | None, typer.Option(
+        help="Stretch every image to WIDTHxHEIGHT px first (e.g. 640x480 undoes a 416x416 "
+             "export); labels follow.", rich_help_panel="Labelled set")] = None,
+    iou: Annotated[list[float] | None, typer.Option(
+        help="IoU threshold of AP and recall; repeat for several (default: 0.5 and 0.3).",
+        rich_help_panel="Labelled set")] = None,
+    sequences: Annotated[Path | None, typer.Option(
+        dir_okay=False, help="CSV (sequence,first,last) or JSON naming each image's sequence, "
+        "the bootstrap's unit (default: every image its own unit).",
+        rich_help_panel="Labelled set")] = None,
+    replicates: Annotated[int, typer.Option(
+        min=1, help="Bootstrap replicates of the 90 % CI.", rich_help_panel="Labelled set")
+    ] = 2000,
+    camera_fov: Annotated[float | None, typer.Option(
+        help="Diagonal field of view (deg) assumed for the second stage's crops (default: the "
+             "project camera's).", rich_help_panel="Labelled set")] = None,
+    camera_pitch: Annotated[float, typer.Option(
+        help="Camera elevation (deg, up positive) assumed for the second stage's crops.",
+        rich_help_panel="Labelled set")] = 0.0,
 ) -> None:
-    """Evaluate on a fresh held-out set: AP, recall per distance bin, wing type, VD errors."""
+    """Evaluate on a fresh held-out set (AP, recall per distance bin, wing type, VD errors), or
+    with --images/--labels on that labelled set (class-agnostic AP at each --iou, recall and
+    false alarms at the operating score, centre-hit recall of targets under 32 px)."""
+    check_weights(weights)
+    check_wing(wing)
+    wing_arg = list(wing) if wing else "auto"
+    if images is not None or labels is not None:
+        _eval_labelled(out, weights, wing_arg, images, labels, label_format, resize, iou,
+                       sequences, replicates, seed, camera_fov, camera_pitch)
+        return
     from detectors.runs import evaluate_on_heldout
 
-    check_weights(weights)
     check_range_model(range_model)
-    check_wing(wing)
     with OutputFolder(out):
         evaluate_on_heldout(out, weights, frames, seed, range_model, calibration_seed,
-                            wing=list(wing) if wing else "auto")
+                            wing=wing_arg)
+
+
+def _eval_labelled(out: Path, weights: Path | None, wing, images: Path | None,
+                   labels: Path | None, label_format: str | None, resize: str | None,
+                   iou: list[float] | None, sequences: Path | None, replicates: int, seed: int,
+                   camera_fov: float | None, camera_pitch: float) -> None:
+    """``detector eval --images --labels``: read and check the set, then evaluate it."""
+    from detectors.labelled_eval import DEFAULT_IOUS, evaluate_labelled_set
+    from detectors.labelled_set import LabelledSet, load_sequences, parse_size
+    from testbed.errors import ConfigError
+
+    if images is None or labels is None:
+        raise ConfigError("--images and --labels: give both (a labelled set) or neither "
+                          "(a rendered held-out set)")
+    ds = LabelledSet(images, labels, label_format, parse_size(resize) if resize else None,
+                     camera_fov, camera_pitch)
+    names = load_sequences(sequences, ds.stems) if sequences is not None else None
+    with OutputFolder(out):
+        evaluate_labelled_set(out, ds, weights, wing, tuple(iou) if iou else DEFAULT_IOUS,
+                              names, replicates, seed)

@@ -1,0 +1,77 @@
+"""Figures of ``detector eval --images``: pooled precision–recall curves per IoU threshold, and a
+grid of frames with the labels (white) and the detector's boxes at the operating score (green)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from testbed.io import atomic
+from testbed.io.frame_draw import draw_boxes_bgr, write_png
+
+LABEL_BGR = (255, 255, 255)
+DETECTION_BGR = (0, 220, 0)
+TILE_WIDTH_PX = 480
+STAGE_NAMES = {"detector": "detector", "wing_head": "+ second stage"}
+
+
+def plot_pr(stats: dict, ious: tuple[float, ...], operating: float, path: Path) -> Path:
+    """One panel per IoU threshold: the pooled precision–recall curve of each stage of ``stats``
+    (stage → list of :class:`detectors.labelled_eval.FrameStats`), the operating score marked."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from detectors.labelled_eval import group_metrics, iou_tag, pr_curve
+
+    fig, axes = plt.subplots(1, len(ious), figsize=(4.2 * len(ious), 3.8), squeeze=False)
+    for ti, (ax, iou) in enumerate(zip(axes[0], ious, strict=True)):
+        for stage, st in stats.items():
+            rec, prec, scores = pr_curve(st, ti)
+            ap = group_metrics(st, np.arange(len(st)), ious)[f"ap{iou_tag(iou)}"]
+            line, = ax.plot(rec, prec, label=f"{STAGE_NAMES.get(stage, stage)} "
+                            f"(AP {0.0 if ap is None else ap:.3f})")
+            at = np.flatnonzero(scores >= operating)
+            if at.size:
+                ax.plot(rec[at[-1]], prec[at[-1]], "o", color=line.get_color())
+        ax.set_xlim(0, 1.02)
+        ax.set_ylim(0, 1.02)
+        ax.set_xlabel("recall")
+        ax.set_ylabel("precision")
+        ax.set_title(f"IoU ≥ {iou} (dot: score ≥ {operating})")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8, loc="lower left")
+    return atomic.write_figure(fig, path, dpi=100)
+
+
+def _tile(ds, k: int, det, operating: float) -> np.ndarray:
+    """Frame ``k`` (BGR) scaled to :data:`TILE_WIDTH_PX` wide with its boxes drawn."""
+    rgb = ds.image(k)
+    s = TILE_WIDTH_PX / rgb.shape[1]
+    img = cv2.resize(cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR),
+                     (TILE_WIDTH_PX, round(rgb.shape[0] * s)), interpolation=cv2.INTER_AREA)
+    truth = ds.truth(k)
+    draw_boxes_bgr(img, [(b * s, "") for b in truth.boxes], LABEL_BGR)
+    live = np.asarray(det.scores) >= operating
+    draw_boxes_bgr(img, [(b * s, f"{sc:.2f}") for b, sc in
+                         zip(np.asarray(det.boxes)[live], np.asarray(det.scores)[live],
+                             strict=True)], DETECTION_BGR)
+    cv2.putText(img, ds.stems[k], (4, img.shape[0] - 6), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
+                LABEL_BGR, 1, cv2.LINE_AA)
+    return img
+
+
+def plot_frames(ds, dets: list, operating: float, path: Path, n: int) -> Path:
+    """A grid (3 columns) of ``n`` frames spread evenly over ``ds`` with labels and detections."""
+    picks = np.unique(np.linspace(0, len(ds) - 1, min(n, len(ds))).round().astype(int))
+    tiles = [_tile(ds, int(k), dets[k], operating) for k in picks]
+    h = max(t.shape[0] for t in tiles)
+    tiles = [cv2.copyMakeBorder(t, 0, h - t.shape[0], 0, 0, cv2.BORDER_CONSTANT) for t in tiles]
+    cols = min(3, len(tiles))
+    blank = np.zeros_like(tiles[0])
+    tiles += [blank] * (-len(tiles) % cols)
+    rows = [np.hstack(tiles[r:r + cols]) for r in range(0, len(tiles), cols)]
+    return write_png(path, np.vstack(rows))
