@@ -105,9 +105,11 @@ class ConstantVelocity:
 
 
 def predict(x: np.ndarray, P: np.ndarray, dt: np.ndarray, model: ConstantVelocity,
-            bias: GaussMarkovBias | None = None, bias_var: np.ndarray | None = None):
+            bias: GaussMarkovBias | None = None, bias_var: np.ndarray | None = None,
+            q_scale: np.ndarray | None = None):
     """Predict states ``x`` (N, 6) or, with ``bias``, (N, 9) and covariances ``P`` (N, n, n) by
-    ``dt`` (N,) [s] ≥ 0; ``bias_var`` (N, 3) [m²] the bias rows' stationary variances."""
+    ``dt`` (N,) [s] ≥ 0; ``bias_var`` (N, 3) [m²] the bias rows' stationary variances;
+    ``q_scale`` (N,) multiplies each row's white-acceleration variance (None: 1)."""
     # CV structure: x_p += dt·x_v (= F x)
     dt = np.asarray(dt, float)
     x = x.copy()
@@ -120,7 +122,8 @@ def predict(x: np.ndarray, P: np.ndarray, dt: np.ndarray, model: ConstantVelocit
     Pn[:, :3, 3:6] += d * Pvv
     Pn[:, 3:6, :3] += d * Pvv
     Pn[:, :3, :3] += d * (P[:, :3, 3:6] + P[:, 3:6, :3]) + d**2 * Pvv
-    Pn[:, _Q_ROWS, _Q_COLS] += model.noise_entries(dt)  # + Q, entry by entry
+    q = model.noise_entries(dt)
+    Pn[:, _Q_ROWS, _Q_COLS] += q if q_scale is None else q * q_scale[:, None]  # + Q, by entry
     if x.shape[1] == 9:
         # F = [[I, dt I, 0], [0, I, 0], [0, 0, a I]]: cross blocks a·(Ppb + dt Pvb), a·Pvb
         a = np.exp(-dt / bias.tau)
@@ -157,6 +160,14 @@ def update(x: np.ndarray, P: np.ndarray, z: np.ndarray, R: np.ndarray, H: np.nda
     IKH = np.eye(P.shape[-1]) - K @ H
     P = IKH @ P @ np.swapaxes(IKH, 1, 2) + K @ R @ np.swapaxes(K, 1, 2)
     return x, P, nu, S
+
+
+def nis(nu: np.ndarray, S: np.ndarray, dims: int | None = None) -> np.ndarray:
+    """Normalised innovation squared ``νᵀ S⁻¹ ν`` (N,) over the first ``dims`` components
+    (None: all) of innovations ``nu`` (N, m) with covariances ``S`` (N, m, m)."""
+    g = nu.shape[1] if dims is None else dims
+    w = np.linalg.solve(S[:, :g, :g], nu[:, :g, None])[:, :, 0]
+    return np.einsum("ni,ni->n", nu[:, :g], w)
 
 
 def _rounds(idx: np.ndarray, t: np.ndarray) -> list[np.ndarray]:
@@ -196,16 +207,18 @@ class KalmanBank:
         self.P = np.zeros((0, self.dim, self.dim))
         self.t = np.zeros(0)
         self.bias_var = np.zeros((0, 3))
+        self.q_scale = np.zeros(0)  # per row: factor on the model's white-acceleration variance
         self.rejected = 0  # out-of-order measurements dropped (non-strict mode)
         self.late = 0  # late measurements fused out of sequence (within max_lag)
 
     def __len__(self) -> int:
         return self.t.shape[0]
 
-    def add(self, x0, P0, t0, bias_var=None) -> None:
+    def add(self, x0, P0, t0, bias_var=None, q_scale=None) -> None:
         """Append tracks: ``x0`` (M, 6), ``P0`` (M, 6, 6), ``t0`` (M,) [s]. With a bias model
         the bias starts at 0 with covariance diag(``bias_var``) ((M, 3) [m²], default 0),
-        uncorrelated with the rest (or give ``x0``/``P0`` of the full size 9)."""
+        uncorrelated with the rest (or give ``x0``/``P0`` of the full size 9). ``q_scale`` (M,)
+        > 0: each row's factor on the model's white-acceleration variance (default 1)."""
         x0 = as_float_array("x0", x0, ndim=2)
         n = x0.shape[1]
         if n not in (6, self.dim):
@@ -218,6 +231,10 @@ class KalmanBank:
         bv = np.zeros((m, 3)) if bias_var is None else as_float_array("bias_var", bias_var)
         if bv.shape != (m, 3) or (bv < 0).any():
             raise InputError(f"add: bias_var must be (M, 3) >= 0, got {bv.shape}")
+        qs = np.ones(m) if q_scale is None else np.broadcast_to(
+            as_float_array("q_scale", q_scale), (m,))
+        if not (np.isfinite(qs).all() and (qs > 0).all()):
+            raise InputError("add: q_scale must be finite and > 0")
         if n < self.dim:
             x0 = np.hstack([x0, np.zeros((m, 3))])
             full = np.zeros((m, 9, 9))
@@ -228,6 +245,7 @@ class KalmanBank:
         self.P = np.concatenate([self.P, P0])
         self.t = np.concatenate([self.t, t0])
         self.bias_var = np.concatenate([self.bias_var, bv])
+        self.q_scale = np.concatenate([self.q_scale, qs])
 
     def reset_bias(self, idx, bias_var) -> None:
         """Restart the bias of rows ``idx`` (M,) at 0 with covariance diag(``bias_var``) (M, 3)
@@ -245,10 +263,22 @@ class KalmanBank:
     def remove(self, keep: np.ndarray) -> None:
         """Keep only rows where the boolean mask ``keep`` (N,) is true."""
         self.x, self.P, self.t = self.x[keep], self.P[keep], self.t[keep]
-        self.bias_var = self.bias_var[keep]
+        self.bias_var, self.q_scale = self.bias_var[keep], self.q_scale[keep]
+
+    def add_frame_noise(self, D: np.ndarray) -> None:
+        """A random shift of variance ``D`` (3, 3) [m²] of the frame every row is kept in: it
+        adds to every position and, with a bias model, subtracts from every bias state
+        (covariance ``[[D, −D], [−D, D]]`` on (p, b); :meth:`TrackStore.drift_own_bias`)."""
+        P = self.P
+        P[:, :3, :3] += D
+        if self.bias is not None:
+            P[:, 6:, 6:] += D
+            P[:, :3, 6:] -= D
+            P[:, 6:, :3] -= D
 
     def _predict(self, i: np.ndarray, dt: np.ndarray):
-        return predict(self.x[i], self.P[i], dt, self.model, self.bias, self.bias_var[i])
+        return predict(self.x[i], self.P[i], dt, self.model, self.bias, self.bias_var[i],
+                       self.q_scale[i])
 
     def _in_order(self, idx: np.ndarray, t: np.ndarray, lag: float = 0.0):
         """Masks ``(ok, late)``: measurements usable (in order, or late by at most ``lag``) and
@@ -293,7 +323,7 @@ class KalmanBank:
         for k in range(3):
             F[:, k, k + 3] = -lag
         Q = np.zeros((i.size, n, n))
-        Q[:, :6, :6] = self.model.noise(lag)
+        Q[:, :6, :6] = self.model.noise(lag) * self.q_scale[i, None, None]
         if self.bias is not None:
             a = np.exp(-lag / self.bias.tau)
             for k in range(3):
@@ -322,27 +352,32 @@ class KalmanBank:
             raise InputError("update: a track row appears twice in one batch")
         return idx.astype(np.intp), t, z, R
 
+    def updated(self, i: np.ndarray, t: np.ndarray, z: np.ndarray, R: np.ndarray,
+                H: np.ndarray, late: np.ndarray):
+        """``(x, P, ν, S)`` of rows ``i`` (distinct, M,) predicted to ``t`` (M,) [s] and updated
+        with ``z``, ``R``, ``H``, the ``late`` ones (M,) by retrodiction; the bank is unchanged."""
+        dt = np.maximum(t - self.t[i], 0.0)
+        xp, Pp = self._predict(i, dt)
+        Hi = H
+        if late.any():
+            Hi = np.broadcast_to(H, (i.size, *H.shape)).copy()
+            R = R.copy()
+            Hi[late], R[late] = self._retrodicted(i[late], self.t[i[late]] - t[late], R[late], H)
+        return update(xp, Pp, z, R, Hi)
+
+    def commit(self, i: np.ndarray, t: np.ndarray, x: np.ndarray, P: np.ndarray) -> None:
+        """Store states ``x``, ``P`` of rows ``i`` as of times ``t`` (a late one keeps its
+        newer time)."""
+        self.x[i], self.P[i] = x, P
+        self.t[i] = np.maximum(t, self.t[i])
+
     def _fuse(self, idx, t, z, R, H, gate=None, gate_dims=3):
         """One round (distinct rows): predict, retrodict late rows, update, gate."""
         ok, late = self._in_order(idx, t, self.max_lag)
-        i, ti, zi, Ri = idx[ok], t[ok], z[ok], R[ok]
-        dt = np.maximum(ti - self.t[i], 0.0)
-        xp, Pp = self._predict(i, dt)
-        Hi = H
-        lt = late[ok]
-        if lt.any():
-            Hi = np.broadcast_to(H, (i.size, *H.shape)).copy()
-            Ri = Ri.copy()
-            Hi[lt], Ri[lt] = self._retrodicted(i[lt], self.t[i[lt]] - ti[lt], Ri[lt], H)
-        xu, Pu, nu, S = update(xp, Pp, zi, Ri, Hi)
-        if gate is None:
-            keep = np.ones(i.size, bool)
-        else:
-            g = gate_dims
-            w = np.linalg.solve(S[:, :g, :g], nu[:, :g, None])[:, :, 0]
-            keep = np.einsum("ni,ni->n", nu[:, :g], w) <= gate
-        self.x[i[keep]], self.P[i[keep]] = xu[keep], Pu[keep]
-        self.t[i[keep]] = np.maximum(ti[keep], self.t[i[keep]])
+        i, ti = idx[ok], t[ok]
+        xu, Pu, nu, S = self.updated(i, ti, z[ok], R[ok], H, late[ok])
+        keep = np.ones(i.size, bool) if gate is None else nis(nu, S, gate_dims) <= gate
+        self.commit(i[keep], ti[keep], xu[keep], Pu[keep])
         accepted = np.zeros(idx.shape, bool)
         gated = np.zeros(idx.shape, bool)
         accepted[np.flatnonzero(ok)[keep]] = True

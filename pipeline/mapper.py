@@ -37,6 +37,7 @@ from .ec import Predicate, all_of, approaching, behind, within
 from .errors import InputError
 from .features import ADBatch, FeatureSet, VDBatch
 from .fusion import BeaconFuser, VDUpdater
+from .imm import IMMBank
 from .kalman import ConstantVelocity, GaussMarkovBias, KalmanBank
 from .mapper_config import MapperConfig
 from .pids import ADPID, VDPID, ObserverState
@@ -89,9 +90,10 @@ class DPIMapper:
         check_spoof_detector(spoof_detector)
         self.spoof_detector = spoof_detector
         self.counters = dict.fromkeys(_COUNTERS, 0)
-        self.store = TrackStore(KalmanBank(
-            ConstantVelocity(c.sigma_a), max_lag=c.beacon_max_lag,
-            bias=GaussMarkovBias(c.gnss_tau) if c.gnss_bias_model else None))
+        bias = GaussMarkovBias(c.gnss_tau) if c.gnss_bias_model else None
+        self.store = TrackStore(
+            KalmanBank(ConstantVelocity(c.sigma_a), max_lag=c.beacon_max_lag, bias=bias)
+            if c.imm is None else IMMBank(c.imm, max_lag=c.beacon_max_lag, bias=bias))
         self.ad_table = ADTable()
         self.vd_updater = VDUpdater(self.associator)
         self.bim = BIMMapper(c, self.features, self.matcher, self.counters)
@@ -99,7 +101,7 @@ class DPIMapper:
         self.spoof_veto = None if spoof_detector is None else SpoofVeto(spoof_detector,
                                                                         self.counters)
         self.registration = (None if c.range_scale_tau is None
-                             else RangeScaleRegistration(c.range_scale_tau))
+                             else RangeScaleRegistration(c.range_scale_tau, c.beacon_hz))
         self.t: float | None = None
         self.observer: ObserverState | None = None
         self._own_bias_var, self._own_white = np.zeros(3), np.zeros((3, 3))
@@ -148,6 +150,8 @@ class DPIMapper:
         bias state) and let the own bias drift every track's frame since the last step."""
         t_prev = self.t if self.t is not None else t
         self.t, self.observer = t, observer
+        if isinstance(self.store.bank, IMMBank):
+            self.store.bank.observe_own(t, observer.velocity)
         self._own_bias_var, self._own_white = self.config.gnss_split(observer)
         self.store.drift_own_bias(t - t_prev, self._own_bias_var, self.config.gnss_tau)
         return R + self._own_white if self._own_white.any() else R

@@ -7,6 +7,7 @@ import dataclasses
 import numpy as np
 
 from .errors import InputError
+from .imm import IMMModes
 
 
 @dataclasses.dataclass
@@ -43,6 +44,12 @@ class MapperConfig:
     attitude, and in the paper's scenario the line of sight turns by ≈ 30° in elevation over
     the 10 s flight. Only VD P-IDs that declare ``polar.range_bias_sigma`` are affected.
 
+    ``imm``: the tracks' motion model — an interacting multiple model over the
+    :class:`~pipeline.imm.IMMModes` (default: cruise 0.5 m/s² and manoeuvre 6 m/s² CV modes,
+    :mod:`pipeline.imm`), or None for one CV model of white-acceleration std ``sigma_a``.
+    ``beacon_hz`` [Hz]: the beacon rate the range-scale registration counts on to decide whether
+    RSSI can inform a VD source's scale (1 Hz, the lowest rate of the testbed's beacons).
+
     ``bim_position_gate``: None (default: no gate, the paper's BIM) or a probability ``p``: a
     VD/AD pair whose position difference ``Δ`` is implausible, ``|Δ|² / (σ²_vd + σ²_ad) >
     χ²₃⁻¹(p)`` (σ² the per-axis position variances BIM's position feature uses, the AD's with
@@ -71,6 +78,8 @@ class MapperConfig:
     vd_time_tolerance: float = 0.005
     bim_position_gate: float | None = None
     range_scale_tau: float | None = 10.0
+    imm: IMMModes | None = dataclasses.field(default_factory=IMMModes)
+    beacon_hz: float = 1.0
 
     def __post_init__(self):
         if self.bim_input not in ("track", "measurement"):
@@ -78,6 +87,12 @@ class MapperConfig:
         g = self.bim_position_gate
         if g is not None and not (isinstance(g, (int, float)) and 0 < g < 1):
             raise InputError(f"bim_position_gate: None or a probability in (0, 1), got {g!r}")
+        if self.imm is not None and not isinstance(self.imm, IMMModes):
+            raise InputError(f"imm: None or an IMMModes, not {type(self.imm).__name__}")
+        if not (isinstance(self.beacon_hz, (int, float)) and np.isfinite(self.beacon_hz)
+                and self.beacon_hz > 0):
+            raise InputError(f"beacon_hz: must be a finite number > 0 [Hz], got "
+                             f"{self.beacon_hz!r}")
         st = self.range_scale_tau
         if st is not None and not (isinstance(st, (int, float)) and np.isfinite(st) and st > 0):
             raise InputError(f"range_scale_tau: None or a finite number > 0 [s], got {st!r}")

@@ -22,6 +22,12 @@ P-ID of that source is then corrected before association: ``r ← r·e^{−k̂}`
 correlated part is without registration), so the first step before any beacon is exactly the
 unregistered one (k̂ = 0, P = σ_k²).
 
+Registration only where it helps: a comparison has variance σ_m² = σ_w,vd² + σ_ln,rssi², and
+about ``beacon_hz·τ`` of them fall within one time constant, so over τ they carry the information
+``beacon_hz·τ/σ_m²`` about ``k`` against the prior's ``1/σ_k²``. A source whose prior is tighter
+than that (``σ_k² · beacon_hz · τ < σ_m²``: a VD range already better than what RSSI can tell
+it) is not registered: its comparisons are counted in ``skipped`` and it keeps its own scale.
+
 This is a *decoupled* (two-stage) bias estimate (Friedland, IEEE TAC 1969): ``k`` learns only
 from VD-versus-RSSI comparisons, not from the tracker's innovations. Estimated jointly in the
 track filter instead, ``e^k·r`` is pinned by 30 Hz VD while every range innovation (a
@@ -51,10 +57,17 @@ class _Scale:
 class RangeScaleRegistration:
     """Per-source log range scale ``k`` (module docstring); ``tau`` [s] its time constant."""
 
-    def __init__(self, tau: float = 10.0):
+    def __init__(self, tau: float = 10.0, beacon_hz: float = 1.0):
         self.tau = check_positive("tau", tau)
+        self.beacon_hz = check_positive("beacon_hz", beacon_hz)
         self._s: dict[str, _Scale] = {}
         self.updates = 0  # beacon comparisons fused
+        self.skipped = 0  # comparisons of sources the RSSI cannot inform (module docstring)
+
+    def informative(self, prior_var: float, comparison_var: float) -> bool:
+        """Whether comparisons of variance ``comparison_var`` at ``beacon_hz`` tell more
+        about ``k`` over one time constant than its prior of variance ``prior_var`` does."""
+        return prior_var * self.beacon_hz * self.tau >= comparison_var
 
     def scale(self, source: str) -> tuple[float, float]:
         """``(k̂, P)`` of ``source`` at its last time; ``(0, nan)`` if never seen."""
@@ -95,12 +108,16 @@ class RangeScaleRegistration:
                rssi_sigma_ln: float) -> bool:
         """Fuse one comparison of the uncorrected VD measurement ``raw`` (with its
         ``range_bias_sigma``) against an RSSI range [m] of log std ``rssi_sigma_ln``, at ``t``
-        [s]. Returns False (nothing fused) when either range is not positive."""
+        [s]. Returns False (nothing fused) when either range is not positive or the comparison
+        cannot inform the scale (module docstring)."""
         if raw.range_bias_sigma is None or not (raw.r > 0 and rssi_range > 0) or \
                 not rssi_sigma_ln > 0:
             return False
-        s = self._s[source] = self._predicted(source, t, raw.range_bias_sigma**2)
         white = raw.sigma_r / raw.r
+        if not self.informative(raw.range_bias_sigma**2, white * white + rssi_sigma_ln**2):
+            self.skipped += 1
+            return False
+        s = self._s[source] = self._predicted(source, t, raw.range_bias_sigma**2)
         m = math.log(raw.r / rssi_range)
         K = s.P / (s.P + white * white + rssi_sigma_ln * rssi_sigma_ln)
         s.k += K * (m - s.k)

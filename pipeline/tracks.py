@@ -130,13 +130,7 @@ class TrackStore:
         [m²], ``tau`` [s]) that adds to the position and subtracts from the bias state."""
         if not self.biased or not len(self.bank) or not dt > 0 or not own_bias_var.any():
             return
-        d = -np.expm1(-2.0 * dt / tau) * own_bias_var
-        D = np.diag(d)
-        P = self.bank.P
-        P[:, :3, :3] += D
-        P[:, 6:, 6:] += D
-        P[:, :3, 6:] -= D
-        P[:, 6:, :3] -= D
+        self.bank.add_frame_noise(np.diag(-np.expm1(-2.0 * dt / tau) * own_bias_var))
 
     def records(self, vd_index: np.ndarray) -> list[Track]:
         """One :class:`Track` per row; ``vd_index`` (len(self),) is the VD point that updated

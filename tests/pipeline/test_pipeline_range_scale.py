@@ -141,3 +141,22 @@ def test_registration_changes_nothing_before_the_first_beacon(rng):
         for x, y in zip(ta, tb, strict=True):
             np.testing.assert_array_equal(x.x, y.x)
             np.testing.assert_array_equal(x.P, y.P)
+
+
+def test_a_source_tighter_than_rssi_can_tell_keeps_its_own_scale():
+    """Registration only where RSSI informs the scale: over one time constant τ about
+    ``beacon_hz·τ`` comparisons of variance σ_m² arrive; a prior σ_k² below σ_m²/(beacon_hz·τ)
+    is not registered (its comparisons are skipped and its ranges pass unchanged)."""
+    tau, hz, rssi = 10.0, 1.0, 0.18
+    sm2 = WHITE**2 + rssi**2
+    tight = math.sqrt(0.9 * sm2 / (hz * tau))  # just below the information of the comparisons
+    loose = math.sqrt(1.1 * sm2 / (hz * tau))
+    reg = RangeScaleRegistration(tau, hz)
+    for k in range(5):
+        assert not reg.update(_pm(10.0, tight), "learned", float(k), 9.0, rssi)
+        assert reg.update(_pm(10.0, loose), "box", float(k), 9.0, rssi)
+    assert reg.skipped == 5 and reg.updates == 5
+    p = VDPID(t=5.0, polar=_pm(10.0, tight), source="learned")
+    assert reg.correct([p], 5.0)[0].polar.r == 10.0
+    assert reg.correct([VDPID(t=5.0, polar=_pm(10.0, loose), source="box")],
+                       5.0)[0].polar.r < 10.0  # RSSI says 9 m: the scale came down
