@@ -9,7 +9,7 @@ import numpy as np
 from scipy.stats import chi2
 
 from .assignment import Matching
-from .kalman import H_BEACON_POSITION, H_BEACON_STATE, H_POSITION, H_STATE
+from .kalman import H_BEACON_POSITION, H_BEACON_STATE, H_POSITION, H_STATE, nis, pad_columns
 from .mapper_config import MapperConfig
 from .pids import ADPID
 from .tracks import TrackStore
@@ -22,15 +22,21 @@ class VDUpdater:
 
     def __init__(self, associator: Callable[..., Matching]):
         self.associator = associator
+        self._h = np.zeros((0, 3))  # the tracks' predicted relative positions at the step time
 
     def associate(self, store: TrackStore, t: float, y: np.ndarray, R: np.ndarray,
                   own_position: np.ndarray, own_white: np.ndarray):
         """``(matching, track_of)``: the associator's pairs (rows: points, cols: tracks) and
         per point (M,) its track's row, −1 for a point left over."""
         n = len(store)
+        store.vd_nis[:] = np.nan
         if n and len(y):
             xp, Pp = store.bank.predicted(np.arange(n), t)
-            m = self.associator(y, R, xp[:, :3] - own_position, Pp[:, :3, :3] + own_white)
+            h, Sp = xp[:, :3] - own_position, Pp[:, :3, :3] + own_white
+            m = self.associator(y, R, h, Sp)
+            if m.rows.size:  # each matched point's NIS against its track's prediction
+                store.vd_nis[m.cols] = nis(y[m.rows] - h[m.cols], Sp[m.cols] + R[m.rows])
+            self._h = h
         else:
             m = Matching(np.zeros(0, np.intp), np.zeros(0, np.intp))
         track_of = np.full(len(y), -1, np.int64)
@@ -38,13 +44,24 @@ class VDUpdater:
         return m, track_of
 
     def update(self, store: TrackStore, t: float, m: Matching, track_of: np.ndarray,
-               y: np.ndarray, own_position: np.ndarray, Rw: np.ndarray) -> None:
+               y: np.ndarray, own_position: np.ndarray, Rw: np.ndarray,
+               error_var: np.ndarray | None = None) -> None:
         """Fuse the matched points (relative ``y`` plus ``own_position``, covariance ``Rw``)
-        into their tracks at ``t`` and mark every track with a point (born ones too) as seen."""
+        into their tracks at ``t`` and mark every track with a point (born ones too) as seen.
+        With the tracks' range-error state, ``Rw`` is the white part and ``error_var`` (M,)
+        each point's correlated log-range variance (0: none; the track's σ_c² follows it)."""
         old = track_of[m.rows] if m.rows.size else np.zeros(0, np.int64)
         if old.size:
+            if store.coloured:  # ∂(q·e^c)/∂c at the predicted relative position q
+                ev = error_var[m.rows]
+                H = store.vd_models(self._h[m.cols], ev > 0)
+                has = ev > 0
+                if has.any():
+                    store.bank.set_colour_var(old[has], ev[has])
+            else:
+                H = store.vd_model
             store.bank.update(old, np.full(old.size, t), y[m.rows] + own_position, Rw[m.rows],
-                              store.vd_model, check=False)
+                              H, check=False)
             store.hits[old] += 1
         store.last_vd_t[track_of] = t
 
@@ -86,6 +103,7 @@ class BeaconFuser:
             z = np.array([b.position for _, b in sel])
             Rb = np.array([split(b)[1] for _, b in sel])
         bank = store.bank
+        H = pad_columns(H, bank.dim)
         late0, rej0 = bank.late, bank.rejected
         _, gated = bank.update_gated(rows, tb, z, Rb, H, self.gate, check=False)
         self.counters["gated_beacons"] += int(gated.sum())

@@ -15,7 +15,7 @@ either lag the manoeuvre or stay noisy in cruise. Per track, with mode probabili
 - **mode-matched** predict and update: mode ``j``'s rows of the inner
   :class:`~pipeline.kalman.KalmanBank` scale the model's white-acceleration variance by
   ``(σ_j / σ_0)²``; all modes of all tracks go through one batched call;
-- **mode update**: ``μ_j ∝ c̄_j N(ν_j; 0, S_j)``;
+- **mode update**: ``μ_j ∝ c̄_j N(ν_j; 0, S_j)``, floored at :data:`MU_FLOOR`;
 - **output** (what the mapper, BIM and EC read): the moment-matched mixture
   ``x = Σ μ_j x_j``, ``P = Σ μ_j (P_j + (x_j − x)(x_j − x)ᵀ)``.
 
@@ -33,7 +33,19 @@ from scipy.linalg import expm
 
 from ._checks import check_positive
 from .errors import InputError
-from .kalman import ConstantVelocity, GaussMarkovBias, KalmanBank, _rounds, nis, predict
+from .kalman import (
+    ConstantVelocity,
+    CorrelatedRangeError,
+    GaussMarkovBias,
+    KalmanBank,
+    _rounds,
+    nis,
+    predict,
+)
+
+MU_FLOOR = 1e-10
+"""Smallest mode probability after an update (a likelihood ratio beyond e^−23 would underflow
+the mixing weights of the unlikely mode)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -108,13 +120,15 @@ class IMMBank:
 
     def __init__(self, modes: IMMModes | None = None, tolerance: float = 1e-9,
                  strict: bool = False, bias: GaussMarkovBias | None = None,
-                 max_lag: float = 0.0):
+                 max_lag: float = 0.0, colour: CorrelatedRangeError | None = None):
         self.modes = modes or IMMModes()
         s0 = self.modes.sigma_a[0]
         self._scale = (np.asarray(self.modes.sigma_a, float) / s0) ** 2
-        self.inner = KalmanBank(ConstantVelocity(s0), tolerance, strict, bias, max_lag)
+        self.inner = KalmanBank(ConstantVelocity(s0), tolerance, strict, bias, max_lag, colour)
         self.mu = np.zeros((0, self.modes.m))
-        self._pi: dict[float, np.ndarray] = {}
+        # Λ = V diag(d) V⁻¹ (the chain is reversible, so d is real): Π(Δ) for many Δ at once
+        d, V = np.linalg.eig(self.modes.generator())
+        self._eig = (d.real, V.real, np.linalg.inv(V).real)
         self._own_t = np.zeros(0)
         self._own_v = np.zeros((0, 3))
 
@@ -159,6 +173,19 @@ class IMMBank:
         return self.inner.dim
 
     @property
+    def colour(self) -> CorrelatedRangeError | None:
+        return self.inner.colour
+
+    @property
+    def colour_var(self) -> np.ndarray:
+        return self.inner.colour_var[::self.modes.m]
+
+    def set_colour_var(self, idx, var) -> None:
+        """The range-error stationary variance of rows ``idx`` (every mode)."""
+        self.inner.colour_var[self._rows(np.asarray(idx, np.intp))] = np.repeat(var,
+                                                                                self.modes.m)
+
+    @property
     def late(self) -> int:
         return self.inner.late
 
@@ -185,7 +212,7 @@ class IMMBank:
     def __len__(self) -> int:
         return self.mu.shape[0]
 
-    def add(self, x0, P0, t0, bias_var=None) -> None:
+    def add(self, x0, P0, t0, bias_var=None, colour_var=None, colour_cross=None) -> None:
         """Append tracks (as :meth:`KalmanBank.add`); every mode starts at ``x0``, ``P0``,
         the mode probabilities at the chain's stationary ones."""
         m = self.modes.m
@@ -195,7 +222,8 @@ class IMMBank:
             return None if a is None else np.repeat(np.asarray(a, float), m, axis=0)
 
         self.inner.add(rep(x0), rep(P0), rep(np.atleast_1d(np.asarray(t0, float))),
-                       rep(bias_var), np.tile(self._scale, k))
+                       rep(bias_var), np.tile(self._scale, k), rep(colour_var),
+                       rep(colour_cross))
         self.mu = np.concatenate([self.mu, np.tile(self.modes.stationary(), (k, 1))])
 
     def remove(self, keep: np.ndarray) -> None:
@@ -260,7 +288,8 @@ class IMMBank:
         accepted = np.zeros(idx.shape, bool)
         gated = np.zeros(idx.shape, bool)
         for r in _rounds(idx, t):
-            accepted[r], gated[r] = self._fuse(idx[r], t[r], z[r], R[r], H, gate, gate_dims)
+            accepted[r], gated[r] = self._fuse(idx[r], t[r], z[r], R[r],
+                                               H if H.ndim == 2 else H[r], gate, gate_dims)
         return accepted, gated
 
     # -- the IMM cycle ----------------------------------------------------------------------
@@ -278,24 +307,17 @@ class IMMBank:
     def _modal(self, a: np.ndarray) -> np.ndarray:
         return a.reshape(-1, self.modes.m, *a.shape[1:])
 
-    def _transition(self, dt: np.ndarray) -> np.ndarray:
-        """Π(Δ) per row (N, M, M), computed once per distinct interval (cached: a replay has
-        a handful of distinct epoch intervals)."""
-        out = np.empty((dt.size, self.modes.m, self.modes.m))
-        for v in np.unique(dt):
-            key = float(v)
-            if key not in self._pi:
-                if len(self._pi) > 4096:
-                    self._pi.clear()
-                self._pi[key] = self.modes.transition(key)
-            out[dt == v] = self._pi[key]
-        return out
+    def transition(self, dt: np.ndarray) -> np.ndarray:
+        """Π(Δ) (N, M, M) for intervals ``dt`` (N,) [s]: ``V diag(e^{dΔ}) V⁻¹`` from the
+        generator's eigendecomposition (:meth:`IMMModes.transition` is the same by expm)."""
+        d, V, Vi = self._eig
+        return np.einsum("ij,nj,jk->nik", V, np.exp(np.outer(dt, d)), Vi)
 
     def _mixed(self, i: np.ndarray, dt: np.ndarray):
         """``(c̄ (K, M), x0 (K·M, n), P0 (K·M, n, n))``: the predicted mode probabilities and
         the mixed initial conditions of rows ``i`` for intervals ``dt`` (K,)."""
         mu = self.mu[i]
-        pi = self._transition(dt)
+        pi = self.transition(dt)
         c = np.einsum("ki,kij->kj", mu, pi)
         w = pi * mu[:, :, None] / np.maximum(c, 1e-300)[:, None, :]  # μ_{i|j}: (K, from, to)
         x = self._modal(self.inner.x[self._rows(i)])
@@ -309,7 +331,7 @@ class IMMBank:
     def _predict_rows(self, rows, dt, x0, P0):
         inner = self.inner
         return predict(x0, P0, dt, inner.model, inner.bias, inner.bias_var[rows],
-                       inner.q_scale[rows])
+                       inner.q_scale[rows], inner.colour, inner.colour_var[rows])
 
     def _fuse(self, idx, t, z, R, H, gate=None, gate_dims=3):
         """One round (distinct tracks): mix, mode-matched update, gate on the mixture, mode
@@ -326,7 +348,8 @@ class IMMBank:
         def rep(a):
             return np.repeat(a, m, axis=0)
 
-        xu, Pu, nu, S = inner.updated(rows, rep(ti), rep(z[ok]), rep(R[ok]), H, rep(late[ok]))
+        Hr = H if H.ndim == 2 else rep(H[ok])
+        xu, Pu, nu, S = inner.updated(rows, rep(ti), rep(z[ok]), rep(R[ok]), Hr, rep(late[ok]))
         inner.x[rows], inner.P[rows] = saved
         nu, S = self._modal(nu), self._modal(S)
         if gate is None:
@@ -339,6 +362,9 @@ class IMMBank:
                        + np.linalg.slogdet(S.reshape(-1, *S.shape[-2:]))[1]).reshape(-1, m)
         logl -= logl.max(axis=1, keepdims=True)
         post = c * np.exp(logl)
+        post /= post.sum(axis=1, keepdims=True)
+        # a mode never becomes impossible: μ_j = 0 would leave its mixing weights 0/0
+        post = np.maximum(post, MU_FLOOR)
         post /= post.sum(axis=1, keepdims=True)
         kr = self._rows(i[keep])
         keep_rows = np.repeat(keep, m)

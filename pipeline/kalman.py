@@ -65,6 +65,37 @@ class GaussMarkovBias:
         check_positive("tau", self.tau)
 
 
+@dataclasses.dataclass(frozen=True)
+class CorrelatedRangeError:
+    """First-order Gauss–Markov log-range error of the VD points, one state ``c`` per track (the
+    last): a VD point measures ``y·e^c ≈ y + y·c`` (``y`` the relative vector), ``c ← a c + q``,
+    ``a = e^{−Δt/τ}``, ``q ~ N(0, (1 − a²) σ_c²)``, σ_c per track (``KalmanBank.colour_var``).
+    ``tau`` [s] > 0: the error's correlation time."""
+
+    tau: float
+
+    def __post_init__(self):
+        check_positive("tau", self.tau)
+
+
+def pad_columns(H: np.ndarray, n: int) -> np.ndarray:
+    """``H`` (m, k) or (N, m, k) with zero columns appended up to ``n`` (the states a
+    measurement does not see, e.g. the VD range error for a beacon)."""
+    k = H.shape[-1]
+    if k == n:
+        return H
+    return np.concatenate([H, np.zeros((*H.shape[:-1], n - k))], axis=-1)
+
+
+def _f_times(M: np.ndarray, dt: np.ndarray, bias: GaussMarkovBias | None) -> np.ndarray:
+    """F M for the CV (+ bias) transition F and a block ``M`` (N, 6 or 9, k)."""
+    out = M.copy()
+    out[:, :3] += dt[:, None, None] * M[:, 3:6]
+    if M.shape[1] == 9:
+        out[:, 6:9] *= np.exp(-dt / bias.tau)[:, None, None]
+    return out
+
+
 _Q_ROWS = np.array([0, 1, 2, 0, 1, 2, 3, 4, 5, 3, 4, 5])
 _Q_COLS = np.array([0, 1, 2, 3, 4, 5, 0, 1, 2, 3, 4, 5])
 
@@ -106,10 +137,16 @@ class ConstantVelocity:
 
 def predict(x: np.ndarray, P: np.ndarray, dt: np.ndarray, model: ConstantVelocity,
             bias: GaussMarkovBias | None = None, bias_var: np.ndarray | None = None,
-            q_scale: np.ndarray | None = None):
+            q_scale: np.ndarray | None = None, colour: CorrelatedRangeError | None = None,
+            colour_var: np.ndarray | None = None):
     """Predict states ``x`` (N, 6) or, with ``bias``, (N, 9) and covariances ``P`` (N, n, n) by
     ``dt`` (N,) [s] ≥ 0; ``bias_var`` (N, 3) [m²] the bias rows' stationary variances;
-    ``q_scale`` (N,) multiplies each row's white-acceleration variance (None: 1)."""
+    ``q_scale`` (N,) multiplies each row's white-acceleration variance (None: 1). With
+    ``colour`` the last state is the VD range error ``c`` (:class:`CorrelatedRangeError`,
+    stationary variances ``colour_var`` (N,))."""
+    if colour is not None:
+        return _predict_coloured(x, P, np.asarray(dt, float), model, bias, bias_var, q_scale,
+                                 colour, colour_var)
     # CV structure: x_p += dt·x_v (= F x)
     dt = np.asarray(dt, float)
     x = x.copy()
@@ -138,6 +175,20 @@ def predict(x: np.ndarray, P: np.ndarray, dt: np.ndarray, model: ConstantVelocit
         Pn[:, 7, 7] += q[:, 1]
         Pn[:, 8, 8] += q[:, 2]
     return x, Pn
+
+
+def _predict_coloured(x, P, dt, model, bias, bias_var, q_scale, colour, colour_var):
+    """:func:`predict` with the range-error state last: the rest as without it, the cross
+    covariance ``a·F P_xc`` and ``P_cc ← a² P_cc + (1 − a²) σ_c²``."""
+    xb, Pb = predict(x[:, :-1], P[:, :-1, :-1], dt, model, bias, bias_var, q_scale)
+    a = np.exp(-dt / colour.tau)
+    cross = a[:, None] * _f_times(P[:, :-1, -1:], dt, bias)[:, :, 0]
+    Pn = np.empty_like(P)
+    Pn[:, :-1, :-1] = Pb
+    Pn[:, :-1, -1] = cross
+    Pn[:, -1, :-1] = cross
+    Pn[:, -1, -1] = a * a * P[:, -1, -1] - np.expm1(-2.0 * dt / colour.tau) * colour_var
+    return np.concatenate([xb, (a * x[:, -1])[:, None]], axis=1), Pn
 
 
 def update(x: np.ndarray, P: np.ndarray, z: np.ndarray, R: np.ndarray, H: np.ndarray):
@@ -194,31 +245,37 @@ class KalmanBank:
 
     def __init__(self, model: ConstantVelocity | None = None, tolerance: float = 1e-9,
                  strict: bool = False, bias: GaussMarkovBias | None = None,
-                 max_lag: float = 0.0):
+                 max_lag: float = 0.0, colour: CorrelatedRangeError | None = None):
         self.model = model or ConstantVelocity()
+        self.colour = colour
         self.tolerance = float(tolerance)
         self.strict = strict
         self.bias = bias
         self.max_lag = float(max_lag)
         if not (np.isfinite(self.max_lag) and self.max_lag >= 0):
             raise InputError(f"max_lag: must be a finite number >= 0, got {max_lag!r}")
-        self.dim = 6 if bias is None else 9
+        self.base = 6 if bias is None else 9  # states before the VD range error
+        self.dim = self.base + (colour is not None)
         self.x = np.zeros((0, self.dim))
         self.P = np.zeros((0, self.dim, self.dim))
         self.t = np.zeros(0)
         self.bias_var = np.zeros((0, 3))
         self.q_scale = np.zeros(0)  # per row: factor on the model's white-acceleration variance
+        self.colour_var = np.zeros(0)  # per row: the VD range error's stationary variance
         self.rejected = 0  # out-of-order measurements dropped (non-strict mode)
         self.late = 0  # late measurements fused out of sequence (within max_lag)
 
     def __len__(self) -> int:
         return self.t.shape[0]
 
-    def add(self, x0, P0, t0, bias_var=None, q_scale=None) -> None:
+    def add(self, x0, P0, t0, bias_var=None, q_scale=None, colour_var=None,
+            colour_cross=None) -> None:
         """Append tracks: ``x0`` (M, 6), ``P0`` (M, 6, 6), ``t0`` (M,) [s]. With a bias model
         the bias starts at 0 with covariance diag(``bias_var``) ((M, 3) [m²], default 0),
-        uncorrelated with the rest (or give ``x0``/``P0`` of the full size 9). ``q_scale`` (M,)
-        > 0: each row's factor on the model's white-acceleration variance (default 1)."""
+        uncorrelated with the rest (or give ``x0``/``P0`` of the full size). ``q_scale`` (M,)
+        > 0: each row's factor on the model's white-acceleration variance (default 1). With a
+        range-error state it starts at 0 with variance ``colour_var`` (M,) and covariance
+        ``colour_cross`` (M, 3) with the position (default 0)."""
         x0 = as_float_array("x0", x0, ndim=2)
         n = x0.shape[1]
         if n not in (6, self.dim):
@@ -235,17 +292,25 @@ class KalmanBank:
             as_float_array("q_scale", q_scale), (m,))
         if not (np.isfinite(qs).all() and (qs > 0).all()):
             raise InputError("add: q_scale must be finite and > 0")
+        cv = np.zeros(m) if colour_var is None else np.broadcast_to(
+            as_float_array("colour_var", colour_var), (m,))
         if n < self.dim:
-            x0 = np.hstack([x0, np.zeros((m, 3))])
-            full = np.zeros((m, 9, 9))
+            x0 = np.hstack([x0, np.zeros((m, self.dim - 6))])
+            full = np.zeros((m, self.dim, self.dim))
             full[:, :6, :6] = P0
-            full[:, 6:, 6:] = bv[:, :, None] * np.eye(3)
+            if self.bias is not None:
+                full[:, 6:9, 6:9] = bv[:, :, None] * np.eye(3)
+            if self.colour is not None:
+                full[:, -1, -1] = cv
+                if colour_cross is not None:
+                    full[:, :3, -1] = full[:, -1, :3] = np.asarray(colour_cross, float)
             P0 = full
         self.x = np.concatenate([self.x, x0])
         self.P = np.concatenate([self.P, P0])
         self.t = np.concatenate([self.t, t0])
         self.bias_var = np.concatenate([self.bias_var, bv])
         self.q_scale = np.concatenate([self.q_scale, qs])
+        self.colour_var = np.concatenate([self.colour_var, cv])
 
     def reset_bias(self, idx, bias_var) -> None:
         """Restart the bias of rows ``idx`` (M,) at 0 with covariance diag(``bias_var``) (M, 3)
@@ -254,16 +319,21 @@ class KalmanBank:
             raise InputError("reset_bias: this bank has no bias model")
         idx = np.asarray(idx, np.intp)
         bv = np.asarray(bias_var, float).reshape(idx.size, 3)
-        self.x[idx, 6:] = 0.0
-        self.P[idx, 6:, :] = 0.0
-        self.P[idx, :, 6:] = 0.0
-        self.P[idx, 6:, 6:] = bv[:, :, None] * np.eye(3)
+        self.x[idx, 6:9] = 0.0
+        self.P[idx, 6:9, :] = 0.0
+        self.P[idx, :, 6:9] = 0.0
+        self.P[idx, 6:9, 6:9] = bv[:, :, None] * np.eye(3)
         self.bias_var[idx] = bv
+
+    def set_colour_var(self, idx, var) -> None:
+        """The range-error stationary variance of rows ``idx``."""
+        self.colour_var[np.asarray(idx, np.intp)] = var
 
     def remove(self, keep: np.ndarray) -> None:
         """Keep only rows where the boolean mask ``keep`` (N,) is true."""
         self.x, self.P, self.t = self.x[keep], self.P[keep], self.t[keep]
         self.bias_var, self.q_scale = self.bias_var[keep], self.q_scale[keep]
+        self.colour_var = self.colour_var[keep]
 
     def add_frame_noise(self, D: np.ndarray) -> None:
         """A random shift of variance ``D`` (3, 3) [m²] of the frame every row is kept in: it
@@ -272,13 +342,13 @@ class KalmanBank:
         P = self.P
         P[:, :3, :3] += D
         if self.bias is not None:
-            P[:, 6:, 6:] += D
-            P[:, :3, 6:] -= D
-            P[:, 6:, :3] -= D
+            P[:, 6:9, 6:9] += D
+            P[:, :3, 6:9] -= D
+            P[:, 6:9, :3] -= D
 
     def _predict(self, i: np.ndarray, dt: np.ndarray):
         return predict(self.x[i], self.P[i], dt, self.model, self.bias, self.bias_var[i],
-                       self.q_scale[i])
+                       self.q_scale[i], self.colour, self.colour_var[i])
 
     def _in_order(self, idx: np.ndarray, t: np.ndarray, lag: float = 0.0):
         """Masks ``(ok, late)``: measurements usable (in order, or late by at most ``lag``) and
@@ -329,15 +399,18 @@ class KalmanBank:
             for k in range(3):
                 F[:, 6 + k, 6 + k] = 1.0 / a
                 Q[:, 6 + k, 6 + k] = -np.expm1(-2.0 * lag / self.bias.tau) * self.bias_var[i, k]
+        if self.colour is not None:
+            F[:, -1, -1] = np.exp(lag / self.colour.tau)
+            Q[:, -1, -1] = -np.expm1(-2.0 * lag / self.colour.tau) * self.colour_var[i]
         HF = H @ F
         return HF, R + HF @ Q @ np.swapaxes(HF, 1, 2)
 
     def _validate(self, idx, t, z, R, H, distinct: bool):
-        if not isinstance(H, np.ndarray) or H.ndim != 2 or H.shape[1] != self.dim or \
-                not np.isfinite(H).all():
+        if not isinstance(H, np.ndarray) or H.ndim not in (2, 3) or \
+                H.shape[-1] != self.dim or not np.isfinite(H).all():
             raise InputError(f"H: expected a finite (m, {self.dim}) array, got "
                              f"{getattr(H, 'shape', type(H).__name__)}")
-        m = H.shape[0]
+        m = H.shape[-2]
         idx = np.asarray(idx)
         if idx.ndim != 1 or (idx.size and (not np.issubdtype(idx.dtype, np.integer) or
                                            idx.min() < 0 or idx.max() >= len(self))):
@@ -360,9 +433,10 @@ class KalmanBank:
         xp, Pp = self._predict(i, dt)
         Hi = H
         if late.any():
-            Hi = np.broadcast_to(H, (i.size, *H.shape)).copy()
+            Hi = (H if H.ndim == 3 else np.broadcast_to(H, (i.size, *H.shape))).copy()
             R = R.copy()
-            Hi[late], R[late] = self._retrodicted(i[late], self.t[i[late]] - t[late], R[late], H)
+            Hi[late], R[late] = self._retrodicted(i[late], self.t[i[late]] - t[late], R[late],
+                                                  Hi[late])
         return update(xp, Pp, z, R, Hi)
 
     def commit(self, i: np.ndarray, t: np.ndarray, x: np.ndarray, P: np.ndarray) -> None:
@@ -375,7 +449,8 @@ class KalmanBank:
         """One round (distinct rows): predict, retrodict late rows, update, gate."""
         ok, late = self._in_order(idx, t, self.max_lag)
         i, ti = idx[ok], t[ok]
-        xu, Pu, nu, S = self.updated(i, ti, z[ok], R[ok], H, late[ok])
+        xu, Pu, nu, S = self.updated(i, ti, z[ok], R[ok], H if H.ndim == 2 else H[ok],
+                                     late[ok])
         keep = np.ones(i.size, bool) if gate is None else nis(nu, S, gate_dims) <= gate
         self.commit(i[keep], ti[keep], xu[keep], Pu[keep])
         accepted = np.zeros(idx.shape, bool)
@@ -401,7 +476,8 @@ class KalmanBank:
         accepted = np.zeros(idx.shape, bool)
         gated = np.zeros(idx.shape, bool)
         for r in _rounds(idx, t):
-            accepted[r], gated[r] = self._fuse(idx[r], t[r], z[r], R[r], H, gate, gate_dims)
+            accepted[r], gated[r] = self._fuse(idx[r], t[r], z[r], R[r],
+                                               H if H.ndim == 2 else H[r], gate, gate_dims)
         return accepted, gated
 
     def update(self, idx, t, z, R, H: np.ndarray = H_POSITION, check: bool = True) -> np.ndarray:

@@ -38,7 +38,7 @@ from .errors import InputError
 from .features import ADBatch, FeatureSet, VDBatch
 from .fusion import BeaconFuser, VDUpdater
 from .imm import IMMBank
-from .kalman import ConstantVelocity, GaussMarkovBias, KalmanBank
+from .kalman import ConstantVelocity, CorrelatedRangeError, GaussMarkovBias, KalmanBank
 from .mapper_config import MapperConfig
 from .pids import ADPID, VDPID, ObserverState
 from .range_scale import RangeScaleRegistration
@@ -91,9 +91,12 @@ class DPIMapper:
         self.spoof_detector = spoof_detector
         self.counters = dict.fromkeys(_COUNTERS, 0)
         bias = GaussMarkovBias(c.gnss_tau) if c.gnss_bias_model else None
+        colour = None if c.vd_error_tau is None else CorrelatedRangeError(c.vd_error_tau)
         self.store = TrackStore(
-            KalmanBank(ConstantVelocity(c.sigma_a), max_lag=c.beacon_max_lag, bias=bias)
-            if c.imm is None else IMMBank(c.imm, max_lag=c.beacon_max_lag, bias=bias))
+            KalmanBank(ConstantVelocity(c.sigma_a), max_lag=c.beacon_max_lag, bias=bias,
+                       colour=colour)
+            if c.imm is None else IMMBank(c.imm, max_lag=c.beacon_max_lag, bias=bias,
+                                          colour=colour))
         self.ad_table = ADTable()
         self.vd_updater = VDUpdater(self.associator)
         self.bim = BIMMapper(c, self.features, self.matcher, self.counters)
@@ -121,12 +124,15 @@ class DPIMapper:
         c = self.config
         t, vd_pids, beacons = validate_step(t, observer, vd_pids, beacons, self.t,
                                             c.vd_time_tolerance)
-        vd, R = convert_vd(vd_pids, t, c.mucm_variant, self.registration)
+        vd, R, R_white, error_var = convert_vd(vd_pids, t, c.mucm_variant, self.registration,
+                                               white=self.store.coloured)
         # every check is above: from here on the step changes state
         Rw = self._observe_self(t, observer, R)
+        Rw_white = None if R_white is None else R_white + self._own_white
         y, o = vd.position, observer.position
         m, track_of = self.vd_updater.associate(self.store, t, y, R, o, self._own_white)
-        self._initiate(t, observer, vd, Rw, track_of)
+        self._initiate(t, observer, vd, Rw if Rw_white is None else Rw_white, track_of,
+                       error_var)
         fresh = self._receive_beacons(t, beacons)
         if self.bim.due(len(vd), len(self.ad_table), bool(fresh)):
             bim_vd = self.bim.vd_view(self.store, t, observer, vd, Rw, m, track_of,
@@ -137,7 +143,8 @@ class DPIMapper:
             fresh = self.spoof_veto.apply(self.store, t, observer, self.ad, c.ad_max_age,
                                           y + o, R, track_of, fresh)
         self.beacon_fuser.fuse(self.store, fresh)
-        self.vd_updater.update(self.store, t, m, track_of, y, o, Rw)
+        self.vd_updater.update(self.store, t, m, track_of, y, o,
+                               Rw if Rw_white is None else Rw_white, error_var)
         if self.registration is not None and fresh:
             self._register(t, vd_pids, track_of, fresh)
         self.store.coast_to(t)
@@ -157,15 +164,23 @@ class DPIMapper:
         return R + self._own_white if self._own_white.any() else R
 
     def _initiate(self, t: float, observer: ObserverState, vd: VDBatch, Rw: np.ndarray,
-                  track_of: np.ndarray) -> None:
-        """Start a track for every VD point left over by association (``track_of`` −1)."""
+                  track_of: np.ndarray, error_var: np.ndarray | None = None) -> None:
+        """Start a track for every VD point left over by association (``track_of`` −1). With
+        the range-error state (``Rw`` then white, ``error_var`` the points' correlated log
+        variances σ_c²): the point ``z = p + y·c`` gives ``P_pp = R + σ_c² y yᵀ``,
+        ``P_pc = −σ_c² y`` (p = z − y·c) and ``P_cc = σ_c²``."""
         new = np.flatnonzero(track_of < 0)
         if not new.size:
             return
         rel_v = np.where(np.isnan(vd.velocity[new]), 0.0, vd.velocity[new])
-        x0, P0 = self.initiator.initial(vd.position[new] + observer.position, Rw[new],
+        R0, cv, cross = Rw[new], None, None
+        if error_var is not None:
+            y, cv = vd.position[new], error_var[new]
+            R0 = R0 + cv[:, None, None] * y[:, :, None] * y[:, None, :]
+            cross = -cv[:, None] * y
+        x0, P0 = self.initiator.initial(vd.position[new] + observer.position, R0,
                                         rel_v + observer.velocity)
-        track_of[new] = self.store.birth(x0, P0, t)
+        track_of[new] = self.store.birth(x0, P0, t, cv, cross)
         self.counters["births"] += int(new.size)
 
     def _receive_beacons(self, t: float, beacons: list[ADPID]) -> list[ADPID]:

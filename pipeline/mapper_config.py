@@ -47,6 +47,15 @@ class MapperConfig:
     ``imm``: the tracks' motion model — an interacting multiple model over the
     :class:`~pipeline.imm.IMMModes` (default: cruise 0.5 m/s² and manoeuvre 6 m/s² CV modes,
     :mod:`pipeline.imm`), or None for one CV model of white-acceleration std ``sigma_a``.
+    ``vd_error_tau`` [s]: correlation time of the VD points' correlated log-range error
+    (``polar.range_bias_sigma``), carried per track as a Gauss–Markov state
+    (:class:`~pipeline.kalman.CorrelatedRangeError`) so that 30 Hz frames are not taken as
+    independent; None (default): folded into each point's R as white. The camera's log-range
+    error on the replay's rendered sequences, each trial's mean removed, has autocorrelation
+    0.45 at 0.33 s and 0.12 at 0.67 s for both range estimators (τ ≈ 0.4 s); it is not the
+    default because ``range_bias_sigma`` also holds the slow part of the error (a per-trial
+    scale), which a 0.4 s state misrepresents (measured on the replay: it moves the box-size
+    p90 from 1.13 to 1.36 m and the position NEES only from 52 to 44).
     ``beacon_hz`` [Hz]: the beacon rate the range-scale registration counts on to decide whether
     RSSI can inform a VD source's scale (1 Hz, the lowest rate of the testbed's beacons).
 
@@ -79,6 +88,7 @@ class MapperConfig:
     bim_position_gate: float | None = None
     range_scale_tau: float | None = 10.0
     imm: IMMModes | None = dataclasses.field(default_factory=IMMModes)
+    vd_error_tau: float | None = None
     beacon_hz: float = 1.0
 
     def __post_init__(self):
@@ -93,6 +103,9 @@ class MapperConfig:
                 and self.beacon_hz > 0):
             raise InputError(f"beacon_hz: must be a finite number > 0 [Hz], got "
                              f"{self.beacon_hz!r}")
+        et = self.vd_error_tau
+        if et is not None and not (isinstance(et, (int, float)) and np.isfinite(et) and et > 0):
+            raise InputError(f"vd_error_tau: None or a finite number > 0 [s], got {et!r}")
         st = self.range_scale_tau
         if st is not None and not (isinstance(st, (int, float)) and np.isfinite(st) and st > 0):
             raise InputError(f"range_scale_tau: None or a finite number > 0 [s], got {st!r}")

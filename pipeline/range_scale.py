@@ -88,8 +88,8 @@ class RangeScaleRegistration:
     def correct(self, pids: list[VDPID], t: float) -> list[VDPID]:
         """``pids`` with every polar measurement that declares a ``range_bias_sigma`` corrected
         by its source's scale predicted to ``t`` [s] (module docstring); the others as they
-        are. The corrected ones carry no ``range_bias_sigma`` (it is folded into σ_r). Does not
-        change the filter."""
+        are. A corrected one's ``range_bias_sigma`` is the scale's remaining std √P (its σ_r
+        stays the white part). Does not change the filter."""
         out = []
         for p in pids:
             pm = p.polar
@@ -99,9 +99,8 @@ class RangeScaleRegistration:
             s = self._predicted(p.source, t, pm.range_bias_sigma**2)
             r = pm.r * math.exp(-s.k)
             white = pm.sigma_r / pm.r if pm.r > 0 else 0.0
-            sr = r * math.sqrt(white * white + s.P)
             out.append(dataclasses.replace(p, polar=dataclasses.replace(
-                pm, r=r, sigma_r=sr, range_bias_sigma=None)))
+                pm, r=r, sigma_r=r * white, range_bias_sigma=math.sqrt(s.P))))
         return out
 
     def update(self, raw: PolarMeasurement, source: str, t: float, rssi_range: float,

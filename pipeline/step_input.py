@@ -45,32 +45,44 @@ def validate_step(t, observer, vd_pids, beacons, t_prev: float | None,
 
 
 def convert_vd(vd_pids: Sequence[VDPID], t: float, variant: str,
-               registration: RangeScaleRegistration | None) -> tuple[VDBatch, np.ndarray]:
-    """:func:`vd_batch` of ``vd_pids`` after dividing biased ranges by their source's
-    registered scale (``registration``, read only), refusing a point or covariance that is not
-    finite or not positive definite (:class:`InputError`)."""
+               registration: RangeScaleRegistration | None, white: bool = False
+               ) -> tuple[VDBatch, np.ndarray, np.ndarray | None, np.ndarray | None]:
+    """``(vd, R, R_white, error_var)``: :func:`vd_batch` of ``vd_pids`` after dividing biased
+    ranges by their source's registered scale (``registration``, read only), refusing a point or
+    covariance that is not finite or not positive definite (:class:`InputError`). With
+    ``white``, also each point's covariance without its correlated range error and that error's
+    log variance (``range_bias_sigma²``, 0 for none); else both None."""
     if registration is not None:
         vd_pids = registration.correct(vd_pids, t)
     vd, R = vd_batch(vd_pids, variant)
+    R_white = error_var = None
+    if white:
+        R_white = vd_batch(vd_pids, variant, fold_correlated=False)[1]
+        error_var = np.array([0.0 if p.polar is None or p.polar.range_bias_sigma is None
+                              else p.polar.range_bias_sigma**2 for p in vd_pids])
     if not (np.isfinite(vd.position).all() and np.isfinite(R).all()):
         raise InputError("vd_pids: a measurement converts to a non-finite point or "
                          "covariance (magnitudes beyond float range)")
     if len(vd):  # e.g. all σ = 0: round-off makes R indefinite, S could not be inverted
         check_covariance("vd_pids (converted position covariance)", R, 3)
-    return vd, R
+        if R_white is not None:
+            check_covariance("vd_pids (converted white covariance)", R_white, 3)
+    return vd, R, R_white, error_var
 
 
-def vd_batch(pids: Sequence[VDPID], variant: str = "mucm"):
+def vd_batch(pids: Sequence[VDPID], variant: str = "mucm", fold_correlated: bool = True):
     """VD records → (:class:`VDBatch`, R (K, 3, 3)), positions relative [m]. A polar
     measurement's correlated range error (``range_bias_sigma``) enters R as white
-    (:attr:`~pipeline.pids.PolarMeasurement.total_sigma_r`)."""
+    (:attr:`~pipeline.pids.PolarMeasurement.total_sigma_r`), or not at all with
+    ``fold_correlated=False`` (the tracks then carry it as a state)."""
     k = len(pids)
     pos = np.empty((k, 3))
     R = np.empty((k, 3, 3))
     polar = [i for i, p in enumerate(pids) if p.polar is not None]
     if polar:
         pm = np.array([[pids[i].polar.r, pids[i].polar.theta, pids[i].polar.phi,
-                        pids[i].polar.total_sigma_r, pids[i].polar.sigma_theta,
+                        pids[i].polar.total_sigma_r if fold_correlated
+                        else pids[i].polar.sigma_r, pids[i].polar.sigma_theta,
                         pids[i].polar.sigma_phi] for i in polar])
         pos[polar], R[polar] = convert(*pm.T, variant=variant)
     for i, p in enumerate(pids):

@@ -9,15 +9,17 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .kalman import H_POSITION, H_VD_BIASED, KalmanBank
+from .kalman import H_POSITION, H_VD_BIASED, KalmanBank, pad_columns
 
 
 class Track(NamedTuple):
     """One neighbour seen in VD. ``p_id`` (int, stable), ``d_id`` (str or None yet), time ``t``
     [s], state ``x`` (6,) world ENU [m, m/s] and ``P`` (6, 6), ``last_match_cost`` (BIM cost of
     its D-ID, dimensionless, nan if never matched), ``vd_index`` (index into this step's VD
-    P-IDs that updated it, or None), ``hits`` (VD updates so far). Immutable and cheap to make
-    (a NamedTuple: every live track gets one each epoch)."""
+    P-IDs that updated it, or None), ``hits`` (VD updates so far), ``nis`` (this step's VD
+    point's normalised innovation squared against the track's prediction, 3 dof; nan without
+    one), ``mode_probabilities`` (the IMM's μ per mode, None for one model). Immutable and
+    cheap to make (a NamedTuple: every live track gets one each epoch)."""
 
     p_id: int
     d_id: str | None
@@ -27,6 +29,8 @@ class Track(NamedTuple):
     last_match_cost: float
     vd_index: int | None
     hits: int
+    nis: float = float("nan")
+    mode_probabilities: np.ndarray | None = None
 
     @property
     def position(self) -> np.ndarray:
@@ -78,6 +82,7 @@ class TrackStore:
         self.last_vd_t = np.zeros(0)
         self.last_cost = np.zeros(0)
         self.hits = np.zeros(0, np.int64)
+        self.vd_nis = np.zeros(0)  # this step's VD NIS per row (nan: no VD point)
         self.next_id = 0  # the P-ID the next birth gets
 
     def __len__(self) -> int:
@@ -91,13 +96,33 @@ class TrackStore:
     @property
     def vd_model(self) -> np.ndarray:
         """H of a VD point: the track position in the observer's fix frame."""
-        return H_VD_BIASED if self.biased else H_POSITION
+        return pad_columns(H_VD_BIASED if self.biased else H_POSITION, self.bank.dim)
 
-    def birth(self, x0: np.ndarray, P0: np.ndarray, t: float) -> np.ndarray:
+    @property
+    def coloured(self) -> bool:
+        """Whether each track carries the VD range-error state (the last one)."""
+        return getattr(self.bank, "colour", None) is not None
+
+    def vd_models(self, q: np.ndarray, has_error: np.ndarray) -> np.ndarray:
+        """Per point (M, 3, n): H of a VD point of a track predicted at ``q`` (M, 3) relative
+        [m]; a point with a correlated range error (``has_error`` (M,)) sees the range-error
+        state through ``q`` (``q·e^c ≈ q + q·c``, linearised at the prediction)."""
+        H = np.repeat(self.vd_model[None], q.shape[0], axis=0)
+        if self.coloured:
+            H[:, :, -1] = np.where(has_error[:, None], q, 0.0)
+        return H
+
+    def birth(self, x0: np.ndarray, P0: np.ndarray, t: float, colour_var=None,
+              colour_cross=None) -> np.ndarray:
         """Start one track per row of ``x0`` (M, 6), ``P0`` (M, 6, 6) at ``t`` [s], each with a
-        new P-ID, no D-ID and one VD hit; returns their rows (M,)."""
+        new P-ID, no D-ID and one VD hit (with a range-error state: its variance ``colour_var``
+        (M,) and covariance with the position ``colour_cross`` (M, 3)); returns their rows."""
         k, n = x0.shape[0], len(self.bank)
-        self.bank.add(x0, P0, np.full(k, t))
+        if self.coloured:
+            self.bank.add(x0, P0, np.full(k, t), colour_var=colour_var,
+                          colour_cross=colour_cross)
+        else:
+            self.bank.add(x0, P0, np.full(k, t))
         ids = np.arange(self.next_id, self.next_id + k)
         self.next_id += k
         self.p_ids = np.concatenate([self.p_ids, ids])
@@ -105,6 +130,7 @@ class TrackStore:
         self.last_vd_t = np.concatenate([self.last_vd_t, np.full(k, t)])
         self.last_cost = np.concatenate([self.last_cost, np.full(k, np.nan)])
         self.hits = np.concatenate([self.hits, np.ones(k, np.int64)])
+        self.vd_nis = np.concatenate([self.vd_nis, np.full(k, np.nan)])
         return np.arange(n, n + k)
 
     def remove(self, keep: np.ndarray) -> None:
@@ -112,6 +138,7 @@ class TrackStore:
         self.bank.remove(keep)
         self.p_ids, self.last_vd_t = self.p_ids[keep], self.last_vd_t[keep]
         self.last_cost, self.hits = self.last_cost[keep], self.hits[keep]
+        self.vd_nis = self.vd_nis[keep]
         self.d_ids = [d for d, k in zip(self.d_ids, keep, strict=True) if k]
 
     def holders(self) -> dict[str, int]:
@@ -137,9 +164,12 @@ class TrackStore:
         each row this step, −1 for none. Copies: records must not see later steps (the bias
         states are not part of a Track)."""
         xs, Ps = self.bank.x[:, :6].copy(), self.bank.P[:, :6, :6].copy()
+        mu = getattr(self.bank, "mu", None)
+        mu = None if mu is None else mu.copy()
         return [
             Track(int(self.p_ids[k]), self.d_ids[k], float(self.bank.t[k]), xs[k], Ps[k],
                   float(self.last_cost[k]),
-                  None if vd_index[k] < 0 else int(vd_index[k]), int(self.hits[k]))
+                  None if vd_index[k] < 0 else int(vd_index[k]), int(self.hits[k]),
+                  float(self.vd_nis[k]), None if mu is None else mu[k])
             for k in range(len(self.bank))
         ]

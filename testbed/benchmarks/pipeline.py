@@ -45,16 +45,20 @@ def _median_step(mapper: DPIMapper, eps, warm: int) -> tuple[float, float]:
 def epoch(ctx: BenchContext) -> list[BenchRow]:
     """Median DPIMapper.step on a synthetic swarm of K neighbours (10 Hz, 1 Hz beacons):
     MUCM, association, KF predict/update of every track, beacon fusion, and similarity + BIM
-    (default: when beacons arrived — nearly every epoch from K = 40; ``every``: forced)."""
+    (default: when beacons arrived — nearly every epoch from K = 40; ``every``: forced); the
+    default (IMM) against the same mapper with one CV model, in the same run."""
     rows = []
     for k in K_VALUES:
         n = 10 + ctx.repeats(40 if k <= 140 else 15)
         eps = _epochs(k, n, ctx.seed)
         t_def, c_def = _median_step(DPIMapper(), eps, 10)
+        t_cv, c_cv = _median_step(DPIMapper(MapperConfig(imm=None)), eps, 10)
         t_all, c_all = _median_step(DPIMapper(MapperConfig(bim_every_epoch=True)), eps, 10)
-        rows.append(BenchRow("pipeline", f"epoch_K{k}", 1e3 * t_def, "ms",
-                             note=f"BIM when beacons arrived (paper); CPU {1e3 * c_def:.2f} ms",
-                             extra={"cpu_ms": 1e3 * c_def}))
+        rows.append(BenchRow("pipeline", f"epoch_K{k}", 1e3 * t_def, "ms", baseline=1e3 * t_cv,
+                             ratio=t_def / t_cv,
+                             note=f"BIM when beacons arrived (paper), IMM tracks; baseline: one "
+                                  f"CV model; CPU {1e3 * c_def:.2f} ms vs {1e3 * c_cv:.2f} ms",
+                             extra={"cpu_ms": 1e3 * c_def, "cpu_ms_cv": 1e3 * c_cv}))
         rows.append(BenchRow("pipeline", f"epoch_bim_every_epoch_K{k}", 1e3 * t_all, "ms",
                              note=f"similarity + BIM + association + KF every epoch; CPU "
                                   f"{1e3 * c_all:.2f} ms", extra={"cpu_ms": 1e3 * c_all}))

@@ -82,6 +82,12 @@ def test_transition_is_a_continuous_time_chain():
     p01 = l01 / (l01 + l10) * (1 - np.exp(-(l01 + l10) * d))
     assert modes.transition(d)[0, 1] == pytest.approx(p01, rel=1e-12)
     np.testing.assert_allclose(modes.stationary() @ modes.transition(d), modes.stationary())
+    # the bank's batched eigendecomposition form against scipy's expm, three modes too
+    for m in (modes, IMMModes((0.5, 2.0, 6.0), (5.0, 3.0, 1.0))):
+        dts = np.array([0.0, 1 / 30, 0.37, 2.5, 40.0])
+        batched = IMMBank(m).transition(dts)
+        for k, dt in enumerate(dts):
+            np.testing.assert_allclose(batched[k], m.transition(dt), rtol=1e-10, atol=1e-13)
 
 
 def test_observer_following_mode_is_cv_in_the_observer_frame():

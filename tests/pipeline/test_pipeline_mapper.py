@@ -57,7 +57,9 @@ def _run_scored(observer_gnss: bool, seed: int, n: int = 400, k: int = 20):
     mapper estimates, module docstring of pipeline.mapper; b_o = 0 without observer GNSS)."""
     sc = SwarmConfig(k=k, observer_gnss=observer_gnss)
     sw = SyntheticSwarm(sc, np.random.default_rng(seed))
-    m = mp.DPIMapper(mp.MapperConfig(gnss_tau=sc.gnss_tau))
+    # one CV model: its σ_a = 2 m/s² matches the swarm's acceleration-limited steering (≤ 3 m/s²),
+    # so NEES tests the own-GNSS accounting alone (the IMM's manoeuvre mode is conservative here)
+    m = mp.DPIMapper(mp.MapperConfig(gnss_tau=sc.gnss_tau, imm=None))
     last_p, last_d, per = {}, {}, {}
     sw_n = dsw_n = 0
     for e in range(n):

@@ -65,15 +65,18 @@ def test_correct_divides_the_range_by_the_scale_and_leaves_the_filter_alone():
     reg = RangeScaleRegistration(tau=10.0)
     raw = VDPID(t=0.0, polar=_pm(10.0))
     same = reg.correct([raw], 0.0)[0]  # before any comparison: k̂ = 0, P = σ_k²
-    assert same.polar.r == 10.0 and same.polar.range_bias_sigma is None
-    assert same.polar.sigma_r == pytest.approx(raw.polar.total_sigma_r, rel=1e-12)
+    assert same.polar.r == 10.0 and same.polar.range_bias_sigma == pytest.approx(SIG_K)
+    assert same.polar.sigma_r == pytest.approx(raw.polar.sigma_r, rel=1e-12)  # white stays
+    assert same.polar.total_sigma_r == pytest.approx(raw.polar.total_sigma_r, rel=1e-12)
     reg.update(raw.polar, "camera", 0.0, 8.0, RSSI_LN)
     k, P = reg.scale("camera")
     c1 = reg.correct([raw], 1.0)[0]
     a = math.exp(-0.1)
     assert c1.polar.r == pytest.approx(10.0 * math.exp(-a * k), rel=1e-12)
     P1 = a * a * P + (1 - a * a) * SIG_K**2
-    assert c1.polar.sigma_r == pytest.approx(c1.polar.r * math.hypot(WHITE, math.sqrt(P1)))
+    assert c1.polar.sigma_r == pytest.approx(c1.polar.r * WHITE)
+    assert c1.polar.range_bias_sigma == pytest.approx(math.sqrt(P1))  # the remaining scale σ
+    assert c1.polar.total_sigma_r == pytest.approx(c1.polar.r * math.hypot(WHITE, math.sqrt(P1)))
     assert reg.scale("camera") == (k, P)  # correct() predicted a copy
     radar = VDPID(t=0.0, polar=PolarMeasurement(5.0, 0.0, 0.0, 0.2, 0.01, 0.01), source="radar")
     assert reg.correct([radar], 1.0)[0] is radar  # no declared bias: untouched

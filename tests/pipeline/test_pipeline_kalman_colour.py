@@ -1,0 +1,121 @@
+"""The VD range-error state (a Gauss–Markov shaping filter): its prediction against the brute-force
+F P Fᵀ + Q, and a Monte Carlo of correlated range errors against the covariance it claims."""
+
+import numpy as np
+from scipy.stats import chi2
+
+from pipeline.kalman import (
+    H_POSITION,
+    ConstantVelocity,
+    CorrelatedRangeError,
+    GaussMarkovBias,
+    KalmanBank,
+    predict,
+)
+
+
+def _spd(rng, n, k):
+    A = rng.normal(size=(k, n, n))
+    return A @ np.swapaxes(A, 1, 2) + n * np.eye(n)
+
+
+def test_coloured_prediction_is_f_p_ft_plus_q():
+    rng = np.random.default_rng(4)
+    k, n = 5, 10
+    dt = rng.uniform(0.01, 2.0, k)
+    x, P = rng.normal(size=(k, n)), _spd(rng, n, k)
+    cv, bg, col = ConstantVelocity(1.7), GaussMarkovBias(30.0), CorrelatedRangeError(0.4)
+    bias_var, colour_var = rng.uniform(0.5, 4, (k, 3)), rng.uniform(0.001, 0.02, k)
+    xp, Pp = predict(x, P, dt, cv, bg, bias_var, None, col, colour_var)
+    for i in range(k):
+        F = np.eye(n)
+        F[:3, 3:6] = dt[i] * np.eye(3)
+        ab, ac = np.exp(-dt[i] / 30.0), np.exp(-dt[i] / 0.4)
+        F[6:9, 6:9] *= ab
+        F[9, 9] = ac
+        Q = np.zeros((n, n))
+        Q[:6, :6] = cv.noise(dt[i:i + 1])[0]
+        Q[6:9, 6:9] = np.diag((1 - ab**2) * bias_var[i])
+        Q[9, 9] = (1 - ac**2) * colour_var[i]
+        np.testing.assert_allclose(xp[i], F @ x[i], rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(Pp[i], F @ P[i] @ F.T + Q, rtol=1e-11, atol=1e-11)
+
+
+def _monte_carlo(coloured: bool, runs: int = 400, seed: int = 9):
+    """A target about 10 m away drifting at a velocity drawn from the filter's prior (N(0,
+    0.1² m²/s²) per axis), seen at 30 Hz for 6 s: each point's range carries a Gauss–Markov log
+    error (τ = 0.4 s, σ_c = 3 %) and white noise (1 %) along the line of sight, plus a little
+    white angle noise. Returns the position NEES (runs,) at the end against the truth."""
+    rng = np.random.default_rng(seed)
+    dt, steps, tau, sc, sw = 1 / 30, 180, 0.4, 0.03, 0.01
+    p0, v = np.array([8.0, 6.0, 0.0]), rng.normal(0, 0.1, (runs, 3))
+    a = np.exp(-dt / tau)
+    bank = KalmanBank(ConstantVelocity(1e-3),
+                      colour=CorrelatedRangeError(tau) if coloured else None)
+
+    def measure(p, c):
+        r = np.linalg.norm(p, axis=1)
+        u = p / r[:, None]
+        Rw = (r * sw)[:, None, None] ** 2 * u[:, :, None] * u[:, None, :] + 1e-4 * np.eye(3)
+        Rc = (r * sc)[:, None, None] ** 2 * u[:, :, None] * u[:, None, :]
+        w = np.einsum("nij,nj->ni", np.linalg.cholesky(Rw), rng.normal(size=(runs, 3)))
+        return p + p * c[:, None] + w, Rw, Rc
+
+    c = rng.normal(0, sc, runs)
+    z, Rw, Rc = measure(np.tile(p0, (runs, 1)), c)
+    P0 = np.zeros((runs, 6, 6))
+    P0[:, :3, :3] = Rw + Rc
+    P0[:, 3:, 3:] = 0.01 * np.eye(3)
+    x0 = np.hstack([z, np.zeros((runs, 3))])
+    if coloured:  # p = z − p c: P_pc = −σ_c² z, as the mapper starts a track
+        bank.add(x0, P0, np.zeros(runs), colour_var=np.full(runs, sc**2),
+                 colour_cross=-sc**2 * z)
+    else:
+        bank.add(x0, P0, np.zeros(runs))
+    for s in range(1, steps):
+        c = a * c + np.sqrt(1 - a * a) * sc * rng.normal(size=runs)
+        p = p0 + v * (s * dt)
+        z, Rw, Rc = measure(p, c)
+        if coloured:
+            # ∂z/∂c at the prediction (the measured z would put c itself into H: a spurious
+            # "observation" of c that makes the filter overconfident)
+            H = np.repeat(np.hstack([H_POSITION, np.zeros((3, 1))])[None], runs, axis=0)
+            H[:, :, -1] = bank.predicted(np.arange(runs), s * dt)[0][:, :3]
+            bank.update(np.arange(runs), np.full(runs, s * dt), z, Rw, H)
+        else:  # the correlated part folded into R as if white
+            bank.update(np.arange(runs), np.full(runs, s * dt), z, Rw + Rc)
+    err = bank.x[:, :3] - p
+    return np.einsum("ni,nij,nj->n", err, np.linalg.inv(bank.P[:, :3, :3]), err)
+
+
+def test_correlated_range_error_state_is_consistent_by_monte_carlo_and_white_is_not():
+    nees = _monte_carlo(True)
+    runs = nees.size
+    # consistent: runs·mean ~ χ²(3·runs) (independent runs); two-sided 99 % interval
+    lo, hi = chi2.ppf([0.005, 0.995], 3 * runs) / runs
+    assert lo <= nees.mean() <= hi, nees.mean()
+    # the same errors taken as white: 180 frames averaged as independent, P ≈ 1/40 of the truth
+    white = _monte_carlo(False)
+    assert white.mean() > 5 * hi, white.mean()
+
+
+def test_mapper_with_the_range_error_state_keeps_the_correlated_range_in_its_covariance():
+    """The mapper with ``vd_error_tau``: 150 frames of one hovering target whose VD points
+    declare a 3 % correlated range error keep that error in the track's range variance; folded
+    as white (the default) the variance shrinks as if the frames were independent (the Monte
+    Carlo above: a ≈ 6× gap in NEES)."""
+    from pipeline.mapper import DPIMapper, MapperConfig
+    from pipeline.pids import VDPID, ObserverState, PolarMeasurement
+
+    def los_var(cfg):
+        m = DPIMapper(cfg)
+        for k in range(150):
+            t = k / 30
+            pm = PolarMeasurement(10.0, 0.4, 0.1, 0.1, 1e-3, 1e-3, range_bias_sigma=0.03)
+            tr = m.step(t, ObserverState(t, np.zeros(3)), [VDPID(t=t, polar=pm)])
+        u = tr[0].position / np.linalg.norm(tr[0].position)
+        return float(u @ tr[0].P[:3, :3] @ u)
+
+    coloured = los_var(MapperConfig(vd_error_tau=0.4, range_scale_tau=None))
+    white = los_var(MapperConfig(range_scale_tau=None))
+    assert coloured > 3 * white, (coloured, white)
