@@ -259,6 +259,8 @@ def evaluate_labelled_set(
         files = wing_files(wing)
         doc["wing_head"]["file"] = files[0] if len(files) == 1 else files
     path = atomic.write_json(out / RESULT_FILE, doc)
-    plot_pr(stats, ious, operating, out / PR_FIGURE)
+    curves = {stage: [(*pr_curve(st, ti), group_metrics(st, np.arange(len(st)), ious)[
+        f"ap{iou_tag(iou)}"]) for ti, iou in enumerate(ious)] for stage, st in stats.items()}
+    plot_pr(curves, ious, operating, out / PR_FIGURE)
     plot_frames(ds, dets["detector"], operating, out / FRAMES_FIGURE, GRID_FRAMES)
     return path

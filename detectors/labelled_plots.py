@@ -17,21 +17,19 @@ TILE_WIDTH_PX = 480
 STAGE_NAMES = {"detector": "detector", "wing_head": "+ second stage"}
 
 
-def plot_pr(stats: dict, ious: tuple[float, ...], operating: float, path: Path) -> Path:
-    """One panel per IoU threshold: the pooled precision–recall curve of each stage of ``stats``
-    (stage → list of :class:`detectors.labelled_eval.FrameStats`), the operating score marked."""
+def plot_pr(curves: dict, ious: tuple[float, ...], operating: float, path: Path) -> Path:
+    """One panel per IoU threshold: the pooled precision–recall curve of each stage of
+    ``curves`` (stage → per IoU threshold ``(recall, precision, scores, AP)``), the operating
+    score marked."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from detectors.labelled_eval import group_metrics, iou_tag, pr_curve
-
     fig, axes = plt.subplots(1, len(ious), figsize=(4.2 * len(ious), 3.8), squeeze=False)
     for ti, (ax, iou) in enumerate(zip(axes[0], ious, strict=True)):
-        for stage, st in stats.items():
-            rec, prec, scores = pr_curve(st, ti)
-            ap = group_metrics(st, np.arange(len(st)), ious)[f"ap{iou_tag(iou)}"]
+        for stage, per_iou in curves.items():
+            rec, prec, scores, ap = per_iou[ti]
             line, = ax.plot(rec, prec, label=f"{STAGE_NAMES.get(stage, stage)} "
                             f"(AP {0.0 if ap is None else ap:.3f})")
             at = np.flatnonzero(scores >= operating)
