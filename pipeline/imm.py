@@ -38,7 +38,7 @@ from .kalman import (
     CorrelatedRangeError,
     GaussMarkovBias,
     KalmanBank,
-    _rounds,
+    fuse_in_rounds,
     nis,
     predict,
 )
@@ -285,12 +285,7 @@ class IMMBank:
         idx = np.asarray(idx, np.intp)
         t = np.broadcast_to(np.asarray(t, float), idx.shape)
         z, R = np.asarray(z, float), np.asarray(R, float)
-        accepted = np.zeros(idx.shape, bool)
-        gated = np.zeros(idx.shape, bool)
-        for r in _rounds(idx, t):
-            accepted[r], gated[r] = self._fuse(idx[r], t[r], z[r], R[r],
-                                               H if H.ndim == 2 else H[r], gate, gate_dims)
-        return accepted, gated
+        return fuse_in_rounds(self._fuse, idx, t, z, R, H, gate, gate_dims)
 
     # -- the IMM cycle ----------------------------------------------------------------------
     def _rows(self, idx: np.ndarray) -> np.ndarray:

@@ -221,6 +221,17 @@ def nis(nu: np.ndarray, S: np.ndarray, dims: int | None = None) -> np.ndarray:
     return np.einsum("ni,ni->n", nu[:, :g], w)
 
 
+def fuse_in_rounds(fuse, idx, t, z, R, H, gate, gate_dims):
+    """``(accepted, gated)`` masks of ``fuse(idx, t, z, R, H, gate, gate_dims)`` run once per
+    round of distinct rows (:func:`_rounds`), ``H`` shared or sliced per row."""
+    accepted = np.zeros(idx.shape, bool)
+    gated = np.zeros(idx.shape, bool)
+    for r in _rounds(idx, t):
+        accepted[r], gated[r] = fuse(idx[r], t[r], z[r], R[r], H if H.ndim == 2 else H[r],
+                                     gate, gate_dims)
+    return accepted, gated
+
+
 def _rounds(idx: np.ndarray, t: np.ndarray) -> list[np.ndarray]:
     """Positions of ``idx`` split into rounds of distinct rows, each row's entries in time order
     (round r holds every row's r-th measurement by time; ties keep the input order)."""
@@ -473,12 +484,7 @@ class KalmanBank:
         else:
             idx = np.asarray(idx, np.intp)
             t = np.broadcast_to(np.asarray(t, float), idx.shape)
-        accepted = np.zeros(idx.shape, bool)
-        gated = np.zeros(idx.shape, bool)
-        for r in _rounds(idx, t):
-            accepted[r], gated[r] = self._fuse(idx[r], t[r], z[r], R[r],
-                                               H if H.ndim == 2 else H[r], gate, gate_dims)
-        return accepted, gated
+        return fuse_in_rounds(self._fuse, idx, t, z, R, H, gate, gate_dims)
 
     def update(self, idx, t, z, R, H: np.ndarray = H_POSITION, check: bool = True) -> np.ndarray:
         """Predict rows ``idx`` (M,) to times ``t`` (M,) [s] and update them with ``z`` (M, m),
