@@ -8,6 +8,8 @@ features + the three mappers). ``dpi-testbed replay`` runs two such trials at on
 
 from __future__ import annotations
 
+import dataclasses
+
 from testbed.benchmarks.registry import BenchContext, BenchRow, register
 
 
@@ -18,6 +20,7 @@ def one_trial(ctx: BenchContext) -> list[BenchRow]:
 
     from detectors.vd_features import RangeModel
     from detectors.yolo.infer import UavDetector
+    from pipeline.mapper_config import MapperConfig
     from testbed.experiments.replay import calibrate_rssi
     from testbed.experiments.replay_trial import STAGES, TrialSettings, run_trial
     from testbed.sim.trajectories import paper_trial
@@ -25,13 +28,23 @@ def one_trial(ctx: BenchContext) -> list[BenchRow]:
     torch.set_num_threads(1)
     settings = TrialSettings(camera_hz=10.0 if ctx.quick else 30.0)
     fit = calibrate_rssi(settings.sensors, ctx.seed)
-    out = run_trial(paper_trial(0, ctx.seed), settings, fit, UavDetector.load(),
-                    RangeModel.load())
+    detector, range_model = UavDetector.load(), RangeModel.load()
+    trial = paper_trial(0, ctx.seed)
+    # the same trial with one CV model per track (the baseline of the IMM tracks), then default
+    base = run_trial(trial, dataclasses.replace(settings, mapper=MapperConfig(imm=None)), fit,
+                     detector, range_model)
+    out = run_trial(trial, settings, fit, detector, range_model)
     frames = round(out.sim_s * settings.camera_hz) + 1
     rows = [BenchRow("replay", "trial_realtime_factor_1_core", out.sim_s / out.wall_s, "x",
                      note=f"{out.sim_s:.0f} sim s in {out.wall_s:.1f} s wall, one process",
                      extra={"camera_hz": settings.camera_hz, "frames": frames})]
-    rows.append(BenchRow("replay", "trial_wall_s", out.wall_s, "s"))
+    rows.append(BenchRow("replay", "trial_wall_s", out.wall_s, "s", baseline=base.wall_s,
+                         ratio=out.wall_s / base.wall_s,
+                         note="IMM tracks; baseline: the same trial with one CV model per track"))
+    rows.append(BenchRow("replay", "stage_pipeline_s", out.stage_s["pipeline"], "s",
+                         baseline=base.stage_s["pipeline"],
+                         ratio=out.stage_s["pipeline"] / base.stage_s["pipeline"],
+                         note="VD features + the mappers; baseline: one CV model per track"))
     for stage in STAGES:
         rows.append(BenchRow("replay", f"stage_{stage}_ms_per_frame",
                              1000 * out.stage_s[stage] / frames, "ms/frame"))

@@ -3,12 +3,19 @@
 ``run_replay`` flies every trial (:mod:`testbed.experiments.replay_trial`) — in parallel worker
 processes, one trial per task, so both cores work — and writes to ``out``:
 
-- ``errors.csv``: trial, t, method, range_true, range_est, error (= est − true, m, signed);
+- ``errors.csv``: trial, t, method, range_true, range_est, error (= est − true, m, signed); the
+  method ``dpi_smoothed`` is the offline (non-causal) RTS smoothing of the ``dpi`` track
+  (:mod:`testbed.experiments.replay_smoothing`), never mixed into the causal methods;
 - ``lrf.csv``: trial, t, lrf_range, range_true (the H20 laser reading beside the truth);
 - ``summary.json``: per method p50, p90 (of |error|), rmse, n; the p90 reductions of ``dpi``
   against ``ad_only`` and ``vd_only``; the paper's figures; sim/wall seconds, real-time factor,
   wall seconds per stage;
 - ``ranging_cdf.png``: CDF of |error| per method with the 90th percentiles, the paper's beside;
+- ``consistency.csv`` / ``consistency.png`` and ``summary.json`` ``consistency``: NEES and NIS
+  of the fused tracks against the truth (:mod:`testbed.experiments.replay_consistency`);
+  ``summary.json`` ``reference.methods_vs_lrf`` and ``ranging_cdf_lrf.png``: every method's
+  errors against the H20's laser range finder (the paper's reference, where it has a return)
+  beside ``reference.lrf_minus_truth``;
 - ``replay.rrd`` (unless ``record=False``): the rerun recording (:mod:`testbed.io.recorder`), trials
   one after another on the ``sim`` timeline (trial k starts at k·slot seconds, ``slot`` = the
   longest trial rounded up to whole seconds, + 1 s).
@@ -37,6 +44,11 @@ import numpy as np
 
 from testbed.errors import ConfigError
 from testbed.experiments.recorded_scenario import RecordedOptions, RecordedPlan, recorded_plan
+from testbed.experiments.replay_consistency import (
+    consistency_summary,
+    plot_consistency,
+    write_consistency_csv,
+)
 from testbed.experiments.replay_fidelity import fidelity_summary, fidelity_warnings, plot_fidelity
 from testbed.experiments.replay_trial import METHODS, STAGES, TrialOutcome, TrialSettings
 from testbed.io import atomic
@@ -64,6 +76,7 @@ METHOD_STYLE: dict[str, dict[str, object]] = {
     "dpi_radar": {"color": "#009E73", "ls": "--"},  # bluish green
     "vd_learned": {"color": "#56B4E9", "ls": ":"},  # sky blue
     "dpi_learned": {"color": "#000000", "ls": (0, (5, 1, 1, 1, 1, 1))},  # black, dash-dot-dot
+    "dpi_smoothed": {"color": "#999999", "ls": (0, (1, 1))},  # grey, dotted: offline, non-causal
 }
 ERROR_COLUMNS = ["trial", "t", "method", "range_true", "range_est", "error"]
 LRF_COLUMNS = ["trial", "t", "lrf_range", "range_true"]
@@ -90,14 +103,20 @@ class ReplayConfig:
     recorded: RecordedOptions = dataclasses.field(default_factory=RecordedOptions)  # trajectory
 
     def __post_init__(self) -> None:
-        if self.trials < 1:
-            raise ConfigError(f"--trials must be >= 1, got {self.trials}")
-        if not self.camera_hz > 0:
-            raise ConfigError(f"--camera-hz must be > 0, got {self.camera_hz}")
-        if self.width < 32 or self.height < 32:
-            raise ConfigError(f"--width/--height must be >= 32 px, got {self.width}×{self.height}")
-        if self.workers < 1:
-            raise ConfigError(f"--workers must be >= 1, got {self.workers}")
+        check_run_options(self)
+
+
+def check_run_options(cfg) -> None:
+    """One-line errors for the options every rendered experiment has: ``trials``,
+    ``camera_hz``, the image ``width``/``height`` and ``workers``."""
+    if cfg.trials < 1:
+        raise ConfigError(f"--trials must be >= 1, got {cfg.trials}")
+    if not cfg.camera_hz > 0:
+        raise ConfigError(f"--camera-hz must be > 0, got {cfg.camera_hz}")
+    if cfg.width < 32 or cfg.height < 32:
+        raise ConfigError(f"--width/--height must be >= 32 px, got {cfg.width}×{cfg.height}")
+    if cfg.workers < 1:
+        raise ConfigError(f"--workers must be >= 1, got {cfg.workers}")
 
 
 def calibrate_rssi(sensors: SensorsConfig, seed: int) -> RssiFit:
@@ -203,7 +222,9 @@ def summarise(outcomes: list[TrialOutcome], cfg: ReplayConfig, wall_s: float) ->
                                                               methods["vd_learned"]["p90"]),
         "vd_learned_p90_reduction_vs_vd": _reduction(methods["vd_learned"]["p90"],
                                                      methods["vd_only"]["p90"]),
-        "reference": {"lrf_minus_truth": method_stats(lrf)},
+        "reference": {"lrf_minus_truth": method_stats(lrf),
+                      "methods_vs_lrf": lrf_referenced(outcomes)},
+        "consistency": consistency_summary([r for o in outcomes for r in o.consistency]),
         "paper": PAPER,
         "sim_s": sim_s,
         "wall_s": wall_s,
@@ -214,6 +235,12 @@ def summarise(outcomes: list[TrialOutcome], cfg: ReplayConfig, wall_s: float) ->
         "calibration_errors": {o.index: dataclasses.asdict(o.calibration) for o in outcomes},
         "counters": {o.index: o.counters for o in outcomes},
     }
+
+
+def lrf_referenced(outcomes: list[TrialOutcome]) -> dict[str, dict[str, float]]:
+    """Per method the error statistics against the H20's laser range (the paper's reference)
+    instead of the physics truth, over the epochs where the LRF has a return."""
+    return {m: method_stats(_errors(outcomes, m, "lrf")) for m in METHODS}
 
 
 #: summary keys that compare with the paper's figures (left out for recorded flights)
@@ -236,23 +263,36 @@ def _recorded_title(summary: dict) -> str:
 
 
 # -- outputs -------------------------------------------------------------------------------------
-def plot_cdf(outcomes: list[TrialOutcome], summary: dict, path: Path) -> None:
-    """CDF of |error| per method, p90 marked; the paper's p90s as dashed lines (not for recorded
-    flights, whose files the title names)."""
+def _errors(outcomes: list[TrialOutcome], method: str, reference: str) -> np.ndarray:
+    """Signed errors of ``method`` against the physics truth (``reference="truth"``) or the
+    H20's laser range where it has a return (``"lrf"``)."""
+    if reference == "truth":
+        return np.array([est - true for o in outcomes for (_, _, mm, true, est) in o.rows
+                         if mm == method])
+    lrf = {(o.index, t): rng for o in outcomes for (_, t, rng, _) in o.lrf if math.isfinite(rng)}
+    return np.array([est - lrf[(k, t)] for o in outcomes for (k, t, mm, _, est) in o.rows
+                     if mm == method and (k, t) in lrf])
+
+
+def plot_cdf(outcomes: list[TrialOutcome], summary: dict, path: Path,
+             reference: str = "truth") -> None:
+    """CDF of |error| per method against ``reference`` (``"truth"`` or ``"lrf"``), p90 marked;
+    the paper's p90s as dashed lines (not for recorded flights, whose files the title names)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    rows = [r for o in outcomes for r in o.rows]
+    stats = (summary["methods"] if reference == "truth"
+             else summary["reference"]["methods_vs_lrf"])
     fig, ax = plt.subplots(figsize=(7, 4.5), dpi=120)
     xmax = 0.0
     for m in METHODS:
-        a = np.sort(np.abs([est - true for (_, _, mm, true, est) in rows if mm == m]))
+        a = np.sort(np.abs(_errors(outcomes, m, reference)))
         if a.size == 0:
             continue
         y = np.arange(1, a.size + 1) / a.size
-        p90 = summary["methods"][m]["p90"]
+        p90 = stats[m]["p90"]
         style = METHOD_STYLE[m]
         ax.step(a, y, where="post", color=style["color"], ls=style["ls"],
                 label=f"{m} (p90 {p90:.2f} m)")
@@ -268,11 +308,13 @@ def plot_cdf(outcomes: list[TrialOutcome], summary: dict, path: Path) -> None:
     ax.axhline(0.9, color="grey", lw=0.5)
     ax.set_xlim(0, max(xmax, PAPER["ad_only_p90_m"] if paper else 0.0) * 1.05 or 1.0)
     ax.set_ylim(0, 1.0)
-    ax.set_xlabel("absolute ranging error |r̂ − r| (m)")
+    ax.set_xlabel("absolute ranging error |r̂ − r| (m)" if reference == "truth" else
+                  "absolute ranging error against the H20 LRF |r̂ − r_LRF| (m)")
     ax.set_ylabel("CDF")
     if paper:
         ax.set_title(f"Ranging error, {summary['trials']} trials, seed {summary['seed']} "
-                     "(paper Fig. 5b)")
+                     + ("(paper Fig. 5b)" if reference == "truth" else
+                        "— against the LRF, as the paper measured"))
     else:
         ax.set_title(f"Ranging error, {summary['trials']} trial(s), seed {summary['seed']}\n"
                      f"recorded: {_recorded_title(summary)}", fontsize=9)
@@ -313,6 +355,7 @@ def write_recording(outcomes: list[TrialOutcome], path: Path, seed: int) -> Path
                                np.array([m for _, m, _ in e.tracks]).reshape(-1, 3),
                                np.array([c for _, _, c in e.tracks]).reshape(-1, 3, 3))
                 rec.log_scalars(e.errors)
+                rec.log_scalars(e.mode_probabilities, prefix="plots/imm_mode_probability")
     return path
 
 
@@ -412,9 +455,11 @@ def run_replay(cfg: ReplayConfig, out: Path, console=None) -> dict:
 
 
 def _run_trials(cfg: ReplayConfig, todo: list[ScenarioTrial], settings: TrialSettings,
-                fit: RssiFit, cache: TrialCache) -> list[TrialOutcome]:
+                fit: RssiFit, cache: TrialCache, work=_work) -> list[TrialOutcome]:
     """Fly the trials ``todo`` in worker processes with a progress line each; every finished trial
-    goes into ``cache`` at once (it survives an interruption). Returns them as they finished."""
+    goes into ``cache`` at once (it survives an interruption). Returns them as they finished.
+    ``work((trial, settings, fit))`` runs one trial in a worker (default: a replay trial); other
+    experiments pass their own, with a config that has ``workers``, ``weights``, ``range_model``."""
     from testbed.io.progress import TrialProgress
 
     ctx = mp.get_context("spawn")
@@ -439,7 +484,7 @@ def _run_trials(cfg: ReplayConfig, todo: list[ScenarioTrial], settings: TrialSet
         if todo:
             with ctx.Pool(workers, initializer=_init_worker,
                          initargs=(progress_q, cfg.weights, cfg.range_model)) as pool:
-                for outcome in pool.imap_unordered(_work, [(t, settings, fit) for t in todo]):
+                for outcome in pool.imap_unordered(work, [(t, settings, fit) for t in todo]):
                     cache.save(outcome)
                     outcomes.append(outcome)
     finally:
@@ -460,6 +505,12 @@ def write_outputs(outcomes: list[TrialOutcome], summary: dict, cfg: ReplayConfig
     atomic.write_csv(out / "lrf.csv", LRF_COLUMNS,
                      (r for o in outcomes for r in o.lrf), "{!r}")
     plot_cdf(outcomes, summary, out / "ranging_cdf.png")
+    if any(o.lrf for o in outcomes):
+        plot_cdf(outcomes, summary, out / "ranging_cdf_lrf.png", reference="lrf")
+    consistency = [r for o in outcomes for r in o.consistency]
+    write_consistency_csv(consistency, out / "consistency.csv")
+    if consistency:
+        plot_consistency(consistency, summary["consistency"], out / "consistency.png")
     if "fidelity" in summary:
         plot_fidelity([o.fidelity for o in outcomes], summary["fidelity"], out / "fidelity.png")
     if cfg.record:
@@ -478,7 +529,10 @@ class TrialCache:
 
     Each trial is pickled atomically when it finishes; a rerun with the same configuration loads
     them and runs only the rest. The folder is removed once the run's outputs are written.
+    ``outcome``: the class a cached trial must be (a subclass sets its experiment's).
     """
+
+    outcome: type = TrialOutcome
 
     def __init__(self, out: Path, cfg: ReplayConfig):
         import hashlib
@@ -495,7 +549,7 @@ class TrialCache:
                 o = pickle.loads(p.read_bytes())
             except Exception:  # a corrupt cache entry is recomputed, never trusted
                 continue
-            if isinstance(o, TrialOutcome):
+            if isinstance(o, self.outcome):
                 found[o.index] = o
         return found
 

@@ -42,7 +42,7 @@ class Epoch:
 
     t: float
     observer: str
-    target: str
+    target: str | None  # None: no single target (a crowd)
     states: dict[str, VehicleState]
     truth: float
     obs: EpochObservations | None = None

@@ -207,11 +207,22 @@ class EstimateStage:
 @dataclasses.dataclass
 class TrialRecord:
     """A trial's outputs: ``rows`` (trial, t, method, range_true, range_est), ``lrf`` (trial, t,
-    LRF range (NaN: no return), range_true), and the recording's epoch logs."""
+    LRF range (NaN: no return), range_true), ``consistency`` (trial, t, mapper, NEES position,
+    NEES state, NIS: :mod:`testbed.experiments.replay_consistency`) and the recording's epoch
+    logs."""
 
     rows: list[tuple[int, float, str, float, float]] = dataclasses.field(default_factory=list)
     lrf: list[tuple[int, float, float, float]] = dataclasses.field(default_factory=list)
+    consistency: list = dataclasses.field(default_factory=list)
+    track_log: list = dataclasses.field(default_factory=list)  # replay_smoothing.TrackSample
     log: list = dataclasses.field(default_factory=list)
+
+
+def encode_jpeg(rgb: np.ndarray) -> bytes | None:
+    """An RGB frame (H, W, 3) uint8 as JPEG bytes at quality 80 (None if encoding fails)."""
+    ok, buf = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR),
+                           [cv2.IMWRITE_JPEG_QUALITY, 80])
+    return buf.tobytes() if ok else None
 
 
 @dataclasses.dataclass
@@ -232,6 +243,8 @@ class EpochLog:
     beacon_labels: list[str]
     tracks: list[tuple[str, np.ndarray, np.ndarray]]
     errors: dict[str, float]
+    # the IMM mode probabilities of the shown mapper's target track ({"mode k (σ_a …)": μ_k})
+    mode_probabilities: dict[str, float] = dataclasses.field(default_factory=dict)
 
 
 class RecordStage:
@@ -261,9 +274,7 @@ class RecordStage:
     def _jpeg(self, rgb: np.ndarray) -> bytes | None:
         if self.count % self.image_every:
             return None
-        ok, buf = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR),
-                               [cv2.IMWRITE_JPEG_QUALITY, 80])
-        return buf.tobytes() if ok else None
+        return encode_jpeg(rgb)
 
     def _epoch_log(self, epoch: Epoch, errors: dict[str, float]) -> EpochLog:
         owned = [a for a in epoch.ad_pids if a.d_id in self.owner]
@@ -289,20 +300,32 @@ class RecordStage:
             beacon_labels=[a.d_id for a in owned],
             tracks=[(tr.d_id or f"p{tr.p_id}", tr.position.copy(), tr.P[:3, :3].copy())
                     for tr in epoch.tracks.get(self.shown_tracks, [])],
-            errors=errors)
+            errors=errors, mode_probabilities=self._modes(epoch))
+
+    def _modes(self, epoch: Epoch) -> dict[str, float]:
+        d_id = next((d for d, n in self.owner.items() if n == epoch.target), None)
+        held = [tr for tr in epoch.tracks.get(self.shown_tracks, [])
+                if tr.d_id == d_id and tr.mode_probabilities is not None]
+        if not held:
+            return {}
+        tr = max(held, key=lambda tr: tr.hits)
+        return {f"mode{k}": float(p) for k, p in enumerate(tr.mode_probabilities)}
 
 
 @dataclasses.dataclass
 class ObserverPipeline:
-    """One observer's stages after sensing, each with the ``stage`` key it is charged to."""
+    """One observer's stages after sensing, each with the ``stage`` key it is charged to.
+    ``target``: the vehicle whose true range the epoch carries (None: no single target, as in a
+    crowd; the epoch's ``truth`` is then NaN)."""
 
     observer: str
-    target: str
+    target: str | None
     stages: Sequence[tuple[str | None, Stage]]
 
     def run(self, timer: StageTimer, t: float, states: dict[str, VehicleState],
             obs: EpochObservations) -> Epoch:
-        truth = true_range(states[self.observer], states[self.target])
+        truth = (float("nan") if self.target is None
+                 else true_range(states[self.observer], states[self.target]))
         epoch = Epoch(t, self.observer, self.target, states, truth, obs)
         for key, stage in self.stages:
             timer.run(key, stage, epoch)

@@ -51,14 +51,16 @@ import pybullet as pb
 
 from detectors.vd_features import CalibrationError, CalibrationSigma, RangeModel
 from detectors.yolo.infer import UavDetector
-from pipeline.mapper import DPIMapper
+from pipeline.mapper import DPIMapper, MapperConfig
 from testbed.experiments.clock import EpochClock
 from testbed.experiments.flight import build_world
 from testbed.experiments.fly_run import OBSERVER, PAPER_D_IDS, TARGET, paper_sensor_suite
 from testbed.experiments.recorded_scenario import Delayed
+from testbed.experiments.replay_consistency import ConsistencyStage
 from testbed.experiments.replay_epoch import BOX, LEARNED
 from testbed.experiments.replay_estimators import EstimatorSettings, build_estimators
 from testbed.experiments.replay_fidelity import FidelityProbe
+from testbed.experiments.replay_smoothing import TrackLogStage, smoothed_rows
 from testbed.experiments.replay_stages import (
     DetectStage,
     EpochLog,
@@ -85,12 +87,15 @@ from testbed.sim.trajectories import ScenarioTrial
 from testbed.sim.world import World, WorldConfig
 from testbed.trust.faults import FaultConfig, FaultInjector
 
-METHODS = ("ad_only", "vd_only", "radar_only", "dpi", "dpi_radar", "vd_learned", "dpi_learned")
+CAUSAL_METHODS = ("ad_only", "vd_only", "radar_only", "dpi", "dpi_radar", "vd_learned",
+                  "dpi_learned")
+OFFLINE_METHODS = ("dpi_smoothed",)  # non-causal (replay_smoothing), made after the trial
+METHODS = CAUSAL_METHODS + OFFLINE_METHODS
 PAPER_METHODS = METHODS[:5]
 STAGES = ("physics", "render", "detect", "sensors", "pipeline", "recording")
 
-__all__ = ["METHODS", "PAPER_METHODS", "STAGES", "EpochLog", "TrialOutcome", "TrialSettings",
-           "run_trial"]
+__all__ = ["CAUSAL_METHODS", "METHODS", "OFFLINE_METHODS", "PAPER_METHODS", "STAGES", "EpochLog",
+           "TrialOutcome", "TrialSettings", "run_trial"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -110,6 +115,7 @@ class TrialSettings:
     origin: GeodeticOrigin | None = None  # the world's geodetic origin (None: the default)
     # recorded flights: vehicle → (sample times s, samples (N, 3) ENU m) to score the truth against
     fidelity_refs: dict[str, tuple[np.ndarray, np.ndarray]] | None = None
+    mapper: MapperConfig = dataclasses.field(default_factory=MapperConfig)  # of every mapper
 
 
 @dataclasses.dataclass
@@ -125,6 +131,8 @@ class TrialOutcome:
     calibration: CalibrationError
     log: list[EpochLog]
     counters: dict[str, int]
+    # (trial, t, mapper, NEES position, NEES state, NIS) per epoch (replay_consistency)
+    consistency: list = dataclasses.field(default_factory=list)
     # recorded flights: vehicle → (sample times s, |simulated − recorded| m); None otherwise
     fidelity: dict[str, tuple[np.ndarray, np.ndarray]] | None = None
 
@@ -141,14 +149,16 @@ class _Observer:
     record: TrialRecord
 
 
-def _mapper_feeds(learned: bool) -> tuple[dict[str, DPIMapper], list[MapperFeed]]:
-    """The mappers (in creation order) and their feeds (in update order): ``dpi`` and
-    ``dpi_learned`` on the camera and beacons, ``dpi_radar`` with the radar too, ``radar_only``
-    on the radar alone."""
-    mappers = {"dpi": DPIMapper(), "dpi_radar": DPIMapper(), "radar_only": DPIMapper()}
+def _mapper_feeds(learned: bool, config: MapperConfig
+                  ) -> tuple[dict[str, DPIMapper], list[MapperFeed]]:
+    """The mappers (in creation order, each with ``config``) and their feeds (in update order):
+    ``dpi`` and ``dpi_learned`` on the camera and beacons, ``dpi_radar`` with the radar too,
+    ``radar_only`` on the radar alone."""
+    mappers = {"dpi": DPIMapper(config), "dpi_radar": DPIMapper(config),
+               "radar_only": DPIMapper(config)}
     feeds = [MapperFeed("dpi", mappers["dpi"], BOX, False)]
     if learned:
-        mappers["dpi_learned"] = DPIMapper()
+        mappers["dpi_learned"] = DPIMapper(config)
         feeds.append(MapperFeed("dpi_learned", mappers["dpi_learned"], LEARNED, False))
     feeds += [MapperFeed("dpi_radar", mappers["dpi_radar"], BOX, True),
               MapperFeed("radar_only", mappers["radar_only"], None, True)]
@@ -166,7 +176,7 @@ def _wire_observer(trial: ScenarioTrial, settings: TrialSettings, world: World,
     faults = (FaultInjector(settings.faults, np.random.default_rng([world.seed, 11]))
               if settings.faults is not None else None)
     learned = range_model if range_model.estimator == "learned" else None
-    mappers, feeds = _mapper_feeds(learned is not None)
+    mappers, feeds = _mapper_feeds(learned is not None, settings.mapper)
     models = {BOX: range_model.box_only()}  # the paper's range from the box size
     if learned is not None:
         models[LEARNED] = learned
@@ -182,7 +192,11 @@ def _wire_observer(trial: ScenarioTrial, settings: TrialSettings, world: World,
     estimators = build_estimators(EstimatorSettings(PAPER_D_IDS[target],
                                                     settings.radar_confirm_hits))
     image_every = max(1, round(settings.camera_hz / settings.record_image_hz))
+    fused = tuple(f.name for f in feeds if f.camera is not None)
     stages += [("pipeline", MapperStage(feeds)), (tail, EstimateStage(estimators)),
+               (tail, ConsistencyStage(record.consistency, trial.index, PAPER_D_IDS[target],
+                                       fused)),
+               (tail, TrackLogStage(record.track_log, PAPER_D_IDS[target])),
                (tail, RecordStage(record, trial.index, {d: n for n, d in PAPER_D_IDS.items()},
                                   settings.record, image_every, "dpi"))]
     counted = {n: m for n, m in mappers.items() if n != "radar_only"}
@@ -250,9 +264,17 @@ def run_trial(trial: ScenarioTrial, settings: TrialSettings, rssi_fit: RssiFit,
         clock.run(trial.duration)
         stage["physics"] = clock.physics_s
         rec = observer.record
+        smoothed = smoothed_rows(rec.track_log, trial.index, observer.counted["dpi"].config)
+        rec.rows.extend(smoothed)
+        by_t = {t: est - true for (_, t, _, true, est) in smoothed}
+        for e in rec.log:  # the recording plots the smoothed error beside the causal ones
+            if round(e.t, 6) in by_t:
+                e.errors[OFFLINE_METHODS[0]] = by_t[round(e.t, 6)]
+        rec.track_log.clear()  # not needed past the trial (the outcome is pickled)
         return TrialOutcome(trial.index, rec.rows, rec.lrf, stage, world.time,
                             time.perf_counter() - wall0, observer.cal, rec.log,
-                            _counters(observer), None if probe is None else probe.result())
+                            _counters(observer), rec.consistency,
+                            None if probe is None else probe.result())
     finally:
         if camera is not None:
             camera.close()

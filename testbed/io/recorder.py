@@ -13,6 +13,8 @@ Entity tree (everything in the world ENU frame, metres):
 - ``world/tracks`` — fused tracks: centres labelled with their D-ID and covariance ellipsoids.
 - ``plots/range_error/<method>`` — time series of each method's signed range error (m), with a
   static line style (colour, legend name) per method.
+- ``plots/imm_mode_probability/mode<k>`` — the IMM mode probabilities of the shown mapper's
+  track of the target (mode 0 cruise, mode 1 manoeuvre with the default modes).
 
 The file is written atomically: the recording goes to a temporary file beside the target, which
 replaces the target on :meth:`Recorder.close` only.
@@ -56,6 +58,9 @@ def default_blueprint(eye_position: Sequence[float] | None = None,
                 rrb.Spatial2DView(name="gimbal camera", origin="world/camera/image"),
                 rrb.TimeSeriesView(name="range error (m)", origin="plots/range_error",
                                    plot_legend=rrb.PlotLegend(corner="RightTop")),
+                rrb.TimeSeriesView(name="IMM mode probability (target track)",
+                                   origin="plots/imm_mode_probability"),
+                row_shares=[3, 2, 1],
             ),
             column_shares=[3, 2],
         ),

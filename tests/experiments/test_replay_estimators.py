@@ -20,7 +20,7 @@ from testbed.experiments.replay_estimators import (
     register,
 )
 from testbed.experiments.replay_stages import EstimateStage
-from testbed.experiments.replay_trial import METHODS
+from testbed.experiments.replay_trial import CAUSAL_METHODS
 
 ZF = "10.0.0.2"
 SETTINGS = EstimatorSettings(target_d_id=ZF, radar_confirm_hits=3)
@@ -59,7 +59,7 @@ def _by_name(name: str) -> RangeEstimator:
 def test_registry_holds_every_method_in_the_row_order():
     assert list(ESTIMATORS) == ["ad_only", "vd_only", "vd_learned", "dpi", "dpi_radar",
                                 "dpi_learned", "radar_only"]
-    assert set(ESTIMATORS) == set(METHODS)
+    assert set(ESTIMATORS) == set(CAUSAL_METHODS)  # the offline rows are made after a trial
     assert [e.name for e in build_estimators(SETTINGS)] == list(ESTIMATORS)
 
 

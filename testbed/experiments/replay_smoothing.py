@@ -1,0 +1,77 @@
+"""The replay's offline smoothed row, ``dpi_smoothed``: the ``dpi`` mapper's track of the target,
+smoothed over the whole trial by RTS (:func:`pipeline.smoothing.smooth_cv_track`).
+
+Non-causal: each estimate uses the trial's later measurements too, so it is a reference for what
+the camera and the beacons allow offline, never an input to the causal rows. Per epoch
+:class:`TrackLogStage` keeps the target track's filtered state; after the trial
+:func:`smoothed_rows` smooths every stretch held by one track (one P-ID) and gives one row per
+epoch, measured from the observer's own position like every other method.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from pipeline.mapper_config import MapperConfig
+from pipeline.smoothing import smooth_cv_track
+from testbed.experiments.replay_consistency import target_track
+from testbed.experiments.replay_epoch import Epoch
+
+METHOD = "dpi_smoothed"
+
+
+@dataclasses.dataclass(frozen=True)
+class TrackSample:
+    """The target track at one epoch: P-ID, time [s], filtered ``x`` (6,), ``P`` (6, 6), mode
+    probabilities (None: one model), the observer's own position and the true range [m]."""
+
+    p_id: int
+    t: float
+    x: np.ndarray
+    P: np.ndarray
+    mu: np.ndarray | None
+    own: np.ndarray
+    truth: float
+
+
+class TrackLogStage:
+    """Appends the target track of mapper ``mapper`` to ``samples`` every epoch it exists."""
+
+    def __init__(self, samples: list, target_d_id: str, mapper: str = "dpi"):
+        self.samples, self.d_id, self.mapper = samples, target_d_id, mapper
+
+    def __call__(self, epoch: Epoch) -> None:
+        tr = target_track(epoch.tracks.get(self.mapper, ()), self.d_id)
+        if tr is not None:
+            self.samples.append(TrackSample(tr.p_id, epoch.t, tr.x, tr.P, tr.mode_probabilities,
+                                            epoch.own.copy(), epoch.truth))
+
+
+def _sigma_a2(samples: list[TrackSample], config: MapperConfig) -> np.ndarray:
+    """The white-acceleration variance of each epoch's mode mix (Σ μ_j σ_j²)."""
+    if config.imm is None:
+        return np.full(len(samples), config.sigma_a**2)
+    s2 = np.square(config.imm.sigma_a)
+    return np.array([float(np.dot(s.mu, s2)) if s.mu is not None else float(s2.max())
+                     for s in samples])
+
+
+def smoothed_rows(samples: list[TrackSample], trial: int,
+                  config: MapperConfig | None = None) -> list[tuple[int, float, str, float, float]]:
+    """``(trial, t, "dpi_smoothed", range_true, range_est)`` per logged epoch: every stretch of
+    consecutive epochs held by one P-ID smoothed on its own (a new P-ID restarts the track)."""
+    config = config or MapperConfig()
+    rows = []
+    start = 0
+    for end in range(1, len(samples) + 1):
+        if end < len(samples) and samples[end].p_id == samples[start].p_id:
+            continue
+        seg = samples[start:end]
+        x, _ = smooth_cv_track(np.array([s.t for s in seg]), np.array([s.x for s in seg]),
+                               np.array([s.P for s in seg]), _sigma_a2(seg, config))
+        rows += [(trial, round(s.t, 6), METHOD, s.truth, float(np.linalg.norm(x[k, :3] - s.own)))
+                 for k, s in enumerate(seg)]
+        start = end
+    return rows
