@@ -52,6 +52,7 @@ nav:
   - Home: index.md
   - Tutorials:
       - The replay and the rerun viewer: tutorials/replay.md
+      - Many UAVs in view (crowd): tutorials/crowd.md
       - Recorded flights (DJI logs): tutorials/recorded-flights.md
       - Regression against the reference: tutorials/regression.md
       - Training the detector: tutorials/detector.md
@@ -62,6 +63,7 @@ nav:
       - Frames and conventions: concepts/conventions.md
       - The mapper step: concepts/mapper.md
       - Sensor models: concepts/sensors.md
+      - The track filter (IMM, consistency): concepts/track-filter.md
       - Range-scale registration: concepts/range-scale.md
       - The 802.11 network model: concepts/network.md
       - Trust (beacon authentication): concepts/trust.md
@@ -84,6 +86,7 @@ nav:
           - testbed.experiments: reference/api/experiments.md
   - Results:
       - Replay ranging error: results/replay.md
+      - Crowd (many UAVs in view): results/crowd.md
       - Detector: results/detector.md
       - Detector on real footage: results/detector-real.md
       - Pipeline studies: results/pipeline.md

@@ -12,7 +12,10 @@ and composed for each frame's camera attitude, so the horizon moves with the cam
 flickers; the sensor noise is drawn per frame.
 
 Ground-truth boxes come from each vehicle's composited coverage (pixels with coverage ≥ 0.3, as
-the training labels), with its visible fraction.
+the training labels), with its visible fraction (of its coverage, after the frame edges and the
+nearer vehicles) and the nearer vehicles that cover part of it (``occluded_by``). A vehicle whose
+own coverage lies in the frame but is hidden entirely by nearer ones gets no box; the frame names
+it in ``hidden``.
 """
 
 from __future__ import annotations
@@ -27,6 +30,8 @@ from testbed.sensing.render import BackgroundStyle, BodyRenderer, TargetSpec, pa
 from testbed.sim.airframe import Airframe
 from testbed.sim.state import VehicleState
 
+#: a nearer vehicle counts as occluding one behind when it hides this much coverage (px)
+OCCLUSION_MIN_PX = 1.0
 LABEL_COVERAGE = 0.3  # as the detector's training labels (SynthConfig.label_coverage)
 # render settings, as the detector's training frames (SynthConfig's defaults)
 SUPERSAMPLE_TARGET_PX = 96  # render windows at least this many px across
@@ -38,23 +43,27 @@ SENSOR_NOISE_SIGMA = 0.01  # photon-like noise std at full scale (assumption, mi
 @dataclasses.dataclass(frozen=True)
 class TruthBox:
     """Ground truth of one vehicle in a replay frame: ``box`` (x0, y0, x1, y1) px,
-    ``visible_fraction`` of its coverage inside the frame, ``range_m`` from the camera."""
+    ``visible_fraction`` of its coverage inside the frame, ``range_m`` from the camera,
+    ``occluded_by``: the nearer vehicles that hide at least :data:`OCCLUSION_MIN_PX` of it."""
 
     name: str
     box: tuple[float, float, float, float]
     visible_fraction: float
     range_m: float
+    occluded_by: tuple[str, ...] = ()
 
 
 @dataclasses.dataclass(frozen=True)
 class ReplayFrame:
-    """One camera frame: ``rgb`` (H, W, 3) uint8, true ``K`` and ``pose``, ``truth`` boxes."""
+    """One camera frame: ``rgb`` (H, W, 3) uint8, true ``K`` and ``pose``, ``truth`` boxes;
+    ``hidden``: vehicles inside the frame hidden entirely by nearer ones (no box)."""
 
     t: float
     rgb: np.ndarray
     K: np.ndarray
     pose: CameraPose
     truth: tuple[TruthBox, ...]
+    hidden: tuple[str, ...] = ()
 
 
 class ReplayCamera:
@@ -102,13 +111,13 @@ class ReplayCamera:
             u0, v0, prem, a = out
             paste_layer(img, u0, v0, prem, a)
             layers.append((name, u0, v0, a, float(np.linalg.norm(st.position - cam))))
-        truth = []
-        nearer: list[tuple[int, int, np.ndarray]] = []  # windows of the layers in front
+        truth, hidden = [], []
+        nearer: list[tuple[str, int, int, np.ndarray]] = []  # windows of the layers in front
         for name, u0, v0, a, rng_m in reversed(layers):  # nearest first
             vis = a.copy()
-            for nu, nv, na in nearer:  # occlusion by nearer layers, where the windows overlap
-                _attenuate(vis, u0, v0, nu, nv, na)
-            nearer.append((u0, v0, a))
+            by = tuple(nn for nn, nu, nv, na in nearer  # occlusion by nearer layers
+                       if _attenuate(vis, u0, v0, nu, nv, na) >= OCCLUSION_MIN_PX)
+            nearer.append((name, u0, v0, a))
             # visible coverage inside the frame
             inside = _clip_window(vis, u0, v0, W, H)
             if inside is None:
@@ -116,11 +125,14 @@ class ReplayCamera:
             win, du, dv = inside
             ys, xs = np.nonzero(win >= LABEL_COVERAGE)
             if not xs.size:
+                own = _clip_window(a, u0, v0, W, H)[0]  # the same window, nothing in front
+                if by and (own >= LABEL_COVERAGE).any():
+                    hidden.append(name)
                 continue
             total = float(a.sum())
             truth.append(TruthBox(name, (float(xs.min() + du) - 0.5, float(ys.min() + dv) - 0.5,
                                          float(xs.max() + du) + 0.5, float(ys.max() + dv) + 0.5),
-                                  float(win.sum()) / total if total > 0 else 0.0, rng_m))
+                                  float(win.sum()) / total if total > 0 else 0.0, rng_m, by))
         noise = self.noise_rng.standard_normal(img.shape, dtype=np.float32)
         noise *= np.float32(SENSOR_NOISE_SIGMA)
         noise *= np.sqrt(np.clip(img, 0.02, 1))
@@ -129,7 +141,7 @@ class ReplayCamera:
         img *= 255.0
         img += 0.5
         rgb = img.astype(np.uint8)
-        return ReplayFrame(t, rgb, self.K, pose, tuple(truth))
+        return ReplayFrame(t, rgb, self.K, pose, tuple(truth), tuple(hidden))
 
 
 def _clip_window(win: np.ndarray, u0: int, v0: int, W: int, H: int
@@ -143,14 +155,19 @@ def _clip_window(win: np.ndarray, u0: int, v0: int, W: int, H: int
     return win[y0 - v0:y1 - v0, x0 - u0:x1 - u0], x0, y0
 
 
-def _attenuate(vis: np.ndarray, u0: int, v0: int, nu: int, nv: int, na: np.ndarray) -> None:
+def _attenuate(vis: np.ndarray, u0: int, v0: int, nu: int, nv: int, na: np.ndarray) -> float:
     """vis ← vis · (1 − na) where window ``na`` (at (nu, nv)) overlaps window ``vis`` (at (u0,
-    v0)), in place: what a nearer layer covers is not visible behind it."""
+    v0)), in place: what a nearer layer covers is not visible behind it. Returns the coverage
+    removed (px)."""
     x0, y0 = max(u0, nu), max(v0, nv)
     x1 = min(u0 + vis.shape[1], nu + na.shape[1])
     y1 = min(v0 + vis.shape[0], nv + na.shape[0])
-    if x1 > x0 and y1 > y0:
-        vis[y0 - v0:y1 - v0, x0 - u0:x1 - u0] *= 1.0 - na[y0 - nv:y1 - nv, x0 - nu:x1 - nu]
+    if x1 <= x0 or y1 <= y0:
+        return 0.0
+    part = vis[y0 - v0:y1 - v0, x0 - u0:x1 - u0]
+    before = float(part.sum())
+    part *= 1.0 - na[y0 - nv:y1 - nv, x0 - nu:x1 - nu]
+    return before - float(part.sum())
 
 
 def true_range(a: VehicleState, b: VehicleState) -> float:

@@ -1,0 +1,55 @@
+"""``dpi-testbed crowd``: DPI-Mapping from pixels with many UAVs in the observer's view."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from testbed.commands.common import OutputFolder, Sensors, count_option, out_option
+from testbed.commands.inputs import check_range_model, check_weights
+
+
+def crowd(
+    targets: Annotated[int, typer.Option(
+        help="Targets N in front of the observer (mixed quad/hex airframes).")] = 8,
+    trials: Annotated[int, count_option("Trials (trial i is drawn from the seed and i).")] = 3,
+    seed: Annotated[int, typer.Option(help="Run seed: paths, every noise draw.")] = 0,
+    duration: Annotated[float, typer.Option(help="Trial length (s).")] = 30.0,
+    scene: Annotated[str, typer.Option(
+        help="random (N targets on random waypoints) or crossing (two hexes crossing in front "
+             "of the observer; --targets is ignored).")] = "random",
+    out: Annotated[Path, out_option("Output folder.")] = Path("recordings/crowd"),
+    camera_hz: Annotated[float, typer.Option(help="Camera frame rate (Hz).")] = 10.0,
+    width: Annotated[int, typer.Option(help="Camera image width (px).")] = 640,
+    height: Annotated[int, typer.Option(help="Camera image height (px).")] = 480,
+    workers: Annotated[int, typer.Option(
+        min=1, help="Worker processes (one trial each at a time).")] = 2,
+    rrd: Annotated[bool, typer.Option(
+        help="Write the rerun recording crowd.rrd (boxes labelled with their D-IDs).")] = False,
+    calibration_error: Annotated[bool, typer.Option(
+        help="Camera calibration errors (--no-calibration-error: perfect calibration).")] = True,
+    sensors: Sensors = None,
+    weights: Annotated[Path | None, typer.Option(
+        help="Detector weights (default: the shipped model).")] = None,
+    range_model: Annotated[Path | None, typer.Option(
+        help="Range-from-box model JSON (default: shipped).")] = None,
+) -> None:
+    """Many UAVs in view: IDF1/MOTA/GOSPA of the fused tracks and D-ID mapping accuracy."""
+    from testbed.experiments.crowd import CrowdConfig, run_crowd
+    from testbed.experiments.crowd_scenario import CrowdScenarioConfig
+    from testbed.sensing.suite import load_sensors_config
+
+    check_weights(weights)
+    check_range_model(range_model)
+    scenario = CrowdScenarioConfig(targets=2 if scene == "crossing" else targets,
+                                   duration=duration)
+    cfg = CrowdConfig(trials=trials, seed=seed, scenario=scenario, scene=scene,
+                      camera_hz=camera_hz, width=width, height=height, workers=workers,
+                      record=rrd, sensors=load_sensors_config(sensors),
+                      calibration_error=calibration_error,
+                      weights=None if weights is None else str(weights),
+                      range_model=None if range_model is None else str(range_model))
+    with OutputFolder(out):
+        run_crowd(cfg, out)

@@ -1,0 +1,92 @@
+"""The crowd's rerun recording, ``crowd.rrd``: every detection box labelled with its D-ID.
+
+Through :class:`testbed.io.recorder.Recorder` (one ``sim`` timeline; trial k starts at k·slot s,
+``slot`` = the longest trial rounded up, + 1 s, as the replay's):
+
+- ``world/camera`` with its pinhole and, every few frames, the JPEG; ``…/image/truth``: the
+  true boxes, labelled with the vehicle and its D-ID; ``…/image/mapped``: the detector's boxes,
+  each labelled with the D-ID of the track it updated — green when that track is the one paired
+  with that D-ID's vehicle, red and marked ``✗ (is tNN)`` / ``✗ (no target)`` when it is not,
+  grey for a D-ID not scored at that epoch (its target not yet eligible), ``pNN`` for a track
+  without D-ID, ``—`` for a box no track took;
+- ``world/targets``: the targets' true positions (labelled, coloured by airframe);
+  ``world/tracks``: the mapper's tracks labelled with their D-ID (or P-ID);
+- ``plots/mapping/accuracy``: the epoch's share of eligible targets mapped right.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from testbed.experiments.crowd_metrics import MappingRow
+from testbed.experiments.crowd_trial import CrowdOutcome
+
+RIGHT, WRONG, NONE = (40, 220, 90, 255), (255, 60, 40, 255), (170, 170, 170, 255)
+AIRFRAME_RGBA = {"m300": (200, 200, 210, 255), "zf_f1200": (40, 40, 40, 255)}
+
+
+def box_labels(epoch, rows: dict[str, MappingRow]) -> list[tuple[tuple[float, ...], str, tuple]]:
+    """(box, label, colour) of each detection of ``epoch``; ``rows``: this epoch's mapping rows
+    by D-ID (the eligible targets)."""
+    by_det = {tr.vd_index: tr for tr in epoch.tracks if tr.vd_index is not None}
+    out = []
+    for i, (box, _) in enumerate(epoch.detections):
+        tr = by_det.get(i)
+        if tr is None:
+            out.append((box, "—", NONE))
+        elif tr.d_id is None:
+            out.append((box, f"p{tr.p_id}", NONE))
+        else:
+            row = rows.get(tr.d_id)
+            if row is None or row.holder != tr.p_id:  # not scored at this epoch
+                out.append((box, tr.d_id, NONE))
+            elif row.verdict == "correct":
+                out.append((box, tr.d_id, RIGHT))
+            else:
+                where = f"is {row.on}" if row.on else "no target"
+                out.append((box, f"{tr.d_id} ✗ ({where})", WRONG))
+    return out
+
+
+def write_recording(outcomes: Sequence[CrowdOutcome], scored: Sequence, path: Path,
+                    seed: int) -> Path:
+    """All trials' epochs into one .rrd (module docstring); ``scored``: the trials'
+    :class:`~testbed.experiments.crowd.Scored`, in the same order."""
+    import rerun as rr
+
+    from testbed.io.recorder import Recorder
+
+    slot = math.ceil(max(o.sim_s for o in outcomes)) + 1.0
+    with Recorder(path, recording_id=f"dpi-crowd-seed{seed}") as rec:
+        for o, s in zip(outcomes, scored, strict=True):
+            rows: dict[float, dict[str, MappingRow]] = {}
+            for r in s.mapping:
+                rows.setdefault(r.t, {})[r.d_id] = r
+            colours = [AIRFRAME_RGBA.get(a, NONE) for a in o.airframes]
+            for e in o.epochs:
+                rec.set_time(o.index * slot + e.t)
+                here = rows.get(round(e.t, 6), {})
+                rec.log_camera(e.cam_position, e.cam_rotation, e.K, None, (), [
+                    (b, f"{n} {o.d_ids[o.targets.index(n)]}") for b, n in e.truth_boxes])
+                if e.jpeg is not None:
+                    rec.log_jpeg(e.jpeg)
+                boxes = box_labels(e, here)
+                rec.rec.log("world/camera/image/mapped", rr.Boxes2D(
+                    array=np.array([b for b, _, _ in boxes], float).reshape(-1, 4),
+                    array_format=rr.Box2DFormat.XYXY, labels=[lbl for _, lbl, _ in boxes],
+                    colors=[c for _, _, c in boxes], show_labels=True))
+                rec.rec.log("world/targets", rr.Points3D(
+                    e.positions, labels=[f"{n} {d}" for n, d in zip(o.targets, o.d_ids,
+                                                                    strict=True)],
+                    colors=colours, radii=0.5))
+                rec.log_points("tracks", np.array([tr.position for tr in e.tracks]),
+                               labels=[tr.d_id or f"p{tr.p_id}" for tr in e.tracks],
+                               colour=(80, 160, 255, 255), radius=0.4)
+                if here:
+                    ok = sum(r.verdict == "correct" for r in here.values()) / len(here)
+                    rec.log_scalars({"accuracy": ok}, prefix="plots/mapping")
+    return path

@@ -1,0 +1,120 @@
+"""The crowd's report: the PNGs of a run and its table on the console.
+
+- :func:`plot_accuracy`: the shares of eligible targets correctly, wrongly and not mapped over
+  trial time (``mapping_accuracy.png``);
+- :func:`plot_ranging`: the CDF of the D-ID-mapped tracks' absolute range error
+  (``ranging_cdf.png``);
+- :func:`print_summary`: the headline figures per trial and overall.
+
+Each takes the scored trials (``.mapping``: :class:`~testbed.experiments.crowd_metrics
+.MappingRow` lists) and the summary of :func:`testbed.experiments.crowd.summarise`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from testbed.io import atomic
+
+
+def plot_accuracy(scored: Sequence, summary: dict, path: Path, bin_s: float = 1.0) -> None:
+    """Shares of the eligible targets correctly, wrongly and not mapped, per ``bin_s`` s of trial
+    time, pooled over the trials."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = [r for s in scored for r in s.mapping]
+    fig, ax = plt.subplots(figsize=(7, 4), dpi=120)
+    if rows:
+        t = np.array([r.t for r in rows])
+        b = np.floor(t / bin_s).astype(int)
+        centres = (np.arange(b.max() + 1) + 0.5) * bin_s
+        for verdict, colour in (("correct", "#0072B2"), ("wrong", "#D55E00"),
+                                ("unmapped", "#999999")):
+            hit = np.array([r.verdict == verdict for r in rows], float)
+            n = np.bincount(b, minlength=centres.size)
+            share = np.bincount(b, hit, minlength=centres.size) / np.maximum(n, 1)
+            share[n == 0] = np.nan
+            ax.plot(centres, share, color=colour, marker=".", label=verdict)
+    acc = summary["mapping"]["accuracy"]
+    ax.set_ylim(0, 1.02)
+    ax.set_xlabel("trial time (s)")
+    ax.set_ylabel(f"share of eligible targets (per {bin_s:g} s)")
+    ax.set_title(f"D-ID mapping, {summary['targets']} targets, {summary['trials']} trial(s), "
+                 f"seed {summary['seed']}: accuracy {'—' if acc is None else f'{acc:.3f}'}",
+                 fontsize=9)
+    ax.legend(loc="lower right", fontsize=8)
+    ax.grid(alpha=0.3)
+    atomic.write_figure(fig, path)
+
+
+def plot_ranging(scored: Sequence, summary: dict, path: Path) -> None:
+    """CDF of |range error| of the D-ID-mapped tracks: all, and the correctly mapped ones."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = [r for s in scored for r in s.mapping if r.holder >= 0]
+    fig, ax = plt.subplots(figsize=(7, 4.5), dpi=120)
+    xmax = 1.0
+    for label, keep, colour in (("all D-ID-mapped", lambda r: True, "#D55E00"),
+                                ("correctly mapped", lambda r: r.verdict == "correct",
+                                 "#0072B2")):
+        a = np.sort(np.abs([r.range_est - r.range_true for r in rows if keep(r)]))
+        if a.size:
+            ax.step(a, np.arange(1, a.size + 1) / a.size, where="post", color=colour,
+                    label=f"{label} (p90 {np.percentile(a, 90):.2f} m, n {a.size})")
+            xmax = max(xmax, float(np.percentile(a, 99)))
+    ax.axhline(0.9, color="grey", lw=0.5)
+    ax.set_xlim(0, 1.05 * xmax)  # to the 99th percentile: the tail of wrong holders is long
+    ax.set_ylim(0, 1)
+    ax.set_xlabel("absolute ranging error |r̂ − r| of the track holding the D-ID (m)")
+    ax.set_ylabel("CDF")
+    ax.set_title(f"Ranging error, {summary['targets']} targets, {summary['trials']} trial(s), "
+                 f"seed {summary['seed']}", fontsize=9)
+    ax.legend(loc="lower right", fontsize=8)
+    ax.grid(alpha=0.3)
+    atomic.write_figure(fig, path)
+
+
+def _fmt(v, spec: str = ".3f") -> str:
+    return "—" if v is None else format(v, spec)
+
+
+def print_summary(summary: dict, console) -> None:
+    """A table of the headline figures, per trial and overall."""
+    from rich.table import Table
+
+    mot, mp = summary["mot"], summary["mapping"]
+    table = Table(title=f"crowd: {summary['targets']} targets, {summary['trials']} trial(s), "
+                        f"seed {summary['seed']} ({summary['scene']})")
+    for col in ("trial", "IDF1", "IDSW", "MOTA", "IDF1 (D-ID)", "mapping acc.", "D-ID switches",
+                "GOSPA (m)"):
+        table.add_column(col, justify="right")
+    for idx, pt in summary["per_trial"].items():
+        m = mot["p_id"][f"trial{idx}"]
+        table.add_row(str(idx), _fmt(pt["idf1"]), str(m["num_switches"]), _fmt(m["mota"]),
+                      _fmt(pt["idf1_d_id"]), _fmt(pt["mapping_accuracy"]),
+                      str(pt["did_switches"]), _fmt(pt["gospa_mean_m"], ".2f"))
+    o, od = mot["p_id"]["OVERALL"], mot["d_id"]["OVERALL"]
+    table.add_row("all", _fmt(o["idf1"]), str(o["num_switches"]), _fmt(o["mota"]),
+                  _fmt(od["idf1"]), _fmt(mp["accuracy"]), str(mp["did_switches"]),
+                  _fmt(summary["gospa"]["mean_m"], ".2f"))
+    console.print(table)
+    causes = ", ".join(f"{k} {v}" for k, v in mp["wrong_causes"].items())
+    ttf = mp["time_to_first_correct_s"]
+    rng = mp["range_error_m"]["correct"]
+    console.print(f"wrong mappings by cause: {causes}; unmapped share "
+                  f"{_fmt(mp['unmapped_share'])}; first correct mapping p50 "
+                  f"{_fmt(ttf['p50'], '.2f')} s, never for {mp['targets_never_correct']}/"
+                  f"{mp['targets_eligible']} targets; ranging |error| of correct mappings p90 "
+                  f"{_fmt(rng['p90'], '.2f')} m")
+    fm = summary["frame_ms"]
+    console.print(f"{summary['frames']} frames, per frame: " + ", ".join(
+        f"{k} {_fmt(v, '.1f')} ms" for k, v in fm.items()) + f"; wall {summary['wall_s']:.1f} s")

@@ -1,0 +1,129 @@
+"""The crowd's own stages, run after the replay's shared ones on each
+:class:`~testbed.experiments.replay_epoch.Epoch`: where the gimbal looks next, and what each
+epoch leaves for the metrics.
+
+Pointing rule (:class:`CentroidPointing`): the gimbal looks at the centroid of the crowd as the
+observer hears it — the latest beacon position of every neighbour heard in the last
+``timeout`` s, each moved on to the next frame's time with its beacon velocity. Before any beacon
+it looks at ``start`` (the box's centre). It needs no truth, only what the radio brought, and it
+moves the view smoothly (the centroid of N slowly moving points).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from testbed.experiments.replay_epoch import Epoch
+from testbed.experiments.replay_stages import encode_jpeg
+from testbed.sensing.gimbal import GimbalCamera
+
+
+class CentroidPointing:
+    """Points ``gimbal`` at the heard crowd's centroid for the next frame (module docstring);
+    ``period``: s between frames; ``own``: the observer's D-ID (its own beacons are not heard
+    anyway, but an echo must not pull the view)."""
+
+    def __init__(self, gimbal: GimbalCamera, start: np.ndarray, period: float, own: str,
+                 timeout: float = 3.0):
+        self.gimbal, self.period, self.own, self.timeout = gimbal, float(period), own, timeout
+        self.latest: dict[str, tuple[float, np.ndarray, np.ndarray]] = {}
+        gimbal.point_at(np.asarray(start, float))
+
+    def __call__(self, epoch: Epoch) -> None:
+        for a in epoch.ad_pids:
+            if a.d_id != self.own:
+                self.latest[a.d_id] = (a.t, np.asarray(a.position, float),
+                                       np.asarray(a.velocity, float))
+        t_next = epoch.t + self.period
+        ahead = [p + v * (t_next - t) for t, p, v in self.latest.values()
+                 if epoch.t - t <= self.timeout]
+        if ahead:
+            self.gimbal.point_at(np.mean(ahead, axis=0))
+
+
+@dataclasses.dataclass(frozen=True)
+class TrackRecord:
+    """One mapper track at an epoch: P-ID, D-ID (None: unmapped), position (3,) ENU m, hits,
+    and the detection that updated it at this epoch (its index; None: coasting)."""
+
+    p_id: int
+    d_id: str | None
+    position: np.ndarray
+    hits: int
+    vd_index: int | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class CrowdEpoch:
+    """What one camera epoch leaves for the metrics (world ENU m; targets in trial order).
+
+    ``observer``: the observer's true position; ``own``: its GNSS fix (ranges are measured from
+    it, as in the replay). Per target: ``positions`` (N, 3), ``pixels`` (N, 2) projected centre
+    in the true camera (NaN behind it), ``visible`` (N,) visible fraction (0 without a box),
+    ``in_frame`` (N,) a box or hidden entirely by a nearer target, ``occluded`` (N,) partly or
+    wholly hidden by a nearer target. ``tracks``: the mapper's tracks after the epoch;
+    ``detections``: the detector's boxes (x0, y0, x1, y1) px with class names. For the
+    recording: ``truth_boxes`` (box, vehicle name), the camera pose (``cam_position``,
+    ``cam_rotation`` camera→world in OpenCV axes), ``K`` and, every few frames, ``jpeg``."""
+
+    t: float
+    observer: np.ndarray
+    own: np.ndarray
+    positions: np.ndarray
+    pixels: np.ndarray
+    visible: np.ndarray
+    in_frame: np.ndarray
+    occluded: np.ndarray
+    tracks: tuple[TrackRecord, ...]
+    detections: tuple[tuple[tuple[float, ...], str], ...]
+    truth_boxes: tuple[tuple[tuple[float, ...], str], ...] = ()
+    cam_position: np.ndarray | None = None
+    cam_rotation: np.ndarray | None = None
+    K: np.ndarray | None = None
+    jpeg: bytes | None = None
+
+
+def project(K: np.ndarray, R_wc: np.ndarray, cam: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Pixel (u, v) of each world point (M, 3) through the pinhole (K, camera→world rotation
+    R_wc in OpenCV axes, centre cam); NaN for points behind the camera."""
+    p = (np.asarray(points, float) - cam) @ R_wc
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uv = (p @ K.T)[:, :2] / p[:, 2:3]
+    uv[p[:, 2] <= 0] = np.nan
+    return uv
+
+
+class CrowdRecordStage:
+    """Appends a :class:`CrowdEpoch` of mapper ``mapper``'s tracks to ``log``, with a JPEG of
+    every ``image_every``-th frame (0: none)."""
+
+    def __init__(self, log: list[CrowdEpoch], targets: tuple[str, ...], mapper: str,
+                 image_every: int = 0):
+        self.log, self.targets, self.mapper = log, tuple(targets), mapper
+        self.index = {n: i for i, n in enumerate(self.targets)}
+        self.image_every = int(image_every)
+
+    def __call__(self, epoch: Epoch) -> None:
+        n = len(self.targets)
+        frame = epoch.frame
+        pos = np.array([epoch.states[name].position for name in self.targets]).reshape(n, 3)
+        visible, in_frame, occluded = np.zeros(n), np.zeros(n, bool), np.zeros(n, bool)
+        for b in frame.truth:
+            i = self.index[b.name]
+            visible[i], in_frame[i], occluded[i] = b.visible_fraction, True, bool(b.occluded_by)
+        for name in frame.hidden:
+            in_frame[self.index[name]] = occluded[self.index[name]] = True
+        tracks = tuple(TrackRecord(int(tr.p_id), tr.d_id, np.array(tr.position, float),
+                                   int(tr.hits), tr.vd_index)
+                       for tr in epoch.tracks.get(self.mapper, []))
+        pose = epoch.pose
+        shoot = self.image_every > 0 and len(self.log) % self.image_every == 0
+        self.log.append(CrowdEpoch(
+            epoch.t, epoch.states[epoch.observer].position.copy(), np.array(epoch.own, float),
+            pos, project(frame.K, pose.rotation, pose.position, pos), visible, in_frame,
+            occluded, tracks,
+            tuple((tuple(map(float, d.box)), d.class_name) for d in epoch.detections),
+            tuple((tuple(b.box), b.name) for b in frame.truth), pose.position.copy(),
+            pose.rotation.copy(), frame.K, encode_jpeg(frame.rgb) if shoot else None))

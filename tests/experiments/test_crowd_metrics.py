@@ -1,0 +1,131 @@
+"""The crowd's scores on hand-made epochs: motmetrics wired to the tracks and the truth, the
+truth set's grace, and the mapping verdicts and their causes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from testbed.experiments import crowd_metrics as cm
+from testbed.experiments.crowd_stages import CrowdEpoch, TrackRecord
+
+D_IDS = ("10.0.0.2", "10.0.0.3")
+TARGETS = ("t01", "t02")
+
+
+def epoch(t, positions, tracks, in_frame=(True, True), occluded=(False, False),
+          pixels=((100.0, 100.0), (400.0, 100.0))):
+    """Targets 20 m ahead of an observer at the origin (gate 3 m); ``tracks``: (p_id, d_id,
+    position) triples."""
+    pos = np.asarray(positions, float)
+    return CrowdEpoch(
+        t=t, observer=np.zeros(3), own=np.zeros(3), positions=pos,
+        pixels=np.asarray(pixels, float), visible=np.where(in_frame, 1.0, 0.0),
+        in_frame=np.asarray(in_frame, bool), occluded=np.asarray(occluded, bool),
+        tracks=tuple(TrackRecord(p, d, np.asarray(x, float), 10) for p, d, x in tracks),
+        detections=())
+
+
+A, B = [20.0, -5.0, 0.0], [20.0, 5.0, 0.0]
+
+
+def two_objects_one_switch():
+    """Track 1 follows t01 for 5 epochs, then dies and track 3 takes t01 over; track 2 follows
+    t02 throughout: exactly one identity switch (t01: 1 → 3)."""
+    out = []
+    for k in range(10):
+        first = 1 if k < 5 else 3
+        out.append(epoch(0.1 * k, [A, B], [(first, D_IDS[0], A), (2, D_IDS[1], B)]))
+    return out
+
+
+def test_motmetrics_counts_the_one_switch_and_the_identity_scores():
+    acc = cm.mot_accumulator(two_objects_one_switch(), D_IDS, "p_id")
+    s = cm.mot_summary([acc], ["x"])["x"]
+    assert s["num_switches"] == 1
+    assert (s["num_misses"], s["num_false_positives"], s["num_objects"]) == (0, 0, 20)
+    assert s["mota"] == pytest.approx(1 - 1 / 20)  # 1 − (FN + FP + IDSW) / GT
+    # IDF1: t01 matches one hypothesis for 5 of its 10 frames, t02 all 10: IDTP = 15 of 20
+    assert s["idf1"] == pytest.approx(15 / 20)
+    assert s["motp"] == pytest.approx(0.0)
+
+
+def test_d_id_labels_see_no_switch_when_the_new_track_keeps_the_d_id():
+    acc = cm.mot_accumulator(two_objects_one_switch(), D_IDS, "d_id")
+    s = cm.mot_summary([acc], ["x"])["x"]
+    assert s["num_switches"] == 0 and s["idf1"] == pytest.approx(1.0)
+
+
+def test_a_track_beyond_the_gate_is_a_miss_and_a_false_positive():
+    far = [20.0, -5.0, 3.5]  # 3.5 m from t01; its gate at 20.6 m is max(3, 0.15 · 20.6) = 3.09
+    acc = cm.mot_accumulator([epoch(0.0, [A, B], [(1, None, far), (2, None, B)])], D_IDS)
+    s = cm.mot_summary([acc], ["x"])["x"]
+    assert (s["num_misses"], s["num_false_positives"]) == (1, 1)
+
+
+def test_the_truth_set_keeps_a_target_for_the_grace_after_it_left_the_frame():
+    eps = [epoch(0.1 * k, [A, B], [], in_frame=(True, k < 3)) for k in range(20)]
+    sets = cm.truth_sets(eps)
+    last_frame = 0.2
+    for e, s in zip(eps, sets, strict=True):
+        assert s[0]
+        assert s[1] == (e.t <= last_frame + cm.GRACE_S + 1e-9)
+
+
+def test_mapping_verdicts_and_causes():
+    # 3 s in view; the D-IDs are swapped from 2.5 s on, during an occlusion of t02 at 2.4 s
+    eps = []
+    for k in range(31):
+        t = 0.1 * k
+        swap = t >= 2.5 - 1e-9
+        tracks = [(1, D_IDS[1] if swap else D_IDS[0], A), (2, D_IDS[0] if swap else D_IDS[1], B)]
+        eps.append(epoch(t, [A, B], tracks, occluded=(False, abs(t - 2.4) < 1e-9)))
+    rows = cm.mapping_rows(0, eps, TARGETS, D_IDS, ("m300", "m300"), 640)
+    assert rows[0].t == pytest.approx(cm.SEEN_S)  # eligible after 2 s in view
+    verdict = {(r.t, r.vehicle): (r.verdict, r.cause) for r in rows}
+    assert verdict[(2.4, "t01")] == ("correct", "")
+    assert verdict[(2.5, "t01")] == ("wrong", "occlusion")
+    summary = cm.mapping_summary(rows, [cm.first_entries(eps, TARGETS)])
+    assert summary["counts"] == {"correct": 10, "wrong": 12, "unmapped": 0}
+    assert summary["did_switches"] == 2  # each D-ID moved to the other track once
+    assert summary["time_to_first_correct_s"]["p50"] == pytest.approx(2.0)
+    # without the occlusion, same-looking targets 300 px apart are "other", 30 px "look_alike"
+    far = [epoch(e.t, [A, B], [(tr.p_id, tr.d_id, tr.position) for tr in e.tracks]) for e in eps]
+    assert {r.cause for r in cm.mapping_rows(0, far, TARGETS, D_IDS, ("m300", "m300"), 640)
+            if r.verdict == "wrong"} == {"other"}
+    near = [epoch(e.t, [A, B], [(tr.p_id, tr.d_id, tr.position) for tr in e.tracks],
+                  pixels=((100.0, 100.0), (130.0, 100.0))) for e in eps]
+    assert {r.cause for r in cm.mapping_rows(0, near, TARGETS, D_IDS, ("m300", "m300"), 640)
+            if r.verdict == "wrong"} == {"look_alike"}
+    assert {r.cause for r in cm.mapping_rows(0, near, TARGETS, D_IDS, ("m300", "zf_f1200"), 640)
+            if r.verdict == "wrong"} == {"other"}
+
+
+def test_a_holder_on_no_target_is_clutter_and_no_holder_is_unmapped():
+    ghost = [60.0, 30.0, 0.0]
+    eps = [epoch(0.1 * k, [A, B], [(1, D_IDS[0], ghost)]) for k in range(21)]
+    rows = cm.mapping_rows(0, eps, TARGETS, D_IDS, ("m300", "m300"), 640)
+    assert {(r.vehicle, r.verdict, r.cause) for r in rows} == {("t01", "wrong", "clutter"),
+                                                               ("t02", "unmapped", "")}
+
+
+def test_a_cached_trial_is_resumed_not_flown_again(tmp_path):
+    # a finished trial in the run's cache (as a worker leaves it) is scored, not simulated
+    from rich.console import Console
+
+    from detectors.vd_features import CalibrationError
+    from testbed.experiments.crowd import CrowdCache, CrowdConfig, run_crowd
+    from testbed.experiments.crowd_scenario import CrowdScenarioConfig
+    from testbed.experiments.crowd_trial import STAGES, CrowdOutcome
+
+    cfg = CrowdConfig(trials=1, scenario=CrowdScenarioConfig(targets=2, duration=3.0),
+                      workers=1)
+    eps = [epoch(0.1 * k, [A, B], [(1, D_IDS[0], A), (2, D_IDS[1], B)]) for k in range(31)]
+    done = CrowdOutcome(0, 0, TARGETS, ("m300", "zf_f1200"), D_IDS, eps,
+                        dict.fromkeys(STAGES, 0.0), 3.0, 1.0, CalibrationError(), {}, len(eps))
+    CrowdCache(tmp_path, cfg).save(done)
+    summary = run_crowd(cfg, tmp_path, console=Console(quiet=True))
+    assert summary["resumed_trials"] == [0] and summary["frames"] == 31
+    assert summary["mapping"]["accuracy"] == 1.0 and summary["mapping"]["eligible"] == 22
+    assert summary["mot"]["p_id"]["OVERALL"]["idf1"] == pytest.approx(1.0)
+    assert not (tmp_path / ".partial").exists()
