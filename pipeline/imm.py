@@ -135,7 +135,9 @@ class IMMBank:
     def observe_own(self, t: float, velocity: np.ndarray) -> None:
         """The observer's velocity [m/s] at ``t`` [s] (its navigation solution): the known
         input of the modes that follow the observer. Between samples it is interpolated
-        linearly, after the last one held."""
+        linearly, after the last one held. Kept only when a mode follows the observer."""
+        if not self.modes.followers.any():
+            return
         if self._own_t.size and t <= self._own_t[-1]:
             self._own_v[-1] = velocity
             return
