@@ -30,6 +30,7 @@ whose deviation exceeds the threshold gets a one-line warning on stderr.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import multiprocessing as mp
 import os
@@ -524,20 +525,41 @@ def _raise_interrupt(signum, frame) -> None:
     raise KeyboardInterrupt(f"signal {signum}")
 
 
-class TrialCache:
-    """Finished trials of an unfinished run, under ``out/.partial/<config hash>/``.
+@functools.cache
+def code_digest(roots: tuple[Path, ...] | None = None) -> str:
+    """SHA-256 over the relative paths and bytes of every ``*.py`` under ``roots`` (default: the
+    project's ``pipeline``, ``detectors`` and ``testbed`` packages): what a cached trial was
+    computed with."""
+    import hashlib
 
-    Each trial is pickled atomically when it finishes; a rerun with the same configuration loads
-    them and runs only the rest. The folder is removed once the run's outputs are written.
-    ``outcome``: the class a cached trial must be (a subclass sets its experiment's).
+    from testbed.io.paths import REPO_ROOT
+
+    roots = roots or tuple(REPO_ROOT / d for d in ("pipeline", "detectors", "testbed"))
+    h = hashlib.sha256()
+    for root in roots:
+        for f in sorted(Path(root).rglob("*.py")):
+            h.update(str(f.relative_to(root.parent)).encode())
+            h.update(f.read_bytes())
+    return h.hexdigest()
+
+
+class TrialCache:
+    """Finished trials of an unfinished run, under ``out/.partial/<hash>/``, the hash of the
+    configuration and of the code (``code``, default :func:`code_digest`).
+
+    Each trial is pickled atomically when it finishes; a rerun with the same configuration and the
+    same code loads them and runs only the rest (a trial cached by other code is not mixed in).
+    The folder is removed once the run's outputs are written. ``outcome``: the class a cached
+    trial must be (a subclass sets its experiment's).
     """
 
     outcome: type = TrialOutcome
 
-    def __init__(self, out: Path, cfg: ReplayConfig):
+    def __init__(self, out: Path, cfg: ReplayConfig, code: str | None = None):
         import hashlib
 
-        key = hashlib.sha256(repr(cfg).encode()).hexdigest()[:16]
+        code = code_digest() if code is None else code
+        key = hashlib.sha256((repr(cfg) + code).encode()).hexdigest()[:16]
         self.folder = Path(out) / ".partial" / key
 
     def load(self) -> dict[int, TrialOutcome]:
