@@ -209,7 +209,11 @@ class IMMBank:
 
     @property
     def P(self) -> np.ndarray:
-        return _mixture(self.mu, self._modal(self.inner.x), self._modal(self.inner.P))[1]
+        return self.estimate()[1]
+
+    def estimate(self) -> tuple[np.ndarray, np.ndarray]:
+        """The mixture's ``(x, P)`` of every row, computed once."""
+        return _mixture(self.mu, self._modal(self.inner.x), self._modal(self.inner.P))
 
     def __len__(self) -> int:
         return self.mu.shape[0]

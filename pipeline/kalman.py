@@ -336,6 +336,10 @@ class KalmanBank:
         self.P[idx, 6:9, 6:9] = bv[:, :, None] * np.eye(3)
         self.bias_var[idx] = bv
 
+    def estimate(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(x, P)`` of every row (the bank's own arrays)."""
+        return self.x, self.P
+
     def set_colour_var(self, idx, var) -> None:
         """The range-error stationary variance of rows ``idx``."""
         self.colour_var[np.asarray(idx, np.intp)] = var

@@ -163,7 +163,8 @@ class TrackStore:
         """One :class:`Track` per row; ``vd_index`` (len(self),) is the VD point that updated
         each row this step, −1 for none. Copies: records must not see later steps (the bias
         states are not part of a Track)."""
-        xs, Ps = self.bank.x[:, :6].copy(), self.bank.P[:, :6, :6].copy()
+        x, P = self.bank.estimate()
+        xs, Ps = x[:, :6].copy(), P[:, :6, :6].copy()
         mu = getattr(self.bank, "mu", None)
         mu = None if mu is None else mu.copy()
         return [

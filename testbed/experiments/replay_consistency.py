@@ -28,18 +28,13 @@ import numpy as np
 from scipy.stats import chi2
 
 from testbed.experiments.replay_epoch import Epoch
+from testbed.experiments.replay_estimators import best_track
 from testbed.io import atomic
 
 #: (trial, t, mapper, nees_position, nees_state, nis)
 ConsistencyRow = tuple[int, float, str, float, float, float]
 COLUMNS = ["trial", "t", "mapper", "nees_position", "nees_state", "nis"]
 MEASURES = {"nees_position": 3, "nees_state": 6, "nis": 3}  # column → degrees of freedom
-
-
-def target_track(tracks, d_id: str):
-    """The track holding ``d_id`` with the most hits (None: none holds it)."""
-    held = [tr for tr in tracks if tr.d_id == d_id]
-    return max(held, key=lambda tr: tr.hits) if held else None
 
 
 class ConsistencyStage:
@@ -52,7 +47,7 @@ class ConsistencyStage:
     def __call__(self, epoch: Epoch) -> None:
         truth = epoch.states[epoch.target]
         for name in self.mappers:
-            tr = target_track(epoch.tracks.get(name, ()), self.d_id)
+            tr = best_track(epoch.tracks.get(name, ()), self.d_id)
             if tr is None:
                 continue
             d = np.r_[tr.position - truth.position, tr.velocity - truth.velocity]

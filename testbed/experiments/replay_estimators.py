@@ -62,10 +62,10 @@ def build_estimators(settings: EstimatorSettings) -> list[RangeEstimator]:
     return [cls(settings) for cls in ESTIMATORS.values()]
 
 
-def best_track_range(tracks: Sequence[Track], own: np.ndarray, d_id: str | None = None,
-                     min_hits: int = 1) -> float | None:
-    """Range from ``own`` to the track with the most hits (the first of equals) among those with
-    D-ID ``d_id`` (None: any) and at least ``min_hits`` hits; None if there is none."""
+def best_track(tracks: Sequence[Track], d_id: str | None = None,
+               min_hits: int = 1) -> Track | None:
+    """The track with the most hits (the first of equals) among those with D-ID ``d_id`` (None:
+    any) and at least ``min_hits`` hits; None if there is none."""
     best = None
     for tr in tracks:
         if d_id is not None and tr.d_id != d_id:
@@ -74,6 +74,13 @@ def best_track_range(tracks: Sequence[Track], own: np.ndarray, d_id: str | None 
             continue
         if best is None or tr.hits > best.hits:
             best = tr
+    return best
+
+
+def best_track_range(tracks: Sequence[Track], own: np.ndarray, d_id: str | None = None,
+                     min_hits: int = 1) -> float | None:
+    """Range from ``own`` to :func:`best_track` (None if there is none)."""
+    best = best_track(tracks, d_id, min_hits)
     return None if best is None else float(np.linalg.norm(best.position - own))
 
 

@@ -16,8 +16,8 @@ import numpy as np
 
 from pipeline.mapper_config import MapperConfig
 from pipeline.smoothing import smooth_cv_track
-from testbed.experiments.replay_consistency import target_track
 from testbed.experiments.replay_epoch import Epoch
+from testbed.experiments.replay_estimators import best_track
 
 METHOD = "dpi_smoothed"
 
@@ -43,7 +43,7 @@ class TrackLogStage:
         self.samples, self.d_id, self.mapper = samples, target_d_id, mapper
 
     def __call__(self, epoch: Epoch) -> None:
-        tr = target_track(epoch.tracks.get(self.mapper, ()), self.d_id)
+        tr = best_track(epoch.tracks.get(self.mapper, ()), self.d_id)
         if tr is not None:
             self.samples.append(TrackSample(tr.p_id, epoch.t, tr.x, tr.P, tr.mode_probabilities,
                                             epoch.own.copy(), epoch.truth))
