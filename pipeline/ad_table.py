@@ -9,12 +9,14 @@ import numpy as np
 from .features import ADBatch
 from .pids import ADPID, ObserverState
 
+_NO_COV = np.full((3, 3), np.nan)  # a beacon without velocity
+
 
 class ADTable:
     """Latest beacon per D-ID (``latest``: {D-ID: ADPID}). A beacon not newer than the one held
     is stale and dropped; a D-ID silent for too long is forgotten (:meth:`forget_silent`).
     Each entry's BIM row (time, position, mean position variance, velocity or nan, mean
-    velocity variance) is kept beside it, made once per beacon."""
+    velocity variance, and the two covariances) is kept beside it, made once per beacon."""
 
     def __init__(self):
         self.latest: dict[str, ADPID] = {}
@@ -37,7 +39,8 @@ class ADTable:
             self._rows[b.d_id] = (
                 b.t, b.position, (pc[0, 0] + pc[1, 1] + pc[2, 2]) / 3,
                 b.velocity if has_v else np.full(3, np.nan),
-                (vc[0, 0] + vc[1, 1] + vc[2, 2]) / 3 if has_v else 0.0)
+                (vc[0, 0] + vc[1, 1] + vc[2, 2]) / 3 if has_v else 0.0,
+                pc, vc if has_v else _NO_COV)
             fresh.append(b)
         return fresh, stale
 
@@ -58,11 +61,13 @@ class ADTable:
             e = np.zeros((0, 3))
             return ADBatch(e, np.zeros(0), e, np.zeros(0), [], [], [], [])
         rows = [self._rows[b.d_id] for b in live]
-        tb, pos, pvar, vel, vvar = (np.array(x) for x in zip(*rows, strict=True))
+        tb, pos, pvar, vel, vvar, pcov, vcov = (np.array(x) for x in zip(*rows, strict=True))
         tau = t - tb
         has_v = ~np.isnan(vel[:, 0])
         pos = pos + np.where(has_v, tau, 0.0)[:, None] * np.nan_to_num(vel)
         pvar = pvar + np.where(has_v, tau**2 * vvar, 0.0) + np.trace(observer.position_cov) / 3
+        pcov = (pcov + np.where(has_v, tau**2, 0.0)[:, None, None] * np.nan_to_num(vcov)
+                + observer.position_cov)
         return ADBatch(pos - observer.position, pvar, vel - observer.velocity, vvar,
                        [b.airframe for b in live], [b.colour for b in live],
-                       [b.d_id for b in live], live)
+                       [b.d_id for b in live], live, pcov, vcov)

@@ -52,26 +52,37 @@ class BIMMapper:
             xs[m.rows], Ps[m.rows], _, _ = update(xs[m.rows], Ps[m.rows],
                                                   vd.position[m.rows] + observer.position,
                                                   R[m.rows], store.vd_model)
-        # relative to the measured own position: its white error adds to the variance
+        # relative to the measured own position: its white error adds to the covariance
         return dataclasses.replace(
             vd, position=xs[:, :3] - observer.position,
             position_var=np.trace(Ps[:, :3, :3], axis1=1, axis2=2) / 3
             + np.trace(own_white) / 3,
             velocity=xs[:, 3:6] - observer.velocity,
-            velocity_var=np.trace(Ps[:, 3:6, 3:6], axis1=1, axis2=2) / 3)
+            velocity_var=np.trace(Ps[:, 3:6, 3:6], axis1=1, axis2=2) / 3,
+            position_cov=Ps[:, :3, :3] + own_white, velocity_cov=Ps[:, 3:6, 3:6])
 
     def cost(self, vd: VDBatch, ad: ADBatch) -> np.ndarray:
         """(M, N) cost of every VD/AD pair, inf for a pair outside the position gate."""
         w = feature_weights(self.features.vd_vd(vd), self.config.weight_rule)
         cost = cost_matrix(self.features.vd_ad(vd, ad), w)
         if self.position_gate is not None:
-            d = vd.position[:, None, :] - ad.position[None, :, :]
-            var = vd.position_var[:, None] + ad.position_var[None, :]
-            out = np.einsum("ijk,ijk->ij", d, d) > self.position_gate * var
+            out = self._implausible(vd, ad)
             if out.any():
                 cost = np.where(out, np.inf, cost)
                 self.counters["bim_gated_pairs"] += int(out.sum())
         return cost
+
+    def _implausible(self, vd: VDBatch, ad: ADBatch) -> np.ndarray:
+        """(M, N) bool: pairs outside the χ²₃ position gate, by the mean per-axis variances or
+        (``bim_covariance="full"`` with both covariances at hand) the full ones."""
+        d = vd.position[:, None, :] - ad.position[None, :, :]
+        if self.config.bim_covariance == "full" and vd.position_cov is not None \
+                and ad.position_cov is not None:
+            S = vd.position_cov[:, None] + ad.position_cov[None, :]
+            q = np.einsum("ijk,ijk->ij", d, np.linalg.solve(S, d[..., None])[..., 0])
+            return q > self.position_gate
+        var = vd.position_var[:, None] + ad.position_var[None, :]
+        return np.einsum("ijk,ijk->ij", d, d) > self.position_gate * var
 
     def assign(self, store: TrackStore, vd: VDBatch, ad: ADBatch, track_of: np.ndarray,
                latest: dict[str, ADPID], own_bias_var: np.ndarray) -> None:

@@ -13,6 +13,14 @@ mean. Decided here — each feature is made a vector whose cosine is a similarit
   ``kernel="cosine"`` is the paper-like alternative: the plain cosine of the homogeneous vectors
   ``[a, L]`` and ``[b, L]`` (L = ℓ0; the extra coordinate makes the cosine see range and keeps
   zero vectors defined), mapped into (0, 1] as ``max(cos, δ)``.
+  ``kernel="mahalanobis"`` keeps each measurement's full covariance Σ instead of its mean
+  per-axis variance: ``D(a, b) = exp(−½ (a − b)ᵀ (ℓ0² I + Σ_a + Σ_b)⁻¹ (a − b))``, the
+  likelihood ratio of the difference under "same target" against a zero difference. A camera's
+  position is sharp across the line of sight and loose along it (a box-size range errs by
+  10–20 % where the bearing errs by 0.3°); the isotropic kernel spreads that range variance
+  over all three axes, so a neighbour a few degrees off the bearing at the right range can look
+  more alike than the target itself at a wrong range. Rows without a covariance use
+  ``var · I``.
 * **Categorical features** (wing type, body colour): a label with confidence c among C classes
   is the probability vector ``c·e_label + (1 − c)/C·1``; vectors are non-negative so the cosine
   is in [0, 1]; D = ``max(cos, δ)``. Same label at c = 1 gives 1, different labels give 0 → δ.
@@ -34,7 +42,7 @@ import numpy as np
 from .errors import InputError
 
 D_FLOOR = 1e-3
-KERNELS = ("gaussian", "cosine")
+KERNELS = ("gaussian", "mahalanobis", "cosine")
 
 
 @dataclasses.dataclass
@@ -43,7 +51,9 @@ class VDBatch:
 
     ``position`` (K, 3) [m], ``position_var`` (K,) mean per-axis variance [m²],
     ``velocity`` (K, 3) [m/s] (NaN rows: not measured), ``velocity_var`` (K,),
-    ``wing``/``colour`` label lists with confidences (K,), ``pids`` the records (for extras).
+    ``wing``/``colour`` label lists with confidences (K,), ``pids`` the records (for extras);
+    optionally the full covariances ``position_cov``, ``velocity_cov`` (K, 3, 3) (the
+    ``"mahalanobis"`` kernel reads them).
     """
 
     position: np.ndarray
@@ -55,6 +65,8 @@ class VDBatch:
     colour: list
     colour_conf: np.ndarray
     pids: Sequence = ()
+    position_cov: np.ndarray | None = None
+    velocity_cov: np.ndarray | None = None
 
     def __len__(self) -> int:
         return self.position.shape[0]
@@ -76,6 +88,8 @@ class ADBatch:
     colour: list
     d_ids: list
     pids: Sequence = ()
+    position_cov: np.ndarray | None = None
+    velocity_cov: np.ndarray | None = None
 
     def __len__(self) -> int:
         return self.position.shape[0]
@@ -116,6 +130,62 @@ def gaussian_cosine(a, var_a, b, var_b, l0: float) -> np.ndarray:
     va = np.where(miss_a, 0.0, np.asarray(var_a, float))
     vb = np.where(miss_b, 0.0, np.asarray(var_b, float))
     D = _gaussian_kernel(a0, va, b0, vb, float(l0) ** 2, D_FLOOR)
+    D[miss_a] = 1.0
+    D[:, miss_b] = 1.0
+    return D
+
+
+@numba.njit(cache=True)
+def _mahalanobis_kernel(a, Ca, b, Cb, l0sq, floor):  # pragma: no cover - compiled
+    n, m, d = a.shape[0], b.shape[0], a.shape[1]
+    out = np.empty((n, m))
+    L = np.empty((d, d))
+    z = np.empty(d)
+    for i in range(n):
+        for j in range(m):
+            # Cholesky of S = ℓ0² I + Ca + Cb, then q = |L⁻¹ e|² = eᵀ S⁻¹ e
+            for r in range(d):
+                for c in range(r + 1):
+                    v = Ca[i, r, c] + Cb[j, r, c] + (l0sq if r == c else 0.0)
+                    for k in range(c):
+                        v -= L[r, k] * L[c, k]
+                    L[r, c] = np.sqrt(max(v, 1e-300)) if r == c else v / L[c, c]
+            q = 0.0
+            for r in range(d):
+                v = a[i, r] - b[j, r]
+                for k in range(r):
+                    v -= L[r, k] * z[k]
+                z[r] = v / L[r, r]
+                q += z[r] * z[r]
+            x = 0.5 * q
+            out[i, j] = np.exp(-x) if x < 30.0 else 0.0
+            if out[i, j] < floor:
+                out[i, j] = floor
+    return out
+
+
+def _full_cov(cov, var, k: int, d: int) -> np.ndarray:
+    if cov is None:
+        return np.asarray(var, float)[:, None, None] * np.eye(d)
+    cov = np.asarray(cov, float)
+    if cov.shape != (k, d, d):
+        raise InputError(f"covariances: expected shape {(k, d, d)}, got {cov.shape}")
+    return cov
+
+
+def mahalanobis_cosine(a, cov_a, b, cov_b, l0: float) -> np.ndarray:
+    """``D`` (n, m) = exp(−½ eᵀ (ℓ0² I + Σa_i + Σb_j)⁻¹ e), e = a_i − b_j, for a (n, d),
+    b (m, d) with covariances (n, d, d), (m, d, d) (symmetric, positive semi-definite); NaN rows
+    of a or b (or of their covariances) give D = 1. (A compiled double loop with a Cholesky
+    solve per pair.)"""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    miss_a = np.isnan(a).any(axis=1) | np.isnan(cov_a).any(axis=(1, 2))
+    miss_b = np.isnan(b).any(axis=1) | np.isnan(cov_b).any(axis=(1, 2))
+    a0 = np.ascontiguousarray(np.where(miss_a[:, None], 0.0, a))
+    b0 = np.ascontiguousarray(np.where(miss_b[:, None], 0.0, b))
+    Ca = np.ascontiguousarray(np.where(miss_a[:, None, None], 0.0, cov_a))
+    Cb = np.ascontiguousarray(np.where(miss_b[:, None, None], 0.0, cov_b))
+    D = _mahalanobis_kernel(a0, Ca, b0, Cb, float(l0) ** 2, D_FLOOR)
     D[miss_a] = 1.0
     D[:, miss_b] = 1.0
     return D
@@ -188,7 +258,9 @@ Getter = Callable[[object], tuple[np.ndarray, np.ndarray]]
 class ContinuousFeature:
     """A vector feature; ``vd_get``/``ad_get`` return (values (K, d), per-row variance (K,)).
 
-    ``l0`` [feature unit] is the kernel floor ℓ0 (or L of the homogeneous cosine).
+    ``l0`` [feature unit] is the kernel floor ℓ0 (or L of the homogeneous cosine). The
+    ``"mahalanobis"`` kernel reads each side's covariances (K, d, d) through ``vd_cov`` /
+    ``ad_cov`` (None, or a getter returning None: ``variance · I``).
     """
 
     name: str
@@ -196,6 +268,8 @@ class ContinuousFeature:
     ad_get: Getter
     l0: float
     kernel: str = "gaussian"
+    vd_cov: Callable | None = None
+    ad_cov: Callable | None = None
 
     def __post_init__(self):
         if self.kernel not in KERNELS:
@@ -203,18 +277,26 @@ class ContinuousFeature:
         if not self.l0 > 0:
             raise InputError(f"feature {self.name}: l0 must be > 0, got {self.l0!r}")
 
+    def _side(self, batch, get, get_cov):
+        a, va = get(batch)
+        if self.kernel != "mahalanobis":
+            return a, va
+        return a, _full_cov(None if get_cov is None else get_cov(batch), va, *a.shape)
+
     def _d(self, a, va, b, vb):
         if self.kernel == "gaussian":
             return gaussian_cosine(a, va, b, vb, self.l0)
+        if self.kernel == "mahalanobis":
+            return mahalanobis_cosine(a, va, b, vb, self.l0)
         return homogeneous_cosine(a, b, self.l0)
 
     def vd_vd(self, vd):
-        a, va = self.vd_get(vd)
+        a, va = self._side(vd, self.vd_get, self.vd_cov)
         return self._d(a, va, a, va)
 
     def vd_ad(self, vd, ad):
-        a, va = self.vd_get(vd)
-        b, vb = self.ad_get(ad)
+        a, va = self._side(vd, self.vd_get, self.vd_cov)
+        b, vb = self._side(ad, self.ad_get, self.ad_cov)
         return self._d(a, va, b, vb)
 
 
@@ -243,16 +325,26 @@ class CategoricalFeature:
         return categorical_cosine(p, q)
 
 
+def _position_cov(batch):
+    return batch.position_cov
+
+
+def _velocity_cov(batch):
+    return batch.velocity_cov
+
+
 def relative_position(l0: float = 1.0, kernel: str = "gaussian") -> ContinuousFeature:
     """Relative position [m]. ℓ0 = 1 m (assumption: timing and lever-arm errors not in R)."""
     return ContinuousFeature("relative_position", lambda b: (b.position, b.position_var),
-                             lambda b: (b.position, b.position_var), l0, kernel)
+                             lambda b: (b.position, b.position_var), l0, kernel,
+                             _position_cov, _position_cov)
 
 
 def relative_velocity(l0: float = 0.5, kernel: str = "gaussian") -> ContinuousFeature:
     """Relative velocity [m/s]. ℓ0 = 0.5 m/s (assumption)."""
     return ContinuousFeature("relative_velocity", lambda b: (b.velocity, b.velocity_var),
-                             lambda b: (b.velocity, b.velocity_var), l0, kernel)
+                             lambda b: (b.velocity, b.velocity_var), l0, kernel,
+                             _velocity_cov, _velocity_cov)
 
 
 def wing_type() -> CategoricalFeature:

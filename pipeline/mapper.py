@@ -67,7 +67,8 @@ def _associator(spec):
 class DPIMapper:
     """D-ID ⇄ P-ID mapping for one observer; :meth:`step` once per epoch.
 
-    ``features``: a :class:`FeatureSet` (default: position, velocity, wing type, colour).
+    ``features``: a :class:`FeatureSet` (default: position, velocity, wing type, colour, with
+    the kernel the config's ``bim_covariance`` asks for).
     ``matcher``: ``f(cost, gate=...) -> Matching`` (default :func:`pipeline.bim.bim_match` with the
     config's α, ε). ``associator``: ``"mahalanobis"`` (default), ``"cosine"`` or a callable with
     the :mod:`pipeline.association` signature. ``spoof_detector``: optional
@@ -81,7 +82,8 @@ class DPIMapper:
                  initiator: Initiator | None = None, deleter: Deleter | None = None,
                  spoof_detector=None):
         self.config = c = config or MapperConfig()
-        self.features = features or FeatureSet.default()
+        self.features = features or FeatureSet.default(
+            "mahalanobis" if c.bim_covariance == "full" else "gaussian")
         self.matcher = matcher or (lambda cost, gate=None: bim_match(
             cost, alpha=c.bim_alpha, epsilon=c.bim_epsilon, gate=gate))
         self.associator = _associator(associator)

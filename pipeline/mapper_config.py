@@ -67,6 +67,12 @@ class MapperConfig:
     Fusion*, 2011, §3.2). The similarity alone does not keep such pairs out when the dynamic
     weights give the position feature ~0 weight (the paper's weight rule does so whenever every
     VD P-ID's position differs from all others).
+
+    ``bim_covariance``: how BIM reads a position's (and velocity's) uncertainty — ``"mean"``
+    (default: the mean per-axis variance, an isotropic kernel and gate) or ``"full"`` (the
+    whole covariance: the ``"mahalanobis"`` kernel of :mod:`pipeline.features` for the default
+    position and velocity features, and the gate above as ``Δᵀ(Σ_vd + Σ_ad)⁻¹Δ``). A camera's
+    point is sharp across its line of sight and loose along it; ``"full"`` keeps that shape.
     """
 
     bim_alpha: float = 1.0
@@ -90,8 +96,11 @@ class MapperConfig:
     imm: IMMModes | None = dataclasses.field(default_factory=IMMModes)
     vd_error_tau: float | None = None
     beacon_hz: float = 1.0
+    bim_covariance: str = "mean"
 
     def __post_init__(self):
+        if self.bim_covariance not in ("mean", "full"):
+            raise InputError(f"bim_covariance: 'mean' or 'full', not {self.bim_covariance!r}")
         if self.bim_input not in ("track", "measurement"):
             raise InputError(f"bim_input: 'track' or 'measurement', not {self.bim_input!r}")
         g = self.bim_position_gate

@@ -90,12 +90,13 @@ def vd_batch(pids: Sequence[VDPID], variant: str = "mucm", fold_correlated: bool
             pos[i], R[i] = p.position, p.position_cov
     vel = np.full((k, 3), np.nan)
     vvar = np.zeros(k)
+    vcov = np.full((k, 3, 3), np.nan)
     for i, p in enumerate(pids):
         if p.velocity is not None:
-            vel[i] = p.velocity
+            vel[i], vcov[i] = p.velocity, p.velocity_cov
             vvar[i] = np.trace(p.velocity_cov) / 3
     batch = VDBatch(pos, np.trace(R, axis1=1, axis2=2) / 3, vel, vvar,
                     [p.wing_type for p in pids], np.array([p.wing_confidence for p in pids]),
                     [p.colour for p in pids], np.array([p.colour_confidence for p in pids]),
-                    pids)
+                    pids, R, vcov)
     return batch, R

@@ -35,14 +35,27 @@ def crowd(
         help="Detector weights (default: the shipped model).")] = None,
     range_model: Annotated[Path | None, typer.Option(
         help="Range-from-box model JSON (default: shipped).")] = None,
+    range_estimator: Annotated[str, typer.Option(
+        "--range", help="The camera's range: learned (the shipped range head) or box "
+                        "(from the box size).")] = "learned",
+    colour_confusion: Annotated[str, typer.Option(
+        help="Measured colour confusion JSON that sets the camera's colour confidence "
+             "(default: shipped; 'none': labels taken as certain).")] = "shipped",
 ) -> None:
     """Many UAVs in view: IDF1/MOTA/GOSPA of the fused tracks and D-ID mapping accuracy."""
+    from detectors.colour_confusion import COLOUR_CONFUSION_PATH
     from testbed.experiments.crowd import CrowdConfig, run_crowd
     from testbed.experiments.crowd_scenario import CrowdScenarioConfig
     from testbed.sensing.suite import load_sensors_config
 
     check_weights(weights)
     check_range_model(range_model)
+    confusion = {"shipped": str(COLOUR_CONFUSION_PATH), "none": None}.get(
+        colour_confusion, colour_confusion)
+    if confusion is not None and not Path(confusion).is_file():
+        from detectors.errors import DatasetError
+
+        raise DatasetError(f"--colour-confusion {confusion}: file not found")
     scenario = CrowdScenarioConfig(targets=2 if scene == "crossing" else targets,
                                    duration=duration)
     cfg = CrowdConfig(trials=trials, seed=seed, scenario=scenario, scene=scene,
@@ -50,6 +63,7 @@ def crowd(
                       record=rrd, sensors=load_sensors_config(sensors),
                       calibration_error=calibration_error,
                       weights=None if weights is None else str(weights),
-                      range_model=None if range_model is None else str(range_model))
+                      range_model=None if range_model is None else str(range_model),
+                      range_estimator=range_estimator, colour_confusion=confusion)
     with OutputFolder(out):
         run_crowd(cfg, out)

@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from detectors.colour_confusion import COLOUR_CONFUSION_PATH, ColourConfusion
 from testbed.errors import ConfigError
 from testbed.experiments import crowd_metrics as cm
 from testbed.experiments.crowd_report import plot_accuracy, plot_ranging, print_summary
@@ -44,10 +45,13 @@ from testbed.experiments.replay import (
     calibrate_rssi,
     check_run_options,
 )
+from testbed.experiments.replay_epoch import BOX, LEARNED
+from testbed.experiments.replay_inputs import PALETTE, colour_name
 from testbed.io import atomic
 from testbed.sensing.suite import SensorsConfig
 
 SCENES = ("random", "crossing")
+RANGE_ESTIMATORS = (LEARNED, BOX)
 TRACK_COLUMNS = ["trial", "t", "p_id", "d_id", "x", "y", "z", "hits", "on"]
 GOSPA_COLUMNS = ["trial", "t", "gospa_m", "localisation_m2", "missed", "false", "truths",
                  "tracks"]
@@ -72,9 +76,14 @@ class CrowdConfig:
     calibration_error: bool = True
     weights: str | None = None
     range_model: str | None = None
+    range_estimator: str = "learned"
+    colour_confusion: str | None = str(COLOUR_CONFUSION_PATH)
 
     def __post_init__(self) -> None:
         check_run_options(self)
+        if self.range_estimator not in RANGE_ESTIMATORS:
+            raise ConfigError(f"--range {self.range_estimator!r}: choose one of "
+                              f"{', '.join(RANGE_ESTIMATORS)}")
         if self.scene not in SCENES:
             raise ConfigError(f"--scene {self.scene!r}: choose one of {', '.join(SCENES)}")
         if not self.record_image_hz > 0:
@@ -99,10 +108,13 @@ def settings_of(cfg: CrowdConfig) -> CrowdSettings:
     """What every worker needs; the gimbal first looks at the box's centre."""
     sc = cfg.scenario
     aim = (sc.corner + sc.size / 2) if cfg.scene == "random" else crossing_aim()
+    colour = None if cfg.colour_confusion is None else ColourConfusion.load(
+        cfg.colour_confusion)
     return CrowdSettings(aim=tuple(map(float, aim)), camera_hz=cfg.camera_hz, width=cfg.width,
                          height=cfg.height, sensors=cfg.sensors,
                          calibration_error=cfg.calibration_error, record=cfg.record,
-                         record_image_hz=cfg.record_image_hz)
+                         record_image_hz=cfg.record_image_hz,
+                         range_estimator=cfg.range_estimator, colour=colour)
 
 
 def _work(args) -> CrowdOutcome:
@@ -165,12 +177,31 @@ def summarise(outcomes: list[CrowdOutcome], scored: list[Scored], cfg: CrowdConf
     for o, s in zip(outcomes, scored, strict=True):
         m = cm.mapping_summary(s.mapping, {o.index: s.first_seen})
         per_trial[o.index] = {"mapping_accuracy": m["accuracy"],
+                              "mapping_accuracy_seen": m["accuracy_seen"],
+                              "eligible": m["eligible"], "eligible_seen": m["eligible_seen"],
+                              "correct": m["counts"]["correct"],
+                              "correct_seen": sum(r.seen and r.verdict == "correct"
+                                                  for r in s.mapping),
                               "idf1": mot["p_id"][f"trial{o.index}"]["idf1"],
                               "idf1_d_id": mot["d_id"][f"trial{o.index}"]["idf1"],
                               "did_switches": m["did_switches"],
                               "gospa_mean_m": _mean(r[2] for r in s.gospa)}
+    pt = list(per_trial.values())
+    idf = [mot["p_id"][f"trial{o.index}"] for o in outcomes]
+    ci = {"level": 0.9, "method": "percentile bootstrap over trials (pooled ratios)",
+          "mapping_accuracy": cm.trial_ratio_ci([p["correct"] for p in pt],
+                                                [p["eligible"] for p in pt], seed=cfg.seed),
+          "mapping_accuracy_seen": cm.trial_ratio_ci([p["correct_seen"] for p in pt],
+                                                     [p["eligible_seen"] for p in pt],
+                                                     seed=cfg.seed),
+          "idf1": cm.trial_ratio_ci([2 * m["idtp"] for m in idf],
+                                    [2 * m["idtp"] + m["idfp"] + m["idfn"] for m in idf],
+                                    seed=cfg.seed)}
     return {
         "scene": cfg.scene,
+        "ci": ci,
+        "range_estimator": cfg.range_estimator,
+        "colour_confusion": cfg.colour_confusion,
         "scenario": dataclasses.asdict(cfg.scenario),
         "targets": len(outcomes[0].targets),
         "trials": cfg.trials,
@@ -208,6 +239,7 @@ def write_outputs(outcomes: list[CrowdOutcome], scored: list[Scored], summary: d
                      (r for s in scored for r in s.tracks), "{!r}")
     atomic.write_csv(out / "gospa.csv", GOSPA_COLUMNS,
                      (r for s in scored for r in s.gospa), "{!r}")
+    measured_colour_confusion(outcomes).save(out / "colour_confusion.json")
     plot_accuracy(scored, summary, out / "mapping_accuracy.png")
     plot_ranging(scored, summary, out / "ranging_cdf.png")
     if cfg.record:
@@ -215,6 +247,25 @@ def write_outputs(outcomes: list[CrowdOutcome], scored: list[Scored], summary: d
 
         write_recording(outcomes, scored, out / "crowd.rrd", cfg.seed)
     atomic.write_json(out / "summary.json", summary)
+
+
+def declared_colour(airframe: str) -> str:
+    """The colour name a vehicle of ``airframe`` declares in its beacons."""
+    from testbed.sensing.beacon import colour_to_rgb8
+    from testbed.sim.airframe import load_airframe
+
+    return colour_name(colour_to_rgb8(load_airframe(airframe, check_urdf=False).colour))
+
+
+def measured_colour_confusion(outcomes: list[CrowdOutcome]) -> ColourConfusion:
+    """The camera's colour confusion measured on the trials' detections
+    (:func:`~testbed.experiments.crowd_metrics.colour_pairs`)."""
+    colours = {a: declared_colour(a) for o in outcomes for a in o.airframes}
+    pairs = [p for o in outcomes
+             for p in cm.colour_pairs(o.epochs, [colours[a] for a in o.airframes])]
+    trials = ", ".join(f"{o.seed}/{o.index}" for o in outcomes)
+    return ColourConfusion.from_pairs(pairs, PALETTE, f"crowd trials (seed/index) {trials}: "
+                                      f"{len(pairs)} detections holding one target's centre")
 
 
 def run_crowd(cfg: CrowdConfig, out: Path, console=None) -> dict:

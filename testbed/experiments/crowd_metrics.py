@@ -18,7 +18,13 @@ to the box's far face (75 m → 11 m) and stays below half the crowd's mean spac
   D-IDs (what the EC service reads: a track relabelled from one D-ID to another is a switch).
 - GOSPA per epoch (:mod:`testbed.experiments.crowd_gospa`, c = :data:`GOSPA_C_M`, p = 2, α = 2).
 - Mapping (:func:`mapping_rows`): target d is *eligible* at an epoch when it is in the frame and
-  has been in the truth set without a break for at least :data:`SEEN_S` s. Its mapping is
+  has been in the truth set without a break for at least :data:`SEEN_S` s. It is *seen* (the
+  camera sees it, :func:`seen_flags`) when, besides, the detector has boxed it — a detection
+  box holds the target's projected centre — at this epoch or within the last
+  :data:`GRACE_S` s, and without a gap longer than :data:`GRACE_S` s over the last
+  :data:`SEEN_S` s: a target the detector misses for longer than the tracks coast cannot be
+  mapped from pixels, whatever the mapper does. The accuracy is reported over both sets. Its
+  mapping is
   *correct* when the track holding D-ID d is the one the epoch's optimal assignment (Hungarian,
   within the gate) pairs with d's truth; *wrong* when that track is paired with another target
   or with none; *unmapped* when no track holds d. Mapping accuracy = correct / eligible.
@@ -56,7 +62,7 @@ CAUSES = ("clutter", "occlusion", "look_alike", "other")
 VERDICTS = ("correct", "wrong", "unmapped")
 MAPPING_COLUMNS = ["trial", "t", "vehicle", "d_id", "airframe", "visible", "occluded",
                    "holder", "on", "verdict", "cause", "range_true", "range_est",
-                   "holder_distance"]
+                   "holder_distance", "seen"]
 _EPS = 1e-9
 
 
@@ -116,8 +122,10 @@ def mot_accumulator(epochs: Sequence[CrowdEpoch], d_ids: Sequence[str], label: s
     return acc
 
 
-MOT_METRICS = ("idf1", "idp", "idr", "num_switches", "mota", "motp", "num_false_positives",
-               "num_misses", "num_objects", "mostly_tracked", "num_unique_objects")
+_COUNTS = ("num_", "mostly", "idtp", "idfp", "idfn")
+MOT_METRICS = ("idf1", "idp", "idr", "idtp", "idfp", "idfn", "num_switches", "mota", "motp",
+               "num_false_positives", "num_misses", "num_objects", "mostly_tracked",
+               "num_unique_objects")
 
 
 def mot_summary(accumulators: Sequence, names: Sequence[str]) -> dict[str, dict]:
@@ -131,7 +139,7 @@ def mot_summary(accumulators: Sequence, names: Sequence[str]) -> dict[str, dict]
     out = {}
     for name, row in df.iterrows():
         out[str(name)] = {k: (None if not np.isfinite(float(row[k])) else
-                              (int(row[k]) if k.startswith(("num_", "mostly")) else
+                              (int(row[k]) if k.startswith(_COUNTS) else
                                float(row[k]))) for k in MOT_METRICS}
     return out
 
@@ -156,6 +164,7 @@ class MappingRow:
     range_true: float
     range_est: float
     holder_distance: float = float("nan")
+    seen: bool = True
 
     def cells(self) -> list:
         return [getattr(self, f.name) for f in dataclasses.fields(self)]
@@ -183,12 +192,58 @@ def _cause(epochs: Sequence[CrowdEpoch], k: int, d: int, on: int | None,
     return "other"
 
 
+def centres_in_boxes(e: CrowdEpoch) -> np.ndarray:
+    """(detections, targets) bool: which detection boxes of epoch ``e`` hold which targets'
+    projected centres."""
+    boxes = np.array([d[0] for d in e.detections], float).reshape(-1, 4)
+    u, v = e.pixels[:, 0], e.pixels[:, 1]
+    with np.errstate(invalid="ignore"):
+        return ((boxes[:, 0:1] <= u) & (u <= boxes[:, 2:3]) & (boxes[:, 1:2] <= v)
+                & (v <= boxes[:, 3:4]))
+
+
+def boxed(e: CrowdEpoch) -> np.ndarray:
+    """Which targets (N,) bool a detection box of epoch ``e`` holds the projected centre of."""
+    return centres_in_boxes(e).any(axis=0)
+
+
+def colour_pairs(epochs: Sequence[CrowdEpoch], declared: Sequence[str]) -> list[tuple[str, str]]:
+    """(declared, measured) colour of every detection that holds exactly one target's projected
+    centre (a merged box says nothing about either colour); ``declared`` per target."""
+    pairs = []
+    for e in epochs:
+        inside = centres_in_boxes(e)
+        for i in np.flatnonzero(inside.sum(axis=1) == 1):
+            if i < len(e.colours):
+                pairs.append((declared[int(np.flatnonzero(inside[i])[0])], e.colours[i]))
+    return pairs
+
+
+def seen_flags(epochs: Sequence[CrowdEpoch]) -> list[np.ndarray]:
+    """Per epoch, which targets (N,) bool the camera sees (module docstring): boxed within the
+    last :data:`GRACE_S` s, and boxed without a gap longer than that for :data:`SEEN_S` s."""
+    out, last, since = [], None, None
+    for e in epochs:
+        hit = boxed(e)
+        if last is None:
+            last = np.full(len(hit), -np.inf)
+            since = np.full(len(hit), np.nan)
+        gap = e.t - last
+        since = np.where(hit & ((gap > GRACE_S + _EPS) | np.isnan(since)), e.t, since)
+        last = np.where(hit, e.t, last)
+        fresh = e.t - last <= GRACE_S + _EPS
+        since = np.where(fresh, since, np.nan)
+        out.append(fresh & (e.t - since >= SEEN_S - _EPS))
+    return out
+
+
 def mapping_rows(trial: int, epochs: Sequence[CrowdEpoch], targets: Sequence[str],
                  d_ids: Sequence[str], airframes: Sequence[str], width: int
                  ) -> list[MappingRow]:
     """The eligible (epoch, target) pairs of a trial with their verdicts (module docstring)."""
     rows = []
     run_start = np.full(len(targets), np.nan)
+    seen = seen_flags(epochs)
     for k, (e, gt) in enumerate(zip(epochs, truth_sets(epochs), strict=True)):
         run_start = np.where(gt, np.where(np.isnan(run_start), e.t, run_start), np.nan)
         eligible = np.flatnonzero(e.in_frame & (e.t - run_start >= SEEN_S - _EPS))
@@ -210,7 +265,7 @@ def mapping_rows(trial: int, epochs: Sequence[CrowdEpoch], targets: Sequence[str
                                    float(e.visible[d]), bool(e.occluded[d]),
                                    -1 if h is None else e.tracks[h].p_id,
                                    "" if on is None else targets[on], verdict, cause, true_r,
-                                   est, dist))
+                                   est, dist, bool(seen[k][d])))
     return rows
 
 
@@ -247,9 +302,13 @@ def mapping_summary(rows: Sequence[MappingRow], first_seen: Sequence[dict[str, f
     never = len(last) - len(first_ok)
     err = np.array([r.range_est - r.range_true for r in rows if r.holder >= 0])
     ok_err = np.array([r.range_est - r.range_true for r in rows if r.verdict == "correct"])
+    n_seen = sum(r.seen for r in rows)
     return {
         "eligible": n,
         "accuracy": counts["correct"] / n if n else None,
+        "eligible_seen": n_seen,
+        "accuracy_seen": (sum(r.seen and r.verdict == "correct" for r in rows) / n_seen
+                          if n_seen else None),
         "wrong_share": counts["wrong"] / n if n else None,
         "unmapped_share": counts["unmapped"] / n if n else None,
         "counts": counts,
@@ -261,6 +320,23 @@ def mapping_summary(rows: Sequence[MappingRow], first_seen: Sequence[dict[str, f
         "time_to_first_correct_s": _quantiles(np.array(delays)),
         "range_error_m": {"all_mapped": method_stats(err), "correct": method_stats(ok_err)},
     }
+
+
+def trial_ratio_ci(num: Sequence[float], den: Sequence[float], level: float = 0.9,
+                   seed: int = 0, resamples: int = 4000) -> list[float] | None:
+    """Percentile bootstrap CI of the pooled ratio Σnum / Σden over trials, the trials
+    resampled whole (each trial is one independent draw of paths and noise; the epochs within a
+    trial are not independent). None with fewer than 2 trials or nothing to pool."""
+    from scipy.stats import bootstrap
+
+    num, den = np.asarray(num, float), np.asarray(den, float)
+    if num.size < 2 or not den.sum() > 0:
+        return None
+    res = bootstrap((num, den), lambda a, b: a.sum() / b.sum() if b.sum() > 0 else np.nan,
+                    paired=True, vectorized=False, confidence_level=level, n_resamples=resamples,
+                    method="percentile", random_state=np.random.default_rng(seed))
+    lo, hi = res.confidence_interval
+    return [float(lo), float(hi)]
 
 
 def _quantiles(x: np.ndarray) -> dict:

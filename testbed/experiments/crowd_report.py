@@ -94,19 +94,25 @@ def print_summary(summary: dict, console) -> None:
     mot, mp = summary["mot"], summary["mapping"]
     table = Table(title=f"crowd: {summary['targets']} targets, {summary['trials']} trial(s), "
                         f"seed {summary['seed']} ({summary['scene']})")
-    for col in ("trial", "IDF1", "IDSW", "MOTA", "IDF1 (D-ID)", "mapping acc.", "D-ID switches",
-                "GOSPA (m)"):
+    for col in ("trial", "IDF1", "IDSW", "MOTA", "IDF1 (D-ID)", "mapping acc.",
+                "acc. (seen)", "D-ID switches", "GOSPA (m)"):
         table.add_column(col, justify="right")
     for idx, pt in summary["per_trial"].items():
         m = mot["p_id"][f"trial{idx}"]
         table.add_row(str(idx), _fmt(pt["idf1"]), str(m["num_switches"]), _fmt(m["mota"]),
                       _fmt(pt["idf1_d_id"]), _fmt(pt["mapping_accuracy"]),
-                      str(pt["did_switches"]), _fmt(pt["gospa_mean_m"], ".2f"))
+                      _fmt(pt["mapping_accuracy_seen"]), str(pt["did_switches"]),
+                      _fmt(pt["gospa_mean_m"], ".2f"))
     o, od = mot["p_id"]["OVERALL"], mot["d_id"]["OVERALL"]
     table.add_row("all", _fmt(o["idf1"]), str(o["num_switches"]), _fmt(o["mota"]),
-                  _fmt(od["idf1"]), _fmt(mp["accuracy"]), str(mp["did_switches"]),
-                  _fmt(summary["gospa"]["mean_m"], ".2f"))
+                  _fmt(od["idf1"]), _fmt(mp["accuracy"]), _fmt(mp["accuracy_seen"]),
+                  str(mp["did_switches"]), _fmt(summary["gospa"]["mean_m"], ".2f"))
     console.print(table)
+    ci = summary.get("ci", {})
+    if ci.get("mapping_accuracy") is not None:
+        console.print("90 % CI over trials: " + "; ".join(
+            f"{k} [{v[0]:.3f}, {v[1]:.3f}]" for k, v in ci.items()
+            if isinstance(v, list)))
     causes = ", ".join(f"{k} {v}" for k, v in mp["wrong_causes"].items())
     ttf = mp["time_to_first_correct_s"]
     rng = mp["range_error_m"]["correct"]

@@ -66,7 +66,8 @@ class CrowdEpoch:
     wholly hidden by a nearer target. ``tracks``: the mapper's tracks after the epoch;
     ``detections``: the detector's boxes (x0, y0, x1, y1) px with class names. For the
     recording: ``truth_boxes`` (box, vehicle name), the camera pose (``cam_position``,
-    ``cam_rotation`` camera→world in OpenCV axes), ``K`` and, every few frames, ``jpeg``."""
+    ``cam_rotation`` camera→world in OpenCV axes), ``K`` and, every few frames, ``jpeg``.
+    ``colours``: the camera's colour label of each detection (detection order)."""
 
     t: float
     observer: np.ndarray
@@ -83,6 +84,7 @@ class CrowdEpoch:
     cam_rotation: np.ndarray | None = None
     K: np.ndarray | None = None
     jpeg: bytes | None = None
+    colours: tuple[str, ...] = ()
 
 
 def project(K: np.ndarray, R_wc: np.ndarray, cam: np.ndarray, points: np.ndarray) -> np.ndarray:
@@ -97,11 +99,13 @@ def project(K: np.ndarray, R_wc: np.ndarray, cam: np.ndarray, points: np.ndarray
 
 class CrowdRecordStage:
     """Appends a :class:`CrowdEpoch` of mapper ``mapper``'s tracks to ``log``, with a JPEG of
-    every ``image_every``-th frame (0: none)."""
+    every ``image_every``-th frame (0: none); the colour labels are those of the camera's VD
+    P-IDs of range model ``camera``."""
 
     def __init__(self, log: list[CrowdEpoch], targets: tuple[str, ...], mapper: str,
-                 image_every: int = 0):
+                 image_every: int = 0, camera: str = "box"):
         self.log, self.targets, self.mapper = log, tuple(targets), mapper
+        self.camera = camera
         self.index = {n: i for i, n in enumerate(self.targets)}
         self.image_every = int(image_every)
 
@@ -126,4 +130,5 @@ class CrowdRecordStage:
             occluded, tracks,
             tuple((tuple(map(float, d.box)), d.class_name) for d in epoch.detections),
             tuple((tuple(b.box), b.name) for b in frame.truth), pose.position.copy(),
-            pose.rotation.copy(), frame.K, encode_jpeg(frame.rgb) if shoot else None))
+            pose.rotation.copy(), frame.K, encode_jpeg(frame.rgb) if shoot else None,
+            tuple(p.colour for p in epoch.vd_pids.get(self.camera, ()))))

@@ -24,14 +24,17 @@ from collections.abc import Callable
 
 import numpy as np
 
+from detectors.colour_confusion import ColourConfusion
 from detectors.vd_features import CalibrationError, CalibrationSigma, RangeModel
 from detectors.yolo.infer import UavDetector
 from pipeline.mapper import DPIMapper
+from pipeline.mapper_config import MapperConfig
+from testbed.errors import ConfigError
 from testbed.experiments.clock import EpochClock
 from testbed.experiments.crowd_scenario import CrowdTrial
 from testbed.experiments.crowd_stages import CentroidPointing, CrowdEpoch, CrowdRecordStage
 from testbed.experiments.flight import disable_vehicle_contacts
-from testbed.experiments.replay_epoch import BOX
+from testbed.experiments.replay_epoch import LEARNED
 from testbed.experiments.replay_stages import (
     DetectStage,
     FeatureStage,
@@ -70,6 +73,16 @@ class CrowdSettings:
     origin: GeodeticOrigin | None = None  # the world's geodetic origin (None: the default)
     record: bool = False  # keep JPEGs of the frames for the recording
     record_image_hz: float = 2.0
+    range_estimator: str = LEARNED  # the camera's range: "learned" (the range head) or "box"
+    colour: ColourConfusion | None = None  # the camera colour label's measured confusion
+    mapper: MapperConfig = dataclasses.field(default_factory=lambda: crowd_mapper_config())
+
+
+def crowd_mapper_config() -> MapperConfig:
+    """The observer's mapper with many neighbours in view: BIM reads the full covariances (a
+    camera point is sharp across the line of sight, loose along it) and keeps pairs outside
+    the χ²₃ position gate of probability 0.9999 (the beacon fusion gate's) out of BIM."""
+    return MapperConfig(bim_position_gate=0.9999, bim_covariance="full")
 
 
 @dataclasses.dataclass
@@ -136,20 +149,24 @@ def run_crowd_trial(trial: CrowdTrial, settings: CrowdSettings, rssi_fit: RssiFi
                               settings.width, settings.height, seed=world.seed)
         cal = (CalibrationError.draw(np.random.default_rng([world.seed, 7]), settings.calibration)
                if settings.calibration_error else CalibrationError())
-        mapper = DPIMapper()
-        features = FeatureStage({BOX: range_model.box_only()}, cal, settings.calibration,
+        mapper = DPIMapper(settings.mapper)
+        key = settings.range_estimator
+        if key == LEARNED and range_model.head is None:
+            raise ConfigError("--range learned: the range model has no learned head")
+        model = range_model if key == LEARNED else range_model.box_only()
+        features = FeatureStage({key: model}, cal, settings.calibration,
                                 np.asarray(gimbal.config.mount_offset, float), settings.sensors,
-                                world.config.origin, rssi_fit)
+                                world.config.origin, rssi_fit, settings.colour)
         period = 1.0 / settings.camera_hz
         image_every = (max(1, round(settings.camera_hz / settings.record_image_hz))
                        if settings.record else 0)
         log: list[CrowdEpoch] = []
         stages = [("render", RenderStage(gimbal, camera, targets)),
                   ("detect", DetectStage(detector)), ("pipeline", features),
-                  ("pipeline", MapperStage([MapperFeed(MAPPER, mapper, BOX, False)])),
+                  ("pipeline", MapperStage([MapperFeed(MAPPER, mapper, key, False)])),
                   ("pipeline", CentroidPointing(gimbal, np.asarray(settings.aim, float), period,
                                                 trial.d_ids[trial.observer])),
-                  ("pipeline", CrowdRecordStage(log, targets, MAPPER, image_every))]
+                  ("pipeline", CrowdRecordStage(log, targets, MAPPER, image_every, key))]
         pipeline = ObserverPipeline(trial.observer, None, stages)
         timer = StageTimer(stage)
         last_t = [0.0]

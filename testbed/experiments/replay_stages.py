@@ -17,6 +17,7 @@ from collections.abc import Callable, Mapping, Sequence
 import cv2
 import numpy as np
 
+from detectors.colour_confusion import ColourConfusion
 from detectors.vd_features import CalibrationError, CalibrationSigma, RangeModel, vd_features
 from detectors.yolo.infer import UavDetector
 from pipeline.mapper import DPIMapper
@@ -88,18 +89,22 @@ class DetectStage:
 
 
 def camera_vdpids(dets, frame, K, R_wc, model: RangeModel, cal: CalibrationError,
-                  sigma: CalibrationSigma, t: float) -> tuple[list[VDPID], list]:
-    """VD P-IDs (source ``"camera"``) and their features of detections ``dets`` in ``frame``."""
+                  sigma: CalibrationSigma, t: float, colour: ColourConfusion | None = None
+                  ) -> tuple[list[VDPID], list]:
+    """VD P-IDs (source ``"camera"``) and their features of detections ``dets`` in ``frame``;
+    the colour label's confidence from the measured confusion ``colour`` (None: 1)."""
     pids, feats = [], []
     for det in dets:
         f = vd_features(det, frame, K, R_wc, model, calibration=cal, sigma=sigma)
         feats.append(f)
+        name = colour_name(np.asarray(f.colour_rgb) * 255.0)
         pids.append(VDPID(
             t=t, polar=PolarMeasurement(f.range_m, f.azimuth, f.elevation, f.sigma_range_white,
                                         f.sigma_azimuth, f.sigma_elevation,
                                         range_bias_sigma=f.range_bias_sigma),
             wing_type=f.class_name, wing_confidence=float(np.clip(det.score, 0.0, 1.0)),
-            colour=colour_name(np.asarray(f.colour_rgb) * 255.0), source="camera"))
+            colour=name, colour_confidence=1.0 if colour is None else colour.confidence(name),
+            source="camera"))
     return pids, feats
 
 
@@ -110,7 +115,8 @@ class FeatureStage:
     beacon AD P-IDs with RSSI ranges, radar VD P-IDs.
 
     The camera's observer state is at its optical centre (the fix + the gimbal mount offset
-    ``mount`` rotated by the attitude), the radar's at the fix."""
+    ``mount`` rotated by the attitude), the radar's at the fix. ``colour``: the measured colour
+    confusion that sets the camera's colour confidence (None: labels taken as certain)."""
 
     range_models: Mapping[str, RangeModel]
     cal: CalibrationError
@@ -119,6 +125,7 @@ class FeatureStage:
     sensors: SensorsConfig
     origin: GeodeticOrigin
     rssi_fit: RssiFit
+    colour: ColourConfusion | None = None
 
     def __call__(self, epoch: Epoch) -> None:
         obs, own_state, t = epoch.obs, epoch.states[epoch.observer], epoch.t
@@ -133,7 +140,7 @@ class FeatureStage:
         for key, model in self.range_models.items():
             epoch.vd_pids[key], epoch.vd_features[key] = camera_vdpids(
                 epoch.detections, frame.rgb, frame.K, epoch.pose.rotation, model, self.cal,
-                self.sigma, t)
+                self.sigma, t, self.colour)
         rx = [r for r in obs.beacons if r.receiver == epoch.observer]
         epoch.ad_pids = [beacon_adpid(r, self.origin, self.sensors.gnss, self.rssi_fit)
                          for r in rx]

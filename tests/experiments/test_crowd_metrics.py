@@ -129,3 +129,51 @@ def test_a_cached_trial_is_resumed_not_flown_again(tmp_path):
     assert summary["mapping"]["accuracy"] == 1.0 and summary["mapping"]["eligible"] == 22
     assert summary["mot"]["p_id"]["OVERALL"]["idf1"] == pytest.approx(1.0)
     assert not (tmp_path / ".partial").exists()
+
+
+def _boxed_epoch(t, boxes, colours=()):
+    """Targets at pixels (100, 100) and (400, 100); ``boxes`` (x0, y0, x1, y1)."""
+    e = epoch(t, [A, B], [])
+    import dataclasses
+
+    return dataclasses.replace(e, detections=tuple((tuple(b), "hexacopter") for b in boxes),
+                               colours=tuple(colours))
+
+
+def test_seen_needs_boxes_for_two_seconds_with_gaps_no_longer_than_the_coast():
+    """t01 boxed every 0.1 s except a 0.8 s gap (shorter than the 1 s grace): seen from 2 s on.
+    t02 boxed until 0.9 s, then a 1.6 s gap, then boxed again: its count restarts."""
+    box1, box2 = (90, 90, 110, 110), (390, 90, 410, 110)
+    epochs = []
+    for k in range(41):
+        t = round(0.1 * k, 6)
+        boxes = [] if 0.5 < t < 1.35 else [box1]
+        if t <= 0.9 or t >= 2.5:
+            boxes.append(box2)
+        epochs.append(_boxed_epoch(t, boxes))
+    seen = np.array(cm.seen_flags(epochs))
+    t = np.array([e.t for e in epochs])
+    np.testing.assert_array_equal(seen[:, 0], t >= 2.0 - 1e-9)
+    np.testing.assert_array_equal(seen[:, 1], t >= 4.5 - 1e-9)
+
+
+def test_colour_pairs_skip_merged_boxes():
+    merged = (90, 90, 410, 110)
+    epochs = [_boxed_epoch(0.0, [(90, 90, 110, 110), (390, 90, 410, 110)], ("black", "grey")),
+              _boxed_epoch(0.1, [merged], ("black",))]
+    assert cm.colour_pairs(epochs, ["grey", "grey"]) == [("grey", "black"), ("grey", "grey")]
+
+
+def test_trial_bootstrap_ci_of_a_pooled_ratio():
+    """Identical trials: the interval is the ratio itself. Binomial trials with p = 0.8: the
+    90 % interval over 20 trials holds the pooled ratio and is about ±1.645·√(p(1−p)/Σn) wide
+    (the normal approximation; 30 % slack for the bootstrap's own spread at 20 trials)."""
+    assert cm.trial_ratio_ci([8, 8, 8], [10, 10, 10]) == pytest.approx([0.8, 0.8])
+    assert cm.trial_ratio_ci([8], [10]) is None
+    rng = np.random.default_rng(1)
+    n = np.full(20, 200)
+    k = rng.binomial(n, 0.8)
+    lo, hi = cm.trial_ratio_ci(k, n, seed=2)
+    half = 1.645 * np.sqrt(0.8 * 0.2 / n.sum())
+    assert lo < k.sum() / n.sum() < hi
+    assert (hi - lo) / 2 == pytest.approx(half, rel=0.3)

@@ -69,3 +69,32 @@ def test_default_is_no_gate_and_bad_values_are_refused():
     for bad in (0.0, 1.0, -0.1, "0.9", float("nan")):
         with pytest.raises(InputError, match="bim_position_gate"):
             mp.MapperConfig(bim_position_gate=bad)
+
+
+def test_full_covariance_gate_is_the_chi2_test_of_the_difference():
+    """``bim_covariance="full"``: a pair is out when Δᵀ(Σ_vd + Σ_ad)⁻¹Δ > χ²₃⁻¹(p), checked
+    pair by pair with numpy's inverse against BIMMapper's batched solve."""
+    from pipeline.bim_mapping import BIMMapper
+    from pipeline.features import ADBatch, FeatureSet, VDBatch
+
+    rng = np.random.default_rng(5)
+    cfg = mp.MapperConfig(bim_position_gate=0.99, bim_covariance="full")
+    bim = BIMMapper(cfg, FeatureSet.default("mahalanobis"), None, {"bim_gated_pairs": 0})
+    A = rng.normal(size=(4, 3, 3))
+    Cv = A @ A.transpose(0, 2, 1) + 0.5 * np.eye(3)
+    Ca = np.stack([GNSS] * 5)
+    pv, pa = rng.normal(0, 4, (4, 3)), rng.normal(0, 4, (5, 3))
+    vd = VDBatch(pv, np.trace(Cv, axis1=1, axis2=2) / 3, np.full((4, 3), np.nan), np.zeros(4),
+                 [None] * 4, np.ones(4), [None] * 4, np.ones(4), position_cov=Cv)
+    ad = ADBatch(pa, np.full(5, np.trace(GNSS) / 3), np.full((5, 3), np.nan), np.zeros(5),
+                 [None] * 5, [None] * 5, [str(j) for j in range(5)], position_cov=Ca)
+    out = bim._implausible(vd, ad)
+    want = np.array([[(pv[i] - pa[j]) @ np.linalg.inv(Cv[i] + Ca[j]) @ (pv[i] - pa[j])
+                      > chi2.ppf(0.99, 3) for j in range(5)] for i in range(4)])
+    np.testing.assert_array_equal(out, want)
+    assert 0 < want.sum() < want.size  # both outcomes occur in this draw
+
+
+def test_bim_covariance_is_checked():
+    with pytest.raises(InputError, match="bim_covariance"):
+        mp.MapperConfig(bim_covariance="diagonal")
