@@ -38,8 +38,10 @@ Duration = Annotated[float, typer.Option(help="Seconds of EC traffic per run.")]
 VdCoverage = Annotated[str, typer.Option(
     help="VD coverage: ring (cameras' ±27.9° elevation band) or sphere (every direction).")]
 DetectorEval = Annotated[Path | None, typer.Option(
-    exists=True, dir_okay=False, help="detector_eval.json whose camera recall, false positives "
-    "and errors replace the assumed defaults.")]
+    "--detector-eval", "--vd-profile",
+    exists=True, dir_okay=False, help="detector_eval.json (dpi-testbed detector eval) or "
+    "vd_profile.json (dpi-testbed crowd) whose camera recall, false positives and errors "
+    "replace the assumed defaults.")]
 SelectProbability = Annotated[str, typer.Option(
     help="DPI addresses a track when P(intended receiver) under its estimate is at least this "
          "(0.1: a miss costs 9 disturbances), or 'mean': when its mean satisfies the rule (the "

@@ -240,6 +240,7 @@ def write_outputs(outcomes: list[CrowdOutcome], scored: list[Scored], summary: d
     atomic.write_csv(out / "gospa.csv", GOSPA_COLUMNS,
                      (r for s in scored for r in s.gospa), "{!r}")
     measured_colour_confusion(outcomes).save(out / "colour_confusion.json")
+    atomic.write_json(out / "vd_profile.json", sensing_profile(outcomes, cfg))
     plot_accuracy(scored, summary, out / "mapping_accuracy.png")
     plot_ranging(scored, summary, out / "ranging_cdf.png")
     if cfg.record:
@@ -266,6 +267,21 @@ def measured_colour_confusion(outcomes: list[CrowdOutcome]) -> ColourConfusion:
     trials = ", ".join(f"{o.seed}/{o.index}" for o in outcomes)
     return ColourConfusion.from_pairs(pairs, PALETTE, f"crowd trials (seed/index) {trials}: "
                                       f"{len(pairs)} detections holding one target's centre")
+
+
+def sensing_profile(outcomes: list[CrowdOutcome], cfg: CrowdConfig) -> dict:
+    """The camera's sensing profile measured on the trials
+    (:func:`~testbed.experiments.crowd_profile.measure_profile`)."""
+    from testbed.experiments.crowd_profile import measure_profile
+    from testbed.sim.airframe import load_airframe
+
+    names = {a for o in outcomes for a in o.airframes}
+    kinds = {a: load_airframe(a, check_urdf=False).kind for a in names}
+    profile = measure_profile(outcomes, kinds, {a: declared_colour(a) for a in names},
+                              cfg.camera_hz, cfg.seed)
+    profile["command"] = (f"dpi-testbed crowd --targets {len(outcomes[0].targets)} --trials "
+                          f"{cfg.trials} --seed {cfg.seed} --duration {cfg.scenario.duration:g}")
+    return profile
 
 
 def run_crowd(cfg: CrowdConfig, out: Path, console=None) -> dict:

@@ -326,12 +326,16 @@ def trial_ratio_ci(num: Sequence[float], den: Sequence[float], level: float = 0.
                    seed: int = 0, resamples: int = 4000) -> list[float] | None:
     """Percentile bootstrap CI of the pooled ratio Σnum / Σden over trials, the trials
     resampled whole (each trial is one independent draw of paths and noise; the epochs within a
-    trial are not independent). None with fewer than 2 trials or nothing to pool."""
+    trial are not independent); trials with nothing to pool (den 0) are left out. None with
+    fewer than 2 such trials."""
     from scipy.stats import bootstrap
 
     num, den = np.asarray(num, float), np.asarray(den, float)
-    if num.size < 2 or not den.sum() > 0:
+    num, den = num[den > 0], den[den > 0]
+    if num.size < 2:
         return None
+    if np.ptp(num / den) == 0:  # every trial gives the same ratio: no spread to resample
+        return [float(num[0] / den[0])] * 2
     res = bootstrap((num, den), lambda a, b: a.sum() / b.sum() if b.sum() > 0 else np.nan,
                     paired=True, vectorized=False, confidence_level=level, n_resamples=resamples,
                     method="percentile", random_state=np.random.default_rng(seed))

@@ -67,7 +67,8 @@ class CrowdEpoch:
     ``detections``: the detector's boxes (x0, y0, x1, y1) px with class names. For the
     recording: ``truth_boxes`` (box, vehicle name), the camera pose (``cam_position``,
     ``cam_rotation`` camera→world in OpenCV axes), ``K`` and, every few frames, ``jpeg``.
-    ``colours``: the camera's colour label of each detection (detection order)."""
+    ``colours``: the camera's colour label of each detection (detection order); ``measured``:
+    its VD P-ID's range (m), azimuth and elevation (rad) from the believed camera centre."""
 
     t: float
     observer: np.ndarray
@@ -85,6 +86,7 @@ class CrowdEpoch:
     K: np.ndarray | None = None
     jpeg: bytes | None = None
     colours: tuple[str, ...] = ()
+    measured: tuple[tuple[float, float, float], ...] = ()
 
 
 def project(K: np.ndarray, R_wc: np.ndarray, cam: np.ndarray, points: np.ndarray) -> np.ndarray:
@@ -123,6 +125,7 @@ class CrowdRecordStage:
                                    int(tr.hits), tr.vd_index)
                        for tr in epoch.tracks.get(self.mapper, []))
         pose = epoch.pose
+        vd = epoch.vd_pids.get(self.camera, ())
         shoot = self.image_every > 0 and len(self.log) % self.image_every == 0
         self.log.append(CrowdEpoch(
             epoch.t, epoch.states[epoch.observer].position.copy(), np.array(epoch.own, float),
@@ -131,4 +134,5 @@ class CrowdRecordStage:
             tuple((tuple(map(float, d.box)), d.class_name) for d in epoch.detections),
             tuple((tuple(b.box), b.name) for b in frame.truth), pose.position.copy(),
             pose.rotation.copy(), frame.K, encode_jpeg(frame.rgb) if shoot else None,
-            tuple(p.colour for p in epoch.vd_pids.get(self.camera, ()))))
+            tuple(p.colour for p in vd), tuple((float(p.polar.r), float(p.polar.theta),
+                                                float(p.polar.phi)) for p in vd)))
