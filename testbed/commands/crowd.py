@@ -38,6 +38,13 @@ def crowd(
     range_estimator: Annotated[str, typer.Option(
         "--range", help="The camera's range: learned (the shipped range head) or box "
                         "(from the box size).")] = "learned",
+    rig: Annotated[str, typer.Option(
+        help="The observer's cameras: gimbal (the H20-like camera, pointed at the heard crowd) "
+             "or omni (six body-fixed 90° cameras covering the sphere).")] = "gimbal",
+    rig_size: Annotated[int, typer.Option(help="The omni rig's face size (px).")] = 640,
+    layout: Annotated[str, typer.Option(
+        help="front (the targets' box ahead of the observer) or around (a box centred on it, "
+             "for the omni rig).")] = "front",
     colour_confusion: Annotated[str, typer.Option(
         help="Measured colour confusion JSON that sets the camera's colour confidence "
              "(default: shipped; 'none': labels taken as certain).")] = "shipped",
@@ -57,13 +64,14 @@ def crowd(
 
         raise DatasetError(f"--colour-confusion {confusion}: file not found")
     scenario = CrowdScenarioConfig(targets=2 if scene == "crossing" else targets,
-                                   duration=duration)
+                                   duration=duration, layout=layout)
     cfg = CrowdConfig(trials=trials, seed=seed, scenario=scenario, scene=scene,
                       camera_hz=camera_hz, width=width, height=height, workers=workers,
                       record=rrd, sensors=load_sensors_config(sensors),
                       calibration_error=calibration_error,
                       weights=None if weights is None else str(weights),
                       range_model=None if range_model is None else str(range_model),
-                      range_estimator=range_estimator, colour_confusion=confusion)
+                      range_estimator=range_estimator, colour_confusion=confusion, rig=rig,
+                      rig_size=rig_size)
     with OutputFolder(out):
         run_crowd(cfg, out)

@@ -30,6 +30,7 @@ import numpy as np
 from detectors.colour_confusion import COLOUR_CONFUSION_PATH, ColourConfusion
 from testbed.errors import ConfigError
 from testbed.experiments import crowd_metrics as cm
+from testbed.experiments.crowd_ec import EC_COLUMNS, ec_rows, ec_summary
 from testbed.experiments.crowd_report import plot_accuracy, plot_ranging, print_summary
 from testbed.experiments.crowd_scenario import (
     CrowdScenarioConfig,
@@ -48,10 +49,12 @@ from testbed.experiments.replay import (
 from testbed.experiments.replay_epoch import BOX, LEARNED
 from testbed.experiments.replay_inputs import PALETTE, colour_name
 from testbed.io import atomic
+from testbed.sensing.camera_rig import CubeRig
 from testbed.sensing.suite import SensorsConfig
 
 SCENES = ("random", "crossing")
 RANGE_ESTIMATORS = (LEARNED, BOX)
+RIGS = ("gimbal", "omni")
 TRACK_COLUMNS = ["trial", "t", "p_id", "d_id", "x", "y", "z", "hits", "on"]
 GOSPA_COLUMNS = ["trial", "t", "gospa_m", "localisation_m2", "missed", "false", "truths",
                  "tracks"]
@@ -78,9 +81,14 @@ class CrowdConfig:
     range_model: str | None = None
     range_estimator: str = "learned"
     colour_confusion: str | None = str(COLOUR_CONFUSION_PATH)
+    rig: str = "gimbal"
+    rig_size: int = 640
 
     def __post_init__(self) -> None:
         check_run_options(self)
+        if self.rig not in RIGS:
+            raise ConfigError(f"--rig {self.rig!r}: choose one of {', '.join(RIGS)}")
+        CubeRig(self.rig_size)  # checks the face size
         if self.range_estimator not in RANGE_ESTIMATORS:
             raise ConfigError(f"--range {self.range_estimator!r}: choose one of "
                               f"{', '.join(RANGE_ESTIMATORS)}")
@@ -88,6 +96,12 @@ class CrowdConfig:
             raise ConfigError(f"--scene {self.scene!r}: choose one of {', '.join(SCENES)}")
         if not self.record_image_hz > 0:
             raise ConfigError(f"record_image_hz must be > 0, got {self.record_image_hz}")
+
+
+    @property
+    def image_width(self) -> int:
+        """The width of one camera image (px): the gimbal camera's or a rig face's."""
+        return self.rig_size if self.rig == "omni" else self.width
 
 
 class CrowdCache(TrialCache):
@@ -114,7 +128,8 @@ def settings_of(cfg: CrowdConfig) -> CrowdSettings:
                          height=cfg.height, sensors=cfg.sensors,
                          calibration_error=cfg.calibration_error, record=cfg.record,
                          record_image_hz=cfg.record_image_hz,
-                         range_estimator=cfg.range_estimator, colour=colour)
+                         range_estimator=cfg.range_estimator, colour=colour, rig=cfg.rig,
+                         rig_size=cfg.rig_size)
 
 
 def _work(args) -> CrowdOutcome:
@@ -139,6 +154,7 @@ class Scored:
     first_seen: dict[str, float]
     acc_pid: object
     acc_did: object
+    ec: list[list] = dataclasses.field(default_factory=list)
 
 
 def score(o: CrowdOutcome, width: int) -> Scored:
@@ -153,7 +169,8 @@ def score(o: CrowdOutcome, width: int) -> Scored:
     return Scored(cm.mapping_rows(o.index, o.epochs, o.targets, o.d_ids, o.airframes, width),
                   cm.gospa_rows(o.index, o.epochs), tracks, cm.first_entries(o.epochs, o.targets),
                   cm.mot_accumulator(o.epochs, o.d_ids, "p_id"),
-                  cm.mot_accumulator(o.epochs, o.d_ids, "d_id"))
+                  cm.mot_accumulator(o.epochs, o.d_ids, "d_id"),
+                  ec_rows(o.index, o.epochs, o.d_ids))
 
 
 def _mean(values) -> float | None:
@@ -200,6 +217,8 @@ def summarise(outcomes: list[CrowdOutcome], scored: list[Scored], cfg: CrowdConf
     return {
         "scene": cfg.scene,
         "ci": ci,
+        "ec": ec_summary([r for s in scored for r in s.ec], cfg.seed),
+        "rig": cfg.rig,
         "range_estimator": cfg.range_estimator,
         "colour_confusion": cfg.colour_confusion,
         "scenario": dataclasses.asdict(cfg.scenario),
@@ -207,7 +226,8 @@ def summarise(outcomes: list[CrowdOutcome], scored: list[Scored], cfg: CrowdConf
         "trials": cfg.trials,
         "seed": cfg.seed,
         "camera_hz": cfg.camera_hz,
-        "resolution": [cfg.width, cfg.height],
+        "resolution": ([cfg.rig_size, cfg.rig_size] if cfg.rig == "omni"
+                       else [cfg.width, cfg.height]),
         "mot": mot,
         "mapping": cm.mapping_summary(rows, first),
         "gospa": {"c_m": cm.GOSPA_C_M, "p": 2, "alpha": 2, "mean_m": _mean(r[2] for r in g),
@@ -217,7 +237,7 @@ def summarise(outcomes: list[CrowdOutcome], scored: list[Scored], cfg: CrowdConf
         "thresholds": {"gate_min_m": cm.GATE_MIN_M, "gate_fraction": cm.GATE_FRACTION,
                        "grace_s": cm.GRACE_S, "seen_s": cm.SEEN_S,
                        "cause_window_s": cm.CAUSE_WINDOW_S,
-                       "look_alike_px": cm.LOOK_ALIKE_FRACTION * cfg.width},
+                       "look_alike_px": cm.LOOK_ALIKE_FRACTION * cfg.image_width},
         "frames": frames,
         "frame_ms": {k: 1e3 * v / frames if frames else None for k, v in stages.items()},
         "stage_cpu_s": stages,
@@ -239,6 +259,7 @@ def write_outputs(outcomes: list[CrowdOutcome], scored: list[Scored], summary: d
                      (r for s in scored for r in s.tracks), "{!r}")
     atomic.write_csv(out / "gospa.csv", GOSPA_COLUMNS,
                      (r for s in scored for r in s.gospa), "{!r}")
+    atomic.write_csv(out / "ec.csv", EC_COLUMNS, (r for s in scored for r in s.ec), "{!r}")
     measured_colour_confusion(outcomes).save(out / "colour_confusion.json")
     atomic.write_json(out / "vd_profile.json", sensing_profile(outcomes, cfg))
     plot_accuracy(scored, summary, out / "mapping_accuracy.png")
@@ -303,7 +324,7 @@ def run_crowd(cfg: CrowdConfig, out: Path, console=None) -> dict:
                                                  work=_work)
     outcomes.sort(key=lambda o: o.index)
     wall = time.perf_counter() - t0
-    scored = [score(o, cfg.width) for o in outcomes]
+    scored = [score(o, cfg.image_width) for o in outcomes]
     summary = summarise(outcomes, scored, cfg, wall)
     summary["resumed_trials"] = sorted(done)
     write_outputs(outcomes, scored, summary, cfg, out)

@@ -3,7 +3,8 @@
 Through :class:`testbed.io.recorder.Recorder` (one ``sim`` timeline; trial k starts at k·slot s,
 ``slot`` = the longest trial rounded up, + 1 s, as the replay's):
 
-- ``world/camera`` with its pinhole and, every few frames, the JPEG; ``…/image/truth``: the
+- ``world/camera`` with its pinhole and, every few frames, the JPEG (with the omni rig:
+  ``rig/image``, its six faces side by side, without a pinhole); ``…/image/truth``: the
   true boxes, labelled with the vehicle and its D-ID; ``…/image/mapped``: the detector's boxes,
   each labelled with the D-ID of the track it updated — green when that track is the one paired
   with that D-ID's vehicle, red and marked ``✗ (is tNN)`` / ``✗ (no target)`` when it is not,
@@ -70,12 +71,23 @@ def write_recording(outcomes: Sequence[CrowdOutcome], scored: Sequence, path: Pa
             for e in o.epochs:
                 rec.set_time(o.index * slot + e.t)
                 here = rows.get(round(e.t, 6), {})
-                rec.log_camera(e.cam_position, e.cam_rotation, e.K, None, (), [
-                    (b, f"{n} {o.d_ids[o.targets.index(n)]}") for b, n in e.truth_boxes])
-                if e.jpeg is not None:
-                    rec.log_jpeg(e.jpeg)
+                truth = [(b, f"{n} {o.d_ids[o.targets.index(n)]}") for b, n in e.truth_boxes]
+                if e.K is None:  # a rig: its faces side by side, a 2-D view of their own
+                    image = "rig/image"
+                    if e.jpeg is not None:
+                        rec.rec.log(image, rr.EncodedImage(contents=e.jpeg,
+                                                           media_type="image/jpeg"))
+                    rec.rec.log(f"{image}/truth", rr.Boxes2D(
+                        array=np.array([b for b, _ in truth], float).reshape(-1, 4),
+                        array_format=rr.Box2DFormat.XYXY, labels=[lbl for _, lbl in truth],
+                        colors=[RIGHT]))
+                else:
+                    image = "world/camera/image"
+                    rec.log_camera(e.cam_position, e.cam_rotation, e.K, None, (), truth)
+                    if e.jpeg is not None:
+                        rec.log_jpeg(e.jpeg)
                 boxes = box_labels(e, here)
-                rec.rec.log("world/camera/image/mapped", rr.Boxes2D(
+                rec.rec.log(f"{image}/mapped", rr.Boxes2D(
                     array=np.array([b for b, _, _ in boxes], float).reshape(-1, 4),
                     array_format=rr.Box2DFormat.XYXY, labels=[lbl for _, lbl, _ in boxes],
                     colors=[c for _, _, c in boxes], show_labels=True))

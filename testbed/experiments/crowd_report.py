@@ -121,6 +121,13 @@ def print_summary(summary: dict, console) -> None:
                   f"{_fmt(ttf['p50'], '.2f')} s, never for {mp['targets_never_correct']}/"
                   f"{mp['targets_eligible']} targets; ranging |error| of correct mappings p90 "
                   f"{_fmt(rng['p90'], '.2f')} m")
+    ec = summary.get("ec", {}).get("approaching_behind", {})
+    if ec.get("dpi", {}).get("hit_rate") is not None:
+        b, d = ec["broadcast"], ec["dpi"]
+        console.print(f"EC 'approaching behind me' within {summary['ec']['radius_m']:g} m: "
+                      f"Hr broadcast {_fmt(b['hit_rate'])}, DPI {_fmt(d['hit_rate'])}; "
+                      f"Dr broadcast {_fmt(b['disturbance_rate'])}, DPI "
+                      f"{_fmt(d['disturbance_rate'])}")
     fm = summary["frame_ms"]
     console.print(f"{summary['frames']} frames, per frame: " + ", ".join(
         f"{k} {_fmt(v, '.1f')} ms" for k, v in fm.items()) + f"; wall {summary['wall_s']:.1f} s")

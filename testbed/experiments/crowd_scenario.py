@@ -43,6 +43,7 @@ OBSERVER_AIRFRAME = "m300"
 AIRFRAMES = ("m300", "zf_f1200")
 #: the most targets the D-ID scheme 10.0.0.(k+1) holds
 MAX_TARGETS = 250
+LAYOUTS = ("front", "around")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -50,7 +51,10 @@ class CrowdScenarioConfig:
     """The scenario's geometry and motion (module docstring for the defaults' reasons).
 
     ``targets``: N; ``duration`` s; ``observer_height`` m; ``near``, ``depth``, ``width``,
-    ``height`` m: the box; ``v_min``, ``v_max`` m/s: leg speeds."""
+    ``height`` m: the box; ``v_min``, ``v_max`` m/s: leg speeds. ``layout``: ``"front"`` (the
+    box ahead of the observer, for its gimbal camera) or ``"around"`` (a box of
+    2·depth × 2·depth × height centred on the observer, for an omnidirectional rig: targets
+    behind it, beside it, passing close)."""
 
     targets: int = 8
     duration: float = 30.0
@@ -61,8 +65,11 @@ class CrowdScenarioConfig:
     height: float = 20.0
     v_min: float = 2.0
     v_max: float = 6.0
+    layout: str = "front"
 
     def __post_init__(self) -> None:
+        if self.layout not in LAYOUTS:
+            raise ConfigError(f"crowd layout {self.layout!r}: choose one of {', '.join(LAYOUTS)}")
         if isinstance(self.targets, bool) or not 1 <= int(self.targets) <= MAX_TARGETS:
             raise ConfigError(f"--targets must be in 1..{MAX_TARGETS}, got {self.targets}")
         if not (math.isfinite(self.duration) and self.duration > 0):
@@ -82,11 +89,16 @@ class CrowdScenarioConfig:
     @property
     def corner(self) -> np.ndarray:
         """The box's lowest corner (3,) ENU m."""
-        return np.array([self.near, -self.width / 2, self.observer_height - self.height / 2])
+        z = self.observer_height - self.height / 2
+        if self.layout == "around":
+            return np.array([-self.depth, -self.depth, z])
+        return np.array([self.near, -self.width / 2, z])
 
     @property
     def size(self) -> np.ndarray:
         """The box's edge lengths (3,) m."""
+        if self.layout == "around":
+            return np.array([2 * self.depth, 2 * self.depth, self.height])
         return np.array([self.depth, self.width, self.height])
 
 

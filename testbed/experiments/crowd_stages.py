@@ -17,6 +17,7 @@ import numpy as np
 
 from testbed.experiments.replay_epoch import Epoch
 from testbed.experiments.replay_stages import encode_jpeg
+from testbed.sensing.camera_rig import CubeRig
 from testbed.sensing.gimbal import GimbalCamera
 
 
@@ -46,13 +47,15 @@ class CentroidPointing:
 @dataclasses.dataclass(frozen=True)
 class TrackRecord:
     """One mapper track at an epoch: P-ID, D-ID (None: unmapped), position (3,) ENU m, hits,
-    and the detection that updated it at this epoch (its index; None: coasting)."""
+    the detection that updated it at this epoch (its index; None: coasting) and its velocity
+    (3,) ENU m/s."""
 
     p_id: int
     d_id: str | None
     position: np.ndarray
     hits: int
     vd_index: int | None = None
+    velocity: np.ndarray | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -68,7 +71,10 @@ class CrowdEpoch:
     recording: ``truth_boxes`` (box, vehicle name), the camera pose (``cam_position``,
     ``cam_rotation`` camera→world in OpenCV axes), ``K`` and, every few frames, ``jpeg``.
     ``colours``: the camera's colour label of each detection (detection order); ``measured``:
-    its VD P-ID's range (m), azimuth and elevation (rad) from the believed camera centre."""
+    its VD P-ID's range (m), azimuth and elevation (rad) from the believed camera centre.
+    ``velocities`` (N, 3): the targets' true velocities; ``own_velocity`` and ``heading``: the
+    observer's own state as its mapper knew it (its fix's velocity, its heading, rad). With a
+    camera rig, pixels and boxes are in the rig's atlas and ``K`` is None."""
 
     t: float
     observer: np.ndarray
@@ -87,6 +93,9 @@ class CrowdEpoch:
     jpeg: bytes | None = None
     colours: tuple[str, ...] = ()
     measured: tuple[tuple[float, float, float], ...] = ()
+    velocities: np.ndarray | None = None
+    own_velocity: np.ndarray | None = None
+    heading: float = 0.0
 
 
 def project(K: np.ndarray, R_wc: np.ndarray, cam: np.ndarray, points: np.ndarray) -> np.ndarray:
@@ -105,9 +114,9 @@ class CrowdRecordStage:
     P-IDs of range model ``camera``."""
 
     def __init__(self, log: list[CrowdEpoch], targets: tuple[str, ...], mapper: str,
-                 image_every: int = 0, camera: str = "box"):
+                 image_every: int = 0, camera: str = "box", rig: CubeRig | None = None):
         self.log, self.targets, self.mapper = log, tuple(targets), mapper
-        self.camera = camera
+        self.camera, self.rig = camera, rig
         self.index = {n: i for i, n in enumerate(self.targets)}
         self.image_every = int(image_every)
 
@@ -116,23 +125,30 @@ class CrowdRecordStage:
         frame = epoch.frame
         pos = np.array([epoch.states[name].position for name in self.targets]).reshape(n, 3)
         visible, in_frame, occluded = np.zeros(n), np.zeros(n, bool), np.zeros(n, bool)
-        for b in frame.truth:
+        for b in frame.truth:  # a rig may box a target in two faces: keep the better view
             i = self.index[b.name]
-            visible[i], in_frame[i], occluded[i] = b.visible_fraction, True, bool(b.occluded_by)
+            if not in_frame[i] or b.visible_fraction > visible[i]:
+                visible[i], occluded[i] = b.visible_fraction, bool(b.occluded_by)
+            in_frame[i] = True
         for name in frame.hidden:
             in_frame[self.index[name]] = occluded[self.index[name]] = True
         tracks = tuple(TrackRecord(int(tr.p_id), tr.d_id, np.array(tr.position, float),
-                                   int(tr.hits), tr.vd_index)
+                                   int(tr.hits), tr.vd_index, np.array(tr.velocity, float))
                        for tr in epoch.tracks.get(self.mapper, []))
         pose = epoch.pose
+        if self.rig is None:
+            pixels, K = project(frame.K, pose.rotation, pose.position, pos), frame.K
+        else:
+            pixels, K = self.rig.atlas_pixels([v.pose for v in epoch.views], pos), None
+        vel = np.array([epoch.states[name].velocity for name in self.targets]).reshape(n, 3)
         vd = epoch.vd_pids.get(self.camera, ())
         shoot = self.image_every > 0 and len(self.log) % self.image_every == 0
         self.log.append(CrowdEpoch(
             epoch.t, epoch.states[epoch.observer].position.copy(), np.array(epoch.own, float),
-            pos, project(frame.K, pose.rotation, pose.position, pos), visible, in_frame,
-            occluded, tracks,
+            pos, pixels, visible, in_frame, occluded, tracks,
             tuple((tuple(map(float, d.box)), d.class_name) for d in epoch.detections),
             tuple((tuple(b.box), b.name) for b in frame.truth), pose.position.copy(),
-            pose.rotation.copy(), frame.K, encode_jpeg(frame.rgb) if shoot else None,
+            pose.rotation.copy(), K, encode_jpeg(frame.rgb) if shoot else None,
             tuple(p.colour for p in vd), tuple((float(p.polar.r), float(p.polar.theta),
-                                                float(p.polar.phi)) for p in vd)))
+                                                float(p.polar.phi)) for p in vd),
+            vel, np.array(epoch.cam_obs.velocity, float), float(epoch.cam_obs.heading)))

@@ -45,8 +45,10 @@ from testbed.experiments.replay_stages import (
     SenseStage,
     StageTimer,
 )
+from testbed.experiments.rig_stages import RigDetectStage, RigRenderStage
 from testbed.io.geodesy import GeodeticOrigin
 from testbed.sensing.camera import CameraIntrinsics
+from testbed.sensing.camera_rig import CubeRig
 from testbed.sensing.gimbal import GimbalCamera
 from testbed.sensing.replay_camera import ReplayCamera
 from testbed.sensing.rssi_ranging import RssiFit
@@ -76,6 +78,8 @@ class CrowdSettings:
     range_estimator: str = LEARNED  # the camera's range: "learned" (the range head) or "box"
     colour: ColourConfusion | None = None  # the camera colour label's measured confusion
     mapper: MapperConfig = dataclasses.field(default_factory=lambda: crowd_mapper_config())
+    rig: str = "gimbal"  # "gimbal" (the H20-like camera) or "omni" (a CubeRig)
+    rig_size: int = 640  # the omni rig's face size (px)
 
 
 def crowd_mapper_config() -> MapperConfig:
@@ -145,8 +149,12 @@ def run_crowd_trial(trial: CrowdTrial, settings: CrowdSettings, rssi_fit: RssiFi
                                               world.seed))
         intr = CameraIntrinsics(width=settings.width, height=settings.height)
         gimbal = GimbalCamera(world, trial.observer, intr)
-        camera = ReplayCamera({n: vehicles[n].airframe for n in targets}, intr.K,
-                              settings.width, settings.height, seed=world.seed)
+        mount = np.asarray(gimbal.config.mount_offset, float)
+        rig = CubeRig(settings.rig_size, tuple(mount)) if settings.rig == "omni" else None
+        airframes = {n: vehicles[n].airframe for n in targets}
+        camera = (ReplayCamera(airframes, intr.K, settings.width, settings.height,
+                               seed=world.seed) if rig is None else
+                  ReplayCamera(airframes, rig.K, rig.size, rig.size, seed=world.seed))
         cal = (CalibrationError.draw(np.random.default_rng([world.seed, 7]), settings.calibration)
                if settings.calibration_error else CalibrationError())
         mapper = DPIMapper(settings.mapper)
@@ -154,19 +162,24 @@ def run_crowd_trial(trial: CrowdTrial, settings: CrowdSettings, rssi_fit: RssiFi
         if key == LEARNED and range_model.head is None:
             raise ConfigError("--range learned: the range model has no learned head")
         model = range_model if key == LEARNED else range_model.box_only()
-        features = FeatureStage({key: model}, cal, settings.calibration,
-                                np.asarray(gimbal.config.mount_offset, float), settings.sensors,
-                                world.config.origin, rssi_fit, settings.colour)
+        features = FeatureStage({key: model}, cal, settings.calibration, mount,
+                                settings.sensors, world.config.origin, rssi_fit, settings.colour)
         period = 1.0 / settings.camera_hz
         image_every = (max(1, round(settings.camera_hz / settings.record_image_hz))
                        if settings.record else 0)
         log: list[CrowdEpoch] = []
-        stages = [("render", RenderStage(gimbal, camera, targets)),
-                  ("detect", DetectStage(detector)), ("pipeline", features),
-                  ("pipeline", MapperStage([MapperFeed(MAPPER, mapper, key, False)])),
-                  ("pipeline", CentroidPointing(gimbal, np.asarray(settings.aim, float), period,
-                                                trial.d_ids[trial.observer])),
-                  ("pipeline", CrowdRecordStage(log, targets, MAPPER, image_every, key))]
+        if rig is None:
+            look = [("render", RenderStage(gimbal, camera, targets)),
+                    ("detect", DetectStage(detector))]
+            point = [("pipeline", CentroidPointing(gimbal, np.asarray(settings.aim, float),
+                                                   period, trial.d_ids[trial.observer]))]
+        else:  # the rig is fixed to the body: nothing to point
+            look = [("render", RigRenderStage(rig, camera, targets)),
+                    ("detect", RigDetectStage(detector, rig.size))]
+            point = []
+        stages = [*look, ("pipeline", features),
+                  ("pipeline", MapperStage([MapperFeed(MAPPER, mapper, key, False)])), *point,
+                  ("pipeline", CrowdRecordStage(log, targets, MAPPER, image_every, key, rig))]
         pipeline = ObserverPipeline(trial.observer, None, stages)
         timer = StageTimer(stage)
         last_t = [0.0]

@@ -30,6 +30,15 @@ BOX, LEARNED = "box", "learned"
 
 
 @dataclasses.dataclass
+class CameraView:
+    """One camera of a rig at an epoch: its ``pose``, ``frame`` and the detector's boxes."""
+
+    pose: CameraPose
+    frame: ReplayFrame
+    detections: list[Detection] = dataclasses.field(default_factory=list)
+
+
+@dataclasses.dataclass
 class Epoch:
     """One observer's inputs and products at time ``t`` (world ENU).
 
@@ -37,7 +46,9 @@ class Epoch:
     fix), from which every range estimate is measured. ``vd_pids``/``vd_features``: the camera's
     VD P-IDs and their features per range estimator (:data:`BOX`, :data:`LEARNED`). ``tracks``:
     each mapper's tracks after this epoch's updates, by mapper name (absent: not updated).
-    ``estimates``: (method, range) in the order the estimators gave them.
+    ``estimates``: (method, range) in the order the estimators gave them. ``views``: with a
+    camera rig, every camera's pose, frame and boxes (empty: the one camera of ``pose``,
+    ``frame`` and ``detections``); :meth:`camera_views` gives them either way.
     """
 
     t: float
@@ -58,3 +69,8 @@ class Epoch:
     radar_pids: list[VDPID] = dataclasses.field(default_factory=list)
     tracks: dict[str, list[Track]] = dataclasses.field(default_factory=dict)
     estimates: list[tuple[str, float]] = dataclasses.field(default_factory=list)
+    views: list[CameraView] = dataclasses.field(default_factory=list)
+
+    def camera_views(self) -> list[CameraView]:
+        """The rig's views, or the one camera's as a single view."""
+        return self.views or [CameraView(self.pose, self.frame, self.detections)]

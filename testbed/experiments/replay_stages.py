@@ -136,11 +136,15 @@ class FeatureStage:
         epoch.cam_obs = observer_state(dataclasses.replace(
             fix, position=fix.position + own_state.rotation.apply(self.mount)), heading, rtk)
         epoch.radar_obs = observer_state(fix, heading, rtk)
-        frame = epoch.frame
+        views = epoch.camera_views()
         for key, model in self.range_models.items():
-            epoch.vd_pids[key], epoch.vd_features[key] = camera_vdpids(
-                epoch.detections, frame.rgb, frame.K, epoch.pose.rotation, model, self.cal,
-                self.sigma, t, self.colour)
+            epoch.vd_pids[key], epoch.vd_features[key] = [], []
+            for v in views:  # one camera, or a rig's in view order
+                pids, feats = camera_vdpids(v.detections, v.frame.rgb, v.frame.K,
+                                            v.pose.rotation, model, self.cal, self.sigma, t,
+                                            self.colour)
+                epoch.vd_pids[key] += pids
+                epoch.vd_features[key] += feats
         rx = [r for r in obs.beacons if r.receiver == epoch.observer]
         epoch.ad_pids = [beacon_adpid(r, self.origin, self.sensors.gnss, self.rssi_fit)
                          for r in rx]

@@ -83,3 +83,19 @@ def test_the_recording_labels_every_box_with_its_d_id_and_marks_the_wrong_ones(t
     assert labels & d_ids  # boxes carry D-IDs
     for lbl in labels:
         assert lbl in d_ids or lbl in wrong or lbl == "—" or lbl[0] == "p", lbl
+
+
+def test_the_omni_rig_end_to_end(tmp_path):
+    """Six 96 px faces around the observer, two targets around it: every output is written,
+    the EC queries are scored, the recording holds the rig's atlas with its labelled boxes."""
+    out = tmp_path / "omni"
+    assert main(["crowd", "--rig", "omni", "--rig-size", "96", "--layout", "around",
+                 "--targets", "2", "--trials", "1", "--seed", "3", "--duration", "2.4",
+                 "--camera-hz", "5", "--workers", "1", "--rrd", "--out", str(out)]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["rig"] == "omni" and s["resolution"] == [96, 96]
+    assert set(s["ec"]) >= {"within", "behind", "approaching", "approaching_behind"}
+    assert s["ec"]["within"]["broadcast"]["hit_rate"] in (None, 1.0)
+    paths = {c.entity_path for c in RrdReader(out / "crowd.rrd").stream()}
+    assert {"/rig/image", "/rig/image/truth", "/rig/image/mapped"} <= paths
+    assert (out / "ec.csv").stat().st_size > 0 and (out / "vd_profile.json").stat().st_size > 0

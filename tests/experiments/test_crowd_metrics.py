@@ -177,3 +177,32 @@ def test_trial_bootstrap_ci_of_a_pooled_ratio():
     half = 1.645 * np.sqrt(0.8 * 0.2 / n.sum())
     assert lo < k.sum() / n.sum() < hi
     assert (hi - lo) / 2 == pytest.approx(half, rel=0.3)
+
+
+def test_ec_queries_score_the_tracks_against_the_truth():
+    """The observer at the origin faces east. t01 is 20 m behind (west) and closing: the one
+    intended receiver of "approaching behind". t02 is 20 m ahead. DPI's track of t01 holds its
+    D-ID with the right velocity; t02's track holds its D-ID too: DPI addresses t01 only (Hr 1,
+    Dr 0). Broadcast addresses both (Hr 1, Dr 1/2)."""
+    import dataclasses
+
+    from testbed.experiments.crowd_ec import ec_rows, ec_summary
+
+    behind, ahead = [-20.0, 0.0, 0.0], [20.0, 0.0, 0.0]
+    vel = np.array([[3.0, 0.0, 0.0], [3.0, 0.0, 0.0]])  # t01 closes in, t02 moves away
+    epochs = []
+    for k in range(30):
+        e = epoch(0.1 * k, [behind, ahead], [(1, D_IDS[0], behind), (2, D_IDS[1], ahead)])
+        tracks = tuple(dataclasses.replace(tr, velocity=v) for tr, v in zip(e.tracks, vel,
+                                                                              strict=True))
+        epochs.append(dataclasses.replace(e, tracks=tracks, velocities=vel,
+                                          own_velocity=np.zeros(3), heading=0.0))
+    rows = ec_rows(0, epochs, D_IDS)
+    assert {r[1] for r in rows} == {round(0.1 * k, 6) for k in range(20, 30)}  # from 2 s on
+    s = ec_summary(rows)["approaching_behind"]
+    assert (s["dpi"]["ri"], s["dpi"]["ru"], s["dpi"]["ni"]) == (10, 0, 0)
+    assert (s["broadcast"]["ri"], s["broadcast"]["ru"]) == (10, 10)
+    assert s["broadcast"]["disturbance_rate"] == pytest.approx(0.5)
+    assert s["dr_reduction_vs_broadcast"] == pytest.approx(1.0)
+    w = ec_summary(rows)["within"]
+    assert w["dpi"]["hit_rate"] == 1.0 and w["dpi"]["disturbance_rate"] == 0.0

@@ -1,0 +1,107 @@
+"""EC queries answered from pixels: whom the observer would address, scored against the truth.
+
+At every epoch from :data:`~testbed.experiments.crowd_metrics.SEEN_S` s on, the observer asks
+four queries of :mod:`pipeline.ec`'s rule (radius R = :data:`RADIUS_M`, the rule's default):
+``within`` (|p_j − p_o| ≤ R), ``behind`` (within and in the rear half plane of the observer's
+heading), ``approaching`` (within and closing in) and ``approaching_behind`` (all three: the
+paper's intended receivers).
+
+- **Truth**: the query on the targets' true states and the observer's true position and heading
+  (the observer hovers: its heading, not its velocity, gives "behind"; the mapper knows the
+  heading too, from the observer's own navigation).
+- **DPI**: the query on the mapper's tracks that hold a D-ID — their positions and velocities
+  relative to the observer's own state as the mapper knew it (its fix, its heading) — through
+  the same three tests :meth:`~pipeline.mapper.DPIMapper.select` applies; the receivers are those
+  tracks' D-IDs.
+- **Broadcast**: every target receives.
+
+Per (epoch, query, method): RI (intended and addressed), RU (addressed, not intended), NI
+(intended, not addressed); Hr = RI/(RI + NI), Dr = RU/(RU + RI), pooled over epochs and trials
+(pipeline.ec's definitions). Delivery is taken as perfect for both methods: what is scored
+here is whom each method addresses; the radio's losses are the EC study's part.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from pipeline.ec import approaching_mask, behind_mask, offset_lengths, within_mask
+from testbed.experiments.crowd_metrics import SEEN_S, trial_ratio_ci
+from testbed.experiments.crowd_stages import CrowdEpoch
+
+RADIUS_M = 50.0
+QUERIES = ("within", "behind", "approaching", "approaching_behind")
+METHODS = ("broadcast", "dpi")
+EC_COLUMNS = ["trial", "t", "query", "method", "ri", "ru", "ni"]
+_EPS = 1e-9
+
+
+def query_masks(d: np.ndarray, dv: np.ndarray, heading: float) -> dict[str, np.ndarray]:
+    """Each query's mask (k,) for offsets ``d`` (k, 3) and relative velocities ``dv`` (k, 3)
+    from an observer with ``heading`` (rad)."""
+    near = within_mask(offset_lengths(d), RADIUS_M)
+    back = behind_mask(d, np.full(len(d), heading), np.pi / 2)
+    closing = approaching_mask(d, dv)
+    return {"within": near, "behind": near & back, "approaching": near & closing,
+            "approaching_behind": near & back & closing}
+
+
+def ec_rows(trial: int, epochs: Sequence[CrowdEpoch], d_ids: Sequence[str]) -> list[list]:
+    """The trial's (trial, t, query, method, RI, RU, NI) rows (module docstring)."""
+    rows = []
+    index = {d: i for i, d in enumerate(d_ids)}
+    n = len(d_ids)
+    t0 = epochs[0].t if epochs else 0.0
+    for e in epochs:
+        if e.t - t0 < SEEN_S - _EPS or e.velocities is None:
+            continue
+        truth = query_masks(e.positions - e.observer, e.velocities, e.heading)
+        mapped = [tr for tr in e.tracks if tr.d_id in index and tr.velocity is not None]
+        if mapped:
+            pos = np.array([tr.position for tr in mapped])
+            vel = np.array([tr.velocity for tr in mapped])
+            own_v = e.own_velocity if e.own_velocity is not None else np.zeros(3)
+            dpi = query_masks(pos - e.own, vel - own_v, e.heading)
+        for q in QUERIES:
+            intended = truth[q]
+            chosen = {"broadcast": np.ones(n, bool), "dpi": np.zeros(n, bool)}
+            if mapped:
+                for tr, hit in zip(mapped, dpi[q], strict=True):
+                    chosen["dpi"][index[tr.d_id]] |= bool(hit)
+            for m in METHODS:
+                c = chosen[m]
+                rows.append([trial, round(e.t, 6), q, m, int((c & intended).sum()),
+                             int((c & ~intended).sum()), int((~c & intended).sum())])
+    return rows
+
+
+def ec_summary(rows: Sequence[Sequence], seed: int = 0) -> dict:
+    """Hr and Dr per query and method, pooled, with trial-bootstrap 90 % CIs, and DPI's Hr
+    points and Dr reduction against broadcast."""
+    out: dict = {"radius_m": RADIUS_M, "delivery": "perfect (addressing only)"}
+    for q in QUERIES:
+        out[q] = {}
+        for m in METHODS:
+            sel = [r for r in rows if r[2] == q and r[3] == m]
+            trials = sorted({r[0] for r in sel})
+            per = {k: np.sum([r[4:7] for r in sel if r[0] == k], axis=0) for k in trials}
+            ri, ru, ni = (np.sum([per[k][j] for k in trials]) for j in range(3)) if trials \
+                else (0, 0, 0)
+            out[q][m] = {
+                "ri": int(ri), "ru": int(ru), "ni": int(ni),
+                "hit_rate": float(ri / (ri + ni)) if ri + ni else None,
+                "disturbance_rate": float(ru / (ru + ri)) if ru + ri else None,
+                "hit_rate_ci90": trial_ratio_ci([per[k][0] for k in trials],
+                                                [per[k][0] + per[k][2] for k in trials], seed=seed),
+                "disturbance_rate_ci90": trial_ratio_ci(
+                    [per[k][1] for k in trials], [per[k][1] + per[k][0] for k in trials],
+                    seed=seed)}
+        b, d = out[q]["broadcast"], out[q]["dpi"]
+        if b["hit_rate"] is not None and d["hit_rate"] is not None:
+            out[q]["hr_points_below_broadcast"] = 100 * (b["hit_rate"] - d["hit_rate"])
+        if b["disturbance_rate"] and d["disturbance_rate"] is not None:
+            out[q]["dr_reduction_vs_broadcast"] = 1 - d["disturbance_rate"] / b[
+                "disturbance_rate"]
+    return out
