@@ -1,5 +1,6 @@
 """EC study benchmarks: cost of one run (wall and CPU seconds per simulated second at 40 and 140
-UAVs, per method; events per second) and sweep throughput with 1 and 2 Dask workers."""
+UAVs, per method; events per second), the 140-UAV run against the baseline revision in the same
+bench run, and sweep throughput with 1 and 2 Dask workers."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ import tempfile
 import time
 
 from testbed.benchmarks.registry import BenchContext, BenchRow, register
+from testbed.benchmarks.swarm_baseline import BASELINE_REVISION, BaselineUnavailable, compare_runs
 from testbed.swarm.study import StudyConfig, run_study
 from testbed.swarm.sweep import SweepSpec, run_sweep
 
@@ -36,6 +38,30 @@ def run_cost(ctx: BenchContext) -> list[BenchRow]:
         rows.append(BenchRow("swarm_study", f"run_{n}uav_events_per_s",
                              timing["events"] / timing["wall_s"], "events/s"))
     return rows
+
+
+@register("swarm_study")
+def against_baseline(ctx: BenchContext) -> list[BenchRow]:
+    """The 140-UAV run (60 m/s, 3 methods, 10 s of EC traffic; 1 s with --quick) by today's
+    code and by the baseline revision (:mod:`testbed.benchmarks.swarm_baseline`), each in its
+    own subprocess, one after the other: wall and CPU seconds, the ratio today / baseline, and
+    whether the metrics rows are identical. Without git or the revision: one row saying why."""
+    duration = 1.0 if ctx.quick else 10.0
+    kwargs = {"uavs": 140, "max_speed": 60.0, "duration_s": duration, "methods": list(METHODS)}
+    try:
+        r = compare_runs(kwargs, ctx.seed, BASELINE_REVISION)
+    except BaselineUnavailable as e:
+        return [BenchRow("swarm_study", "run_140uav_vs_baseline", float("nan"), "ratio",
+                         note=str(e))]
+    cur, base = r["current"], r["baseline"]
+    same = "identical rows" if r["same_rows"] else "ROWS DIFFER"
+    note = f"{duration:g} s EC traffic; baseline {r['revision'][:7]}; {same}"
+    return [
+        BenchRow("swarm_study", "run_140uav_vs_baseline_wall_s", cur["wall_s"], "s",
+                 baseline=base["wall_s"], ratio=cur["wall_s"] / base["wall_s"], note=note),
+        BenchRow("swarm_study", "run_140uav_vs_baseline_cpu_s", cur["cpu_s"], "s",
+                 baseline=base["cpu_s"], ratio=cur["cpu_s"] / base["cpu_s"], note=note),
+    ]
 
 
 @register("swarm_study")

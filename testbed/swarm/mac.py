@@ -122,10 +122,13 @@ class DcfMac:
         self.immediate = False
 
     def _count_start(self, now: int) -> int:
-        i = self.node
-        ifs = self.t.eifs_ns if self.medium.rx_error[i] else self.t.difs_ns
-        return max(int(self.medium.idle_since[i]) + ifs, self.ack_timeout_end + self.t.difs_ns,
-                   now)
+        i, t, m = self.node, self.t, self.medium
+        ifs = t.eifs_ns if m.rx_error[i] else t.difs_ns
+        s = int(m.idle_since[i]) + ifs
+        a = self.ack_timeout_end + t.difs_ns
+        if a > s:
+            s = a
+        return s if s > now else now
 
     def _contend(self, now: int) -> None:
         self.state = CONTEND
@@ -139,8 +142,8 @@ class DcfMac:
         self.token += 1
         s = self._count_start(now)
         self.count_start = s
-        self.expiry = s + self.bo * self.t.slot_ns
-        self.net.call_at(self.expiry, self._on_expiry, self.token)
+        self.expiry = e = s + self.bo * self.t.slot_ns
+        self.net.call_at(e, self._on_expiry, self.token)
 
     def on_idle(self, now: int) -> None:
         """The medium at this node turned idle at ``now``: resume the countdown."""

@@ -62,6 +62,7 @@ import numpy as np
 from pipeline.ec import feedback_reply_window_s, intended_mask, intended_probability
 from pipeline.kalman import ConstantVelocity, predict
 from pipeline.mapper import DPIMapper, Initiator, all_of, approaching, behind, within
+from pipeline.mapper_many import step_many
 from pipeline.pids import ObserverState
 from testbed.errors import ConfigError
 from testbed.swarm.beacons import UDP_IPV4_HEADER_BYTES
@@ -252,6 +253,7 @@ class DpiMethod(ECMethod):
         own_p, own_v = sim.gnss.fix(np.arange(sim.cfg.uavs), t, P, V)
         own_cov = sim.gnss.position_cov  # the fix's own error: the mapper must know it
         scoring = t >= sim.cfg.warmup_s
+        stepping, inputs = [], []
         for i, mapper in enumerate(self.mappers):
             if sim.trust is not None:
                 det.pids[i], det.truth[i] = sim.trust.vd(t, det.pids[i], det.truth[i])
@@ -264,7 +266,11 @@ class DpiMethod(ECMethod):
             heading = float(np.arctan2(own_v[i, 1], own_v[i, 0]))
             obs = ObserverState(t, own_p[i], own_v[i], heading, own_cov,
                                 sim.gnss.model.bias_sigma, sim.gnss.model.white_sigma)
-            tracks = mapper.step(t, obs, vd, ad)
+            stepping.append(i)
+            inputs.append((t, obs, vd, ad))
+        # the mappers are independent: one batched step of all of them (pipeline.mapper_many)
+        stepped = step_many([self.mappers[i] for i in stepping], inputs)
+        for i, (_, _, vd, _), tracks in zip(stepping, inputs, stepped, strict=True):
             if sim.probe is not None:
                 sim.probe.on_tracks(t, i, tracks, det.truth[i])
             sim.stats["mapper_steps"] += 1

@@ -1,6 +1,7 @@
 """The swarm network: nodes with 802.11 DCF MACs on one shared channel, run on SimPy.
 
-Wiring: a :class:`Network` owns the SimPy environment (clock in integer ns), one
+Wiring: a :class:`Network` owns the event clock (:class:`~testbed.swarm.events.EventQueue`,
+integer ns), one
 :class:`~testbed.swarm.phy.Medium` (vectorised PHY state of all nodes), one
 :class:`~testbed.swarm.mac.DcfMac` per node and the packet records. Upper layers (beacons, the
 EC methods) talk to it through three calls:
@@ -11,8 +12,7 @@ EC methods) talk to it through three calls:
   reached the upper layer of one or more nodes (a broadcast: every decoding node at once, as
   arrays; a unicast: its destination, duplicates removed);
 - ``net.call_at(t_ns, fn, *args)`` / ``net.call_in(delay_s, fn, *args)`` schedule ``fn(now_ns,
-  *args)``; ``net.run(until_s)`` advances the simulation. SimPy processes work too
-  (``net.env.process(gen)``; the environment's time unit is the nanosecond).
+  *args)``; ``net.run(until_s)`` advances the simulation.
 
 ``net.add_frame_observer(fn)`` is a PHY trace: ``fn(frame, outcome)`` for every frame (data and
 ACK) when it leaves the air, with who decoded it and who lost it to interference.
@@ -25,15 +25,14 @@ gives the same run.
 from __future__ import annotations
 
 import dataclasses
-import functools
 from collections.abc import Callable
 from typing import Any
 
 import numpy as np
-import simpy
 
 from testbed.sensing.radio import LogDistanceChannel
 from testbed.swarm.errors import NetworkError
+from testbed.swarm.events import EventQueue
 from testbed.swarm.mac import DcfMac
 from testbed.swarm.packet import Packet
 from testbed.swarm.phy import ACK, BROADCAST, DATA, Frame, Medium, PhyConfig, RxOutcome
@@ -108,7 +107,7 @@ class Network:
             raise NetworkError(f"network: mobility has {mobility.n} nodes, network has {n}")
         self.n = int(n)
         self.config = config or NetworkConfig()
-        self.env = simpy.Environment()
+        self.clock = EventQueue()
         self.mobility = mobility
         self.channel = channel
         self.counters = NetworkCounters()
@@ -129,36 +128,35 @@ class Network:
     # -- clock and events --------------------------------------------------------------------------
     @property
     def now_ns(self) -> int:
-        return int(self.env.now)
+        return self.clock.now
 
     @property
     def now_s(self) -> float:
-        return self.env.now / SECOND
+        return self.clock.now / SECOND
 
     def call_at(self, t_ns: int, fn: Callable, *args: Any) -> None:
         """Run ``fn(now_ns, *args)`` at absolute time ``t_ns`` (ns, ≥ now)."""
-        delay = int(t_ns) - int(self.env.now)
-        if delay < 0:
-            raise NetworkError(f"call_at: time {t_ns} ns is in the past (now {self.env.now} ns)")
-        ev = simpy.Timeout(self.env, delay)
-        ev.callbacks.append(functools.partial(self._fire, fn, args))
+        t_ns = int(t_ns)
+        if t_ns < self.clock.now:
+            raise NetworkError(f"call_at: time {t_ns} ns is in the past (now {self.clock.now} ns)")
+        self.clock.push(t_ns, fn, args)
 
     def call_in(self, delay_s: float, fn: Callable, *args: Any) -> None:
         """Run ``fn(now_ns, *args)`` after ``delay_s`` seconds (rounded to the ns)."""
         if not delay_s >= 0:
             raise NetworkError(f"call_in: delay must be >= 0 s, got {delay_s}")
-        self.call_at(int(self.env.now) + round(delay_s * SECOND), fn, *args)
-
-    def _fire(self, fn: Callable, args: tuple, _event: Any) -> None:
-        self.counters.events += 1
-        fn(int(self.env.now), *args)
+        self.call_at(self.clock.now + round(delay_s * SECOND), fn, *args)
 
     def run(self, until_s: float) -> None:
-        """Advance the simulation to ``until_s`` seconds."""
+        """Advance the simulation to ``until_s`` seconds (events at exactly ``until_s`` are
+        left for a later call)."""
         until = round(until_s * SECOND)
-        if until < self.env.now:
+        if until < self.clock.now:
             raise NetworkError(f"run: until {until_s} s is before now ({self.now_s} s)")
-        self.env.run(until=until)
+        try:
+            self.clock.run(until)
+        finally:
+            self.counters.events = self.clock.events
 
     # -- upper layer -------------------------------------------------------------------------------
     def add_receiver(self, fn: Callable[[Delivery], None]) -> None:

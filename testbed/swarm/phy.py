@@ -1,9 +1,9 @@
 """Shared-medium PHY of the swarm: per-packet channel draws, carrier sense and SINR reception.
 
-One :class:`Medium` object holds the radio state of every node as numpy arrays, so each
-transmission start or end costs a handful of vector operations over all nodes instead of a
-Python loop. The channel is :class:`testbed.sensing.radio.LogDistanceChannel` (log-distance path
-loss,
+One :class:`Medium` object holds the radio state of every node as numpy arrays; each
+transmission start or end is one compiled pass over all nodes
+(:mod:`~testbed.swarm.phy_kernels`) instead of a Python loop or a dozen array operations. The
+channel is :class:`testbed.sensing.radio.LogDistanceChannel` (log-distance path loss,
 log-normal shadowing). Model, with sources and assumptions:
 
 - **Received power** of a frame at every node is drawn once per frame and receiver when the frame
@@ -47,6 +47,7 @@ import numpy as np
 
 from testbed.sensing.radio import LogDistanceChannel
 from testbed.swarm.errors import NetworkError
+from testbed.swarm.phy_kernels import carrier_sense, frame_end, frame_start
 from testbed.swarm.shadowing import CorrelatedShadowing
 from testbed.swarm.timing import SECOND, SENSITIVITY_DBM
 
@@ -169,18 +170,13 @@ class Medium:
 
     # -- carrier sense ---------------------------------------------------------------------------
     def _update_busy(self, now: int) -> None:
-        busy = (self.tx_active | (self.lock >= 0) | (self.rx_total_mw >= self.cs_mw)
-                | (self.nav_until > now))
-        changed = busy != self.busy
-        if not changed.any():
-            return
-        self.idle_since[changed & ~busy] = now
-        self.busy = busy
-        for i in np.flatnonzero(changed & self.watch).tolist():
+        listeners, busy = self.listeners, self.busy
+        for i in carrier_sense(now, self.tx_active, self.lock, self.rx_total_mw, self.cs_mw,
+                               self.nav_until, busy, self.idle_since, self.watch).tolist():
             if busy[i]:
-                self.listeners[i].on_busy(now)
+                listeners[i].on_busy(now)
             else:
-                self.listeners[i].on_idle(now)
+                listeners[i].on_idle(now)
 
     def set_nav(self, nodes: np.ndarray, until_ns: int, now: int) -> None:
         """Set the NAV of ``nodes`` (int array) to at least ``until_ns`` (virtual carrier sense)."""
@@ -206,46 +202,23 @@ class Medium:
         else:
             rssi = self.channel.mean_rx_power_dbm(d) + self._shadow.row(s, pos)
         mw = 10.0 ** (rssi / 10.0)
-        mw[s] = 0.0
-        rssi[s] = -np.inf
         self._active[frame.fid] = (frame, mw, rssi)
         self.counters.frames += 1
-        if self.lock[s] >= 0:
-            self.lock[s] = -1
-            self.counters.rx_aborted += 1
-        self.tx_active[s] = True
-        total = self.rx_total_mw + mw
-        self.rx_total_mw = total
-        locked = self.lock >= 0
-        interf = np.maximum(total - self.lock_sig_mw, 0.0)
-        np.maximum(self.lock_max_interf_mw, np.where(locked, interf, 0.0),
-                   out=self.lock_max_interf_mw)
-        audible = rssi >= self.sens_dbm
-        others = np.maximum(total - mw, 0.0)
-        can = audible & ~locked & ~self.tx_active
-        new = can & (mw >= self._lock_thr * (self.noise_mw + others))
-        self.counters.rx_not_locked += int(audible.sum() - new.sum())
-        self.lock[new] = frame.fid
-        self.lock_sig_mw[new] = mw[new]
-        self.lock_max_interf_mw[new] = others[new]
+        aborted, not_locked = frame_start(
+            s, frame.fid, mw, rssi, self.rx_total_mw, self.tx_active, self.lock,
+            self.lock_sig_mw, self.lock_max_interf_mw, self.sens_dbm, self._lock_thr,
+            self.noise_mw)
+        self.counters.rx_aborted += aborted
+        self.counters.rx_not_locked += not_locked
         self._update_busy(now)
 
     def end(self, frame: Frame, now: int) -> RxOutcome:
         """Take ``frame`` off the air at ``now`` (ns) and return who decoded it."""
         _, mw, rssi = self._active.pop(frame.fid)
         self.tx_active[frame.src] = False
-        if self._active:
-            self.rx_total_mw = np.maximum(self.rx_total_mw - mw, 0.0)
-        else:
-            self.rx_total_mw = np.zeros(self.n)  # no float residue once the air is empty
-        mine = self.lock == frame.fid
-        good = self.lock_sig_mw >= self._thr[frame.rate_mbps] * (self.noise_mw
-                                                                  + self.lock_max_interf_mw)
-        ok = np.flatnonzero(mine & good)
-        failed = np.flatnonzero(mine & ~good)
-        self.lock[mine] = -1
-        self.rx_error[ok] = False
-        self.rx_error[failed] = True
+        ok, failed = frame_end(frame.fid, mw, bool(self._active), self.rx_total_mw, self.lock,
+                               self.lock_sig_mw, self.lock_max_interf_mw, self.rx_error,
+                               self._thr[frame.rate_mbps], self.noise_mw)
         self.counters.rx_ok += ok.size
         self.counters.rx_sinr_fail += failed.size
         self._update_busy(now)
