@@ -11,7 +11,8 @@ Through :class:`testbed.io.recorder.Recorder` (one ``sim`` timeline; trial k sta
   grey for a D-ID not scored at that epoch (its target not yet eligible), ``pNN`` for a track
   without D-ID, ``—`` for a box no track took;
 - ``world/targets``: the targets' true positions (labelled, coloured by airframe);
-  ``world/tracks``: the mapper's tracks labelled with their D-ID (or P-ID);
+  ``world/tracks``: the mapper's tracks labelled with their D-ID (or P-ID), with their 2σ
+  position ellipsoids (``world/tracks/covariance``);
 - ``plots/mapping/accuracy``: the epoch's share of eligible targets mapped right.
 """
 
@@ -53,6 +54,28 @@ def box_labels(epoch, rows: dict[str, MappingRow]) -> list[tuple[tuple[float, ..
     return out
 
 
+def crowd_blueprint(rig: bool):
+    """The 3-D world (targets, tracks with their ellipsoids) beside the camera image — the
+    gimbal camera's, or the rig's atlas — with its D-ID-labelled boxes, above the mapping
+    accuracy over time."""
+    import rerun.blueprint as rrb
+
+    image = (rrb.Spatial2DView(name="omni rig (six faces)", origin="rig/image") if rig else
+             rrb.Spatial2DView(name="gimbal camera", origin="world/camera/image"))
+    return rrb.Blueprint(
+        rrb.Vertical(
+            rrb.Horizontal(
+                rrb.Spatial3DView(name="world (ENU, m)", origin="world",
+                                  background=rrb.BackgroundKind.GradientBright),
+                image, column_shares=[2, 3] if rig else [3, 2]),
+            rrb.TimeSeriesView(name="mapping accuracy", origin="plots/mapping"),
+            row_shares=[4, 1]),
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(state="collapsed", play_state="following"),
+    )
+
+
 def write_recording(outcomes: Sequence[CrowdOutcome], scored: Sequence, path: Path,
                     seed: int) -> Path:
     """All trials' epochs into one .rrd (module docstring); ``scored``: the trials'
@@ -62,7 +85,9 @@ def write_recording(outcomes: Sequence[CrowdOutcome], scored: Sequence, path: Pa
     from testbed.io.recorder import Recorder
 
     slot = math.ceil(max(o.sim_s for o in outcomes)) + 1.0
-    with Recorder(path, recording_id=f"dpi-crowd-seed{seed}") as rec:
+    rig = any(e.K is None for o in outcomes for e in o.epochs[:1])
+    with Recorder(path, recording_id=f"dpi-crowd-seed{seed}",
+                  blueprint=crowd_blueprint(rig)) as rec:
         for o, s in zip(outcomes, scored, strict=True):
             rows: dict[float, dict[str, MappingRow]] = {}
             for r in s.mapping:
@@ -95,9 +120,14 @@ def write_recording(outcomes: Sequence[CrowdOutcome], scored: Sequence, path: Pa
                     e.positions, labels=[f"{n} {d}" for n, d in zip(o.targets, o.d_ids,
                                                                     strict=True)],
                     colors=colours, radii=0.5))
-                rec.log_points("tracks", np.array([tr.position for tr in e.tracks]),
-                               labels=[tr.d_id or f"p{tr.p_id}" for tr in e.tracks],
-                               colour=(80, 160, 255, 255), radius=0.4)
+                labels = [tr.d_id or f"p{tr.p_id}" for tr in e.tracks]
+                means = np.array([tr.position for tr in e.tracks]).reshape(-1, 3)
+                if all(tr.position_cov is not None for tr in e.tracks):
+                    rec.log_tracks(labels, means, np.array([tr.position_cov
+                                                            for tr in e.tracks]))
+                else:
+                    rec.log_points("tracks", means, labels=labels, colour=(80, 160, 255, 255),
+                                   radius=0.4)
                 if here:
                     ok = sum(r.verdict == "correct" for r in here.values()) / len(here)
                     rec.log_scalars({"accuracy": ok}, prefix="plots/mapping")

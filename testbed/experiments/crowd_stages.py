@@ -47,8 +47,8 @@ class CentroidPointing:
 @dataclasses.dataclass(frozen=True)
 class TrackRecord:
     """One mapper track at an epoch: P-ID, D-ID (None: unmapped), position (3,) ENU m, hits,
-    the detection that updated it at this epoch (its index; None: coasting) and its velocity
-    (3,) ENU m/s."""
+    the detection that updated it at this epoch (its index; None: coasting), its velocity
+    (3,) ENU m/s and position covariance (3, 3) m²."""
 
     p_id: int
     d_id: str | None
@@ -56,6 +56,7 @@ class TrackRecord:
     hits: int
     vd_index: int | None = None
     velocity: np.ndarray | None = None
+    position_cov: np.ndarray | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -133,7 +134,8 @@ class CrowdRecordStage:
         for name in frame.hidden:
             in_frame[self.index[name]] = occluded[self.index[name]] = True
         tracks = tuple(TrackRecord(int(tr.p_id), tr.d_id, np.array(tr.position, float),
-                                   int(tr.hits), tr.vd_index, np.array(tr.velocity, float))
+                                   int(tr.hits), tr.vd_index, np.array(tr.velocity, float),
+                                   np.array(tr.P[:3, :3], float))
                        for tr in epoch.tracks.get(self.mapper, []))
         pose = epoch.pose
         if self.rig is None:

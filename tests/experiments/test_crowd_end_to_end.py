@@ -70,6 +70,7 @@ def test_the_recording_labels_every_box_with_its_d_id_and_marks_the_wrong_ones(t
         chunks.setdefault(c.entity_path, []).append(c)
     for path in ("/world/camera", "/world/camera/image", "/world/camera/image/truth",
                  "/world/camera/image/mapped", "/world/targets", "/world/tracks",
+                 "/world/tracks/covariance",
                  "/plots/mapping/accuracy"):
         assert path in chunks, path
     labels = {lbl for c in chunks["/world/camera/image/mapped"]
