@@ -12,8 +12,10 @@ from testbed.commands.inputs import check_range_model, check_weights
 
 
 def crowd(
-    targets: Annotated[int, typer.Option(
-        help="Targets N in front of the observer (mixed quad/hex airframes).")] = 8,
+    targets: Annotated[list[int] | None, typer.Option(
+        help="Targets N in front of the observer (mixed quad/hex airframes); repeat it "
+             "(--targets 4 --targets 8 …) for one run per N in OUT/nN and the figures "
+             "against N in OUT.")] = None,
     trials: Annotated[int, count_option("Trials (trial i is drawn from the seed and i).")] = 3,
     seed: Annotated[int, typer.Option(help="Run seed: paths, every noise draw.")] = 0,
     duration: Annotated[float, typer.Option(help="Trial length (s).")] = 30.0,
@@ -63,15 +65,23 @@ def crowd(
         from detectors.errors import DatasetError
 
         raise DatasetError(f"--colour-confusion {confusion}: file not found")
-    scenario = CrowdScenarioConfig(targets=2 if scene == "crossing" else targets,
-                                   duration=duration, layout=layout)
-    cfg = CrowdConfig(trials=trials, seed=seed, scenario=scenario, scene=scene,
-                      camera_hz=camera_hz, width=width, height=height, workers=workers,
-                      record=rrd, sensors=load_sensors_config(sensors),
-                      calibration_error=calibration_error,
-                      weights=None if weights is None else str(weights),
-                      range_model=None if range_model is None else str(range_model),
-                      range_estimator=range_estimator, colour_confusion=confusion, rig=rig,
-                      rig_size=rig_size)
+    counts = [2] if scene == "crossing" else (targets or [8])
+    cfgs = [CrowdConfig(trials=trials, seed=seed, scene=scene, camera_hz=camera_hz,
+                        scenario=CrowdScenarioConfig(targets=n, duration=duration,
+                                                     layout=layout),
+                        width=width, height=height, workers=workers, record=rrd,
+                        sensors=load_sensors_config(sensors),
+                        calibration_error=calibration_error,
+                        weights=None if weights is None else str(weights),
+                        range_model=None if range_model is None else str(range_model),
+                        range_estimator=range_estimator, colour_confusion=confusion, rig=rig,
+                        rig_size=rig_size) for n in counts]
     with OutputFolder(out):
-        run_crowd(cfg, out)
+        if len(cfgs) == 1:
+            run_crowd(cfgs[0], out)
+        else:
+            from testbed.experiments.crowd_report import plot_against_targets
+
+            runs = {c.scenario.targets: run_crowd(c, out / f"n{c.scenario.targets}")
+                    for c in cfgs}
+            plot_against_targets(runs, out)

@@ -4,7 +4,9 @@
   trial time (``mapping_accuracy.png``);
 - :func:`plot_ranging`: the CDF of the D-ID-mapped tracks' absolute range error
   (``ranging_cdf.png``);
-- :func:`print_summary`: the headline figures per trial and overall.
+- :func:`print_summary`: the headline figures per trial and overall;
+- :func:`plot_against_targets`: with several N, mapping accuracy (all and seen) and IDF1
+  against N with their 90 % CIs (``crowd_vs_targets.png``, ``crowd_vs_targets.csv``).
 
 Each takes the scored trials (``.mapping``: :class:`~testbed.experiments.crowd_metrics
 .MappingRow` lists) and the summary of :func:`testbed.experiments.crowd.summarise`.
@@ -131,3 +133,53 @@ def print_summary(summary: dict, console) -> None:
     fm = summary["frame_ms"]
     console.print(f"{summary['frames']} frames, per frame: " + ", ".join(
         f"{k} {_fmt(v, '.1f')} ms" for k, v in fm.items()) + f"; wall {summary['wall_s']:.1f} s")
+
+
+VS_TARGETS_COLUMNS = ["targets", "mapping_accuracy", "mapping_accuracy_lo", "mapping_accuracy_hi",
+                      "mapping_accuracy_seen", "mapping_accuracy_seen_lo",
+                      "mapping_accuracy_seen_hi", "idf1", "idf1_lo", "idf1_hi", "idf1_d_id",
+                      "gospa_mean_m", "trials"]
+
+
+def against_targets_rows(runs: dict[int, dict]) -> list[list]:
+    """One row per N of the runs' summaries (``runs``: N → summary)."""
+    rows = []
+    for n in sorted(runs):
+        s = runs[n]
+        ci = s.get("ci", {})
+        row = [n]
+        for value, key in ((s["mapping"]["accuracy"], "mapping_accuracy"),
+                           (s["mapping"]["accuracy_seen"], "mapping_accuracy_seen"),
+                           (s["mot"]["p_id"]["OVERALL"]["idf1"], "idf1")):
+            lo, hi = ci.get(key) or (None, None)
+            row += [value, lo, hi]
+        rows.append([*row, s["mot"]["d_id"]["OVERALL"]["idf1"], s["gospa"]["mean_m"],
+                     s["trials"]])
+    return rows
+
+
+def plot_against_targets(runs: dict[int, dict], out: Path) -> None:
+    """``crowd_vs_targets.png`` and ``.csv`` of the runs (module docstring)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = against_targets_rows(runs)
+    atomic.write_csv(Path(out) / "crowd_vs_targets.csv", VS_TARGETS_COLUMNS, rows, "{!r}")
+    a = np.array([[np.nan if v is None else v for v in r] for r in rows], float)
+    fig, ax = plt.subplots(figsize=(7, 4.5), dpi=120)
+    for k, (label, colour) in enumerate((("mapping accuracy", "#999999"),
+                                         ("mapping accuracy (seen)", "#0072B2"),
+                                         ("IDF1 (P-ID)", "#D55E00"))):
+        y, lo, hi = a[:, 1 + 3 * k], a[:, 2 + 3 * k], a[:, 3 + 3 * k]
+        ax.errorbar(a[:, 0], y, yerr=[y - lo, hi - y], color=colour, marker="o", capsize=3,
+                    label=label)
+    ax.set_ylim(0, 1.02)
+    ax.set_xlabel("targets N")
+    ax.set_ylabel("share (90 % CI over trials)")
+    first = runs[min(runs)]
+    ax.set_title(f"Crowd, {first['trials']} trials per N, seed {first['seed']}", fontsize=9)
+    ax.legend(loc="lower left", fontsize=8)
+    ax.grid(alpha=0.3)
+    atomic.write_figure(fig, Path(out) / "crowd_vs_targets.png")

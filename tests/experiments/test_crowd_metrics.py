@@ -206,3 +206,25 @@ def test_ec_queries_score_the_tracks_against_the_truth():
     assert s["dr_reduction_vs_broadcast"] == pytest.approx(1.0)
     w = ec_summary(rows)["within"]
     assert w["dpi"]["hit_rate"] == 1.0 and w["dpi"]["disturbance_rate"] == 0.0
+
+
+def test_figures_against_n_from_the_runs_summaries(tmp_path):
+    import csv
+
+    from testbed.experiments.crowd_report import VS_TARGETS_COLUMNS, plot_against_targets
+
+    def summary(acc, seen, idf1):
+        return {"mapping": {"accuracy": acc, "accuracy_seen": seen}, "trials": 10, "seed": 0,
+                "mot": {"p_id": {"OVERALL": {"idf1": idf1}}, "d_id": {"OVERALL": {"idf1": 0.8}}},
+                "gospa": {"mean_m": 5.0},
+                "ci": {"mapping_accuracy": [acc - 0.1, acc + 0.1], "idf1": None,
+                       "mapping_accuracy_seen": [seen - 0.05, seen + 0.05]}}
+
+    plot_against_targets({8: summary(0.8, 0.9, 0.6), 4: summary(0.85, 0.95, 0.7)}, tmp_path)
+    with open(tmp_path / "crowd_vs_targets.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert list(rows[0]) == VS_TARGETS_COLUMNS
+    assert [int(r["targets"]) for r in rows] == [4, 8]
+    assert float(rows[1]["mapping_accuracy_seen_lo"]) == pytest.approx(0.85)
+    assert rows[0]["idf1_lo"] == ""  # no CI with the trials given
+    assert (tmp_path / "crowd_vs_targets.png").stat().st_size > 0
