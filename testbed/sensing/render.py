@@ -347,8 +347,8 @@ class BodyRenderer:
 
     def _frame_window(self, R_wc: np.ndarray, R_v: np.ndarray,
                       rho: float) -> tuple[int, int, int, int] | None:
-        """The frame-pixel footprint (u0, v0, w, h) of the virtual window; None if it lies behind
-        the camera or outside the frame."""
+        """The frame-pixel footprint (u0, v0, w, h) of the virtual window, clipped to one frame
+        beyond each edge; None if it lies behind the camera or outside the frame."""
         K = self.K
         Kv1 = np.array([[K[0, 0], 0, 0], [0, K[1, 1], 0], [0, 0, 1.0]])
         corners = np.array([[-rho, -rho, 1], [rho, -rho, 1], [rho, rho, 1], [-rho, rho, 1]]).T
@@ -362,7 +362,12 @@ class BodyRenderer:
         h = math.ceil(pc[1].max()) - v0 + 1
         if u0 >= self.width or v0 >= self.height or u0 + w <= 0 or v0 + h <= 0:
             return None
-        return u0, v0, w, h
+        # a body close to the camera near the edge of a wide view projects its window corners
+        # almost to infinity: keep at most one frame's size beyond each edge (what lies
+        # farther out is never pasted; a window that large would not fit in memory)
+        x0, y0 = max(u0, -self.width), max(v0, -self.height)
+        x1, y1 = min(u0 + w, 2 * self.width), min(v0 + h, 2 * self.height)
+        return x0, y0, x1 - x0, y1 - y0
 
     def _render_virtual(self, body: int, pos, quat, cam_pos, R_v, Kv, n: int, dist: float,
                         radius: float, light: dict) -> tuple[np.ndarray, np.ndarray]:

@@ -93,3 +93,31 @@ def test_body_renderer_names_a_missing_urdf(tmp_path):
     with pytest.raises(AssetError, match="ghost"):
         BodyRenderer((spec,), CameraIntrinsics().K, 640, 480, supersample_target_px=96,
                      max_supersample=8, near_clip_m=0.05)
+
+
+def test_a_close_body_at_the_edge_of_a_wide_view_gets_a_bounded_window():
+    """A hex 1.2 m from a 90° camera, 23° off its axis: its bounding sphere spans ±65° about that
+    direction, so the window's far corners lie 88° off the axis and project ≈ 29 focal lengths
+    out; the window stays within one frame beyond each edge, and the body is still in it."""
+    from testbed.sensing.camera_rig import CubeRig
+
+    af = load_airframe("zf_f1200")
+    rig = CubeRig(128)
+    spec = TargetSpec(af.name, 0, af.urdf_path, float(af.span_m))
+    r = BodyRenderer((spec,), rig.K, 128, 128, supersample_target_px=96, max_supersample=8,
+                     near_clip_m=0.05)
+    try:
+        pose = rig.poses(np.zeros(3), np.eye(3))[0]  # the front face looks along +x (east)
+        ang = math.radians(23)
+        pos = 1.2 * np.array([math.cos(ang), math.sin(ang), 0.0])
+        out = r.render_body(r.bodies[(af.name, 1.0)], 0.5 * af.span_m * 1.15, pos,
+                            np.array([0.0, 0.0, 0.0, 1.0]), pose.rotation, pose.position,
+                            {"lightDirection": [0, 0, 1]})
+    finally:
+        r.close()
+    assert out is not None
+    u0, v0, prem, a = out
+    h, w = a.shape
+    assert u0 >= -128 and v0 >= -128 and u0 + w <= 256 and v0 + h <= 256
+    inside = a[max(0, -v0):128 - v0, max(0, -u0):128 - u0]
+    assert inside.sum() > 0  # the body reaches into the frame
