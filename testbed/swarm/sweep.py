@@ -63,6 +63,19 @@ P(intended) under :meth:`~testbed.swarm.methods.DpiAd.ad_candidates` (written to
 neighbours do not resume)."""
 
 
+def measured_colour_accuracy(path: str) -> float | None:
+    """``colour_accuracy`` of a camera-performance JSON, None when it holds none."""
+    try:
+        v = json.loads(Path(path).read_text()).get("colour_accuracy")
+    except (OSError, ValueError, AttributeError) as exc:
+        raise SweepError(f"detector eval {path}: unreadable ({exc})") from None
+    if v is None:
+        return None
+    if not (isinstance(v, int | float) and 0 <= v <= 1):
+        raise SweepError(f"detector eval {path}: colour_accuracy must be in [0, 1], got {v!r}")
+    return float(v)
+
+
 @dataclasses.dataclass(frozen=True)
 class SweepSpec:
     """A sweep: the grid ``uavs`` × ``max_speeds`` [m/s], ``runs`` per cell, ``duration_s`` [s]
@@ -123,10 +136,17 @@ class SweepSpec:
                            select_probability=self.select_probability)
 
     def sensing_config(self) -> SensingConfig:
+        """The sensing of every run: the assumed camera, or the one of ``detector_eval``; a
+        measured ``colour_accuracy`` there (a crowd's ``vd_profile.json``) replaces the
+        assumed one too."""
         if self.detector_eval is None:
             return SensingConfig(vd_coverage=self.vd_coverage)
+        extra = {}
+        colour = measured_colour_accuracy(self.detector_eval)
+        if colour is not None:
+            extra["colour_accuracy"] = colour
         return SensingConfig(vd_coverage=self.vd_coverage,
-                             camera=CameraPerformance.from_eval(self.detector_eval))
+                             camera=CameraPerformance.from_eval(self.detector_eval), **extra)
 
     def to_json(self) -> dict:
         d = dataclasses.asdict(self)

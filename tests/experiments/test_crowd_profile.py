@@ -88,3 +88,27 @@ def test_swarm_reads_the_profile(tmp_path):
     assert cam.recall == tuple(b["recall"] for b in p["recall_by_range"])
     assert cam.sigma_ln == pytest.approx(0.1 / 0.6745)
     assert cam.false_positives_per_frame == 0.0
+
+
+def test_the_sweep_takes_the_measured_colour_accuracy(tmp_path):
+    import json
+
+    from testbed.swarm.sensing import SensingConfig
+    from testbed.swarm.sweep import SweepError, SweepSpec
+
+    epochs = [_epoch(0.1 * k, [((95, 95, 105, 105), "quad")], [(33.0, 0.0, 0.0)],
+                     colours=("grey",)) for k in range(5)]
+    p = measure_profile([_Outcome(epochs)], {"quad": "quad", "hex": "hex"},
+                        {"quad": "black", "hex": "black"}, camera_hz=10.0)
+    assert p["colour_accuracy"] == 0.0  # every label "grey" for a black target
+    path = tmp_path / "vd_profile.json"
+    path.write_text(json.dumps(p))
+    spec = SweepSpec(uavs=(20,), max_speeds=(20.0,), runs=1, detector_eval=str(path))
+    assert spec.sensing_config().colour_accuracy == 0.0
+    del p["colour_accuracy"]
+    path.write_text(json.dumps(p))
+    assert spec.sensing_config().colour_accuracy == SensingConfig().colour_accuracy
+    p["colour_accuracy"] = 1.5
+    path.write_text(json.dumps(p))
+    with pytest.raises(SweepError, match="colour_accuracy"):
+        spec.sensing_config()
