@@ -51,6 +51,8 @@ CI_LEVEL = 0.9
 RESULT_FILE = "detector_eval_real.json"
 PR_FIGURE = "precision_recall_real.png"
 FRAMES_FIGURE = "frames_real.png"
+SIDE_BY_SIDE_FIGURE = "real_vs_renders.png"
+SIDE_BY_SIDE_ROWS = 4
 GRID_FRAMES = 6
 
 
@@ -220,10 +222,12 @@ def evaluate_labelled_set(
     ``out/detector_eval_real.json`` (the detector under ``"detector"``; with ``wing``, the
     second stage after it under ``"wing_head"``: :func:`detectors.wing_loader.load_wing`,
     ``"auto"`` the shipped one, None none), ``out/precision_recall_real.png`` and
-    ``out/frames_real.png``. ``sequences``: a sequence name per frame (default: every frame its
+    ``out/frames_real.png`` and ``out/real_vs_renders.png`` (held-out renders of the
+    evaluation seed beside real frames). ``sequences``: a sequence name per frame (default: every frame its
     own unit); ``replicates``, ``seed``: the bootstrap's."""
     from detectors.evaluate import detections_for_ap, second_stage
-    from detectors.labelled_plots import plot_frames, plot_pr
+    from detectors.labelled_plots import plot_frames, plot_pr, plot_real_vs_renders
+    from detectors.yolo.train import EVAL_SEED
     from detectors.wing_head import wing_files
     from detectors.wing_loader import load_wing
     from detectors.yolo.infer import UavDetector
@@ -263,4 +267,6 @@ def evaluate_labelled_set(
         f"ap{iou_tag(iou)}"]) for ti, iou in enumerate(ious)] for stage, st in stats.items()}
     plot_pr(curves, ious, operating, out / PR_FIGURE)
     plot_frames(ds, dets["detector"], operating, out / FRAMES_FIGURE, GRID_FRAMES)
+    plot_real_vs_renders(ds, dets["detector"], det, operating, out / SIDE_BY_SIDE_FIGURE,
+                         SIDE_BY_SIDE_ROWS, EVAL_SEED)
     return path

@@ -1,5 +1,6 @@
-"""Figures of ``detector eval --images``: pooled precision–recall curves per IoU threshold, and a
-grid of frames with the labels (white) and the detector's boxes at the operating score (green)."""
+"""Figures of ``detector eval --images``: pooled precision–recall curves per IoU threshold, a
+grid of frames with the labels (white) and the detector's boxes at the operating score (green),
+and the same real frames beside our own held-out renders (:func:`plot_real_vs_renders`)."""
 
 from __future__ import annotations
 
@@ -45,31 +46,65 @@ def plot_pr(curves: dict, ious: tuple[float, ...], operating: float, path: Path)
     return atomic.write_figure(fig, path, dpi=100)
 
 
-def _tile(ds, k: int, det, operating: float) -> np.ndarray:
-    """Frame ``k`` (BGR) scaled to :data:`TILE_WIDTH_PX` wide with its boxes drawn."""
-    rgb = ds.image(k)
+def _draw_tile(rgb: np.ndarray, truth_boxes, boxes, scores, operating: float,
+               caption: str) -> np.ndarray:
+    """``rgb`` (BGR out) scaled to :data:`TILE_WIDTH_PX` wide with the labels and the
+    detections at or above ``operating`` drawn, ``caption`` at the bottom."""
     s = TILE_WIDTH_PX / rgb.shape[1]
     img = cv2.resize(cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR),
                      (TILE_WIDTH_PX, round(rgb.shape[0] * s)), interpolation=cv2.INTER_AREA)
-    truth = ds.truth(k)
-    draw_boxes_bgr(img, [(b * s, "") for b in truth.boxes], LABEL_BGR)
-    live = np.asarray(det.scores) >= operating
+    draw_boxes_bgr(img, [(np.asarray(b, float) * s, "") for b in truth_boxes], LABEL_BGR)
+    scores = np.asarray(scores, float)
+    live = scores >= operating
     draw_boxes_bgr(img, [(b * s, f"{sc:.2f}") for b, sc in
-                         zip(np.asarray(det.boxes)[live], np.asarray(det.scores)[live],
+                         zip(np.asarray(boxes, float).reshape(-1, 4)[live], scores[live],
                              strict=True)], DETECTION_BGR)
-    cv2.putText(img, ds.stems[k], (4, img.shape[0] - 6), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
+    cv2.putText(img, caption, (4, img.shape[0] - 6), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
                 LABEL_BGR, 1, cv2.LINE_AA)
     return img
 
 
+def _tile(ds, k: int, det, operating: float) -> np.ndarray:
+    """Frame ``k`` of ``ds`` as a tile with its boxes drawn."""
+    return _draw_tile(ds.image(k), ds.truth(k).boxes, det.boxes, det.scores, operating,
+                      ds.stems[k])
+
+
+def _picks(n_frames: int, n: int) -> np.ndarray:
+    return np.unique(np.linspace(0, n_frames - 1, min(n, n_frames)).round().astype(int))
+
+
+def _grid(tiles: list[np.ndarray], cols: int) -> np.ndarray:
+    w = max(t.shape[1] for t in tiles)
+    h = max(t.shape[0] for t in tiles)
+    tiles = [cv2.copyMakeBorder(t, 0, h - t.shape[0], 0, w - t.shape[1], cv2.BORDER_CONSTANT)
+             for t in tiles]
+    blank = np.zeros_like(tiles[0])
+    tiles = tiles + [blank] * (-len(tiles) % cols)
+    return np.vstack([np.hstack(tiles[r:r + cols]) for r in range(0, len(tiles), cols)])
+
+
 def plot_frames(ds, dets: list, operating: float, path: Path, n: int) -> Path:
     """A grid (3 columns) of ``n`` frames spread evenly over ``ds`` with labels and detections."""
-    picks = np.unique(np.linspace(0, len(ds) - 1, min(n, len(ds))).round().astype(int))
-    tiles = [_tile(ds, int(k), dets[k], operating) for k in picks]
-    h = max(t.shape[0] for t in tiles)
-    tiles = [cv2.copyMakeBorder(t, 0, h - t.shape[0], 0, 0, cv2.BORDER_CONSTANT) for t in tiles]
-    cols = min(3, len(tiles))
-    blank = np.zeros_like(tiles[0])
-    tiles += [blank] * (-len(tiles) % cols)
-    rows = [np.hstack(tiles[r:r + cols]) for r in range(0, len(tiles), cols)]
-    return write_png(path, np.vstack(rows))
+    tiles = [_tile(ds, int(k), dets[k], operating) for k in _picks(len(ds), n)]
+    return write_png(path, _grid(tiles, min(3, len(tiles))))
+
+
+def plot_real_vs_renders(ds, dets: list, detector, operating: float, path: Path, n: int,
+                         render_seed: int) -> Path:
+    """``n`` rows: a held-out render of generator seed ``render_seed`` (its visible targets
+    labelled) on the left, a real frame of ``ds`` on the right, each with ``detector``'s
+    boxes at the operating score."""
+    from detectors.synth import iter_frames
+
+    rows = []
+    reals = _picks(len(ds), n)
+    for i, frame in enumerate(iter_frames(len(reals), render_seed)):
+        truth = [o.box for o in frame.objects if o.class_id >= 0 and not o.ignore
+                 and o.visible_fraction > 0]
+        found = detector.detect(frame.image)
+        rows.append(_draw_tile(frame.image, truth, [d.box for d in found],
+                               [d.score for d in found], operating,
+                               f"render {render_seed}/{i}"))
+        rows.append(_tile(ds, int(reals[i]), dets[reals[i]], operating))
+    return write_png(path, _grid(rows, 2))

@@ -269,6 +269,7 @@ def test_cli_evaluates_a_labelled_set_with_the_second_stage(sets, detector, tmp_
     doc = json.loads((out / "detector_eval_real.json").read_text())
     assert (out / "precision_recall_real.png").stat().st_size > 0
     assert (out / "frames_real.png").stat().st_size > 0
+    assert (out / "real_vs_renders.png").stat().st_size > 0
     assert doc["sequences"] == {"first": 6, "second": 6} and doc["operating_score"] == OPERATING
     pooled = _pooled(LabelledSet(sets["images"], sets["root"] / "yolo"), detector)[0]
     assert {k: v for k, v in doc["detector"]["pooled"].items() if k != "ci90"} == pooled
