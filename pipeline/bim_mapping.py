@@ -92,14 +92,19 @@ class BIMMapper:
         if len(ad) == 0:
             return
         self.counters["bim_runs"] += 1
-        cost = self.cost(vd, ad)
+        self.apply(store, ad.d_ids, self.cost(vd, ad), track_of, latest, own_bias_var)
+
+    def apply(self, store: TrackStore, ad_d_ids: list[str], cost: np.ndarray,
+              track_of: np.ndarray, latest: dict[str, ADPID], own_bias_var: np.ndarray) -> None:
+        """:meth:`assign`'s matching and writes for a given ``cost`` (VD rows × the AD
+        entries ``ad_d_ids``)."""
         m = self.matcher(cost, gate=self.config.match_gate)
         d_ids = store.d_ids
         holder = store.holders()
         renewed: dict[int, str] = {}
         for i, j in zip(m.rows, m.cols, strict=True):
             row = int(track_of[i])
-            d = ad.d_ids[j]
+            d = ad_d_ids[j]
             prev = holder.get(d)
             if prev is not None and prev != row:
                 d_ids[prev] = None

@@ -7,8 +7,11 @@ mapper's call is collected (:class:`_BankCalls` stands in for its bank), and the
 mappers run as one on their merged rows (:class:`~pipeline.merged_bank.MergedBanks`). Each
 mapper sees exactly the calls, in exactly the order, that its own step makes, and a row's
 result does not depend on the other rows of a batch, so every mapper ends in the state (and
-returns the tracks) its own :meth:`~DPIMapper.step` would give, bit for bit. Mappers the merge
-does not cover (no IMM, an observer-following mode, a spoof detector, a VD range-error state,
+returns the tracks) its own :meth:`~DPIMapper.step` would give, bit for bit. The VD records
+of all mappers are converted in one call (:func:`~pipeline.step_input.convert_vd_many`), and
+BIM's views, AD batches and cost matrices are computed for all due mappers at once
+(:mod:`pipeline.bim_batch`; mappers on other features or full covariances run their own
+BIM), each then matched on its own. Mappers the merge does not cover (no IMM, an observer-following mode, a spoof detector, a VD range-error state,
 differing configurations) step one by one.
 """
 
@@ -18,11 +21,12 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from . import bim_batch
 from .errors import InputError
 from .mapper import DPIMapper
 from .merged_bank import MergedBanks, mergeable
 from .pids import ADPID, VDPID, ObserverState
-from .step_input import convert_vd, validate_step
+from .step_input import convert_vd, convert_vd_many, validate_step
 from .tracks import Track
 
 StepInput = tuple[float, ObserverState, Sequence[VDPID], Sequence[ADPID]]
@@ -146,6 +150,75 @@ def _staged(mappers, proxies, stage) -> dict[int, list]:
     return _run_calls(mappers, proxies)
 
 
+def _bim_one_by_one(mappers, due, pre, Rw, match, track_of, queries, found) -> None:
+    """Each due mapper's own BIM (its VD view read from the merged prediction)."""
+    for k in due:
+        m = mappers[k]
+        t, obs, _, _, vd, _, _ = pre[k]
+        bank = m.store.bank
+        if k in found:
+            m.store.bank = _BankCalls(bank, (*queries[k], *found[k]))
+        try:
+            bim_vd = m.bim.vd_view(m.store, t, obs, vd, Rw[k], match[k], track_of[k],
+                                   m._own_white)
+        finally:
+            m.store.bank = bank
+        m.bim.assign(m.store, bim_vd, m.ad_batch(t, obs), track_of[k], m.ad, m._own_bias_var)
+
+
+def _bim_batched(mappers, due, pre, Rw, match, track_of, found) -> bool:
+    """The due mappers' BIM with the views, AD batches and costs of all of them computed at
+    once (:mod:`pipeline.bim_batch`), then each mapper's matching; False (nothing changed)
+    when an input would make the per-mapper path raise."""
+    items = []
+    for k in due:
+        m, (_, obs, _, _, vd, _, _) = mappers[k], pre[k]
+        items.append((m.bim.config.bim_input, vd, obs, Rw[k], match[k], found.get(k),
+                      m.store.vd_model, m._own_white))
+    ads = bim_batch.ad_batches([mappers[k].ad_table for k in due], [pre[k][0] for k in due],
+                               [pre[k][1] for k in due], mappers[due[0]].config.ad_max_age)
+    keep = [q for q, a in enumerate(ads) if len(a["d_ids"])]
+    if not keep:
+        return True
+    views = bim_batch.vd_views([items[q] for q in keep])
+    res = bim_batch.costs([mappers[due[q]].bim for q in keep], views,
+                          [pre[due[q]][4] for q in keep], [ads[q] for q in keep])
+    if res is None:
+        return False
+    for q, (cost, n_gated) in zip(keep, res, strict=True):
+        k = due[q]
+        m = mappers[k]
+        m.counters["bim_runs"] += 1
+        m.counters["bim_gated_pairs"] += n_gated
+        m.bim.apply(m.store, ads[q]["d_ids"], cost, track_of[k], m.ad, m._own_bias_var)
+    return True
+
+
+def _checked_inputs(mappers, inputs) -> list[tuple]:
+    """Per mapper ``(t, observer, vd_pids, beacons, vd, R, error_var)``: the checked input
+    and its converted VD, all mappers' VD records converted at once when none registers
+    range scales; the first bad input raises what the mappers' own steps, in order, raise."""
+    checked = []
+    for m, (t, obs, vd_pids, beacons) in zip(mappers, inputs, strict=True):
+        try:
+            checked.append(validate_step(t, obs, vd_pids, beacons, m.t,
+                                         m.config.vd_time_tolerance))
+        except Exception:
+            for mk, (tk, pids, _) in zip(mappers, checked, strict=False):
+                convert_vd(pids, tk, mk.config.mucm_variant, mk.registration)  # fails first?
+            raise
+    variant = mappers[0].config.mucm_variant
+    if all(m.registration is None for m in mappers):
+        conv = [(vd, R, None) for vd, R in convert_vd_many([c[1] for c in checked], variant)]
+    else:
+        conv = []
+        for m, (t, pids, _) in zip(mappers, checked, strict=True):
+            vd, R, _, error_var = convert_vd(pids, t, variant, m.registration)
+            conv.append((vd, R, error_var))
+    return [(t, inp[1], pids, beacons, vd, R, ev)
+            for (t, pids, beacons), inp, (vd, R, ev) in zip(checked, inputs, conv, strict=True)]
+
+
 def step_many(mappers: Sequence[DPIMapper], inputs: Sequence[StepInput]) -> list[list[Track]]:
     """``[m.step(*a) for m, a in zip(mappers, inputs)]`` (each ``a`` = (t, observer, vd_pids,
     beacons)), batched across the mappers (module docstring). Every input is checked before
@@ -156,12 +229,7 @@ def step_many(mappers: Sequence[DPIMapper], inputs: Sequence[StepInput]) -> list
     if not _batchable(mappers):
         return [m.step(*a) for m, a in zip(mappers, inputs, strict=True)]
     n = len(mappers)
-    pre = []
-    for m, (t, obs, vd_pids, beacons) in zip(mappers, inputs, strict=True):
-        c = m.config
-        t, vd_pids, beacons = validate_step(t, obs, vd_pids, beacons, m.t, c.vd_time_tolerance)
-        vd, R, _, error_var = convert_vd(vd_pids, t, c.mucm_variant, m.registration)
-        pre.append((t, obs, vd_pids, beacons, vd, R, error_var))
+    pre = _checked_inputs(mappers, inputs)
     Rw = [m._observe_self(p[0], p[1], p[5]) for m, p in zip(mappers, pre, strict=True)]
 
     # association: every mapper's tracks predicted to its step time, at once
@@ -191,18 +259,9 @@ def step_many(mappers: Sequence[DPIMapper], inputs: Sequence[StepInput]) -> list
     queries = {k: (track_of[k], pre[k][0]) for k in due
                if mappers[k].bim.config.bim_input == "track"}
     found = _merged_predicted(mappers, queries)
-    for k in due:
-        m = mappers[k]
-        t, obs, _, _, vd, _, _ = pre[k]
-        bank = m.store.bank
-        if k in found:
-            m.store.bank = _BankCalls(bank, (*queries[k], *found[k]))
-        try:
-            bim_vd = m.bim.vd_view(m.store, t, obs, vd, Rw[k], match[k], track_of[k],
-                                   m._own_white)
-        finally:
-            m.store.bank = bank
-        m.bim.assign(m.store, bim_vd, m.ad_batch(t, obs), track_of[k], m.ad, m._own_bias_var)
+    if not (due and all(bim_batch.batchable(mappers[k]) for k in due)
+            and _bim_batched(mappers, due, pre, Rw, match, track_of, found)):
+        _bim_one_by_one(mappers, due, pre, Rw, match, track_of, queries, found)
 
     # beacon fusion at the beacons' time stamps, merged; then the counts each mapper keeps
     proxies = {k: _BankCalls(mappers[k].store.bank) for k in range(n) if fresh[k]}

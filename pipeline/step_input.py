@@ -100,3 +100,32 @@ def vd_batch(pids: Sequence[VDPID], variant: str = "mucm", fold_correlated: bool
                     [p.colour for p in pids], np.array([p.colour_confidence for p in pids]),
                     pids, R, vcov)
     return batch, R
+
+
+def convert_vd_many(pid_lists: Sequence[Sequence[VDPID]], variant: str
+                    ) -> list[tuple[VDBatch, np.ndarray]]:
+    """``[convert_vd(p, t, variant, None)[:2] for p in pid_lists]`` (no registration, no
+    white split) in one conversion and one check of all the lists' records: every step of
+    :func:`vd_batch` is row by row, so each list's rows come out as from its own call. A
+    failing check is left to the per-list calls, which raise as they would."""
+    sizes = [len(p) for p in pid_lists]
+    flat = [p for pids in pid_lists for p in pids]
+    vd, R = vd_batch(flat, variant)
+    ok = np.isfinite(vd.position).all() and np.isfinite(R).all()
+    if ok and len(vd):
+        try:
+            check_covariance("vd_pids (converted position covariance)", R, 3)
+        except InputError:
+            ok = False
+    if not ok:
+        return [convert_vd(p, 0.0, variant, None)[:2] for p in pid_lists]
+    out, a = [], 0
+    for pids, n in zip(pid_lists, sizes, strict=True):
+        e = a + n
+        part = VDBatch(vd.position[a:e], vd.position_var[a:e], vd.velocity[a:e],
+                       vd.velocity_var[a:e], vd.wing[a:e], vd.wing_conf[a:e], vd.colour[a:e],
+                       vd.colour_conf[a:e], pids, R[a:e], vd.velocity_cov[a:e])
+        out.append((part, R[a:e]))
+        a = e
+    return out
+
