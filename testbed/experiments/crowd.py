@@ -31,7 +31,7 @@ from detectors.colour_confusion import COLOUR_CONFUSION_PATH, ColourConfusion
 from testbed.errors import ConfigError
 from testbed.experiments import crowd_metrics as cm
 from testbed.experiments.crowd_ec import EC_COLUMNS, ec_rows, ec_summary
-from testbed.experiments.crowd_report import plot_accuracy, plot_ranging, print_summary
+from testbed.experiments.crowd_report import plot_accuracy, plot_ec, plot_ranging, print_summary
 from testbed.experiments.crowd_scenario import (
     CrowdScenarioConfig,
     CrowdTrial,
@@ -263,6 +263,7 @@ def write_outputs(outcomes: list[CrowdOutcome], scored: list[Scored], summary: d
     measured_colour_confusion(outcomes).save(out / "colour_confusion.json")
     atomic.write_json(out / "vd_profile.json", sensing_profile(outcomes, cfg))
     plot_accuracy(scored, summary, out / "mapping_accuracy.png")
+    plot_ec(summary, out / "ec.png")
     plot_ranging(scored, summary, out / "ranging_cdf.png")
     if cfg.record:
         from testbed.experiments.crowd_record import write_recording

@@ -4,6 +4,8 @@
   trial time (``mapping_accuracy.png``);
 - :func:`plot_ranging`: the CDF of the D-ID-mapped tracks' absolute range error
   (``ranging_cdf.png``);
+- :func:`plot_ec`: the EC queries' hit and disturbance rates, broadcast against DPI, with
+  their CIs (``ec.png``);
 - :func:`print_summary`: the headline figures per trial and overall;
 - :func:`plot_against_targets`: with several N, mapping accuracy (all and seen) and IDF1
   against N with their 90 % CIs (``crowd_vs_targets.png``, ``crowd_vs_targets.csv``).
@@ -82,6 +84,39 @@ def plot_ranging(scored: Sequence, summary: dict, path: Path) -> None:
                  f"seed {summary['seed']}", fontsize=9)
     ax.legend(loc="lower right", fontsize=8)
     ax.grid(alpha=0.3)
+    atomic.write_figure(fig, path)
+
+
+def plot_ec(summary: dict, path: Path) -> None:
+    """Hr and Dr of every EC query, broadcast against DPI, with their 90 % CIs."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from testbed.experiments.crowd_ec import METHODS, QUERIES
+
+    ec = summary["ec"]
+    x = np.arange(len(QUERIES))
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.6), dpi=120)
+    for ax, key, title in ((axes[0], "hit_rate", "hit rate Hr"),
+                           (axes[1], "disturbance_rate", "disturbance rate Dr")):
+        for j, (m, colour) in enumerate(zip(METHODS, ("#999999", "#0072B2"), strict=True)):
+            y = np.array([np.nan if ec[q][m][key] is None else ec[q][m][key] for q in QUERIES])
+            ci = [ec[q][m][f"{key}_ci90"] or [v, v] for q, v in zip(QUERIES, y, strict=True)]
+            err = np.array([[v - c[0], c[1] - v] for v, c in zip(y, ci, strict=True)]).T
+            ax.bar(x + (j - 0.5) * 0.38, y, 0.38, yerr=np.nan_to_num(err), color=colour,
+                   capsize=3, label=m)
+        ax.set_xticks(x)
+        ax.set_xticklabels([q.replace("_", "\n") for q in QUERIES], fontsize=8)
+        ax.set_ylim(0, 1.05)
+        ax.set_title(title, fontsize=9)
+        ax.grid(alpha=0.3, axis="y")
+    axes[0].legend(fontsize=8, loc="lower left")
+    fig.suptitle(f"EC queries from pixels ({ec['radius_m']:g} m), {summary['targets']} "
+                 f"targets, {summary['trials']} trial(s), rig {summary.get('rig', 'gimbal')}",
+                 fontsize=9)
+    fig.tight_layout()
     atomic.write_figure(fig, path)
 
 

@@ -99,4 +99,5 @@ def test_the_omni_rig_end_to_end(tmp_path):
     assert s["ec"]["within"]["broadcast"]["hit_rate"] in (None, 1.0)
     paths = {c.entity_path for c in RrdReader(out / "crowd.rrd").stream()}
     assert {"/rig/image", "/rig/image/truth", "/rig/image/mapped"} <= paths
-    assert (out / "ec.csv").stat().st_size > 0 and (out / "vd_profile.json").stat().st_size > 0
+    for name in ("ec.csv", "ec.png", "vd_profile.json", "colour_confusion.json"):
+        assert (out / name).stat().st_size > 0, name

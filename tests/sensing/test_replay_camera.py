@@ -116,7 +116,7 @@ def test_a_close_body_at_the_edge_of_a_wide_view_gets_a_bounded_window():
     finally:
         r.close()
     assert out is not None
-    u0, v0, prem, a = out
+    u0, v0, _prem, a = out
     h, w = a.shape
     assert u0 >= -128 and v0 >= -128 and u0 + w <= 256 and v0 + h <= 256
     inside = a[max(0, -v0):128 - v0, max(0, -u0):128 - u0]
