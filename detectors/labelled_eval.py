@@ -223,14 +223,14 @@ def evaluate_labelled_set(
     second stage after it under ``"wing_head"``: :func:`detectors.wing_loader.load_wing`,
     ``"auto"`` the shipped one, None none), ``out/precision_recall_real.png`` and
     ``out/frames_real.png`` and ``out/real_vs_renders.png`` (held-out renders of the
-    evaluation seed beside real frames). ``sequences``: a sequence name per frame (default: every frame its
-    own unit); ``replicates``, ``seed``: the bootstrap's."""
+    evaluation seed beside real frames). ``sequences``: a sequence name per frame (default:
+    every frame its own unit); ``replicates``, ``seed``: the bootstrap's."""
     from detectors.evaluate import detections_for_ap, second_stage
     from detectors.labelled_plots import plot_frames, plot_pr, plot_real_vs_renders
-    from detectors.yolo.train import EVAL_SEED
     from detectors.wing_head import wing_files
     from detectors.wing_loader import load_wing
     from detectors.yolo.infer import UavDetector
+    from detectors.yolo.train import EVAL_SEED
     from testbed.sensing.camera import H20_WIDE_DIAGONAL_FOV_DEG as DEFAULT_FOV_DEG
 
     out, ious = Path(out), _check_ious(ious)

@@ -11,8 +11,9 @@ returns the tracks) its own :meth:`~DPIMapper.step` would give, bit for bit. The
 of all mappers are converted in one call (:func:`~pipeline.step_input.convert_vd_many`), and
 BIM's views, AD batches and cost matrices are computed for all due mappers at once
 (:mod:`pipeline.bim_batch`; mappers on other features or full covariances run their own
-BIM), each then matched on its own. Mappers the merge does not cover (no IMM, an observer-following mode, a spoof detector, a VD range-error state,
-differing configurations) step one by one.
+BIM), each then matched on its own. Mappers the merge does not cover (no IMM, an
+observer-following mode, a spoof detector, a VD range-error state, differing configurations)
+step one by one.
 """
 
 from __future__ import annotations
