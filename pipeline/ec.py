@@ -237,6 +237,30 @@ def _standard_normal_draws(n: int, stream: int = 0) -> np.ndarray:
     return z
 
 
+def _draws_of(mu: np.ndarray, S: np.ndarray, n_draws: int) -> np.ndarray:
+    """(k, n, 6) states x = μ + L z of the fixed draws z (L: Cholesky factor of the
+    symmetrised covariance + 1e-9 on the diagonal)."""
+    try:
+        L = np.linalg.cholesky(0.5 * (S + np.swapaxes(S, 1, 2)) + 1e-9 * np.eye(6))
+    except np.linalg.LinAlgError:
+        raise InputError("covs: a covariance is not positive semi-definite") from None
+    return mu[:, None, :] + np.einsum("kij,nj->kni", L, _standard_normal_draws(n_draws))
+
+
+def gaussian_draws(means, covs, n_draws: int = INTENDED_DRAWS) -> np.ndarray:
+    """(k, n_draws, 6) states ``[p, v]`` drawn from N(``means`` (k, 6), ``covs`` (k, 6, 6)) by
+    :func:`intended_probability`'s fixed antithetic draws (common random numbers): a caller
+    with a rule of its own averages its test over axis 1."""
+    mu = np.asarray(means, float).reshape(-1, 6)
+    S = np.asarray(covs, float).reshape(-1, 6, 6)
+    if S.shape[0] != mu.shape[0] or not (np.isfinite(mu).all() and np.isfinite(S).all()):
+        raise InputError(f"gaussian_draws: {mu.shape[0]} finite means need as many finite "
+                         f"covariances, got {S.shape[0]}")
+    if not (isinstance(n_draws, int) and n_draws >= 2 and n_draws % 2 == 0):
+        raise InputError(f"n_draws: an even int >= 2, got {n_draws!r}")
+    return _draws_of(mu, S, n_draws) if mu.shape[0] else np.zeros((0, n_draws, 6))
+
+
 def intended_probability(sender_position, sender_velocity, means, covs, rule: IntendedRule,
                          n_draws: int = INTENDED_DRAWS, sender_cov=None) -> np.ndarray:
     """P(the rule holds) (k,) for candidates whose state ``[p, v]`` is Gaussian with ``means``
@@ -262,11 +286,7 @@ def intended_probability(sender_position, sender_velocity, means, covs, rule: In
     k = mu.shape[0]
     if k == 0:
         return np.zeros(0)
-    try:
-        L = np.linalg.cholesky(0.5 * (S + np.swapaxes(S, 1, 2)) + 1e-9 * np.eye(6))
-    except np.linalg.LinAlgError:
-        raise InputError("covs: a covariance is not positive semi-definite") from None
-    x = mu[:, None, :] + np.einsum("kij,nj->kni", L, _standard_normal_draws(n_draws))
+    x = _draws_of(mu, S, n_draws)
     ps, vs = np.asarray(sender_position, float), np.asarray(sender_velocity, float)
     if sender_cov is not None:
         C = np.asarray(sender_cov, float)

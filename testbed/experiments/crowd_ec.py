@@ -9,10 +9,14 @@ paper's intended receivers).
 - **Truth**: the query on the targets' true states and the observer's true position and heading
   (the observer hovers: its heading, not its velocity, gives "behind"; the mapper knows the
   heading too, from the observer's own navigation).
-- **DPI**: the query on the mapper's tracks that hold a D-ID — their positions and velocities
-  relative to the observer's own state as the mapper knew it (its fix, its heading) — through
-  the same three tests :meth:`~pipeline.mapper.DPIMapper.select` applies; the receivers are those
-  tracks' D-IDs.
+- **DPI** (``dpi``): the query on the mapper's tracks that hold a D-ID — their positions and
+  velocities relative to the observer's own state as the mapper knew it (its fix, its
+  heading) — through the same three tests :meth:`~pipeline.mapper.DPIMapper.select` applies,
+  on the tracks' means; the receivers are those tracks' D-IDs.
+- **DPI, P(query) ≥ 0.1** (``dpi_p``): the EC study's rule — a track is addressed when the
+  query holds with probability at least :data:`SELECT_PROBABILITY` under its Gaussian state
+  (position and velocity, :func:`pipeline.ec.gaussian_draws`' fixed draws): a miss is taken to
+  cost nine disturbances, so P·9 ≥ (1 − P) ⇔ P ≥ 0.1.
 - **Broadcast**: every target receives.
 
 Per (epoch, query, method): RI (intended and addressed), RU (addressed, not intended), NI
@@ -27,13 +31,20 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from pipeline.ec import approaching_mask, behind_mask, offset_lengths, within_mask
+from pipeline.ec import (
+    approaching_mask,
+    behind_mask,
+    gaussian_draws,
+    offset_lengths,
+    within_mask,
+)
 from testbed.experiments.crowd_metrics import SEEN_S, trial_ratio_ci
 from testbed.experiments.crowd_stages import CrowdEpoch
 
 RADIUS_M = 50.0
 QUERIES = ("within", "behind", "approaching", "approaching_behind")
-METHODS = ("broadcast", "dpi")
+METHODS = ("broadcast", "dpi", "dpi_p")
+SELECT_PROBABILITY = 0.1
 EC_COLUMNS = ["trial", "t", "query", "method", "ri", "ru", "ni"]
 _EPS = 1e-9
 
@@ -48,6 +59,19 @@ def query_masks(d: np.ndarray, dv: np.ndarray, heading: float) -> dict[str, np.n
             "approaching_behind": near & back & closing}
 
 
+def _likely(tracks, own: np.ndarray, own_v: np.ndarray, heading: float
+            ) -> dict[str, np.ndarray] | None:
+    """Per query, which ``tracks`` hold it with probability ≥ :data:`SELECT_PROBABILITY`
+    under their Gaussian states; None when a track has no covariance on record."""
+    if any(tr.state_cov is None for tr in tracks):
+        return None
+    mu = np.array([np.concatenate([tr.position - own, tr.velocity - own_v]) for tr in tracks])
+    x = gaussian_draws(mu, np.array([tr.state_cov for tr in tracks]))
+    k, n = x.shape[:2]
+    masks = query_masks(x[..., :3].reshape(-1, 3), x[..., 3:].reshape(-1, 3), heading)
+    return {q: m.reshape(k, n).mean(axis=1) >= SELECT_PROBABILITY for q, m in masks.items()}
+
+
 def ec_rows(trial: int, epochs: Sequence[CrowdEpoch], d_ids: Sequence[str]) -> list[list]:
     """The trial's (trial, t, query, method, RI, RU, NI) rows (module docstring)."""
     rows = []
@@ -59,18 +83,24 @@ def ec_rows(trial: int, epochs: Sequence[CrowdEpoch], d_ids: Sequence[str]) -> l
             continue
         truth = query_masks(e.positions - e.observer, e.velocities, e.heading)
         mapped = [tr for tr in e.tracks if tr.d_id in index and tr.velocity is not None]
+        own_v = e.own_velocity if e.own_velocity is not None else np.zeros(3)
         if mapped:
             pos = np.array([tr.position for tr in mapped])
             vel = np.array([tr.velocity for tr in mapped])
-            own_v = e.own_velocity if e.own_velocity is not None else np.zeros(3)
             dpi = query_masks(pos - e.own, vel - own_v, e.heading)
+            likely = _likely(mapped, e.own, own_v, e.heading)
         for q in QUERIES:
             intended = truth[q]
-            chosen = {"broadcast": np.ones(n, bool), "dpi": np.zeros(n, bool)}
+            chosen = {"broadcast": np.ones(n, bool), "dpi": np.zeros(n, bool),
+                      "dpi_p": np.zeros(n, bool)}
             if mapped:
-                for tr, hit in zip(mapped, dpi[q], strict=True):
-                    chosen["dpi"][index[tr.d_id]] |= bool(hit)
+                for j, tr in enumerate(mapped):
+                    chosen["dpi"][index[tr.d_id]] |= bool(dpi[q][j])
+                    if likely is not None:
+                        chosen["dpi_p"][index[tr.d_id]] |= bool(likely[q][j])
             for m in METHODS:
+                if m == "dpi_p" and mapped and likely is None:
+                    continue  # records without the tracks' covariances
                 c = chosen[m]
                 rows.append([trial, round(e.t, 6), q, m, int((c & intended).sum()),
                              int((c & ~intended).sum()), int((~c & intended).sum())])
@@ -98,10 +128,12 @@ def ec_summary(rows: Sequence[Sequence], seed: int = 0) -> dict:
                 "disturbance_rate_ci90": trial_ratio_ci(
                     [per[k][1] for k in trials], [per[k][1] + per[k][0] for k in trials],
                     seed=seed)}
-        b, d = out[q]["broadcast"], out[q]["dpi"]
-        if b["hit_rate"] is not None and d["hit_rate"] is not None:
-            out[q]["hr_points_below_broadcast"] = 100 * (b["hit_rate"] - d["hit_rate"])
-        if b["disturbance_rate"] and d["disturbance_rate"] is not None:
-            out[q]["dr_reduction_vs_broadcast"] = 1 - d["disturbance_rate"] / b[
-                "disturbance_rate"]
+        b = out[q]["broadcast"]
+        for m in METHODS[1:]:
+            d, tag = out[q][m], "" if m == "dpi" else f"_{m}"
+            if b["hit_rate"] is not None and d["hit_rate"] is not None:
+                out[q][f"hr_points_below_broadcast{tag}"] = 100 * (b["hit_rate"] - d["hit_rate"])
+            if b["disturbance_rate"] and d["disturbance_rate"] is not None:
+                out[q][f"dr_reduction_vs_broadcast{tag}"] = 1 - d["disturbance_rate"] / b[
+                    "disturbance_rate"]
     return out

@@ -87,6 +87,9 @@ def plot_ranging(scored: Sequence, summary: dict, path: Path) -> None:
     atomic.write_figure(fig, path)
 
 
+METHOD_LABELS = {"dpi": "DPI (track mean)", "dpi_p": "DPI (P ≥ 0.1)"}
+
+
 def plot_ec(summary: dict, path: Path) -> None:
     """Hr and Dr of every EC query, broadcast against DPI, with their 90 % CIs."""
     import matplotlib
@@ -101,12 +104,14 @@ def plot_ec(summary: dict, path: Path) -> None:
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.6), dpi=120)
     for ax, key, title in ((axes[0], "hit_rate", "hit rate Hr"),
                            (axes[1], "disturbance_rate", "disturbance rate Dr")):
-        for j, (m, colour) in enumerate(zip(METHODS, ("#999999", "#0072B2"), strict=True)):
+        width = 0.8 / len(METHODS)
+        for j, (m, colour) in enumerate(zip(METHODS, ("#999999", "#0072B2", "#56B4E9"),
+                                            strict=True)):
             y = np.array([np.nan if ec[q][m][key] is None else ec[q][m][key] for q in QUERIES])
             ci = [ec[q][m][f"{key}_ci90"] or [v, v] for q, v in zip(QUERIES, y, strict=True)]
             err = np.array([[v - c[0], c[1] - v] for v, c in zip(y, ci, strict=True)]).T
-            ax.bar(x + (j - 0.5) * 0.38, y, 0.38, yerr=np.nan_to_num(err), color=colour,
-                   capsize=3, label=m)
+            ax.bar(x + (j - (len(METHODS) - 1) / 2) * width, y, width, yerr=np.nan_to_num(err),
+                   color=colour, capsize=3, label=METHOD_LABELS.get(m, m))
         ax.set_xticks(x)
         ax.set_xticklabels([q.replace("_", "\n") for q in QUERIES], fontsize=8)
         ax.set_ylim(0, 1.05)
@@ -160,11 +165,12 @@ def print_summary(summary: dict, console) -> None:
                   f"{_fmt(rng['p90'], '.2f')} m")
     ec = summary.get("ec", {}).get("approaching_behind", {})
     if ec.get("dpi", {}).get("hit_rate") is not None:
-        b, d = ec["broadcast"], ec["dpi"]
+        b, d, dp = ec["broadcast"], ec["dpi"], ec.get("dpi_p", {})
         console.print(f"EC 'approaching behind me' within {summary['ec']['radius_m']:g} m: "
-                      f"Hr broadcast {_fmt(b['hit_rate'])}, DPI {_fmt(d['hit_rate'])}; "
-                      f"Dr broadcast {_fmt(b['disturbance_rate'])}, DPI "
-                      f"{_fmt(d['disturbance_rate'])}")
+                      f"Hr broadcast {_fmt(b['hit_rate'])}, DPI {_fmt(d['hit_rate'])} "
+                      f"(P ≥ 0.1: {_fmt(dp.get('hit_rate'))}); Dr broadcast "
+                      f"{_fmt(b['disturbance_rate'])}, DPI {_fmt(d['disturbance_rate'])} "
+                      f"(P ≥ 0.1: {_fmt(dp.get('disturbance_rate'))})")
     fm = summary["frame_ms"]
     console.print(f"{summary['frames']} frames, per frame: " + ", ".join(
         f"{k} {_fmt(v, '.1f')} ms" for k, v in fm.items()) + f"; wall {summary['wall_s']:.1f} s")

@@ -48,7 +48,8 @@ class CentroidPointing:
 class TrackRecord:
     """One mapper track at an epoch: P-ID, D-ID (None: unmapped), position (3,) ENU m, hits,
     the detection that updated it at this epoch (its index; None: coasting), its velocity
-    (3,) ENU m/s and position covariance (3, 3) m²."""
+    (3,) ENU m/s, position covariance (3, 3) m² and state covariance (6, 6) (position,
+    velocity)."""
 
     p_id: int
     d_id: str | None
@@ -57,6 +58,7 @@ class TrackRecord:
     vd_index: int | None = None
     velocity: np.ndarray | None = None
     position_cov: np.ndarray | None = None
+    state_cov: np.ndarray | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -135,7 +137,7 @@ class CrowdRecordStage:
             in_frame[self.index[name]] = occluded[self.index[name]] = True
         tracks = tuple(TrackRecord(int(tr.p_id), tr.d_id, np.array(tr.position, float),
                                    int(tr.hits), tr.vd_index, np.array(tr.velocity, float),
-                                   np.array(tr.P[:3, :3], float))
+                                   np.array(tr.P[:3, :3], float), np.array(tr.P[:6, :6], float))
                        for tr in epoch.tracks.get(self.mapper, []))
         pose = epoch.pose
         if self.rig is None:

@@ -228,3 +228,27 @@ def test_figures_against_n_from_the_runs_summaries(tmp_path):
     assert float(rows[1]["mapping_accuracy_seen_lo"]) == pytest.approx(0.85)
     assert rows[0]["idf1_lo"] == ""  # no CI with the trials given
     assert (tmp_path / "crowd_vs_targets.png").stat().st_size > 0
+
+
+def test_ec_dpi_p_selects_by_the_probability_under_the_track_gaussian():
+    """Two tracks just beyond the 50 m radius along the line of sight, σ 2 m there: at 51 m
+    P(within) = Φ(−0.5) ≈ 0.31 ≥ 0.1 (addressed by dpi_p, not by the mean rule); at 56 m
+    Φ(−3) ≈ 0.001 (addressed by neither). Truth: both are 51 and 56 m away, so neither is
+    intended: dpi_p's one address is a disturbance."""
+    import dataclasses
+
+    from testbed.experiments.crowd_ec import ec_rows, ec_summary
+
+    near, far = [51.0, 0.0, 0.0], [0.0, 56.0, 0.0]
+    cov_near = np.diag([4.0, 0.01, 0.01, 0.01, 0.01, 0.01])
+    cov_far = np.diag([0.01, 4.0, 0.01, 0.01, 0.01, 0.01])
+    epochs = []
+    for k in range(25):
+        e = epoch(0.1 * k, [near, far], [(1, D_IDS[0], near), (2, D_IDS[1], far)])
+        tracks = tuple(dataclasses.replace(tr, velocity=np.zeros(3), state_cov=c)
+                       for tr, c in zip(e.tracks, (cov_near, cov_far), strict=True))
+        epochs.append(dataclasses.replace(e, tracks=tracks, velocities=np.zeros((2, 3)),
+                                          own_velocity=np.zeros(3), heading=0.0))
+    w = ec_summary(ec_rows(0, epochs, D_IDS))["within"]
+    assert (w["dpi"]["ri"], w["dpi"]["ru"]) == (0, 0)
+    assert (w["dpi_p"]["ri"], w["dpi_p"]["ru"], w["dpi_p"]["ni"]) == (0, 5, 0)
