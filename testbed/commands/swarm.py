@@ -5,6 +5,10 @@ appends each finished run to ``OUT/runs/`` (resumable: rerun the same command to
 sweep), merges ``OUT/runs.parquet`` and writes ``OUT/summary.json``, ``OUT/latency.png`` and
 ``OUT/rates.png`` (:mod:`testbed.swarm.sweep`, :mod:`testbed.swarm.report`).
 
+``--tradeoff`` (or ``swarm tradeoff DIR`` on a finished sweep) also writes ``OUT/tradeoff.csv``
+and ``OUT/tradeoff.png``: Hr and Dr of every method that selects by P(intended) over the
+threshold, from the runs' candidate records (:mod:`testbed.swarm.tradeoff`).
+
 ``swarm diagnose --out DIR …`` puts every miss and disturbance of DPI-Mapping into one cause
 (:mod:`testbed.experiments.swarm_diagnose`) and writes ``OUT/diagnose.json``.
 ``swarm-report`` merges several sweeps into one summary.
@@ -43,9 +47,10 @@ DetectorEval = Annotated[Path | None, typer.Option(
     "vd_profile.json (dpi-testbed crowd) whose camera recall, false positives and errors "
     "replace the assumed defaults.")]
 SelectProbability = Annotated[str, typer.Option(
-    help="DPI addresses a track when P(intended receiver) under its estimate is at least this "
-         "(0.1: a miss costs 9 disturbances), or 'mean': when its mean satisfies the rule (the "
-         "paper's).")]
+    help="DPI addresses a track, feedback a replying neighbour, when P(intended receiver) "
+         "under its estimate (the track's; the reply's GNSS and, for feedback_rssi, RSSI "
+         "error) is at least this (0.1: a miss costs 9 disturbances), or 'mean': when its mean "
+         "satisfies the rule (the paper's).")]
 
 
 @swarm_app.callback(invoke_without_command=True)
@@ -79,6 +84,9 @@ def swarm(
              "hmac (signed at the sender, verified at every DPI receiver; the names of keys "
              "generate --scheme).")] = "none",
     faults: FaultOptions = NO_FAULTS,
+    tradeoff: Annotated[bool, typer.Option(
+        "--tradeoff", help="Also write tradeoff.csv and tradeoff.png: Hr against Dr over the "
+        "selection threshold for every method that selects by P(intended).")] = False,
 ) -> None:
     """Sweep the EC study (latency, hit rate, disturbance rate) on Dask; resumable."""
     if ctx.invoked_subcommand is not None:
@@ -103,6 +111,28 @@ def swarm(
             typer.echo(f"  {k}: {v:.4f}")
         for k, v in s["comparison"]["floors"].items():
             typer.echo(f"  floor {k}: {'met' if v else 'NOT met'}")
+        if tradeoff:
+            _write_tradeoff(out)
+
+
+@swarm_app.command("tradeoff")
+def tradeoff_command(
+    folder: Annotated[Path, typer.Argument(
+        exists=True, file_okay=False, help="A sweep folder (made with a selection threshold).")],
+) -> None:
+    """Hr–Dr trade-off over the selection threshold of a finished sweep: writes
+    FOLDER/tradeoff.csv and FOLDER/tradeoff.png from its runs' candidate records."""
+    _write_tradeoff(folder)
+
+
+def _write_tradeoff(folder: Path) -> None:
+    from testbed.swarm.tradeoff import write_tradeoff
+
+    t = write_tradeoff(folder)
+    typer.echo(f"tradeoff.csv, tradeoff.png in {folder}; operating points at "
+               f"{t['threshold']:g} (Hr, Dr):")
+    for name, (hr, dr) in t["points"].items():
+        typer.echo(f"  {name}: {hr:.4f}, {dr:.4f}")
 
 
 def _probability_or_mean(text: str) -> float | None:

@@ -11,11 +11,17 @@ message's generation, and every delivered frame other than an EC message, to its
   neighbour timeout), or when the window :func:`pipeline.ec.feedback_reply_window_s` (that
   many replies × each reply's first-attempt worst case) after its query left the air has
   passed; it applies the intended rule to its own GNSS fix and the replies (extrapolated to
-  the decision with their velocity) and unicasts the EC message to each chosen UAV;
+  the decision with their velocity) and unicasts the EC message to each chosen UAV. Chosen, as
+  DPI's tracks, when P(intended) ≥ ``StudyConfig.select_probability`` under the reply's GNSS
+  error (:func:`~testbed.swarm.selection.report_gaussian`: the neighbour's whole fix error and
+  the sender's own bias, as ``dpi_ad``'s beacons, and the sender's fresh error), or (None) when
+  the reply's mean satisfies the rule;
 - ``feedback_rssi`` (:class:`FeedbackRssi`): the same exchange, but the sender takes each
   neighbour's distance from the reply's RSSI (log-distance inversion, σ = 5/√10 dB shadowing:
   the paper's "RSSI error model") instead of from the GNSS positions; direction and approach
-  still come from the reports;
+  still come from the reports. With ``select_probability``: P(behind ∧ approaching) under the
+  reply's GNSS error times P(within) under the RSSI range's log-normal error
+  (:func:`~testbed.swarm.selection.intended_chance`);
 - ``dpi`` (:class:`DpiMethod`): every UAV runs a :class:`~pipeline.mapper.DPIMapper` at the VD
   rate (10 Hz) on its VD (:mod:`testbed.swarm.sensing`) and the beacons it decoded, with its
   own GNSS fix as the observer state and that fix's error (covariance and bias/white split)
@@ -47,6 +53,10 @@ message's generation, and every delivered frame other than an EC message, to its
   sender's own bias, predicted with the tracks' CV model), as for a track. It uses only what
   the mapper already holds (no exchange); an AD-only neighbour's GNSS error is not reduced by VD.
 
+Every method that chooses receivers one by one by P(intended) (``records_candidates``: all
+but ``broadcast`` and ``dpi_fallback``) offers its candidates to the run's candidate log, for
+the Hr–Dr curves over the threshold (:mod:`testbed.swarm.tradeoff`).
+
 Message sizes: EC message 264-byte MSDU (assumption: an 802.11a example frame; the paper gives
 none), query 28 + 20 bytes (UDP/IPv4 + sender id, position, sequence), reply 28 + 46 bytes (a
 beacon-sized fix).
@@ -59,7 +69,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from pipeline.ec import feedback_reply_window_s, intended_mask, intended_probability
+from pipeline.ec import feedback_reply_window_s, intended_mask
 from pipeline.kalman import ConstantVelocity, predict
 from pipeline.mapper import DPIMapper, Initiator, all_of, approaching, behind, within
 from pipeline.mapper_many import step_many
@@ -67,6 +77,7 @@ from pipeline.pids import ObserverState
 from testbed.errors import ConfigError
 from testbed.swarm.beacons import UDP_IPV4_HEADER_BYTES
 from testbed.swarm.network import BROADCAST, Delivery
+from testbed.swarm.selection import intended_chance, report_gaussian
 from testbed.swarm.sensing import BeaconInbox, VDSensing, d_id, node_of
 from testbed.swarm.timing import SECOND, ack_rate
 
@@ -86,6 +97,9 @@ class ECMethod(abc.ABC):
     a mapper (the DPI methods; the trust layer then verifies them)."""
 
     consumes_beacons: ClassVar[bool] = False
+    records_candidates: ClassVar[bool] = False
+    """Addresses receivers one by one by P(intended) ≥ τ: offers its candidates to
+    ``sim.candidates`` (:mod:`testbed.swarm.candidates`) when ``select_probability`` is set."""
 
     def __init__(self, sim):
         self.sim = sim
@@ -106,12 +120,26 @@ class Broadcast(ECMethod):
         self.sim.net.send(s, BROADCAST, EC_MSDU_BYTES, payload=k, kind="ec")
 
 
+def gnss_frame(sim) -> tuple[ConstantVelocity, np.ndarray, np.ndarray]:
+    """(CV model, sender_cov, sender_bias_cov) of a sender's view on ``sim``: the tracks' CV
+    model (white acceleration ``mapper.sigma_a``); the part of the sender's fresh fix error its
+    earlier fixes do not share (the tracks live in their frame); its GNSS bias, which a report
+    (beacon, reply) does not share with it and which enters through the candidate."""
+    return (ConstantVelocity(sim.cfg.mapper.sigma_a), sim.gnss.fresh_state_cov,
+            np.diag(sim.gnss.model.bias_sigma ** 2))
+
+
 class FeedbackMethod(ECMethod):
-    """``feedback`` (module docstring): query, replies, a decision on the replies' GNSS fixes."""
+    """``feedback`` (module docstring): query, replies, a decision on the replies' GNSS fixes:
+    on their means (``select_probability`` None) or by P(intended) under each reply's GNSS error
+    (:func:`~testbed.swarm.selection.report_gaussian`, as ``dpi_ad``'s beacons)."""
+
+    records_candidates: ClassVar[bool] = True
 
     def __init__(self, sim):
         super().__init__(sim)
         self._pending: dict[int, dict] = {}
+        self._cv, self._sender_cov, self._sender_bias_cov = gnss_frame(sim)
         t = sim.cfg.network.timing
         rate = sim.cfg.network.rate_mbps
         self.reply_worst_s = (t.difs_ns + t.cw_min * t.slot_ns
@@ -177,15 +205,41 @@ class FeedbackMethod(ECMethod):
                                     sim.paths.velocities(t)[s])
         if not p["replies"]:
             return
-        ids = np.array([r[0] for r in p["replies"]])
-        tr = np.array([r[1] for r in p["replies"]])
-        pos = np.array([r[2] for r in p["replies"]]) + \
-            (t - tr)[:, None] * np.array([r[3] for r in p["replies"]])
-        vel = np.array([r[3] for r in p["replies"]])
-        dist = self._distances(p["replies"])
-        chosen = ids[intended_mask(own_p[0], own_v[0], pos, vel, sim.cfg.rule, dist)]
+        replies = p["replies"]
+        ids = np.array([r[0] for r in replies])
+        tau = sim.cfg.select_probability
+        if tau is None:
+            chosen = ids[self._on_means(replies, t, own_p[0], own_v[0])]
+        else:
+            prob = self._chances(replies, t, own_p[0], own_v[0])
+            chosen = ids[prob >= tau]
+            if sim.candidates is not None:
+                sim.candidates.offer(k, ids, prob, prob >= tau)
         for j in chosen.tolist():
             sim.net.send(s, int(j), EC_MSDU_BYTES, payload=k, kind="ec")
+
+    def _on_means(self, replies: list[tuple], t: float, own_p, own_v) -> np.ndarray:
+        """The rule on each reply's state extrapolated to ``t`` (the paper's mean rule)."""
+        tr = np.array([r[1] for r in replies])
+        pos = np.array([r[2] for r in replies]) + \
+            (t - tr)[:, None] * np.array([r[3] for r in replies])
+        vel = np.array([r[3] for r in replies])
+        return intended_mask(own_p, own_v, pos, vel, self.sim.cfg.rule,
+                             self._distances(replies))
+
+    def _chances(self, replies: list[tuple], t: float, own_p, own_v) -> np.ndarray:
+        """P(intended) of each reply under its GNSS error (and, for ``feedback_rssi``, its
+        RSSI range's log-normal error) (:mod:`testbed.swarm.selection`)."""
+        sim = self.sim
+        x0 = np.array([np.r_[r[2], r[3]] for r in replies], float)
+        k = len(replies)
+        x, P = report_gaussian(x0, np.broadcast_to(sim.gnss.position_cov, (k, 3, 3)),
+                               np.broadcast_to(sim.gnss.velocity_cov, (k, 3, 3)),
+                               t - np.array([r[1] for r in replies], float),
+                               self._sender_bias_cov, self._cv)
+        ranges = self._distances(replies)
+        return intended_chance(own_p, own_v, x, P, sim.cfg.rule, sender_cov=self._sender_cov,
+                               ranges=ranges, range_sigma_ln=sim.cfg.channel.sigma_ln_range)
 
     def _distances(self, replies: list[tuple]) -> np.ndarray | None:
         """The replying neighbours' distances [m] for the rule; None: from the GNSS fixes."""
@@ -205,6 +259,7 @@ class DpiMethod(ECMethod):
     makes the sender broadcast (``dpi_fallback``) instead of being skipped."""
 
     consumes_beacons: ClassVar[bool] = True
+    records_candidates: ClassVar[bool] = True
     falls_back: ClassVar[bool] = False
 
     def __init__(self, sim):
@@ -215,13 +270,10 @@ class DpiMethod(ECMethod):
                                  cfg.sensing.gate_m)
         self.sensing = VDSensing(cfg.sensing, sim.swarm.wings, sim.swarm.colours)
         birth = Initiator(sigma_v0=cfg.max_speed / 2)  # the Initiator's documented rule
-        self._cv = ConstantVelocity(cfg.mapper.sigma_a)
-        # the tracks live in the frame of the sender's earlier fixes: its fresh fix at
-        # the message adds the fix's unshared error to the relative state
-        self._sender_cov = sim.gnss.fresh_state_cov
-        # a beacon is not in that frame: the whole of the sender's fix error enters, its
-        # bias through the candidate (the rule reads only p_j − p_s), the rest as above
-        self._sender_bias_cov = np.diag(sim.gnss.model.bias_sigma ** 2)
+        # the tracks live in the frame of the sender's earlier fixes: its fresh fix at the
+        # message adds the fix's unshared error; a beacon is not in that frame: the sender's
+        # bias enters through the candidate (the rule reads only p_j − p_s)
+        self._cv, self._sender_cov, self._sender_bias_cov = gnss_frame(sim)
         self.mappers = [DPIMapper(cfg.mapper, initiator=birth) for _ in range(n)]
         self.predicate = self._rule_predicate()
         period = round(SECOND / cfg.sensing.vd_rate_hz)
@@ -294,10 +346,13 @@ class DpiMethod(ECMethod):
         mapper = self.mappers[s]
         obs, view = self._view(s, t, mapper)
         sd = mapper.spoof_detector
-        sel = self._selected(view, obs)
+        prob = self._chances(view, obs)
+        sel = self._selected(view, obs, prob)
         chosen = [tr.d_id for tr, ok in zip(view, sel, strict=True) if ok
                   and tr.d_id is not None and (sd is None or not sd.is_flagged(tr.d_id))]
-        chosen += self._beacon_only(mapper, obs, t)
+        if sim.candidates is not None and view:
+            self._offer(k, view, prob, sel, sd)
+        chosen += self._beacon_only(mapper, obs, t, k)
         for d in chosen:
             sim.net.send(s, node_of(d), EC_MSDU_BYTES, payload=k, kind="ec")
         unmapped = [tr for tr, ok in zip(view, sel, strict=True) if ok and tr.d_id is None]
@@ -307,7 +362,15 @@ class DpiMethod(ECMethod):
         if unmapped:
             self._on_unmapped(k, s, unmapped)
 
-    def _beacon_only(self, mapper: DPIMapper, obs: ObserverState, t: float) -> list[str]:
+    def _offer(self, k: int, view, prob: np.ndarray, sel: list[bool], sd) -> None:
+        """Offer message ``k``'s addressable tracks (a D-ID, not flagged) to the candidate log."""
+        keep = [j for j, tr in enumerate(view)
+                if tr.d_id is not None and (sd is None or not sd.is_flagged(tr.d_id))]
+        self.sim.candidates.offer(k, [node_of(view[j].d_id) for j in keep], prob[keep],
+                                  [sel[j] for j in keep])
+
+    def _beacon_only(self, mapper: DPIMapper, obs: ObserverState, t: float,
+                     k: int | None = None) -> list[str]:
         """D-IDs addressed besides the tracks' (``dpi_ad``'s AD-only neighbours): none."""
         return []
 
@@ -331,20 +394,21 @@ class DpiMethod(ECMethod):
         view = [tr._replace(t=t, x=x[j], P=P[j]) for j, tr in enumerate(tracks)]
         return obs, view
 
-    def _selected(self, view, obs: ObserverState) -> list[bool]:
+    def _selected(self, view, obs: ObserverState, prob: np.ndarray | None) -> list[bool]:
         """Which tracks of ``view`` the sender addresses (:attr:`StudyConfig
-        .select_probability`)."""
-        p = self.sim.cfg.select_probability
-        if p is None or not view:
+        .select_probability`; ``prob``: :meth:`_chances`)."""
+        if prob is None:
             return [bool(self.predicate(tr, obs)) for tr in view]
-        return self._probable(view, obs, p).tolist()
+        return (prob >= self.sim.cfg.select_probability).tolist()
 
-    def _probable(self, view, obs: ObserverState, p: float) -> np.ndarray:
-        """Tracks of ``view`` intended with probability ≥ ``p`` under their Gaussian."""
-        prob = intended_probability(obs.position, obs.velocity, np.array([tr.x for tr in view]),
-                                    np.array([tr.P for tr in view]), self.sim.cfg.rule,
-                                    sender_cov=self._sender_cov)
-        return prob >= p
+    def _chances(self, view, obs: ObserverState) -> np.ndarray | None:
+        """P(intended) of the tracks of ``view`` under their Gaussian; None with the mean rule
+        or no tracks."""
+        if self.sim.cfg.select_probability is None or not view:
+            return None
+        return intended_chance(obs.position, obs.velocity, np.array([tr.x for tr in view]),
+                               np.array([tr.P for tr in view]), self.sim.cfg.rule,
+                               sender_cov=self._sender_cov)
 
 
 class DpiConfirmed(DpiMethod):
@@ -354,16 +418,19 @@ class DpiConfirmed(DpiMethod):
         return all_of(super()._rule_predicate(),
                       lambda tr, o, h=self.sim.cfg.confirm_hits: tr.hits >= h)
 
-    def _probable(self, view, obs: ObserverState, p: float) -> np.ndarray:
-        ok = super()._probable(view, obs, p)
-        ok &= np.array([tr.hits >= self.sim.cfg.confirm_hits for tr in view])
-        return ok
+    def _chances(self, view, obs: ObserverState) -> np.ndarray | None:
+        prob = super()._chances(view, obs)
+        if prob is None:
+            return None
+        # an unconfirmed track is never addressed: P 0 is below every threshold in (0, 1)
+        return prob * np.array([tr.hits >= self.sim.cfg.confirm_hits for tr in view])
 
 
 class DpiFallback(DpiMethod):
     """``dpi_fallback`` (module docstring): an EC broadcast when a selected track is unmapped."""
 
     falls_back: ClassVar[bool] = True
+    records_candidates: ClassVar[bool] = False  # its broadcasts are no per-candidate choice
 
     def _on_unmapped(self, k: int, s: int, unmapped: list) -> None:
         self.sim.stats["fallback_broadcasts"] += 1
@@ -373,14 +440,17 @@ class DpiFallback(DpiMethod):
 class DpiAd(DpiMethod):
     """``dpi_ad`` (module docstring): ``dpi`` plus the AD-only neighbours the rule selects."""
 
-    def _beacon_only(self, mapper: DPIMapper, obs: ObserverState, t: float) -> list[str]:
-        return self._ad_only(mapper, obs, t)
+    def _beacon_only(self, mapper: DPIMapper, obs: ObserverState, t: float,
+                     k: int | None = None) -> list[str]:
+        return self._ad_only(mapper, obs, t, k)
 
-    def _ad_only(self, mapper: DPIMapper, obs: ObserverState, t: float) -> list[str]:
+    def _ad_only(self, mapper: DPIMapper, obs: ObserverState, t: float,
+                 k: int | None = None) -> list[str]:
         """D-IDs of the AD P-IDs no track holds (younger than ``ad_max_age``, with a velocity,
         not flagged) whose beacon state, extrapolated to ``t``, satisfies the rule relative to
         ``obs``: by the tracks' rule (:meth:`_selected`), with P(intended) under
-        :meth:`ad_candidates`' Gaussian when ``select_probability`` is set."""
+        :meth:`ad_candidates`' Gaussian when ``select_probability`` is set (then offered to
+        the candidate log as message ``k``'s when given)."""
         held = {tr.d_id for tr in mapper.tracks if tr.d_id is not None}
         sd = mapper.spoof_detector
         live = [b for d, b in mapper.ad.items() if d not in held and b.velocity is not None
@@ -394,8 +464,11 @@ class DpiAd(DpiMethod):
         if p is None:
             mask = intended_mask(obs.position, obs.velocity, x[:, :3], x[:, 3:], rule)
         else:
-            mask = intended_probability(obs.position, obs.velocity, x, P, rule,
-                                        sender_cov=self._sender_cov) >= p
+            prob = intended_chance(obs.position, obs.velocity, x, P, rule,
+                                   sender_cov=self._sender_cov)
+            mask = prob >= p
+            if k is not None and self.sim.candidates is not None:
+                self.sim.candidates.offer(k, [node_of(b.d_id) for b in live], prob, mask)
         return [b.d_id for b, m in zip(live, mask, strict=True) if m]
 
     def ad_candidates(self, beacons, t: float) -> tuple[np.ndarray, np.ndarray]:
@@ -407,11 +480,10 @@ class DpiAd(DpiMethod):
         tracks are), predicted to ``t`` with the tracks' CV model (white acceleration
         ``sigma_a``)."""
         x0 = np.array([np.r_[b.position, b.velocity] for b in beacons], float)
-        P0 = np.zeros((len(beacons), 6, 6))
-        P0[:, :3, :3] = np.array([b.position_cov for b in beacons]) + self._sender_bias_cov
-        P0[:, 3:, 3:] = np.array([b.velocity_cov for b in beacons])
-        dt = np.maximum(t - np.array([b.t for b in beacons], float), 0.0)
-        return predict(x0, P0, dt, self._cv)
+        return report_gaussian(x0, np.array([b.position_cov for b in beacons]),
+                               np.array([b.velocity_cov for b in beacons]),
+                               t - np.array([b.t for b in beacons], float),
+                               self._sender_bias_cov, self._cv)
 
 
 METHODS: dict[str, type[ECMethod]] = {

@@ -7,7 +7,9 @@ behind the metrics row. What a method does is its strategy's
 (:mod:`testbed.swarm.methods`). Latency = generation → first reception by an intended UAV;
 scores: :class:`pipeline.ec.ECCounts`; mapping accuracy (DPI methods): share of VD-updated
 tracks of real UAVs (after warm-up) that carry the right D-ID, precision the same among mapped
-tracks.
+tracks. A method that selects receivers by P(intended) logs its candidates
+(:attr:`MethodSim.candidates`, :meth:`MethodSim.candidate_records`) for the Hr–Dr trade-off
+curves (:mod:`testbed.swarm.tradeoff`); the log changes nothing in the simulation.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ import numpy as np
 
 from pipeline.ec import ECCounts, intended_receivers
 from testbed.swarm.beacons import BeaconService
+from testbed.swarm.candidates import RECORD_FLOOR, CandidateLog
 from testbed.swarm.methods import method_class
 from testbed.swarm.network import Delivery, Network
 from testbed.swarm.sensing import GnssBeacon, SwarmGnss
@@ -71,6 +74,8 @@ class MethodSim:
                       "late_replies": 0, "timeouts": 0, "decision_ms": [],
                       "unmapped_skipped": 0, "map_total": 0, "map_correct": 0,
                       "map_assigned": 0, "mapper_steps": 0, "vd_detections": 0}
+        self.candidates = (CandidateLog() if cfg.select_probability is not None
+                           and strategy.records_candidates else None)
         self.net.add_receiver(self._on_delivery)
         self.strategy = strategy(self)
         for k, (tg, s) in enumerate(swarm.schedule):
@@ -120,6 +125,14 @@ class MethodSim:
         if self.trust is not None:
             row.update(self.trust.row())
         return row
+
+    def candidate_records(self) -> dict[str, list] | None:
+        """After :meth:`run`: the (message, candidate) records of this method
+        (:meth:`~testbed.swarm.candidates.CandidateLog.records`); None when it logs none."""
+        if self.candidates is None:
+            return None
+        return self.candidates.records(self.intended, self.received,
+                                       min(RECORD_FLOOR, self.cfg.select_probability))
 
     def _stats_columns(self) -> dict:
         """The row's mapping, feedback and fallback columns from :attr:`stats`."""

@@ -73,11 +73,13 @@ class StudyConfig:
 
     ``select_probability``: a DPI sender addresses a mapped track when the probability that it
     is an intended receiver, under the track's Gaussian estimate predicted to the generation
-    time, is at least this (:func:`pipeline.ec.intended_probability`); None: when the track's
-    mean satisfies the rule (the paper's). Default 0.1, the Bayes decision for a miss costing 9
-    disturbances: select iff P·C_miss ≥ (1 − P)·C_dist ⇔ P ≥ 1/(1 + C_miss/C_dist). The ratio 9
-    is an ASSUMPTION: an unwarned intended receiver risks a collision, and an unintended one
-    only reads a message.
+    time, is at least this, and a feedback sender a replying neighbour when that probability
+    under the reply's GNSS error (``feedback_rssi``: and its RSSI range's log-normal error) is
+    (:mod:`testbed.swarm.selection`: one rule for every method); None: when the track's or
+    reply's mean satisfies the rule (the paper's). Default 0.1, the Bayes decision for a miss
+    costing 9 disturbances: select iff P·C_miss ≥ (1 − P)·C_dist ⇔ P ≥ 1/(1 + C_miss/C_dist).
+    The ratio 9 is an ASSUMPTION: an unwarned intended receiver risks a collision, and an
+    unintended one only reads a message.
     """
 
     uavs: int = 40
@@ -228,14 +230,16 @@ def run_seed(seed: int, uavs: int, max_speed: float, run: int) -> np.random.Seed
     return np.random.SeedSequence([int(seed), int(uavs), round(max_speed * 1000), int(run)])
 
 
-def run_study(cfg: StudyConfig, seed: int, run: int) -> tuple[list[dict], dict]:
+def run_study(cfg: StudyConfig, seed: int, run: int,
+              candidates: dict | None = None) -> tuple[list[dict], dict]:
     """Run every method of ``cfg`` on run ``run`` of the sweep seeded ``seed``.
 
     Returns (rows, timing): one metrics row per method (with ``uavs``, ``max_speed``, ``run``,
     ``seed``; deterministic for a given seed) and the wall and CPU seconds per method
     (``{method}_s``, ``{method}_cpu_s``; not deterministic, kept apart). CPU time is the
     process's (``time.process_time``): on a shared machine it is what the run would take alone
-    on one core."""
+    on one core. ``candidates``: a dict that receives, per method that logs them, its
+    (message, candidate) records (:meth:`MethodSim.candidate_records`, the trade-off curves')."""
     seq = run_seed(seed, cfg.uavs, cfg.max_speed, run)
     t0, c0 = time.perf_counter(), time.process_time()
     swarm = make_swarm(cfg, seq)
@@ -243,7 +247,10 @@ def run_study(cfg: StudyConfig, seed: int, run: int) -> tuple[list[dict], dict]:
     rows = []
     for m in cfg.methods:
         t0, c0 = time.perf_counter(), time.process_time()
-        row = MethodSim(cfg, swarm, m).run()
+        sim = MethodSim(cfg, swarm, m)
+        row = sim.run()
+        if candidates is not None and (rec := sim.candidate_records()) is not None:
+            candidates[m] = rec
         timing[f"{m}_s"] = time.perf_counter() - t0
         timing[f"{m}_cpu_s"] = time.process_time() - c0
         rows.append({"uavs": cfg.uavs, "max_speed": float(cfg.max_speed), "run": int(run),

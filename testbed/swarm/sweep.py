@@ -7,8 +7,11 @@ Layout of the output folder ``DIR``:
   always belong to the same experiment.
 - ``DIR/runs/u{uavs}_v{max_speed}_r{run}.json``: one file per finished run, written atomically
   (temp file + rename, :mod:`testbed.io.atomic`) by the client as each task completes: its metric
-  rows (one per method) and its wall times. A killed sweep leaves only whole files; rerunning
-  the command skips every run whose file exists, so each run ends up exactly once.
+  rows (one per method), its wall times and, under ``candidates``, the (message, candidate)
+  records of every method that selects by P(intended) (:mod:`testbed.swarm.candidates`; the
+  trade-off curves of :mod:`testbed.swarm.tradeoff` are computed from them). A killed sweep
+  leaves only whole files; rerunning the command skips every run whose file exists, so each run
+  ends up exactly once.
 - ``DIR/runs.parquet``: all runs' rows merged at the end (sorted by uavs, max_speed, run,
   method; written atomically). It holds no wall times, so the same seed gives the identical
   file. Columns: :func:`testbed.swarm.study.run_study`'s rows.
@@ -61,6 +64,13 @@ AD_SELECTION_MODEL = "beacon-probability"
 P(intended) under :meth:`~testbed.swarm.methods.DpiAd.ad_candidates` (written to
 ``sweep.json`` for sweeps with ``dpi_ad``: their folders made with the mean rule for those
 neighbours do not resume)."""
+
+
+FEEDBACK_SELECTION_MODEL = "reply-probability"
+"""How ``feedback`` and ``feedback_rssi`` select under ``select_probability``: by P(intended)
+under each reply's GNSS error (and its RSSI range's, for ``feedback_rssi``;
+:mod:`testbed.swarm.selection`) instead of on the reply's mean (written to ``sweep.json`` for
+sweeps with either: their folders made with the mean rule for feedback do not resume)."""
 
 
 def measured_colour_accuracy(path: str) -> float | None:
@@ -169,6 +179,8 @@ class SweepSpec:
             d["selection_model"] = SELECTION_MODEL
             if "dpi_ad" in self.methods:  # its beacon-only neighbours by P(intended) too
                 d["ad_selection_model"] = AD_SELECTION_MODEL
+            if {"feedback", "feedback_rssi"} & set(self.methods):  # the same rule for feedback
+                d["feedback_selection_model"] = FEEDBACK_SELECTION_MODEL
         return d
 
 
@@ -190,10 +202,12 @@ def run_file(out: Path, key: tuple[int, float, int]) -> Path:
     return Path(out) / "runs" / f"u{u}_v{v:g}_r{r:04d}.json"
 
 
-def one_run(spec: SweepSpec, key: tuple[int, float, int]) -> tuple[list[dict], dict]:
-    """The task: run ``key`` of ``spec`` → (rows, timing) (:func:`run_study`)."""
+def one_run(spec: SweepSpec, key: tuple[int, float, int]) -> tuple[list[dict], dict, dict]:
+    """The task: run ``key`` of ``spec`` → (rows, timing, candidates) (:func:`run_study`)."""
     u, v, r = key
-    return run_study(spec.study_config(u, v), spec.seed, r)
+    candidates: dict = {}
+    rows, timing = run_study(spec.study_config(u, v), spec.seed, r, candidates)
+    return rows, timing, candidates
 
 
 def _check_folder(spec: SweepSpec, out: Path) -> None:
@@ -309,20 +323,25 @@ def _collect(client, spec: SweepSpec, todo: list, out: Path, bar) -> None:
     futs = {client.submit(one_run, spec, k, pure=False): k for k in todo}
     for fut in as_completed(list(futs)):
         key = futs.pop(fut)
-        rows, timing = fut.result()
+        rows, timing, candidates = fut.result()
         fut.release()
-        keep_run(out, key, rows, timing)
+        keep_run(out, key, rows, timing, candidates)
         bar.update(1)
 
 
-def keep_run(out: Path, key: tuple[int, float, int], rows: list[dict], timing: dict) -> bool:
+def keep_run(out: Path, key: tuple[int, float, int], rows: list[dict], timing: dict,
+             candidates: dict | None = None) -> bool:
     """Write run ``key``'s result under ``out`` atomically unless it is there already (a run
     finished by a second completion or a concurrent sweep of the same folder keeps its first
-    result). True when written."""
+    result). ``candidates``: per method its candidate records, kept beside the rows. True when
+    written."""
     target = run_file(out, key)
     if target.exists():
         return False
-    atomic.write_json(target, jsonable({"rows": rows, "timing": timing}))
+    d = {"rows": rows, "timing": timing}
+    if candidates:
+        d["candidates"] = candidates
+    atomic.write_json(target, jsonable(d))
     return True
 
 

@@ -5,6 +5,13 @@ Run as a script to (re)write the file from the code on ``PYTHONPATH``:
 file in the repository was written this way from a worktree of commit c9398c7, the code before
 the study's event loop and mapper bank were made cheaper; ``test_swarmstudy_golden`` checks that
 today's code gives every row exactly (same seeds, every column bit for bit).
+
+An intended change of some methods' behaviour rewrites only their rows, the others kept as they
+are (so they still pin the old code):
+``python tests/swarm/golden_runs.py tests/swarm/data/study_golden.json --methods
+feedback,feedback_rssi``
+(done when feedback and feedback_rssi came to select by P(intended) like DPI: of their rows only
+paper_140's feedback row changed).
 """
 
 from __future__ import annotations
@@ -48,7 +55,35 @@ def rows_of(case) -> list[dict]:
     return json.loads(json.dumps(rows, default=str, allow_nan=True))
 
 
+def rewrite_methods(path: str, methods: set[str]) -> list[str]:
+    """Replace, in the golden file ``path``, the rows of ``methods`` by today's; the other rows
+    stay. Returns the "case/method" names whose row changed."""
+    with open(path) as f:
+        old = json.load(f)
+    changed = []
+    for c in CASES:
+        if not methods & set(c[1]["methods"]):
+            continue
+        new = rows_of(c)
+        rows = old[c[0]]
+        for q, (a, b) in enumerate(zip(new, rows, strict=True)):
+            if a["method"] in methods:
+                if json.dumps(a, sort_keys=True) != json.dumps(b, sort_keys=True):
+                    changed.append(f"{c[0]}/{a['method']}")
+                rows[q] = a
+    note = (f" The rows of {', '.join(sorted(methods))} were rewritten by golden_runs.py "
+            "--methods after their intended change (the other rows kept).")
+    if note not in old["_how"]:
+        old["_how"] += note
+    with open(path, "w") as f:
+        json.dump(old, f, indent=1, sort_keys=True)
+    return changed
+
+
 if __name__ == "__main__":
+    if len(sys.argv) == 4 and sys.argv[2] == "--methods":
+        print("changed:", rewrite_methods(sys.argv[1], set(sys.argv[3].split(","))))
+        sys.exit(0)
     out = {c[0]: rows_of(c) for c in CASES}
     out["_how"] = ("Written by tests/swarm/golden_runs.py run with PYTHONPATH set to a git "
                    "worktree of commit c9398c7 (the code before the event loop, PHY kernels "

@@ -1,7 +1,8 @@
 """The EC study's cheaper event loop, PHY kernels and batched mapper step change no answer:
 every metrics row of the golden runs (``data/study_golden.json``, written by the code of commit
-c9398c7, see ``golden_runs.py``) comes out bit for bit, and the batched step of many mappers
-leaves every mapper exactly where its own steps leave it."""
+c9398c7, see ``golden_runs.py``; the feedback and feedback_rssi rows rewritten when they came to
+select by P(intended)) comes out bit for bit, and the batched step of many mappers leaves every
+mapper exactly where its own steps leave it."""
 
 import json
 from pathlib import Path
