@@ -43,6 +43,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from detectors.yolo.metrics import iou_matrix
 from testbed.experiments.crowd_metrics import centres_in_boxes
 from testbed.experiments.crowd_stages import CrowdEpoch
 
@@ -51,17 +52,6 @@ ELEVATION_BINS_DEG = ((-90.0, -10.0), (-10.0, 10.0), (10.0, 90.0))
 CHAIN_PX = 20.0
 CONFIRM_FRAMES = 5
 LAGS = (1, 3, 5, 10)
-
-
-def _iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(n, m) IoU of boxes a (n, 4) and b (m, 4)."""
-    x0 = np.maximum(a[:, None, 0], b[None, :, 0])
-    y0 = np.maximum(a[:, None, 1], b[None, :, 1])
-    x1 = np.minimum(a[:, None, 2], b[None, :, 2])
-    y1 = np.minimum(a[:, None, 3], b[None, :, 3])
-    inter = np.clip(x1 - x0, 0, None) * np.clip(y1 - y0, 0, None)
-    area = lambda z: (z[:, 2] - z[:, 0]) * (z[:, 3] - z[:, 1])  # noqa: E731
-    return inter / (area(a)[:, None] + area(b)[None, :] - inter + 1e-9)
 
 
 def _unit(theta: float, phi: float) -> np.ndarray:
@@ -126,7 +116,7 @@ class _Trial:
                     self.hit_el[be] += held[i]
             boxes = np.array([d[0] for d in e.detections], float).reshape(-1, 4)
             truth = np.array([b for b, _ in e.truth_boxes], float).reshape(-1, 4)
-            overlap = (_iou(boxes, truth).max(axis=1) if truth.size and boxes.size
+            overlap = (iou_matrix(boxes, truth).max(axis=1) if truth.size and boxes.size
                        else np.zeros(len(boxes)))
             n_held = inside.sum(axis=1)
             self.detections += len(boxes)
