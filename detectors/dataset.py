@@ -21,6 +21,7 @@ from __future__ import annotations
 import dataclasses
 import json
 from pathlib import Path
+from typing import Protocol
 
 import cv2
 import numpy as np
@@ -238,7 +239,9 @@ class CropConfig:
 def random_crop(
     rng: np.random.Generator, image: np.ndarray, truth: ImageTruth, cfg: CropConfig
 ) -> tuple[np.ndarray, np.ndarray]:
-    """A crop (h, w, 3) uint8 and its targets (G, 5) rows (class, x1, y1, x2, y2) in crop px.
+    """A crop (cfg.height, cfg.width, 3) uint8 and its targets (G, 5) rows (class, x1, y1, x2,
+    y2) in crop px. A frame narrower or lower than the crop is taken whole and padded at the
+    right and bottom (:func:`pad_frame`), as inference pads.
 
     Ignored truths (tiny or mostly hidden, yet visible) stay targets: detecting them costs
     nothing in AP (a match to an ignored truth is neither TP nor FP), and calling them background
@@ -276,4 +279,79 @@ def random_crop(
         crop = crop[:, ::-1]
         if len(t):
             t[:, [1, 3]] = cw - t[:, [3, 1]]
+    if (ch, cw) != (cfg.height, cfg.width):
+        crop = pad_frame(crop, cfg.height, cfg.width)
     return np.ascontiguousarray(crop), t
+
+
+PAD_VALUE = 114
+"""Grey of the padding (YOLO's), as :func:`detectors.yolo.infer.to_tensor` pads frames."""
+
+
+def pad_frame(image: np.ndarray, height: int, width: int) -> np.ndarray:
+    """``image`` (h, w, 3) padded at the right and bottom with :data:`PAD_VALUE` to
+    (``height``, ``width``), the way the detector pads a frame to multiples of 32 at inference:
+    pixel coordinates (and so the labels) are unchanged. A frame smaller than the training crop
+    (a user's small frame) becomes a crop of the crop's size this way, so a batch stacks."""
+    h, w = image.shape[:2]
+    if h > height or w > width:
+        raise DatasetError(f"pad_frame: a {w}×{h} image does not fit {width}×{height}")
+    out = np.full((height, width, image.shape[2]), PAD_VALUE, image.dtype)
+    out[:h, :w] = image
+    return out
+
+
+class FrameSource(Protocol):
+    """What the training loop reads: ``len``, :meth:`image` (H, W, 3) uint8 RGB and
+    :meth:`truth` (:class:`detectors.yolo.metrics.ImageTruth`; class −1 = a target of unknown
+    type, see :mod:`detectors.finetune`). :class:`DetectionDataset` and
+    :class:`detectors.labelled_set.LabelledSet` are frame sources."""
+
+    def __len__(self) -> int: ...
+
+    def image(self, k: int) -> np.ndarray: ...
+
+    def truth(self, k: int) -> ImageTruth: ...
+
+
+class SubsetFrames:
+    """The frames ``indices`` of ``source``, in that order."""
+
+    def __init__(self, source: FrameSource, indices):
+        self.source = source
+        self.indices = [int(k) for k in indices]
+
+    def __len__(self) -> int:
+        return len(self.indices)
+
+    def image(self, k: int) -> np.ndarray:
+        return self.source.image(self.indices[k])
+
+    def truth(self, k: int) -> ImageTruth:
+        return self.source.truth(self.indices[k])
+
+
+class ConcatFrames:
+    """The frames of several sources one after the other (frame k of the whole is frame
+    k − offset of the source it falls in)."""
+
+    def __init__(self, sources: list[FrameSource]):
+        self.sources = [s for s in sources if len(s)]
+        self.offsets = np.cumsum([0] + [len(s) for s in self.sources])
+
+    def __len__(self) -> int:
+        return int(self.offsets[-1])
+
+    def _locate(self, k: int) -> tuple[FrameSource, int]:
+        if not 0 <= k < len(self):
+            raise IndexError(f"frame {k} of {len(self)}")
+        i = int(np.searchsorted(self.offsets, k, side="right")) - 1
+        return self.sources[i], k - int(self.offsets[i])
+
+    def image(self, k: int) -> np.ndarray:
+        s, j = self._locate(k)
+        return s.image(j)
+
+    def truth(self, k: int) -> ImageTruth:
+        s, j = self._locate(k)
+        return s.truth(j)

@@ -7,6 +7,10 @@ of the weights (YOLOX's ramped decay) used for validation and for the exported w
 ``data_seed_val`` (:mod:`detectors.synth`); evaluation uses yet another seed
 (:data:`EVAL_SEED`). Epoch ``e`` draws its crops from ``numpy.random.default_rng([seed, e])``,
 so a resumed run is the same run.
+
+The loop (:func:`run_epochs`) is shared with fine-tuning (:mod:`detectors.finetune`): it trains
+on any :class:`detectors.dataset.FrameSource`, from a fresh or a given model (:func:`new_run`,
+``init``), with the loss and the validation of the caller.
 """
 
 from __future__ import annotations
@@ -16,6 +20,7 @@ import csv
 import dataclasses
 import math
 import time
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -23,12 +28,18 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from detectors.dataset import CropConfig, DetectionDataset, ensure_dataset, random_crop
+from detectors.dataset import (
+    CropConfig,
+    DetectionDataset,
+    FrameSource,
+    ensure_dataset,
+    random_crop,
+)
 from detectors.errors import ModelConfigError, WeightsError
 from detectors.evaluate import evaluate
 from detectors.synth import SynthConfig
-from detectors.yolo.infer import UavDetector, save_weights
-from detectors.yolo.loss import LossConfig, detection_loss
+from detectors.yolo.infer import UavDetector, load_weights, save_weights
+from detectors.yolo.loss import LossConfig, LossParts, detection_loss
 from detectors.yolo.model import ModelConfig, YoloDetector, make_grids, num_parameters
 from testbed.io import atomic
 
@@ -45,7 +56,8 @@ class TrainConfig:
     weight_decay: float = 5e-4
     warmup_epochs: float = 1.0
     final_lr_ratio: float = 0.05
-    ema_decay: float = 0.999  # YOLOX uses 0.9998 for 300 epochs; ramped: d·(1 − e^(−updates/2000))
+    ema_decay: float = 0.999  # YOLOX uses 0.9998 for 300 epochs; ramped: d·(1 − e^(−updates/ramp))
+    ema_ramp: float = 2000.0  # updates
     train_frames: int = 8000
     val_frames: int = 300
     data_seed_train: int = DATA_SEED_TRAIN
@@ -62,21 +74,25 @@ class TrainConfig:
             )
         if not self.lr > 0:
             raise ModelConfigError(f"train: lr must be > 0, got {self.lr}")
+        if not self.ema_ramp > 0:
+            raise ModelConfigError(f"train: ema_ramp must be > 0, got {self.ema_ramp}")
 
 
 class ModelEMA:
-    """Exponential moving average of a model's parameters and buffers."""
+    """Exponential moving average of a model's parameters and buffers; the decay is ramped,
+    ``decay·(1 − exp(−updates/ramp))`` (YOLOX's, ``ramp`` 2000 updates)."""
 
-    def __init__(self, model: torch.nn.Module, decay: float, updates: int = 0):
+    def __init__(self, model: torch.nn.Module, decay: float, updates: int = 0,
+                 ramp: float = 2000.0):
         self.ema = copy.deepcopy(model).eval()
         for p in self.ema.parameters():
             p.requires_grad_(False)
-        self.decay, self.updates = decay, updates
+        self.decay, self.updates, self.ramp = decay, updates, ramp
 
     @torch.no_grad()
     def update(self, model: torch.nn.Module) -> None:
         self.updates += 1
-        d = self.decay * (1 - math.exp(-self.updates / 2000.0))
+        d = self.decay * (1 - math.exp(-self.updates / self.ramp))
         msd = model.state_dict()
         for k, v in self.ema.state_dict().items():
             if v.dtype.is_floating_point:
@@ -97,16 +113,26 @@ def lr_at(cfg: TrainConfig, it: float, iters_per_epoch: int) -> float:
     )
 
 
-def _batches(ds: DetectionDataset, rng: np.random.Generator, cfg: TrainConfig):
+def _batches(ds: FrameSource, rng: np.random.Generator, cfg: TrainConfig,
+             iters: int | None = None):
+    """The epoch's batches of crops: every frame once in a random order (the last partial
+    batch dropped); with ``iters``, that many batches, the order continued by further
+    permutations as far as needed (a small set fills an epoch; each draw its own crop)."""
     order = rng.permutation(len(ds))
     seeds = rng.integers(0, 2**63 - 1, size=len(ds))
-    n = len(order) // cfg.batch_size
+    n = len(order) // cfg.batch_size if iters is None else iters
+    pos_seeds = seeds[order]
+    while len(order) < n * cfg.batch_size:
+        more = rng.permutation(len(ds))
+        order = np.concatenate([order, more])
+        pos_seeds = np.concatenate([pos_seeds, rng.integers(0, 2**63 - 1, size=len(ds))])
     grids = None
 
     def load(b: int):
         imgs, tgts = [], []
-        for k in order[b * cfg.batch_size : (b + 1) * cfg.batch_size]:
-            r = np.random.default_rng(int(seeds[k]))
+        for p in range(b * cfg.batch_size, (b + 1) * cfg.batch_size):
+            k = order[p]
+            r = np.random.default_rng(int(pos_seeds[p]))
             img, t = random_crop(r, ds.image(int(k)), ds.truth(int(k)), cfg.crop)
             imgs.append(img)
             tgts.append(torch.from_numpy(t))
@@ -124,7 +150,13 @@ def _batches(ds: DetectionDataset, rng: np.random.Generator, cfg: TrainConfig):
             yield x, t, grids
 
 
-def _plot(history: list[dict], path: Path) -> None:
+VAL_CURVES = (("val_ap50", "AP50", "o-"), ("val_ap50_95", "AP50:95", "s-"))
+
+
+def _plot(history: list[dict], path: Path, val_curves=VAL_CURVES,
+          val_label: str = "validation AP (EMA weights)") -> None:
+    """Training losses (left, log scale) and the validation columns ``val_curves`` ((column,
+    label, style) each; right) against the epoch."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -138,10 +170,10 @@ def _plot(history: list[dict], path: Path) -> None:
     ax[0].set_ylabel("training loss (per positive)")
     ax[0].set_yscale("log")
     ax[0].legend()
-    ax[1].plot(ep, [h["val_ap50"] for h in history], "o-", label="AP50")
-    ax[1].plot(ep, [h["val_ap50_95"] for h in history], "s-", label="AP50:95")
+    for key, label, style in val_curves:
+        ax[1].plot(ep, [h[key] for h in history], style, label=label)
     ax[1].set_xlabel("epoch")
-    ax[1].set_ylabel("validation AP (EMA weights)")
+    ax[1].set_ylabel(val_label)
     ax[1].set_ylim(0, 1)
     ax[1].grid(alpha=0.3)
     ax[1].legend()
@@ -197,17 +229,19 @@ def _load_datasets(
     return train_ds, val_ds
 
 
-def _new_run(cfg: TrainConfig, seed: int) -> _Run:
-    """The seeded model, its AdamW optimiser and the EMA of its weights."""
+def new_run(cfg: TrainConfig, seed: int, init: YoloDetector | None = None) -> _Run:
+    """The seeded model (a fresh one of ``cfg.model``, or ``init``: the initial weights of a
+    fine-tuning run, trained in place), its AdamW optimiser and the EMA of its weights."""
     torch.manual_seed(seed)
-    model = YoloDetector(cfg.model)
+    model = YoloDetector(cfg.model) if init is None else init
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    return _Run(model, opt, ModelEMA(model, cfg.ema_decay), [])
+    return _Run(model, opt, ModelEMA(model, cfg.ema_decay, ramp=cfg.ema_ramp), [])
 
 
-def _resume(run: _Run, ckpt_path: Path, seed: int) -> None:
-    """Load ``ckpt_path`` into ``run``; raises :class:`WeightsError` if it cannot be read or was
-    made with another seed."""
+
+def _resume(run: _Run, ckpt_path: Path, seed: int) -> dict:
+    """Load ``ckpt_path`` into ``run`` and return the checkpoint; raises :class:`WeightsError`
+    if it cannot be read or was made with another seed."""
     try:
         ck = torch.load(ckpt_path, map_location="cpu", weights_only=True)
         run.model.load_state_dict(ck["model"])
@@ -223,21 +257,26 @@ def _resume(run: _Run, ckpt_path: Path, seed: int) -> None:
         raise WeightsError(
             f"checkpoint {ckpt_path}: made with seed {ck.get('seed')}, not {seed}"
         )
+    return ck
+
+
+LossFn = Callable[[torch.Tensor, torch.Tensor, list, LossConfig], LossParts]
 
 
 def _train_epoch(
-    run: _Run, train_ds: DetectionDataset, cfg: TrainConfig, seed: int, epoch: int, iters: int,
-    progress: bool,
+    run: _Run, train_ds: FrameSource, cfg: TrainConfig, seed: int, epoch: int, iters: int,
+    progress: bool, loss_fn: LossFn = detection_loss, fill: bool = False,
 ) -> tuple[np.ndarray, float, float]:
     """One pass over the training crops of ``epoch``: loss sums (total, box, obj, cls), the
-    number of positives, and the last learning rate."""
+    number of positives, and the last learning rate. ``fill``: draw exactly ``iters`` batches
+    (:func:`_batches`)."""
     model, opt = run.model, run.opt
     model.train()
     rng = np.random.default_rng([seed, epoch])
     sums = np.zeros(4)
     n_fg = 0.0
     bar = tqdm(
-        _batches(train_ds, rng, cfg),
+        _batches(train_ds, rng, cfg, iters if fill else None),
         total=iters,
         disable=not progress,
         desc=f"epoch {epoch + 1}/{cfg.epochs}",
@@ -247,7 +286,7 @@ def _train_epoch(
         lr = lr_at(cfg, epoch * iters + b, iters)
         for g in opt.param_groups:
             g["lr"] = lr
-        parts = detection_loss(model(x), grids, t, cfg.loss)
+        parts = loss_fn(model(x), grids, t, cfg.loss)
         opt.zero_grad(set_to_none=True)
         parts.total.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
@@ -265,11 +304,11 @@ def _validate(ema: ModelEMA, val_ds: DetectionDataset) -> dict:
     return val
 
 
-def _history_row(
-    epoch: int, sums: np.ndarray, n_fg: float, lr: float, val: dict, iters: int,
-    cfg: TrainConfig, epoch_s: float, wall_s: float,
+def _loop_row(
+    epoch: int, sums: np.ndarray, n_fg: float, lr: float, iters: int, cfg: TrainConfig,
+    epoch_s: float, wall_s: float, val_columns: dict,
 ) -> dict:
-    """One :data:`HISTORY_COLUMNS` row: per-batch mean losses, positives per image, AP."""
+    """A history row: the loop's columns, then ``val_columns`` (floats; None becomes NaN)."""
     row = {
         "epoch": epoch + 1,
         "loss": sums[0] / iters,
@@ -278,18 +317,18 @@ def _history_row(
         "loss_cls": sums[3] / iters,
         "positives_per_image": n_fg / (iters * cfg.batch_size),
         "lr": lr,
-        "val_ap50": val["ap50"],
-        "val_ap50_95": val["ap50_95"],
+        **val_columns,
         "epoch_s": epoch_s,
         "wall_s": wall_s,
     }
-    row = {k: float(v) for k, v in row.items()}
+    row = {k: float("nan") if v is None else float(v) for k, v in row.items()}
     row["epoch"] = int(row["epoch"])
     return row
 
 
-def _save_checkpoint(path: Path, run: _Run, epoch: int, seed: int, wall_s: float) -> None:
-    """Everything :func:`_resume` needs, written atomically."""
+def _save_checkpoint(path: Path, run: _Run, epoch: int, seed: int, wall_s: float,
+                     extra: dict | None = None) -> None:
+    """Everything :func:`_resume` needs (and ``extra``, the caller's), written atomically."""
     with atomic.atomic_path(path) as tmp:
         torch.save(
             {
@@ -301,6 +340,7 @@ def _save_checkpoint(path: Path, run: _Run, epoch: int, seed: int, wall_s: float
                 "history": run.history,
                 "seed": seed,
                 "train_wall_s": wall_s,
+                **(extra or {}),
             },
             tmp,
         )
@@ -351,12 +391,16 @@ def train(
     resume: bool = False,
     data_dir: str | Path | None = None,
     progress: bool = True,
+    init_weights: str | Path | None = None,
 ) -> Path:
     """Train into ``out``; returns the path of the final weights (``out/weights.pt``).
 
     Files: ``checkpoint.pt`` (after every epoch, atomic), ``history.csv`` (columns
     :data:`HISTORY_COLUMNS`), ``curves.png``, ``weights.pt`` (EMA weights), ``train_summary.json``.
     Datasets are rendered into ``data_dir`` (default ``out/data``) unless already there.
+    ``init_weights``: start from this weights file instead of a seeded fresh model (its model
+    configuration replaces ``cfg.model``). Fine-tuning on labelled frames of one's own:
+    :func:`detectors.finetune.finetune`.
     """
     cfg = cfg or TrainConfig()
     out = Path(out)
@@ -367,27 +411,63 @@ def train(
     train_ds, val_ds = _load_datasets(cfg, data_dir, progress)
     t_data = time.time() - t_start
 
-    run = _new_run(cfg, seed)
+    run = new_run(cfg, seed, None if init_weights is None else load_weights(init_weights))
     ckpt_path = out / "checkpoint.pt"
     if resume and ckpt_path.exists():
         _resume(run, ckpt_path, seed)
     iters = len(train_ds) // cfg.batch_size
+
+    def validate(ema: ModelEMA) -> dict:
+        val = _validate(ema, val_ds)
+        return {"val_ap50": val["ap50"], "val_ap50_95": val["ap50_95"]}
+
+    def on_epoch(run: _Run, epoch: int, row: dict) -> bool:
+        _save_checkpoint(ckpt_path, run, epoch, seed, row["wall_s"])
+        _write_history(out, run.history)
+        return False
+
+    run_epochs(run, train_ds, cfg, seed, iters, validate, on_epoch, progress)
+    return _export(out, run, cfg, seed, t_data)
+
+
+def _describe(row: dict) -> str:
+    return (f"epoch {row['epoch']}: loss {row['loss']:.3f}  val AP50 {row['val_ap50']:.3f}  "
+            f"AP50:95 {row['val_ap50_95']:.3f}  ({row['epoch_s']:.0f} s)")
+
+
+def run_epochs(
+    run: _Run,
+    train_ds: FrameSource,
+    cfg: TrainConfig,
+    seed: int,
+    iters: int,
+    validate: Callable[[ModelEMA], dict],
+    on_epoch: Callable[[_Run, int, dict], bool],
+    progress: bool = True,
+    loss_fn: LossFn = detection_loss,
+    fill: bool = False,
+    describe: Callable[[dict], str] = _describe,
+) -> None:
+    """The training loop: epochs ``run.start_epoch`` … ``cfg.epochs − 1`` of ``iters`` batches
+    of crops of ``train_ds`` (``fill``: exactly ``iters``, else one pass over the frames, see
+    :func:`_batches`), the loss ``loss_fn``, the learning rate :func:`lr_at`, an EMA update
+    after every step. After each epoch ``validate(run.ema)`` gives the row's validation
+    columns, the row is appended to ``run.history``, and ``on_epoch(run, epoch, row)`` writes
+    what the caller keeps (checkpoint, logs); it returns True to stop (early stopping)."""
     t_train0 = time.time()
     for epoch in range(run.start_epoch, cfg.epochs):
         t_ep = time.time()
-        sums, n_fg, lr = _train_epoch(run, train_ds, cfg, seed, epoch, iters, progress)
-        val = _validate(run.ema, val_ds)
-        row = _history_row(epoch, sums, n_fg, lr, val, iters, cfg, time.time() - t_ep,
-                           run.wall_before + time.time() - t_train0)
+        sums, n_fg, lr = _train_epoch(run, train_ds, cfg, seed, epoch, iters, progress,
+                                      loss_fn, fill)
+        columns = validate(run.ema)
+        row = _loop_row(epoch, sums, n_fg, lr, iters, cfg, time.time() - t_ep,
+                        run.wall_before + time.time() - t_train0, columns)
         run.history.append(row)
-        _save_checkpoint(ckpt_path, run, epoch, seed, row["wall_s"])
-        _write_history(out, run.history)
+        stop = on_epoch(run, epoch, row)
         if progress:
-            tqdm.write(
-                f"epoch {epoch + 1}: loss {row['loss']:.3f}  val AP50 {row['val_ap50']:.3f}  "
-                f"AP50:95 {row['val_ap50_95']:.3f}  ({row['epoch_s']:.0f} s)"
-            )
-    return _export(out, run, cfg, seed, t_data)
+            tqdm.write(describe(row))
+        if stop:
+            break
 
 
 def read_history(path: str | Path) -> list[dict]:

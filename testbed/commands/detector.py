@@ -2,7 +2,11 @@
 
 - ``render --out DIR --frames N --seed S``: a dataset folder (``images/`` + COCO ``labels.json``).
 - ``train --out DIR [--seed] [--epochs] [--resume]``: ``checkpoint.pt`` each epoch, ``history.csv``,
-  ``curves.png``, ``weights.pt``, ``train_summary.json``.
+  ``curves.png``, ``weights.pt``, ``train_summary.json``. With ``--finetune IMAGES --labels PATH
+  [--format] [--resize] [--sequences] [--weights] [--mix] [--val-fraction] [--lr]
+  [--batch-size] [--patience]``: fine-tune on those labelled frames (:mod:`detectors.finetune`)
+  → ``weights.pt``, ``training_history.csv``, ``training_curves.png``,
+  ``finetune_summary.json``, ``checkpoint.pt``.
 - ``fit-range --out DIR [--weights]``: validation-split detector boxes → ``range_model.json``.
 - ``train-range --out DIR [--weights] [--data] [--seed] [--epochs]``: the learned range head
   (:mod:`detectors.range_train`) → ``range_head.pt``, ``range_history.csv``,
@@ -61,24 +65,109 @@ def render(
         write_dataset(out, frames, seed)
 
 
+_FT = "Fine-tuning on your labelled frames (--finetune)"
+
+
 @detector_app.command("train")
 def train_cmd(
     out: Annotated[Path, out_option("Run folder (checkpoint, logs, weights, data).")],
-    seed: Annotated[int, typer.Option(help="Seed of the initial weights and of the crops.")] = 0,
+    seed: Annotated[int, typer.Option(
+        help="Seed of the initial weights and of the crops (with --finetune: of the "
+             "validation split and the crops).")] = 0,
     epochs: Annotated[int | None, typer.Option(
-        min=1, help="Epochs (default: the recipe's, 22).")] = None,
+        min=1, help="Epochs (default: the recipe's, 22; with --finetune 12, the most: "
+                    "early stopping).")] = None,
     resume: Annotated[bool, typer.Option(help="Continue from DIR/checkpoint.pt.")] = False,
-    train_frames: TrainFrames = 8000,
-    val_frames: Annotated[int, typer.Option(min=1, help="Validation frames (seed 202).")] = 300,
+    train_frames: Annotated[int | None, typer.Option(
+        min=1, help="Training frames (seed 101; default 8000).")] = None,
+    val_frames: Annotated[int | None, typer.Option(
+        min=1, help="Validation frames (seed 202; default 300).")] = None,
     data: Data = None,
+    finetune: Annotated[Path | None, typer.Option(
+        "--finetune", file_okay=False,
+        help="Fine-tune the detector on this folder of your own labelled images (needs "
+             "--labels) instead of training from scratch on renders.",
+        rich_help_panel=_FT)] = None,
+    labels: Annotated[Path | None, typer.Option(
+        help="Labels of --finetune: a folder of YOLO NAME.txt files or a COCO JSON file (as "
+             "for detector eval --labels; boxes without an airframe type).",
+        rich_help_panel=_FT)] = None,
+    label_format: Annotated[str | None, typer.Option(
+        "--format", help="yolo or coco (default: yolo for a folder, coco for a file).",
+        rich_help_panel=_FT)] = None,
+    resize: Annotated[str | None, typer.Option(
+        help="Stretch every image to WIDTHxHEIGHT px first; labels follow.",
+        rich_help_panel=_FT)] = None,
+    sequences: Annotated[Path | None, typer.Option(
+        dir_okay=False, help="CSV (sequence,first,last) or JSON naming each image's sequence: "
+        "whole sequences are held out for validation (default: a seeded split of frames).",
+        rich_help_panel=_FT)] = None,
+    weights: Annotated[Path | None, typer.Option(
+        help="Detector weights to start from (default: the shipped weights).",
+        rich_help_panel=_FT)] = None,
+    val_fraction: Annotated[float | None, typer.Option(
+        min=0.01, max=0.5, help="Share of your frames held out for validation (default 0.2).",
+        rich_help_panel=_FT)] = None,
+    mix: Annotated[float | None, typer.Option(
+        min=0.0, max=0.9, help="Share of the training crops from rendered frames of our "
+        "airframes, with their types (default 0.25; 0: your frames only).",
+        rich_help_panel=_FT)] = None,
+    lr: Annotated[float | None, typer.Option(
+        min=1e-7, help="Peak learning rate (default 3e-4, a tenth of from scratch).",
+        rich_help_panel=_FT)] = None,
+    batch_size: Annotated[int | None, typer.Option(
+        min=1, help="Crops per batch (default 16).", rich_help_panel=_FT)] = None,
+    patience: Annotated[int | None, typer.Option(
+        min=1, help="Stop after this many epochs without a better validation AP50 "
+        "(default 4).", rich_help_panel=_FT)] = None,
+    threads: Annotated[int | None, typer.Option(
+        min=1, max=64, help="Torch threads (default 2).", rich_help_panel=_FT)] = None,
 ) -> None:
-    """Train the detector on rendered frames (seeded, resumable, logged)."""
-    from detectors.yolo.train import TrainConfig, train
+    """Train the detector on rendered frames (seeded, resumable, logged), or with --finetune
+    fine-tune it on your own labelled frames (validation split, best epoch exported)."""
+    from testbed.errors import ConfigError
 
-    cfg = TrainConfig(train_frames=train_frames, val_frames=val_frames,
-                      **({} if epochs is None else {"epochs": epochs}))
+    ft_options = {"--labels": labels, "--format": label_format, "--resize": resize,
+                  "--sequences": sequences, "--weights": weights, "--val-fraction": val_fraction,
+                  "--mix": mix, "--lr": lr, "--batch-size": batch_size, "--patience": patience,
+                  "--threads": threads}
+    if finetune is None:
+        for option, value in ft_options.items():
+            if value is not None:
+                raise ConfigError(f"{option}: only with --finetune IMAGES_DIR (fine-tuning)")
+        from detectors.yolo.train import TrainConfig, train
+
+        cfg = TrainConfig(train_frames=8000 if train_frames is None else train_frames,
+                          val_frames=300 if val_frames is None else val_frames,
+                          **({} if epochs is None else {"epochs": epochs}))
+        with OutputFolder(out):
+            train(out, cfg, seed=seed, resume=resume, data_dir=data)
+        return
+    for option, value in (("--train-frames", train_frames), ("--val-frames", val_frames)):
+        if value is not None:
+            raise ConfigError(f"{option}: not with --finetune (the frames are yours)")
+    if labels is None:
+        raise ConfigError("--finetune: give the labels of the images with --labels")
+    _finetune(out, finetune, labels, label_format, resize, sequences, weights, seed, resume,
+              data, {"epochs": epochs, "val_fraction": val_fraction, "mix": mix, "lr": lr,
+                     "batch_size": batch_size, "patience": patience, "threads": threads})
+
+
+def _finetune(out: Path, images: Path, labels: Path, label_format: str | None,
+              resize: str | None, sequences: Path | None, weights: Path | None, seed: int,
+              resume: bool, data: Path | None, options: dict) -> None:
+    """``detector train --finetune``: check the inputs, then fine-tune
+    (:func:`detectors.finetune.finetune`)."""
+    from detectors.finetune import FinetuneConfig, finetune
+    from detectors.labelled_set import parse_size
+
+    check_weights(weights)
+    size = parse_size(resize) if resize else None
+    cfg = FinetuneConfig(**{k: v for k, v in options.items() if v is not None})
     with OutputFolder(out):
-        train(out, cfg, seed=seed, resume=resume, data_dir=data)
+        path = finetune(out, images, labels, label_format, size, sequences, weights, cfg,
+                        seed=seed, resume=resume, data_dir=data)
+        typer.echo(f"fine-tuned weights: {path} (detector eval --weights {path})")
 
 
 @detector_app.command("fit-range")
