@@ -339,12 +339,21 @@ class VDFeatures:
     truncated: bool = False  # box touches the frame edge: r̂ is then an over-estimate
     range_bias_sigma: float = 0.0  # correlated log-scale σ of the range (module docstring)
     p_multirotor: float = 1.0  # the second stage's P(a multirotor at all); 1 without it
+    # the bearing's correlated part (azimuth, elevation) [rad]: the gimbal calibration σ
+    angle_bias_sigma: tuple[float, float] = (0.0, 0.0)
 
     @property
     def sigma_range_white(self) -> float:
         """The white part of σ_range [m]: √(σ_range² − (r̂·range_bias_sigma)²)."""
         return math.sqrt(max(self.sigma_range**2 - (self.range_m * self.range_bias_sigma) ** 2,
                              0.0))
+
+    @property
+    def sigma_angles_white(self) -> tuple[float, float]:
+        """The white parts of σ_azimuth and σ_elevation [rad] (``angle_bias_sigma`` removed)."""
+        (ba, be) = self.angle_bias_sigma
+        return (math.sqrt(max(self.sigma_azimuth**2 - ba * ba, 0.0)),
+                math.sqrt(max(self.sigma_elevation**2 - be * be, 0.0)))
 
     @property
     def relative_position(self) -> np.ndarray:
@@ -427,4 +436,5 @@ def vd_features(
         truncated,
         s_bias,
         p_multi,
+        (s_yaw / max(math.cos(el), 1e-3), s_pitch),
     )

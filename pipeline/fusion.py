@@ -48,14 +48,14 @@ class VDUpdater:
                error_var: np.ndarray | None = None) -> None:
         """Fuse the matched points (relative ``y`` plus ``own_position``, covariance ``Rw``)
         into their tracks at ``t`` and mark every track with a point (born ones too) as seen.
-        With the tracks' range-error state, ``Rw`` is the white part and ``error_var`` (M,)
-        each point's correlated log-range variance (0: none; the track's σ_c² follows it)."""
+        With the tracks' VD error states, ``Rw`` is the white part and ``error_var`` (M, m)
+        each point's correlated variances (0: none; the track's Σ_c follows them)."""
         old = track_of[m.rows] if m.rows.size else np.zeros(0, np.int64)
         if old.size:
-            if store.coloured:  # ∂(q·e^c)/∂c at the predicted relative position q
+            if store.coloured:  # ∂z/∂c at the predicted relative position (error_jacobian)
                 ev = error_var[m.rows]
-                H = store.vd_models(self._h[m.cols], ev > 0)
-                has = ev > 0
+                has = (ev > 0).any(axis=1)
+                H = store.vd_models(self._h[m.cols], has)
                 if has.any():
                     store.bank.set_colour_var(old[has], ev[has])
             else:

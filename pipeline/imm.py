@@ -27,7 +27,9 @@ it together. Late measurements are retrodicted per mode as in the inner bank.
 from __future__ import annotations
 
 import dataclasses
+import functools
 
+import numba
 import numpy as np
 from scipy.linalg import expm
 
@@ -41,6 +43,7 @@ from .kalman import (
     fuse_in_rounds,
     nis,
     predict,
+    update,
 )
 
 MU_FLOOR = 1e-10
@@ -102,14 +105,165 @@ class IMMModes:
 
 
 def _mixture(w: np.ndarray, x: np.ndarray, P: np.ndarray | None):
-    """Moment-matched mixture of weights ``w`` (N, M) over ``x`` (N, M, n), ``P`` (N, M, n, n)
-    (None: the mean only)."""
-    xm = np.einsum("nj,nji->ni", w, x)
+    """Moment-matched mixture of weights ``w`` (N, M) over ``x`` (N·M, n), ``P`` (N·M, n, n)
+    (rows ``k·M … k·M + M − 1`` the components of row ``k``; None: the mean only)."""
     if P is None:
-        return xm, None
-    d = x - xm[:, None, :]
-    Pm = np.einsum("nj,njab->nab", w, P + d[..., :, None] * d[..., None, :])
+        return _mean_kernel(w, x), None
+    return _mixture_kernel(w, x, P)
+
+
+# The kernels below do the arithmetic of the einsum expressions they replace in the same order
+# (products first, then sums over the modes from 0 in mode order, no fused multiply-add), so
+# they give the same bits; what they save is the temporaries and the calls.
+@numba.njit(cache=True)
+def _mean_kernel(w, x):  # pragma: no cover - compiled
+    """``Σ_j w_j x_j`` per row: ``w`` (N, M), ``x`` (N·M, n) -> (N, n)."""
+    nr, m = w.shape
+    n = x.shape[1]
+    xm = np.zeros((nr, n))
+    for k in range(nr):
+        for j in range(m):
+            wj = w[k, j]
+            for a in range(n):
+                xm[k, a] += wj * x[k * m + j, a]
+    return xm
+
+
+@numba.njit(cache=True)
+def _mixture_kernel(w, x, P):  # pragma: no cover - compiled
+    """The moment-matched mixture (:func:`_mixture`) of every row."""
+    nr, m = w.shape
+    n = x.shape[1]
+    xm = _mean_kernel(w, x)
+    Pm = np.zeros((nr, n, n))
+    d = np.empty(n)
+    for k in range(nr):
+        for j in range(m):
+            r, wj = k * m + j, w[k, j]
+            for a in range(n):
+                d[a] = x[r, a] - xm[k, a]
+            for a in range(n):
+                da = d[a]
+                for b in range(n):
+                    Pm[k, a, b] += wj * (P[r, a, b] + da * d[b])
     return xm, Pm
+
+
+@numba.njit(cache=True)
+def _mix_kernel(mu, e, V, Vi, x, P, i):  # pragma: no cover - compiled
+    """:meth:`IMMBank._mixed` of tracks ``i`` (K,): ``mu`` (N, M) every track's mode
+    probabilities, ``e`` (K, M) the factors ``e^{dΔ}`` of Π(Δ) = V diag(e^{dΔ}) V⁻¹, ``x``
+    (N·M, n), ``P`` (N·M, n, n) every mode's state. Returns ``(c̄ (K, M), x0 (K·M, n),
+    P0 (K·M, n, n))``."""
+    kn, m = e.shape
+    n = x.shape[1]
+    c = np.zeros((kn, m))
+    x0 = np.zeros((kn * m, n))
+    P0 = np.zeros((kn * m, n, n))
+    pi = np.empty((m, m))
+    w = np.empty((m, m))
+    d = np.empty(n)
+    for k in range(kn):
+        t = i[k]
+        for a in range(m):
+            for b in range(m):
+                s = 0.0
+                for j in range(m):
+                    s += V[a, j] * e[k, j] * Vi[j, b]
+                pi[a, b] = s
+        for b in range(m):
+            for a in range(m):
+                c[k, b] += mu[t, a] * pi[a, b]
+        for b in range(m):
+            cb = 1e-300 if c[k, b] < 1e-300 else c[k, b]  # np.maximum: a NaN stays NaN
+            for a in range(m):
+                w[a, b] = pi[a, b] * mu[t, a] / cb  # μ_{a|b}
+        for b in range(m):
+            o = k * m + b
+            for a in range(m):
+                wa, r = w[a, b], t * m + a
+                for p in range(n):
+                    x0[o, p] += wa * x[r, p]
+            for a in range(m):
+                wa, r = w[a, b], t * m + a
+                for p in range(n):
+                    d[p] = x[r, p] - x0[o, p]
+                for p in range(n):
+                    dp = d[p]
+                    for q in range(n):
+                        P0[o, p, q] += wa * (P[r, p, q] + dp * d[q])
+    return c, x0, P0
+
+
+@numba.njit(cache=True)
+def _cv_predict_kernel(x, P, dt, q, q_scale, ab, qb, bias_var):  # pragma: no cover - compiled
+    """:func:`pipeline.kalman.predict` of the CV model without VD error states, operation for
+    operation: ``q`` = σ_a²; with the bias states (n = 9) ``ab`` = e^{−Δ/τ_b} and ``qb`` =
+    −expm1(−2Δ/τ_b) (N,)."""
+    nr, n = x.shape
+    xn = x.copy()
+    Pn = P.copy()
+    for r in range(nr):
+        d = dt[r]
+        for a in range(3):
+            xn[r, a] = x[r, a] + d * x[r, 3 + a]
+        # F P Fᵀ by blocks, then + Q by entry (Q = σ_a² q_scale [[Δ⁴/4, Δ³/2], [Δ³/2, Δ²]] ⊗ I₃)
+        for a in range(3):
+            for b in range(3):
+                pvv = P[r, 3 + a, 3 + b]
+                Pn[r, a, 3 + b] = P[r, a, 3 + b] + d * pvv
+                Pn[r, 3 + a, b] = P[r, 3 + a, b] + d * pvv
+                Pn[r, a, b] = P[r, a, b] + (d * (P[r, a, 3 + b] + P[r, 3 + a, b]) + d * d * pvv)
+        d2 = d * d
+        s = q_scale[r]
+        q_pp, q_pv, q_vv = q * d2 * d2 / 4 * s, q * d2 * d / 2 * s, q * d2 * s
+        for a in range(3):
+            Pn[r, a, a] += q_pp
+            Pn[r, a, 3 + a] += q_pv
+            Pn[r, 3 + a, a] += q_pv
+            Pn[r, 3 + a, 3 + a] += q_vv
+        if n == 9:
+            A = ab[r]
+            for a in range(3):
+                xn[r, 6 + a] = x[r, 6 + a] * A
+                for b in range(3):
+                    Pn[r, a, 6 + b] = A * (P[r, a, 6 + b] + d * P[r, 3 + a, 6 + b])
+                    Pn[r, 3 + a, 6 + b] = A * P[r, 3 + a, 6 + b]
+                    Pn[r, 6 + a, 6 + b] = A * A * P[r, 6 + a, 6 + b]
+            for a in range(6):
+                for b in range(3):
+                    Pn[r, 6 + b, a] = Pn[r, a, 6 + b]
+            for k in range(3):
+                Pn[r, 6 + k, 6 + k] += qb[r] * bias_var[r, k]
+    return xn, Pn
+
+
+def _compiled_predict(x, P, dt, model, bias, bias_var, q_scale):
+    """:func:`pipeline.kalman.predict` without VD error states (same arguments) by
+    :func:`_cv_predict_kernel`; the exponentials are numpy's, as there."""
+    dt = np.asarray(dt, float)
+    ab = qb = np.zeros(0)
+    if bias is not None:
+        ab, qb = np.exp(-dt / bias.tau), -np.expm1(-2.0 * dt / bias.tau)
+    return _cv_predict_kernel(x, P, dt, model.sigma_a**2, q_scale, ab, qb,
+                              np.zeros((0, 3)) if bias_var is None else bias_var)
+
+
+@functools.cache
+def _compiled_predict_agrees(model, bias) -> bool:
+    """Whether :func:`_compiled_predict` gives :func:`pipeline.kalman.predict`'s bits for this
+    motion and bias model (checked once on random rows, Δ = 0 among them): should the numpy
+    prediction change, the bank falls back to it rather than drift from it."""
+    if type(model) is not ConstantVelocity:
+        return False
+    rng = np.random.default_rng(0)
+    n, k = 6 if bias is None else 9, 16
+    A = rng.standard_normal((k, n, n))
+    args = (rng.normal(0, 30, (k, n)), A @ A.transpose(0, 2, 1) + np.eye(n),
+            np.r_[0.0, rng.uniform(0, 2, k - 1)], model, bias, rng.uniform(0, 9, (k, 3)),
+            rng.uniform(0.5, 150, k))
+    return all(a.shape == b.shape and a.tobytes() == b.tobytes()
+               for a, b in zip(predict(*args), _compiled_predict(*args), strict=True))
 
 
 class IMMBank:
@@ -128,15 +282,21 @@ class IMMBank:
         self.mu = np.zeros((0, self.modes.m))
         # Λ = V diag(d) V⁻¹ (the chain is reversible, so d is real): Π(Δ) for many Δ at once
         d, V = np.linalg.eig(self.modes.generator())
-        self._eig = (d.real, V.real, np.linalg.inv(V).real)
+        self._eig = tuple(np.ascontiguousarray(a.real) for a in (d, V, np.linalg.inv(V)))
         self._own_t = np.zeros(0)
         self._own_v = np.zeros((0, 3))
+        # per-call constants: the mode count, the following modes, a row's mode offsets
+        self._m = self.modes.m
+        self._followers = self.modes.followers
+        self._follow = bool(self._followers.any())
+        self._offsets = np.arange(self._m)
+        self._t_of = (None, None)  # (inner.t, its every M-th row): the view `t` hands out
 
     def observe_own(self, t: float, velocity: np.ndarray) -> None:
         """The observer's velocity [m/s] at ``t`` [s] (its navigation solution): the known
         input of the modes that follow the observer. Between samples it is interpolated
         linearly, after the last one held. Kept only when a mode follows the observer."""
-        if not self.modes.followers.any():
+        if not self._follow:
             return
         if self._own_t.size and t <= self._own_t[-1]:
             self._own_v[-1] = velocity
@@ -156,11 +316,11 @@ class IMMBank:
         over [t, t1] applied to the following modes as a pre-shift: ``v += Δv``,
         ``p −= Δv·dt/2``, so the CV prediction gives ``p + v dt + Δv dt/2`` (a constant
         acceleration over the interval) and ``v + Δv``."""
-        if not self.modes.followers.any() or not i.size:
+        if not self._follow or not i.size:
             return x0
         dv = self._own_dv(t1 - dt, t1)  # (K, 3)
         x0 = self._modal(x0.copy())
-        f = self.modes.followers
+        f = self._followers
         x0[:, f, 3:6] += dv[:, None, :]
         x0[:, f, 0:3] -= (dv * (dt / 2)[:, None])[:, None, :]
         return x0.reshape(-1, self.dim)
@@ -183,9 +343,13 @@ class IMMBank:
         return self.inner.colour_var[::self.modes.m]
 
     def set_colour_var(self, idx, var) -> None:
-        """The range-error stationary variance of rows ``idx`` (every mode)."""
-        self.inner.colour_var[self._rows(np.asarray(idx, np.intp))] = np.repeat(var,
-                                                                                self.modes.m)
+        """The VD error states' stationary variances of rows ``idx`` (every mode), ``var`` as
+        :meth:`KalmanBank.set_colour_var` takes it."""
+        idx = np.asarray(idx, np.intp)
+        var = np.asarray(var, float)
+        if var.ndim == 0:
+            var = np.full(idx.size, var)
+        self.inner.set_colour_var(self._rows(idx), np.repeat(var, self._m, axis=0))
 
     @property
     def late(self) -> int:
@@ -201,11 +365,18 @@ class IMMBank:
 
     @property
     def t(self) -> np.ndarray:
-        return self.inner.t[::self.modes.m]
+        # a view of the inner times, made again only when the inner array is replaced (the
+        # mapper reads it once per track and step)
+        src, view = self._t_of
+        if src is not self.inner.t:
+            src = self.inner.t
+            view = src[::self._m]
+            self._t_of = (src, view)
+        return view
 
     @property
     def x(self) -> np.ndarray:
-        return _mixture(self.mu, self._modal(self.inner.x), None)[0]
+        return _mixture(self.mu, self.inner.x, None)[0]
 
     @property
     def P(self) -> np.ndarray:
@@ -213,7 +384,7 @@ class IMMBank:
 
     def estimate(self) -> tuple[np.ndarray, np.ndarray]:
         """The mixture's ``(x, P)`` of every row, computed once."""
-        return _mixture(self.mu, self._modal(self.inner.x), self._modal(self.inner.P))
+        return _mixture(self.mu, self.inner.x, self.inner.P)
 
     def __len__(self) -> int:
         return self.mu.shape[0]
@@ -251,23 +422,22 @@ class IMMBank:
         dt = np.maximum(t - self.t[idx], 0.0)
         c, x0, P0 = self._mixed(idx, dt)
         x0 = self._with_input(idx, t, dt, x0)
-        rows = self._rows(idx)
-        xp, Pp = self._predict_rows(rows, np.repeat(dt, self.modes.m), x0, P0)
-        return _mixture(c, self._modal(xp), self._modal(Pp))
+        xp, Pp = self._predict_rows(self._rows(idx), np.repeat(dt, self._m), x0, P0)
+        return _mixture(c, xp, Pp)
 
     def predict_to(self, idx, t) -> np.ndarray:
         """Advance rows ``idx`` to ``t`` [s] (mix, predict each mode, μ ← c̄); returns the
         mask of rows advanced."""
         idx = np.asarray(idx, np.intp)
         t = np.broadcast_to(np.asarray(t, float), idx.shape)
-        ok, _ = self.inner._in_order(idx * self.modes.m, t)
+        ok, _ = self.inner._in_order(idx * self._m, t)
         i, ti = idx[ok], t[ok]
         dt = np.maximum(ti - self.t[i], 0.0)
         c, x0, P0 = self._mixed(i, dt)
         x0 = self._with_input(i, ti, dt, x0)
         rows = self._rows(i)
-        xp, Pp = self._predict_rows(rows, np.repeat(dt, self.modes.m), x0, P0)
-        self.inner.commit(rows, np.repeat(ti, self.modes.m), xp, Pp)
+        xp, Pp = self._predict_rows(rows, np.repeat(dt, self._m), x0, P0)
+        self.inner.commit(rows, np.repeat(ti, self._m), xp, Pp)
         self.mu[i] = c
         return ok
 
@@ -295,8 +465,7 @@ class IMMBank:
 
     # -- the IMM cycle ----------------------------------------------------------------------
     def _rows(self, idx: np.ndarray) -> np.ndarray:
-        m = self.modes.m
-        return (idx[:, None] * m + np.arange(m)).ravel()
+        return (idx[:, None] * self._m + self._offsets).ravel()
 
     def _rows_first(self, idx) -> np.ndarray:
         idx = np.asarray(idx)
@@ -316,61 +485,89 @@ class IMMBank:
 
     def _mixed(self, i: np.ndarray, dt: np.ndarray):
         """``(c̄ (K, M), x0 (K·M, n), P0 (K·M, n, n))``: the predicted mode probabilities and
-        the mixed initial conditions of rows ``i`` for intervals ``dt`` (K,)."""
-        mu = self.mu[i]
-        pi = self.transition(dt)
-        c = np.einsum("ki,kij->kj", mu, pi)
-        w = pi * mu[:, :, None] / np.maximum(c, 1e-300)[:, None, :]  # μ_{i|j}: (K, from, to)
-        x = self._modal(self.inner.x[self._rows(i)])
-        P = self._modal(self.inner.P[self._rows(i)])
-        x0 = np.einsum("kij,kia->kja", w, x)
-        d = x[:, :, None, :] - x0[:, None, :, :]  # (K, from, to, n)
-        P0 = np.einsum("kij,kijab->kjab", w, P[:, :, None] + d[..., :, None] * d[..., None, :])
-        n = self.dim
-        return c, x0.reshape(-1, n), P0.reshape(-1, n, n)
+        the mixed initial conditions of rows ``i`` for intervals ``dt`` (K,) (module
+        docstring; one compiled pass that reads the rows in place)."""
+        d, V, Vi = self._eig
+        e = np.exp(np.outer(dt, d))  # numpy's exp, as in :meth:`transition`
+        inner = self.inner
+        return _mix_kernel(self.mu, e, V, Vi, inner.x, inner.P, i)
 
     def _predict_rows(self, rows, dt, x0, P0):
+        """The CV prediction of the mixed states ``x0``, ``P0`` of inner rows ``rows``."""
         inner = self.inner
+        if self._compiled():
+            return _compiled_predict(x0, P0, dt, inner.model, inner.bias, inner.bias_var[rows],
+                                     inner.q_scale[rows])
         return predict(x0, P0, dt, inner.model, inner.bias, inner.bias_var[rows],
                        inner.q_scale[rows], inner.colour, inner.colour_var[rows])
+
+    def _compiled(self) -> bool:
+        """Whether the CV prediction runs compiled (:func:`_compiled_predict`): no VD error
+        states, and the kernel agrees with :func:`pipeline.kalman.predict`."""
+        inner = self.inner
+        return inner.colour is None and _compiled_predict_agrees(inner.model, inner.bias)
+
+    def _updated(self, rows, t, x0, P0, z, R, H, late):
+        """:meth:`KalmanBank.updated` of inner rows ``rows`` started from the mixed states
+        ``x0``, ``P0`` instead of the rows' own (the same steps, the prediction compiled)."""
+        inner = self.inner
+        xp, Pp = self._predict_rows(rows, np.maximum(t - inner.t[rows], 0.0), x0, P0)
+        Hi = H
+        if late.any():
+            Hi = (H if H.ndim == 3 else np.broadcast_to(H, (rows.size, *H.shape))).copy()
+            R = R.copy()
+            r = rows[late]
+            Hi[late], R[late] = inner._retrodicted(r, inner.t[r] - t[late], R[late], Hi[late])
+        return update(xp, Pp, z, R, Hi)
 
     def _fuse(self, idx, t, z, R, H, gate=None, gate_dims=3):
         """One round (distinct tracks): mix, mode-matched update, gate on the mixture, mode
         probabilities from the likelihoods."""
-        m, inner = self.modes.m, self.inner
+        m, inner = self._m, self.inner
         ok, late = inner._in_order(idx * m, t, inner.max_lag)
         i, ti = idx[ok], t[ok]
         dt = np.maximum(ti - self.t[i], 0.0)
         c, x0, P0 = self._mixed(i, dt)
         x0 = self._with_input(i, ti, dt, x0)
         rows = self._rows(i)
-        saved = inner.x[rows], inner.P[rows]
-        inner.x[rows], inner.P[rows] = x0, P0  # the mixed states, then the inner update
+
         def rep(a):
             return np.repeat(a, m, axis=0)
 
         Hr = H if H.ndim == 2 else rep(H[ok])
-        xu, Pu, nu, S = inner.updated(rows, rep(ti), rep(z[ok]), rep(R[ok]), Hr, rep(late[ok]))
-        inner.x[rows], inner.P[rows] = saved
-        nu, S = self._modal(nu), self._modal(S)
+        args = rep(ti), rep(z[ok]), rep(R[ok]), Hr, rep(late[ok])
+        saved = None
+        if self._compiled():
+            xu, Pu, nu, S = self._updated(rows, args[0], x0, P0, *args[1:])
+        else:
+            # the inner update starts from the mixed states; a gated row gets its own back below
+            saved = None if gate is None else (inner.x[rows], inner.P[rows])
+            inner.x[rows], inner.P[rows] = x0, P0
+            xu, Pu, nu, S = inner.updated(rows, *args)
         if gate is None:
             keep = np.ones(i.size, bool)
         else:
-            zh = -nu  # ẑ_j − z: the mixture's ẑ − z and spread need only the differences
-            zm, Sm = _mixture(c, zh, S)
+            # ẑ_j − z = −ν_j: the mixture's ẑ − z and spread need only the differences
+            zm, Sm = _mixture(c, -nu, S)
             keep = nis(-zm, Sm, gate_dims) <= gate
-        logl = -0.5 * (nis(nu.reshape(-1, nu.shape[-1]), S.reshape(-1, *S.shape[-2:]))
-                       + np.linalg.slogdet(S.reshape(-1, *S.shape[-2:]))[1]).reshape(-1, m)
+        logl = -0.5 * (nis(nu, S) + np.linalg.slogdet(S)[1]).reshape(-1, m)
         logl -= logl.max(axis=1, keepdims=True)
         post = c * np.exp(logl)
         post /= post.sum(axis=1, keepdims=True)
         # a mode never becomes impossible: μ_j = 0 would leave its mixing weights 0/0
         post = np.maximum(post, MU_FLOOR)
         post /= post.sum(axis=1, keepdims=True)
-        kr = self._rows(i[keep])
-        keep_rows = np.repeat(keep, m)
-        inner.commit(kr, np.repeat(ti[keep], m), xu[keep_rows], Pu[keep_rows])
-        self.mu[i[keep]] = post[keep]
+        if keep.all():
+            inner.commit(rows, rep(ti), xu, Pu)
+            self.mu[i] = post
+        else:
+            kr = self._rows(i[keep])
+            keep_rows = rep(keep)
+            inner.commit(kr, rep(ti[keep]), xu[keep_rows], Pu[keep_rows])
+            self.mu[i[keep]] = post[keep]
+            if saved is not None:
+                gone = ~keep_rows
+                inner.x[rows[gone]], inner.P[rows[gone]] = saved[0][gone], saved[1][gone]
         accepted = np.zeros(idx.shape, bool)
         gated = np.zeros(idx.shape, bool)
         accepted[np.flatnonzero(ok)[keep]] = True

@@ -67,15 +67,52 @@ class GaussMarkovBias:
 
 @dataclasses.dataclass(frozen=True)
 class CorrelatedRangeError:
-    """First-order Gauss–Markov log-range error of the VD points, one state ``c`` per track (the
-    last): a VD point measures ``y·e^c ≈ y + y·c`` (``y`` the relative vector), ``c ← a c + q``,
-    ``a = e^{−Δt/τ}``, ``q ~ N(0, (1 − a²) σ_c²)``, σ_c per track (``KalmanBank.colour_var``).
-    ``tau`` [s] > 0: the error's correlation time."""
+    """First-order Gauss–Markov errors of the VD points, carried as the last states of each
+    track: the log-range error ``c_r`` alone, or with ``angle_tau`` also the line of sight's
+    cross angles ``c_a`` (horizontal, along ``e_a = ẑ × u``) and ``c_e`` (along ``e_e = u ×
+    e_a``) [rad]. A VD point of relative vector ``y`` (range r, direction u) measures
+    ``y·e^{c_r} + r(c_a e_a + c_e e_e) ≈ y + y c_r + r c_a e_a + r c_e e_e``; each state
+    ``c ← a c + q``, ``a = e^{−Δt/τ}``, ``q ~ N(0, (1 − a²) σ²)``, σ per track and component
+    (``KalmanBank.colour_var``). ``tau`` [s] > 0: the range error's correlation time;
+    ``angle_tau`` [s] > 0 or None: the angles'."""
 
     tau: float
+    angle_tau: float | None = None
 
     def __post_init__(self):
         check_positive("tau", self.tau)
+        if self.angle_tau is not None:
+            check_positive("angle_tau", self.angle_tau)
+
+    @property
+    def size(self) -> int:
+        """The number of error states (1: range only, 3: range and the two cross angles)."""
+        return 1 if self.angle_tau is None else 3
+
+    @property
+    def taus(self) -> np.ndarray:
+        """(size,) the states' correlation times [s]."""
+        return np.array([self.tau] if self.angle_tau is None
+                        else [self.tau, self.angle_tau, self.angle_tau])
+
+
+def error_jacobian(q: np.ndarray, size: int) -> np.ndarray:
+    """(M, 3, size): how a VD point at relative ``q`` (M, 3) moves per unit of each
+    :class:`CorrelatedRangeError` state: ``q`` for the log range, then ``r e_a`` and ``r e_e``
+    (linearised at ``q``). A vertical ``q`` takes east as ``e_a``."""
+    G = np.empty((q.shape[0], 3, size))
+    G[:, :, 0] = q
+    if size == 1:
+        return G
+    r = np.linalg.norm(q, axis=1)
+    ea = np.stack([-q[:, 1], q[:, 0], np.zeros(len(q))], axis=1)
+    h = np.linalg.norm(ea, axis=1)
+    ea = np.where(h[:, None] > 1e-12 * np.maximum(r, 1e-300)[:, None],
+                  ea / np.where(h > 0, h, 1.0)[:, None], np.array([1.0, 0.0, 0.0]))
+    u = q / np.where(r > 0, r, 1.0)[:, None]
+    G[:, :, 1] = r[:, None] * ea
+    G[:, :, 2] = r[:, None] * np.cross(u, ea)
+    return G
 
 
 def pad_columns(H: np.ndarray, n: int) -> np.ndarray:
@@ -142,8 +179,8 @@ def predict(x: np.ndarray, P: np.ndarray, dt: np.ndarray, model: ConstantVelocit
     """Predict states ``x`` (N, 6) or, with ``bias``, (N, 9) and covariances ``P`` (N, n, n) by
     ``dt`` (N,) [s] ≥ 0; ``bias_var`` (N, 3) [m²] the bias rows' stationary variances;
     ``q_scale`` (N,) multiplies each row's white-acceleration variance (None: 1). With
-    ``colour`` the last state is the VD range error ``c`` (:class:`CorrelatedRangeError`,
-    stationary variances ``colour_var`` (N,))."""
+    ``colour`` the last states are the VD errors (:class:`CorrelatedRangeError`, stationary
+    variances ``colour_var`` (N,) for one state or (N, m))."""
     if colour is not None:
         return _predict_coloured(x, P, np.asarray(dt, float), model, bias, bias_var, q_scale,
                                  colour, colour_var)
@@ -178,17 +215,24 @@ def predict(x: np.ndarray, P: np.ndarray, dt: np.ndarray, model: ConstantVelocit
 
 
 def _predict_coloured(x, P, dt, model, bias, bias_var, q_scale, colour, colour_var):
-    """:func:`predict` with the range-error state last: the rest as without it, the cross
-    covariance ``a·F P_xc`` and ``P_cc ← a² P_cc + (1 − a²) σ_c²``."""
-    xb, Pb = predict(x[:, :-1], P[:, :-1, :-1], dt, model, bias, bias_var, q_scale)
-    a = np.exp(-dt / colour.tau)
-    cross = a[:, None] * _f_times(P[:, :-1, -1:], dt, bias)[:, :, 0]
+    """:func:`predict` with the VD error states last (m of them): the rest as without them,
+    the cross covariance ``F P_xc A`` and ``P_cc ← A P_cc A + (I − A²) Σ_c``,
+    ``A = diag(e^{−Δt/τ})``."""
+    m = colour.size
+    colour_var = np.asarray(colour_var, float).reshape(len(dt), m)
+    xb, Pb = predict(x[:, :-m], P[:, :-m, :-m], dt, model, bias, bias_var, q_scale)
+    e = -dt[:, None] / colour.taus[None, :]  # (N, m)
+    a = np.exp(e)
+    cross = a[:, None, :] * _f_times(P[:, :-m, -m:], dt, bias)
     Pn = np.empty_like(P)
-    Pn[:, :-1, :-1] = Pb
-    Pn[:, :-1, -1] = cross
-    Pn[:, -1, :-1] = cross
-    Pn[:, -1, -1] = a * a * P[:, -1, -1] - np.expm1(-2.0 * dt / colour.tau) * colour_var
-    return np.concatenate([xb, (a * x[:, -1])[:, None]], axis=1), Pn
+    Pn[:, :-m, :-m] = Pb
+    Pn[:, :-m, -m:] = cross
+    Pn[:, -m:, :-m] = np.swapaxes(cross, 1, 2)
+    cc = a[:, :, None] * a[:, None, :] * P[:, -m:, -m:]
+    k = np.arange(m)
+    cc[:, k, k] -= np.expm1(2.0 * e) * colour_var
+    Pn[:, -m:, -m:] = cc
+    return np.concatenate([xb, a * x[:, -m:]], axis=1), Pn
 
 
 def update(x: np.ndarray, P: np.ndarray, z: np.ndarray, R: np.ndarray, H: np.ndarray):
@@ -266,13 +310,14 @@ class KalmanBank:
         if not (np.isfinite(self.max_lag) and self.max_lag >= 0):
             raise InputError(f"max_lag: must be a finite number >= 0, got {max_lag!r}")
         self.base = 6 if bias is None else 9  # states before the VD range error
-        self.dim = self.base + (colour is not None)
+        self.dim = self.base + (0 if colour is None else colour.size)
         self.x = np.zeros((0, self.dim))
         self.P = np.zeros((0, self.dim, self.dim))
         self.t = np.zeros(0)
         self.bias_var = np.zeros((0, 3))
         self.q_scale = np.zeros(0)  # per row: factor on the model's white-acceleration variance
-        self.colour_var = np.zeros(0)  # per row: the VD range error's stationary variance
+        # per row and VD error state: its stationary variance
+        self.colour_var = np.zeros((0, 0 if colour is None else colour.size))
         self.rejected = 0  # out-of-order measurements dropped (non-strict mode)
         self.late = 0  # late measurements fused out of sequence (within max_lag)
 
@@ -285,8 +330,9 @@ class KalmanBank:
         the bias starts at 0 with covariance diag(``bias_var``) ((M, 3) [m²], default 0),
         uncorrelated with the rest (or give ``x0``/``P0`` of the full size). ``q_scale`` (M,)
         > 0: each row's factor on the model's white-acceleration variance (default 1). With a
-        range-error state it starts at 0 with variance ``colour_var`` (M,) and covariance
-        ``colour_cross`` (M, 3) with the position (default 0)."""
+        VD error states they start at 0 with variances ``colour_var`` ((M,) for one state or
+        (M, m)) and covariance ``colour_cross`` with the position ((M, 3) or (M, 3, m); default
+        0)."""
         x0 = as_float_array("x0", x0, ndim=2)
         n = x0.shape[1]
         if n not in (6, self.dim):
@@ -303,8 +349,9 @@ class KalmanBank:
             as_float_array("q_scale", q_scale), (m,))
         if not (np.isfinite(qs).all() and (qs > 0).all()):
             raise InputError("add: q_scale must be finite and > 0")
-        cv = np.zeros(m) if colour_var is None else np.broadcast_to(
-            as_float_array("colour_var", colour_var), (m,))
+        mc = self.colour_var.shape[1]
+        cv = np.zeros((m, mc)) if colour_var is None else np.broadcast_to(
+            as_float_array("colour_var", colour_var).reshape(m, -1), (m, mc))
         if n < self.dim:
             x0 = np.hstack([x0, np.zeros((m, self.dim - 6))])
             full = np.zeros((m, self.dim, self.dim))
@@ -312,9 +359,12 @@ class KalmanBank:
             if self.bias is not None:
                 full[:, 6:9, 6:9] = bv[:, :, None] * np.eye(3)
             if self.colour is not None:
-                full[:, -1, -1] = cv
+                k = np.arange(self.base, self.dim)
+                full[:, k, k] = cv
                 if colour_cross is not None:
-                    full[:, :3, -1] = full[:, -1, :3] = np.asarray(colour_cross, float)
+                    cc = np.asarray(colour_cross, float).reshape(m, 3, mc)
+                    full[:, :3, self.base:] = cc
+                    full[:, self.base:, :3] = np.swapaxes(cc, 1, 2)
             P0 = full
         self.x = np.concatenate([self.x, x0])
         self.P = np.concatenate([self.P, P0])
@@ -341,8 +391,10 @@ class KalmanBank:
         return self.x, self.P
 
     def set_colour_var(self, idx, var) -> None:
-        """The range-error stationary variance of rows ``idx``."""
-        self.colour_var[np.asarray(idx, np.intp)] = var
+        """The VD error states' stationary variances of rows ``idx`` (M,): ``var`` (M,) for
+        one state or (M, m)."""
+        idx = np.asarray(idx, np.intp)
+        self.colour_var[idx] = np.asarray(var, float).reshape(idx.size, -1)
 
     def remove(self, keep: np.ndarray) -> None:
         """Keep only rows where the boolean mask ``keep`` (N,) is true."""
@@ -415,8 +467,9 @@ class KalmanBank:
                 F[:, 6 + k, 6 + k] = 1.0 / a
                 Q[:, 6 + k, 6 + k] = -np.expm1(-2.0 * lag / self.bias.tau) * self.bias_var[i, k]
         if self.colour is not None:
-            F[:, -1, -1] = np.exp(lag / self.colour.tau)
-            Q[:, -1, -1] = -np.expm1(-2.0 * lag / self.colour.tau) * self.colour_var[i]
+            k = np.arange(self.base, self.dim)
+            F[:, k, k] = np.exp(lag[:, None] / self.colour.taus)
+            Q[:, k, k] = -np.expm1(-2.0 * lag[:, None] / self.colour.taus) * self.colour_var[i]
         HF = H @ F
         return HF, R + HF @ Q @ np.swapaxes(HF, 1, 2)
 

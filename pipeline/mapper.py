@@ -38,7 +38,13 @@ from .errors import InputError
 from .features import ADBatch, FeatureSet, VDBatch
 from .fusion import BeaconFuser, VDUpdater
 from .imm import IMMBank
-from .kalman import ConstantVelocity, CorrelatedRangeError, GaussMarkovBias, KalmanBank
+from .kalman import (
+    ConstantVelocity,
+    CorrelatedRangeError,
+    GaussMarkovBias,
+    KalmanBank,
+    error_jacobian,
+)
 from .mapper_config import MapperConfig
 from .pids import ADPID, VDPID, ObserverState
 from .range_scale import RangeScaleRegistration
@@ -93,7 +99,8 @@ class DPIMapper:
         self.spoof_detector = spoof_detector
         self.counters = dict.fromkeys(_COUNTERS, 0)
         bias = GaussMarkovBias(c.gnss_tau) if c.gnss_bias_model else None
-        colour = None if c.vd_error_tau is None else CorrelatedRangeError(c.vd_error_tau)
+        colour = (None if c.vd_error_tau is None
+                  else CorrelatedRangeError(c.vd_error_tau, c.vd_angle_error_tau))
         self.store = TrackStore(
             KalmanBank(ConstantVelocity(c.sigma_a), max_lag=c.beacon_max_lag, bias=bias,
                        colour=colour)
@@ -126,8 +133,9 @@ class DPIMapper:
         c = self.config
         t, vd_pids, beacons = validate_step(t, observer, vd_pids, beacons, self.t,
                                             c.vd_time_tolerance)
+        carried = self.store.bank.colour.size if self.store.coloured else 0
         vd, R, R_white, error_var = convert_vd(vd_pids, t, c.mucm_variant, self.registration,
-                                               white=self.store.coloured)
+                                               carried)
         # every check is above: from here on the step changes state
         Rw = self._observe_self(t, observer, R)
         Rw_white = None if R_white is None else R_white + self._own_white
@@ -168,18 +176,20 @@ class DPIMapper:
     def _initiate(self, t: float, observer: ObserverState, vd: VDBatch, Rw: np.ndarray,
                   track_of: np.ndarray, error_var: np.ndarray | None = None) -> None:
         """Start a track for every VD point left over by association (``track_of`` −1). With
-        the range-error state (``Rw`` then white, ``error_var`` the points' correlated log
-        variances σ_c²): the point ``z = p + y·c`` gives ``P_pp = R + σ_c² y yᵀ``,
-        ``P_pc = −σ_c² y`` (p = z − y·c) and ``P_cc = σ_c²``."""
+        VD error states (``Rw`` then white, ``error_var`` (M, m) the points' correlated
+        variances Σ_c, G the point's :func:`~pipeline.kalman.error_jacobian`): the point
+        ``z = p + G c`` gives ``P_pp = R + G Σ_c Gᵀ``, ``P_pc = −G Σ_c`` (p = z − G c) and
+        ``P_cc = Σ_c``."""
         new = np.flatnonzero(track_of < 0)
         if not new.size:
             return
         rel_v = np.where(np.isnan(vd.velocity[new]), 0.0, vd.velocity[new])
         R0, cv, cross = Rw[new], None, None
         if error_var is not None:
-            y, cv = vd.position[new], error_var[new]
-            R0 = R0 + cv[:, None, None] * y[:, :, None] * y[:, None, :]
-            cross = -cv[:, None] * y
+            cv = error_var[new]
+            GS = error_jacobian(vd.position[new], cv.shape[1]) * cv[:, None, :]
+            R0 = R0 + GS @ np.swapaxes(error_jacobian(vd.position[new], cv.shape[1]), 1, 2)
+            cross = -GS
         x0, P0 = self.initiator.initial(vd.position[new] + observer.position, R0,
                                         rel_v + observer.velocity)
         track_of[new] = self.store.birth(x0, P0, t, cv, cross)

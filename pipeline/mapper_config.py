@@ -56,6 +56,10 @@ class MapperConfig:
     default because ``range_bias_sigma`` also holds the slow part of the error (a per-trial
     scale), which a 0.4 s state misrepresents (measured on the replay: it moves the box-size
     p90 from 1.13 to 1.36 m and the position NEES only from 52 to 44).
+    ``vd_angle_error_tau`` [s] (with ``vd_error_tau`` only): the correlation time of the VD
+    points' correlated bearing errors (``polar.angle_bias_sigma``: a camera's mounting and
+    attitude calibration), carried beside the range error as two more Gauss–Markov states per
+    track (the line of sight's cross angles); None (default): folded into R as white.
     ``beacon_hz`` [Hz]: the beacon rate the range-scale registration counts on to decide whether
     RSSI can inform a VD source's scale (1 Hz, the lowest rate of the testbed's beacons).
 
@@ -95,6 +99,7 @@ class MapperConfig:
     range_scale_tau: float | None = 10.0
     imm: IMMModes | None = dataclasses.field(default_factory=IMMModes)
     vd_error_tau: float | None = None
+    vd_angle_error_tau: float | None = None
     beacon_hz: float = 1.0
     bim_covariance: str = "mean"
 
@@ -115,6 +120,12 @@ class MapperConfig:
         et = self.vd_error_tau
         if et is not None and not (isinstance(et, (int, float)) and np.isfinite(et) and et > 0):
             raise InputError(f"vd_error_tau: None or a finite number > 0 [s], got {et!r}")
+        at = self.vd_angle_error_tau
+        if at is not None and not (isinstance(at, (int, float)) and np.isfinite(at) and at > 0):
+            raise InputError(f"vd_angle_error_tau: None or a finite number > 0 [s], got {at!r}")
+        if at is not None and et is None:
+            raise InputError("vd_angle_error_tau: needs vd_error_tau (the angle states sit "
+                             "beside the range error's)")
         st = self.range_scale_tau
         if st is not None and not (isinstance(st, (int, float)) and np.isfinite(st) and st > 0):
             raise InputError(f"range_scale_tau: None or a finite number > 0 [s], got {st!r}")

@@ -86,7 +86,12 @@ class PolarMeasurement:
     attitude and view, the focal-length calibration error); ``sigma_r`` is then only the
     white part. The DPI mapper registers ``k`` per VD source against RSSI ranges
     (:mod:`pipeline.range_scale`); without registration it is folded back into the range
-    variance (:attr:`total_sigma_r`: ``r²·range_bias_sigma²`` added to ``sigma_r²``)."""
+    variance (:attr:`total_sigma_r`: ``r²·range_bias_sigma²`` added to ``sigma_r²``).
+
+    ``angle_bias_sigma`` (optional, (σ_θ, σ_φ) [rad]): the same for the bearing — azimuth and
+    elevation errors with a part correlated in time (a camera's mounting and attitude
+    calibration, constant over a flight); ``sigma_theta``/``sigma_phi`` are then only the white
+    parts, and :attr:`total_sigma_theta`/:attr:`total_sigma_phi` fold the two together."""
 
     r: float
     theta: float
@@ -95,6 +100,7 @@ class PolarMeasurement:
     sigma_theta: float
     sigma_phi: float
     range_bias_sigma: float | None = None
+    angle_bias_sigma: tuple[float, float] | None = None
 
     def __post_init__(self):
         v = np.array([self.r, self.theta, self.phi, self.sigma_r, self.sigma_theta,
@@ -107,12 +113,29 @@ class PolarMeasurement:
         if b is not None and not (np.isfinite(b) and b >= 0):
             raise InputError(f"polar measurement: range_bias_sigma must be a finite std >= 0 "
                              f"or None, got {b!r}")
+        a = self.angle_bias_sigma
+        if a is not None and not (np.shape(a) == (2,) and np.isfinite(a).all()
+                                  and min(a) >= 0):
+            raise InputError(f"polar measurement: angle_bias_sigma must be two finite stds "
+                             f">= 0 (azimuth, elevation) [rad] or None, got {a!r}")
 
     @property
     def total_sigma_r(self) -> float:
         """σ of the range with the correlated part folded in [m]."""
         b = self.range_bias_sigma or 0.0
         return float(np.hypot(self.sigma_r, self.r * b))
+
+    @property
+    def total_sigma_theta(self) -> float:
+        """σ of the azimuth with its correlated part folded in [rad]."""
+        a = self.angle_bias_sigma
+        return self.sigma_theta if a is None else float(np.hypot(self.sigma_theta, a[0]))
+
+    @property
+    def total_sigma_phi(self) -> float:
+        """σ of the elevation with its correlated part folded in [rad]."""
+        a = self.angle_bias_sigma
+        return self.sigma_phi if a is None else float(np.hypot(self.sigma_phi, a[1]))
 
 
 @dataclasses.dataclass(frozen=True)

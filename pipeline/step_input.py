@@ -3,6 +3,7 @@ into relative points with covariances (MUCM for polar measurements)."""
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -11,7 +12,7 @@ from ._checks import check_covariance
 from .errors import InputError, OutOfOrderError
 from .features import VDBatch
 from .mucm import convert
-from .pids import ADPID, VDPID, ObserverState
+from .pids import ADPID, VDPID, ObserverState, PolarMeasurement
 from .range_scale import RangeScaleRegistration
 
 
@@ -45,21 +46,24 @@ def validate_step(t, observer, vd_pids, beacons, t_prev: float | None,
 
 
 def convert_vd(vd_pids: Sequence[VDPID], t: float, variant: str,
-               registration: RangeScaleRegistration | None, white: bool = False
+               registration: RangeScaleRegistration | None, carried: int = 0
                ) -> tuple[VDBatch, np.ndarray, np.ndarray | None, np.ndarray | None]:
     """``(vd, R, R_white, error_var)``: :func:`vd_batch` of ``vd_pids`` after dividing biased
     ranges by their source's registered scale (``registration``, read only), refusing a point or
     covariance that is not finite or not positive definite (:class:`InputError`). With
-    ``white``, also each point's covariance without its correlated range error and that error's
-    log variance (``range_bias_sigma²``, 0 for none); else both None."""
+    ``carried`` VD error states on the tracks (1: the log range; 3: and the two cross angles,
+    :class:`~pipeline.kalman.CorrelatedRangeError`), also each point's covariance without
+    those correlated errors and their variances (M, carried) (``range_bias_sigma²``, then the
+    cross angles' ``(σ_θ cos φ)²`` and ``σ_φ²`` of ``angle_bias_sigma``; 0 for none); else
+    both None."""
     if registration is not None:
         vd_pids = registration.correct(vd_pids, t)
     vd, R = vd_batch(vd_pids, variant)
     R_white = error_var = None
-    if white:
-        R_white = vd_batch(vd_pids, variant, fold_correlated=False)[1]
-        error_var = np.array([0.0 if p.polar is None or p.polar.range_bias_sigma is None
-                              else p.polar.range_bias_sigma**2 for p in vd_pids])
+    if carried:
+        R_white = vd_batch(vd_pids, variant, carried=carried)[1]
+        error_var = np.array([correlated_variances(p.polar, carried) for p in vd_pids]
+                             ).reshape(len(vd_pids), carried)
     if not (np.isfinite(vd.position).all() and np.isfinite(R).all()):
         raise InputError("vd_pids: a measurement converts to a non-finite point or "
                          "covariance (magnitudes beyond float range)")
@@ -70,20 +74,32 @@ def convert_vd(vd_pids: Sequence[VDPID], t: float, variant: str,
     return vd, R, R_white, error_var
 
 
-def vd_batch(pids: Sequence[VDPID], variant: str = "mucm", fold_correlated: bool = True):
+def correlated_variances(pm: PolarMeasurement | None, carried: int) -> list[float]:
+    """The variances of the ``carried`` VD error states a polar measurement declares (0 for
+    what it does not declare): the log range's, then the two cross angles'."""
+    if pm is None:
+        return [0.0] * carried
+    out = [0.0 if pm.range_bias_sigma is None else pm.range_bias_sigma**2]
+    if carried == 3:
+        a = pm.angle_bias_sigma or (0.0, 0.0)
+        out += [(a[0] * math.cos(pm.phi))**2, a[1]**2]
+    return out
+
+
+def vd_batch(pids: Sequence[VDPID], variant: str = "mucm", carried: int = 0):
     """VD records → (:class:`VDBatch`, R (K, 3, 3)), positions relative [m]. A polar
-    measurement's correlated range error (``range_bias_sigma``) enters R as white
-    (:attr:`~pipeline.pids.PolarMeasurement.total_sigma_r`), or not at all with
-    ``fold_correlated=False`` (the tracks then carry it as a state)."""
+    measurement's correlated errors (``range_bias_sigma``, ``angle_bias_sigma``) enter R as
+    white (:attr:`~pipeline.pids.PolarMeasurement.total_sigma_r` and the total angles), except
+    those the tracks carry as states (``carried``: 1 the range's, 3 the angles' too)."""
     k = len(pids)
     pos = np.empty((k, 3))
     R = np.empty((k, 3, 3))
     polar = [i for i, p in enumerate(pids) if p.polar is not None]
     if polar:
-        pm = np.array([[pids[i].polar.r, pids[i].polar.theta, pids[i].polar.phi,
-                        pids[i].polar.total_sigma_r if fold_correlated
-                        else pids[i].polar.sigma_r, pids[i].polar.sigma_theta,
-                        pids[i].polar.sigma_phi] for i in polar])
+        pm = np.array([[q.r, q.theta, q.phi, q.sigma_r if carried else q.total_sigma_r,
+                        q.sigma_theta if carried == 3 else q.total_sigma_theta,
+                        q.sigma_phi if carried == 3 else q.total_sigma_phi]
+                       for q in (pids[i].polar for i in polar)])
         pos[polar], R[polar] = convert(*pm.T, variant=variant)
     for i, p in enumerate(pids):
         if p.polar is None:

@@ -9,7 +9,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .kalman import H_POSITION, H_VD_BIASED, KalmanBank, pad_columns
+from .kalman import H_POSITION, H_VD_BIASED, KalmanBank, error_jacobian, pad_columns
 
 
 class Track(NamedTuple):
@@ -105,18 +105,21 @@ class TrackStore:
 
     def vd_models(self, q: np.ndarray, has_error: np.ndarray) -> np.ndarray:
         """Per point (M, 3, n): H of a VD point of a track predicted at ``q`` (M, 3) relative
-        [m]; a point with a correlated range error (``has_error`` (M,)) sees the range-error
-        state through ``q`` (``q·e^c ≈ q + q·c``, linearised at the prediction)."""
+        [m]; a point with correlated errors (``has_error`` (M,)) sees the VD error states
+        through :func:`~pipeline.kalman.error_jacobian` at ``q`` (``q·e^c ≈ q + q·c`` for the
+        range, ``r e`` for each cross angle), linearised at the prediction."""
         H = np.repeat(self.vd_model[None], q.shape[0], axis=0)
         if self.coloured:
-            H[:, :, -1] = np.where(has_error[:, None], q, 0.0)
+            m = self.bank.colour.size
+            H[:, :, -m:] = np.where(has_error[:, None, None], error_jacobian(q, m), 0.0)
         return H
 
     def birth(self, x0: np.ndarray, P0: np.ndarray, t: float, colour_var=None,
               colour_cross=None) -> np.ndarray:
         """Start one track per row of ``x0`` (M, 6), ``P0`` (M, 6, 6) at ``t`` [s], each with a
-        new P-ID, no D-ID and one VD hit (with a range-error state: its variance ``colour_var``
-        (M,) and covariance with the position ``colour_cross`` (M, 3)); returns their rows."""
+        new P-ID, no D-ID and one VD hit (with VD error states: their variances ``colour_var``
+        (M, m) and covariance with the position ``colour_cross`` (M, 3, m)); returns their
+        rows."""
         k, n = x0.shape[0], len(self.bank)
         if self.coloured:
             self.bank.add(x0, P0, np.full(k, t), colour_var=colour_var,

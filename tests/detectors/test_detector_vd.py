@@ -149,3 +149,19 @@ def test_range_error_splits_into_correlated_and_white_parts_that_add_up():
     assert math.hypot(f.sigma_range_white, f.range_m * f.range_bias_sigma) == pytest.approx(
         f.sigma_range, rel=1e-12)
     assert f.sigma_range_white == pytest.approx(f.range_m * math.sqrt(1 - rho) * s_ln, rel=1e-9)
+
+
+def test_bearing_error_splits_into_calibration_and_white_parts_that_add_up():
+    """The bearing's correlated part is the gimbal calibration σ (yaw over cos φ for the
+    azimuth, pitch for the elevation); white² + correlated² is the total σ² of each angle."""
+    frame = np.full((480, 640, 3), 128, np.uint8)
+    det = Detection(_box_around(K[:2, 2], 20.0), 0.9, 0)
+    f = vd_features(det, frame, K, gimbal_rotation(0.3, 0.4, 0.0), MODEL)
+    s = CalibrationSigma()
+    ba, be = f.angle_bias_sigma
+    assert ba == pytest.approx(math.radians(s.gimbal_yaw_deg) / math.cos(f.elevation), rel=1e-12)
+    assert be == pytest.approx(math.radians(s.gimbal_pitch_deg), rel=1e-12)
+    wa, we = f.sigma_angles_white
+    assert math.hypot(wa, ba) == pytest.approx(f.sigma_azimuth, rel=1e-12)
+    assert math.hypot(we, be) == pytest.approx(f.sigma_elevation, rel=1e-12)
+    assert we == pytest.approx(MODEL.centre_px / K[0, 0], rel=1e-9)

@@ -119,3 +119,149 @@ def test_mapper_with_the_range_error_state_keeps_the_correlated_range_in_its_cov
     coloured = los_var(MapperConfig(vd_error_tau=0.4, range_scale_tau=None))
     white = los_var(MapperConfig(range_scale_tau=None))
     assert coloured > 3 * white, (coloured, white)
+
+
+def test_three_error_states_prediction_is_f_p_ft_plus_q():
+    """Range and two cross-angle states (two correlation times): brute-force F P Fᵀ + Q."""
+    rng = np.random.default_rng(5)
+    k, n = 4, 9
+    dt = np.r_[0.0, rng.uniform(0.01, 2.0, k - 1)]
+    x, P = rng.normal(size=(k, n)), _spd(rng, n, k)
+    cv, col = ConstantVelocity(0.8), CorrelatedRangeError(0.4, 30.0)
+    colour_var = rng.uniform(1e-5, 0.02, (k, 3))
+    xp, Pp = predict(x, P, dt, cv, None, None, None, col, colour_var)
+    for i in range(k):
+        F = np.eye(n)
+        F[:3, 3:6] = dt[i] * np.eye(3)
+        a = np.exp(-dt[i] / np.array([0.4, 30.0, 30.0]))
+        F[6:, 6:] = np.diag(a)
+        Q = np.zeros((n, n))
+        Q[:6, :6] = cv.noise(dt[i:i + 1])[0]
+        Q[6:, 6:] = np.diag((1 - a**2) * colour_var[i])
+        np.testing.assert_allclose(xp[i], F @ x[i], rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(Pp[i], F @ P[i] @ F.T + Q, rtol=1e-11, atol=1e-11)
+
+
+def _polar_point(r, th, ph):
+    return r * np.array([np.cos(ph) * np.cos(th), np.cos(ph) * np.sin(th), np.sin(ph)])
+
+
+def test_error_jacobian_against_finite_differences_of_the_polar_point():
+    """Columns of ``error_jacobian``: ∂y/∂c_r of ``y e^{c_r}``, and the displacement per radian
+    of cross angle — an azimuth change δ/cos φ and an elevation change δ of the polar point —
+    by central differences of the spherical → Cartesian map (independent of the module)."""
+    from pipeline.kalman import error_jacobian
+
+    rng = np.random.default_rng(6)
+    r, th, ph = rng.uniform(2, 80, 20), rng.uniform(-np.pi, np.pi, 20), rng.uniform(-1.2, 1.2, 20)
+    q = np.array([_polar_point(*a) for a in zip(r, th, ph, strict=True)])
+    G = error_jacobian(q, 3)
+    h = 1e-6
+    for i in range(20):
+        d_r = (_polar_point(r[i] * np.exp(h), th[i], ph[i])
+               - _polar_point(r[i] * np.exp(-h), th[i], ph[i])) / (2 * h)
+        d_a = (_polar_point(r[i], th[i] + h / np.cos(ph[i]), ph[i])
+               - _polar_point(r[i], th[i] - h / np.cos(ph[i]), ph[i])) / (2 * h)
+        d_e = (_polar_point(r[i], th[i], ph[i] + h)
+               - _polar_point(r[i], th[i], ph[i] - h)) / (2 * h)
+        np.testing.assert_allclose(G[i], np.c_[d_r, d_a, d_e], rtol=1e-6, atol=1e-6 * r[i])
+    np.testing.assert_array_equal(error_jacobian(q, 1)[:, :, 0], q)
+
+
+def _angle_monte_carlo(carried: bool, runs: int = 300, seed: int = 11):
+    """A target 12 m away drifting at a velocity drawn from the filter's prior (N(0, 0.01² m²/s²)
+    per axis), seen at 30 Hz for 5 s; its bearing carries a Gauss–Markov cross-angle error (τ =
+    20 s, 5 mrad per axis: a camera's mounting calibration) and 1 mrad white noise, its range
+    1 % white. The measurement model is linearised once at the start (the drift moves the line
+    of sight by < 0.1 mrad). Returns the final position NEES (runs,) against the truth."""
+    rng = np.random.default_rng(seed)
+    dt, steps, tau, sa, sw = 1 / 30, 150, 20.0, 5e-3, 1e-3
+    p0 = np.array([9.0, 7.0, 3.0])
+    v = rng.normal(0, 0.01, (runs, 3))
+    a = np.exp(-dt / tau)
+    col = CorrelatedRangeError(0.4, tau) if carried else None
+    bank = KalmanBank(ConstantVelocity(1e-3), colour=col)
+    from pipeline.kalman import error_jacobian
+
+    G = error_jacobian(p0[None], 3)[0]  # fixed geometry: the linearisation point
+    Rw = G @ np.diag([0.01**2, sw**2, sw**2]) @ G.T
+    Ra = G[:, 1:] @ (sa**2 * np.eye(2)) @ G[:, 1:].T
+    c = rng.normal(0, sa, (runs, 2))
+
+    def z_of(c, p):
+        w = rng.multivariate_normal(np.zeros(3), Rw, runs)
+        return p + c @ G[:, 1:].T + w
+
+    z = z_of(c, p0)
+    x0 = np.hstack([z, np.zeros((runs, 3))])
+    P0 = np.zeros((runs, 6, 6))
+    P0[:, :3, :3] = Rw + Ra
+    P0[:, 3:, 3:] = 1e-4 * np.eye(3)
+    if carried:
+        cvar = np.tile([0.0, sa**2, sa**2], (runs, 1))
+        bank.add(x0, P0, np.zeros(runs), colour_var=cvar,
+                 colour_cross=np.tile(-G * cvar[0], (runs, 1, 1)))
+    else:
+        bank.add(x0, P0, np.zeros(runs))
+    H = np.hstack([H_POSITION, G]) if carried else H_POSITION
+    for s in range(1, steps):
+        c = a * c + np.sqrt(1 - a * a) * sa * rng.normal(size=(runs, 2))
+        p = p0 + v * (s * dt)
+        bank.update(np.arange(runs), np.full(runs, s * dt), z_of(c, p), np.repeat(
+            (Rw if carried else Rw + Ra)[None], runs, axis=0), H)
+    err = bank.x[:, :3] - p
+    return np.einsum("ni,nij,nj->n", err, np.linalg.inv(bank.P[:, :3, :3]), err)
+
+
+def test_cross_angle_error_states_are_consistent_by_monte_carlo_and_white_is_not():
+    """With the angle states the NEES is χ²₃ (99 % interval of the mean over independent
+    runs); the same calibration error folded as white makes the filter ≈ 150 frames too sure
+    across the line of sight."""
+    nees = _angle_monte_carlo(True)
+    lo, hi = chi2.ppf([0.005, 0.995], 3 * nees.size) / nees.size
+    assert lo <= nees.mean() <= hi, nees.mean()
+    assert _angle_monte_carlo(False).mean() > 5 * hi
+
+
+def test_mapper_with_angle_error_states_keeps_the_calibration_error_across_the_line_of_sight():
+    """150 frames of a hovering target whose VD points declare a 5 mrad correlated bearing
+    error (``angle_bias_sigma``) beside 1 mrad white: with ``vd_angle_error_tau`` the track's
+    cross-range variance stays near (r · 5 mrad)², folded as white it shrinks as if the frames
+    were independent (the Monte Carlo above: a > 5× gap in NEES)."""
+    import pytest
+
+    from pipeline.errors import InputError
+    from pipeline.mapper import DPIMapper, MapperConfig
+    from pipeline.pids import VDPID, ObserverState, PolarMeasurement
+
+    def cross_var(cfg):
+        m = DPIMapper(cfg)
+        for k in range(150):
+            t = k / 30
+            pm = PolarMeasurement(10.0, 0.4, 0.1, 0.1, 1e-3, 1e-3, range_bias_sigma=0.03,
+                                  angle_bias_sigma=(5e-3, 5e-3))
+            tr = m.step(t, ObserverState(t, np.zeros(3)), [VDPID(t=t, polar=pm)])
+        u = tr[0].position / np.linalg.norm(tr[0].position)
+        e = np.cross([0.0, 0.0, 1.0], u)
+        e /= np.linalg.norm(e)
+        return float(e @ tr[0].P[:3, :3] @ e)
+
+    carried = cross_var(MapperConfig(vd_error_tau=0.4, vd_angle_error_tau=30.0,
+                                     range_scale_tau=None))
+    white = cross_var(MapperConfig(range_scale_tau=None))
+    assert carried > 0.5 * (10.0 * 5e-3) ** 2 > 3 * white, (carried, white)
+    with pytest.raises(InputError, match="vd_angle_error_tau"):
+        MapperConfig(vd_angle_error_tau=30.0)
+
+
+def test_polar_measurement_refuses_a_bad_angle_bias_and_folds_a_good_one():
+    import pytest
+
+    from pipeline.errors import InputError
+    from pipeline.pids import PolarMeasurement
+
+    for bad in ((1e-3,), (-1e-3, 1e-3), (np.nan, 1e-3)):
+        with pytest.raises(InputError, match="angle_bias_sigma"):
+            PolarMeasurement(10.0, 0.0, 0.0, 0.1, 1e-3, 1e-3, angle_bias_sigma=bad)
+    pm = PolarMeasurement(10.0, 0.0, 0.0, 0.1, 3e-3, 1e-3, angle_bias_sigma=(4e-3, 0.0))
+    assert pm.total_sigma_theta == pytest.approx(5e-3) and pm.total_sigma_phi == 1e-3
