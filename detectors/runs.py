@@ -21,7 +21,12 @@ from detectors.evaluate import (
     vd_errors,
     with_second_look,
 )
-from detectors.vd_features import RANGE_MODEL_PATH, RangeModel, fit_range_model
+from detectors.vd_features import (
+    RANGE_MODEL_PATH,
+    RangeModel,
+    fit_centre_offset,
+    fit_range_model,
+)
 from detectors.wing_head import wing_files
 from detectors.wing_loader import load_wing
 from detectors.yolo.infer import UavDetector
@@ -83,7 +88,9 @@ def fit_range_on_split(
     Samples: required truths matched by a detection (IoU ≥ 0.5, operating score) and not cut by
     the frame edge (visible fraction ≥ 0.95). The box-centre σ (per axis) is the median distance
     from the detected box centre to the true projected body origin over 1.1774. Also reports the
-    score threshold of best F1 on this split (in ``source``). Writes ``out/range_model.json``
+    score threshold of best F1 on this split (in ``source``), and fits the box centre's metric
+    offset from the body (:func:`~detectors.vd_features.fit_centre_offset`). Writes
+    ``out/range_model.json``
     (and ``save_to`` if given)."""
     out = Path(out)
     ds = ensure_dataset(
@@ -95,7 +102,7 @@ def fit_range_on_split(
     dets = run_detector(det, ds, progress=progress)
     best_thr, best_f1 = best_f1_threshold(ds, dets)
     _, matches = evaluate_detections(ds, dets, operating)
-    samples, centre_err = [], []
+    samples, centre_err, offsets = [], [], []
     for m in matches:
         if not m.matched or m.ignore:
             continue
@@ -107,6 +114,8 @@ def fit_range_on_split(
             samples.append((m.class_id, m.det_box, float(0.5 * (K[0, 0] + K[1, 1])), ann.range_m))
         c = np.array([(m.det_box[0] + m.det_box[2]) / 2, (m.det_box[1] + m.det_box[3]) / 2])
         centre_err.append(np.linalg.norm(c - ann.centre_px))
+        f = float(0.5 * (K[0, 0] + K[1, 1]))
+        offsets.append((m.class_id, ann.range_m, *((c - np.asarray(ann.centre_px)) / f)))
     # per-axis σ from the median 2-D error: for isotropic normal errors |e| is Rayleigh with
     # median σ·√(2 ln 2) = 1.1774·σ
     centre_px = float(np.median(np.asarray(centre_err)) / 1.1774)
@@ -118,6 +127,7 @@ def fit_range_on_split(
         f"{len(samples)} matched boxes, weights {weights or 'shipped'}; best-F1 score "
         f"threshold {best_thr} (F1 {best_f1:.4f}), operating threshold {operating}",
     )
+    model = dataclasses.replace(model, centre_m=fit_centre_offset(np.array(offsets)))
     path = model.save(out / "range_model.json")
     if save_to is not None:
         model.save(save_to)

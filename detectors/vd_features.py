@@ -7,7 +7,13 @@ believed camera attitude R̂_wc (vehicle attitude ∘ gimbal angles, OpenCV came
 into the observer's local level frame (ENU axes at the observer): azimuth θ = atan2(y, x),
 elevation φ = asin(z / |b|) (:func:`testbed.sensing.camera.azimuth_elevation`).
 σ: the box-centre localisation σ_c (px, :class:`RangeModel`) over f, combined with the gimbal
-angle σ of :class:`CalibrationSigma`; the azimuth σ grows as 1/cos φ.
+angle σ of :class:`CalibrationSigma` and the box centre's offset from the body origin σ_m/r
+(``RangeModel.centre_m``, per class and image axis; legs, gimbal and payload move the box
+centre off the body by a few cm, by an amount set by the view); the azimuth σ grows as
+1/cos φ. The gimbal calibration is constant over a flight and the offset changes only with the
+view: both are the *correlated* part of the bearing error (``VDFeatures.angle_bias_sigma``), the
+box-centre σ_c the white part. σ_m is fitted on the validation split (:func:`fit_centre_offset`:
+the angle error's mean square against a² + (σ_m/r)²).
 
 Range from the box
 ------------------
@@ -165,6 +171,9 @@ class RangeModel:
     source: str = ""
     correlated_fraction: tuple[float, float] = CORRELATED_FRACTION
     """ρ (box-size, learned): the share of σ_ln² that is correlated in time (module docstring)."""
+    centre_m: tuple[tuple[float, float], ...] = ()
+    """Per class, the σ [m] of the box centre's offset from the body origin across the line of
+    sight (image x, image y): correlated in time (module docstring, "Bearing"); () for none."""
     head: RangeHead | None = dataclasses.field(default=None, compare=False, repr=False)
 
     @property
@@ -202,6 +211,7 @@ class RangeModel:
                 tuple(d["spans_m"]),
                 d.get("source", ""),
                 tuple(d.get("correlated_fraction", CORRELATED_FRACTION)),
+                tuple(tuple(float(v) for v in c) for c in d.get("centre_m", ())),
             )
         except (OSError, KeyError, json.JSONDecodeError, TypeError) as exc:
             raise DatasetError(f"range model {path}: unreadable ({exc})") from None
@@ -279,6 +289,27 @@ def fit_range_model(
     return RangeModel(tuple(cs), tuple(bs), tuple(sig), centre_px, spans_m, source)
 
 
+def fit_centre_offset(rows: np.ndarray) -> tuple[tuple[float, float], ...]:
+    """Per class, the metric σ (x, y) [m] of the box centre's offset from the body origin, from
+    ``rows`` (N, 4) = (class id, true range m, angle error x, angle error y rad): the angle
+    error's mean square is fitted per axis as ``a² + (σ_m / r)²`` (a the px-level floor, σ_m
+    the offset; linear least squares in ``1/r²``, each clipped at 0). A class with fewer than 10
+    rows raises :class:`DatasetError`."""
+    rows = np.asarray(rows, float)
+    out = []
+    for k in range(len(CLASS_NAMES)):
+        sel = rows[rows[:, 0] == k]
+        if len(sel) < 10:
+            raise DatasetError(f"fit_centre_offset: {len(sel)} samples of class {k}, need >= 10")
+        A = np.c_[np.ones(len(sel)), 1.0 / sel[:, 1] ** 2]
+        sig = []
+        for j in (2, 3):
+            coef = np.linalg.lstsq(A, sel[:, j] ** 2, rcond=None)[0]
+            sig.append(float(math.sqrt(max(coef[1], 0.0))))
+        out.append((sig[0], sig[1]))
+    return tuple(out)
+
+
 def body_colour(
     frame: np.ndarray, box: np.ndarray, ring_px: int = 3
 ) -> tuple[np.ndarray, np.ndarray, int]:
@@ -339,7 +370,7 @@ class VDFeatures:
     truncated: bool = False  # box touches the frame edge: r̂ is then an over-estimate
     range_bias_sigma: float = 0.0  # correlated log-scale σ of the range (module docstring)
     p_multirotor: float = 1.0  # the second stage's P(a multirotor at all); 1 without it
-    # the bearing's correlated part (azimuth, elevation) [rad]: the gimbal calibration σ
+    # the bearing's correlated part (azimuth, elevation) [rad]: gimbal calibration, box offset
     angle_bias_sigma: tuple[float, float] = (0.0, 0.0)
 
     @property
@@ -413,6 +444,10 @@ def vd_features(
         sr = max(sr, 0.5 * r)
     pix = model.centre_px / f
     s_yaw, s_pitch = math.radians(s.gimbal_yaw_deg), math.radians(s.gimbal_pitch_deg)
+    if model.centre_m:  # the box centre's offset from the body, an angle of σ_m / r
+        ox, oy = model.centre_m[det.class_id]
+        rr = max(r, 1e-6)
+        s_yaw, s_pitch = math.hypot(s_yaw, ox / rr), math.hypot(s_pitch, oy / rr)
     s_el = math.hypot(pix, s_pitch)
     s_az = math.hypot(pix, s_yaw) / max(math.cos(el), 1e-3)
     rgb, srgb, _ = body_colour(frame, box)

@@ -99,8 +99,11 @@ class DPIMapper:
         self.spoof_detector = spoof_detector
         self.counters = dict.fromkeys(_COUNTERS, 0)
         bias = GaussMarkovBias(c.gnss_tau) if c.gnss_bias_model else None
-        colour = (None if c.vd_error_tau is None
-                  else CorrelatedRangeError(c.vd_error_tau, c.vd_angle_error_tau))
+        # VD error states: the range's (vd_error_tau) and/or the bearing's (vd_angle_error_tau);
+        # with the bearing's alone the range state is there with variance 0
+        colour = (None if c.vd_error_tau is None and c.vd_angle_error_tau is None
+                  else CorrelatedRangeError(c.vd_error_tau or c.vd_angle_error_tau,
+                                            c.vd_angle_error_tau))
         self.store = TrackStore(
             KalmanBank(ConstantVelocity(c.sigma_a), max_lag=c.beacon_max_lag, bias=bias,
                        colour=colour)
@@ -135,7 +138,7 @@ class DPIMapper:
                                             c.vd_time_tolerance)
         carried = self.store.bank.colour.size if self.store.coloured else 0
         vd, R, R_white, error_var = convert_vd(vd_pids, t, c.mucm_variant, self.registration,
-                                               carried)
+                                               carried, c.vd_error_tau is not None)
         # every check is above: from here on the step changes state
         Rw = self._observe_self(t, observer, R)
         Rw_white = None if R_white is None else R_white + self._own_white

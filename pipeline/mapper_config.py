@@ -56,10 +56,11 @@ class MapperConfig:
     default because ``range_bias_sigma`` also holds the slow part of the error (a per-trial
     scale), which a 0.4 s state misrepresents (measured on the replay: it moves the box-size
     p90 from 1.13 to 1.36 m and the position NEES only from 52 to 44).
-    ``vd_angle_error_tau`` [s] (with ``vd_error_tau`` only): the correlation time of the VD
-    points' correlated bearing errors (``polar.angle_bias_sigma``: a camera's mounting and
-    attitude calibration), carried beside the range error as two more Gauss–Markov states per
-    track (the line of sight's cross angles); None (default): folded into R as white.
+    ``vd_angle_error_tau`` [s]: the correlation time of the VD points' correlated bearing
+    errors (``polar.angle_bias_sigma``: a camera's mounting calibration and the box centre's
+    offset from the body), carried as two Gauss–Markov states per track (the line of sight's
+    cross angles), beside the range error's state or, without ``vd_error_tau``, with the range
+    error folded into R; None (default): folded into R as white.
     ``beacon_hz`` [Hz]: the beacon rate the range-scale registration counts on to decide whether
     RSSI can inform a VD source's scale (1 Hz, the lowest rate of the testbed's beacons).
 
@@ -123,9 +124,6 @@ class MapperConfig:
         at = self.vd_angle_error_tau
         if at is not None and not (isinstance(at, (int, float)) and np.isfinite(at) and at > 0):
             raise InputError(f"vd_angle_error_tau: None or a finite number > 0 [s], got {at!r}")
-        if at is not None and et is None:
-            raise InputError("vd_angle_error_tau: needs vd_error_tau (the angle states sit "
-                             "beside the range error's)")
         st = self.range_scale_tau
         if st is not None and not (isinstance(st, (int, float)) and np.isfinite(st) and st > 0):
             raise InputError(f"range_scale_tau: None or a finite number > 0 [s], got {st!r}")

@@ -46,7 +46,8 @@ def validate_step(t, observer, vd_pids, beacons, t_prev: float | None,
 
 
 def convert_vd(vd_pids: Sequence[VDPID], t: float, variant: str,
-               registration: RangeScaleRegistration | None, carried: int = 0
+               registration: RangeScaleRegistration | None, carried: int = 0,
+               range_carried: bool = True
                ) -> tuple[VDBatch, np.ndarray, np.ndarray | None, np.ndarray | None]:
     """``(vd, R, R_white, error_var)``: :func:`vd_batch` of ``vd_pids`` after dividing biased
     ranges by their source's registered scale (``registration``, read only), refusing a point or
@@ -55,15 +56,16 @@ def convert_vd(vd_pids: Sequence[VDPID], t: float, variant: str,
     :class:`~pipeline.kalman.CorrelatedRangeError`), also each point's covariance without
     those correlated errors and their variances (M, carried) (``range_bias_sigma²``, then the
     cross angles' ``(σ_θ cos φ)²`` and ``σ_φ²`` of ``angle_bias_sigma``; 0 for none); else
-    both None."""
+    both None. ``range_carried=False`` (three states only): the range's correlated error stays
+    folded into R and its state's variance is 0."""
     if registration is not None:
         vd_pids = registration.correct(vd_pids, t)
     vd, R = vd_batch(vd_pids, variant)
     R_white = error_var = None
     if carried:
-        R_white = vd_batch(vd_pids, variant, carried=carried)[1]
-        error_var = np.array([correlated_variances(p.polar, carried) for p in vd_pids]
-                             ).reshape(len(vd_pids), carried)
+        R_white = vd_batch(vd_pids, variant, carried, range_carried)[1]
+        error_var = np.array([correlated_variances(p.polar, carried, range_carried)
+                              for p in vd_pids]).reshape(len(vd_pids), carried)
     if not (np.isfinite(vd.position).all() and np.isfinite(R).all()):
         raise InputError("vd_pids: a measurement converts to a non-finite point or "
                          "covariance (magnitudes beyond float range)")
@@ -74,29 +76,35 @@ def convert_vd(vd_pids: Sequence[VDPID], t: float, variant: str,
     return vd, R, R_white, error_var
 
 
-def correlated_variances(pm: PolarMeasurement | None, carried: int) -> list[float]:
+def correlated_variances(pm: PolarMeasurement | None, carried: int,
+                         range_carried: bool = True) -> list[float]:
     """The variances of the ``carried`` VD error states a polar measurement declares (0 for
-    what it does not declare): the log range's, then the two cross angles'."""
+    what it does not declare or what is not carried): the log range's, then the two cross
+    angles'."""
     if pm is None:
         return [0.0] * carried
-    out = [0.0 if pm.range_bias_sigma is None else pm.range_bias_sigma**2]
+    out = [0.0 if pm.range_bias_sigma is None or not range_carried
+           else pm.range_bias_sigma**2]
     if carried == 3:
         a = pm.angle_bias_sigma or (0.0, 0.0)
         out += [(a[0] * math.cos(pm.phi))**2, a[1]**2]
     return out
 
 
-def vd_batch(pids: Sequence[VDPID], variant: str = "mucm", carried: int = 0):
+def vd_batch(pids: Sequence[VDPID], variant: str = "mucm", carried: int = 0,
+             range_carried: bool = True):
     """VD records → (:class:`VDBatch`, R (K, 3, 3)), positions relative [m]. A polar
     measurement's correlated errors (``range_bias_sigma``, ``angle_bias_sigma``) enter R as
     white (:attr:`~pipeline.pids.PolarMeasurement.total_sigma_r` and the total angles), except
-    those the tracks carry as states (``carried``: 1 the range's, 3 the angles' too)."""
+    those the tracks carry as states (``carried``: 1 the range's, 3 the angles' too; the
+    range's only with ``range_carried``)."""
     k = len(pids)
     pos = np.empty((k, 3))
     R = np.empty((k, 3, 3))
     polar = [i for i, p in enumerate(pids) if p.polar is not None]
     if polar:
-        pm = np.array([[q.r, q.theta, q.phi, q.sigma_r if carried else q.total_sigma_r,
+        pm = np.array([[q.r, q.theta, q.phi,
+                        q.sigma_r if carried and range_carried else q.total_sigma_r,
                         q.sigma_theta if carried == 3 else q.total_sigma_theta,
                         q.sigma_phi if carried == 3 else q.total_sigma_phi]
                        for q in (pids[i].polar for i in polar)])

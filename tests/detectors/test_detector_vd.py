@@ -165,3 +165,21 @@ def test_bearing_error_splits_into_calibration_and_white_parts_that_add_up():
     assert math.hypot(wa, ba) == pytest.approx(f.sigma_azimuth, rel=1e-12)
     assert math.hypot(we, be) == pytest.approx(f.sigma_elevation, rel=1e-12)
     assert we == pytest.approx(MODEL.centre_px / K[0, 0], rel=1e-9)
+
+
+def test_fit_centre_offset_recovers_a_known_metric_offset():
+    """Angle errors drawn with σ² = a² + (σ_m/r)² (a = 1 mrad, σ_m = 4 / 8 cm per image axis) over
+    3–80 m: the fit recovers σ_m within 10 % (20 000 samples per class: the estimate's relative
+    spread is ≈ 3 %, measured over five seeds), and too few samples are refused."""
+    from detectors.vd_features import fit_centre_offset
+
+    rng = np.random.default_rng(3)
+    rows = []
+    for k, (sx, sy) in enumerate([(0.04, 0.08), (0.05, 0.03)]):
+        r = rng.uniform(3.0, 80.0, 20000)
+        e = rng.normal(size=(20000, 2)) * np.sqrt(1e-6 + (np.array([sx, sy]) / r[:, None]) ** 2)
+        rows.append(np.c_[np.full(20000, k), r, e])
+    fit = fit_centre_offset(np.vstack(rows))
+    np.testing.assert_allclose(fit, [(0.04, 0.08), (0.05, 0.03)], rtol=0.1)
+    with pytest.raises(DatasetError):
+        fit_centre_offset(np.vstack(rows)[:5])

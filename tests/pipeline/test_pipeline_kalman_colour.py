@@ -234,7 +234,8 @@ def test_mapper_with_angle_error_states_keeps_the_calibration_error_across_the_l
     from pipeline.mapper import DPIMapper, MapperConfig
     from pipeline.pids import VDPID, ObserverState, PolarMeasurement
 
-    def cross_var(cfg):
+    def variances(cfg):
+        """(along, across) the line of sight: the final track's position variances."""
         m = DPIMapper(cfg)
         for k in range(150):
             t = k / 30
@@ -244,14 +245,22 @@ def test_mapper_with_angle_error_states_keeps_the_calibration_error_across_the_l
         u = tr[0].position / np.linalg.norm(tr[0].position)
         e = np.cross([0.0, 0.0, 1.0], u)
         e /= np.linalg.norm(e)
-        return float(e @ tr[0].P[:3, :3] @ e)
+        P = tr[0].P[:3, :3]
+        return float(u @ P @ u), float(e @ P @ e)
 
-    carried = cross_var(MapperConfig(vd_error_tau=0.4, vd_angle_error_tau=30.0,
-                                     range_scale_tau=None))
-    white = cross_var(MapperConfig(range_scale_tau=None))
+    carried = variances(MapperConfig(vd_error_tau=0.4, vd_angle_error_tau=30.0,
+                                     range_scale_tau=None))[1]
+    white_along, white = variances(MapperConfig(range_scale_tau=None))
     assert carried > 0.5 * (10.0 * 5e-3) ** 2 > 3 * white, (carried, white)
+    # the bearing's states alone: the same across, while the range error stays folded as in
+    # the default — along the line of sight the variance stays of the folded order (the angle
+    # states move it only through second-order coupling: measured 7.5 %), far below the
+    # (r · 3 %)² a carried range state keeps
+    along, across = variances(MapperConfig(vd_angle_error_tau=30.0, range_scale_tau=None))
+    assert across > 0.5 * (10.0 * 5e-3) ** 2
+    assert white_along / 1.25 < along < 1.25 * white_along < 0.2 * (10.0 * 0.03) ** 2
     with pytest.raises(InputError, match="vd_angle_error_tau"):
-        MapperConfig(vd_angle_error_tau=30.0)
+        MapperConfig(vd_angle_error_tau=-1.0)
 
 
 def test_polar_measurement_refuses_a_bad_angle_bias_and_folds_a_good_one():
