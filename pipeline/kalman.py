@@ -74,10 +74,15 @@ class CorrelatedRangeError:
     ``y·e^{c_r} + r(c_a e_a + c_e e_e) ≈ y + y c_r + r c_a e_a + r c_e e_e``; each state
     ``c ← a c + q``, ``a = e^{−Δt/τ}``, ``q ~ N(0, (1 − a²) σ²)``, σ per track and component
     (``KalmanBank.colour_var``). ``tau`` [s] > 0: the range error's correlation time;
-    ``angle_tau`` [s] > 0 or None: the angles'."""
+    ``angle_tau`` [s] > 0 or None: the angles'. ``consider_range``: the range error is a
+    Schmidt *consider* state — its variance and cross-covariances are carried through every
+    prediction and update, its estimate never (gain 0, so it stays 0): the filter accounts for
+    the error without trying to tell it from the motion, which a range-only camera cannot do
+    (Schmidt 1966; Simon, *Optimal State Estimation*, 2006, §7.4)."""
 
     tau: float
     angle_tau: float | None = None
+    consider_range: bool = False
 
     def __post_init__(self):
         check_positive("tau", self.tau)
@@ -235,12 +240,14 @@ def _predict_coloured(x, P, dt, model, bias, bias_var, q_scale, colour, colour_v
     return np.concatenate([xb, a * x[:, -m:]], axis=1), Pn
 
 
-def update(x: np.ndarray, P: np.ndarray, z: np.ndarray, R: np.ndarray, H: np.ndarray):
+def update(x: np.ndarray, P: np.ndarray, z: np.ndarray, R: np.ndarray, H: np.ndarray,
+           consider: np.ndarray | None = None):
     """Kalman update of N tracks with measurements ``z`` (N, m) of covariance ``R`` (N, m, m).
 
     ``H`` (m, n) shared or (N, m, n) per row, n = the state size. Returns ``(x, P, nu, S)``:
     updated state (N, n) and covariance (N, n, n), innovation ν (N, m) and its covariance S
-    (N, m, m) (for gating and NIS).
+    (N, m, m) (for gating and NIS). ``consider``: indices of consider states, whose gain rows
+    are set to 0 (the Schmidt–Kalman update; the Joseph form keeps P right for any gain).
     """
     if H.ndim == 2:
         nu = z - np.einsum("ij,nj->ni", H, x)  # not x @ H.T: a 2-D BLAS call stalls when busy
@@ -251,6 +258,8 @@ def update(x: np.ndarray, P: np.ndarray, z: np.ndarray, R: np.ndarray, H: np.nda
     HP = H @ P  # (N, m, n)
     S = HP @ Ht + R
     K = np.swapaxes(np.linalg.solve(S, HP), 1, 2)  # P Hᵀ S⁻¹, S symmetric
+    if consider is not None:
+        K[:, consider, :] = 0.0
     x = x + np.einsum("nij,nj->ni", K, nu)
     IKH = np.eye(P.shape[-1]) - K @ H
     P = IKH @ P @ np.swapaxes(IKH, 1, 2) + K @ R @ np.swapaxes(K, 1, 2)
@@ -311,6 +320,9 @@ class KalmanBank:
             raise InputError(f"max_lag: must be a finite number >= 0, got {max_lag!r}")
         self.base = 6 if bias is None else 9  # states before the VD range error
         self.dim = self.base + (0 if colour is None else colour.size)
+        # the states whose estimate is never updated (CorrelatedRangeError.consider_range)
+        self.consider = (np.array([self.base]) if colour is not None and colour.consider_range
+                         else None)
         self.x = np.zeros((0, self.dim))
         self.P = np.zeros((0, self.dim, self.dim))
         self.t = np.zeros(0)
@@ -505,7 +517,7 @@ class KalmanBank:
             R = R.copy()
             Hi[late], R[late] = self._retrodicted(i[late], self.t[i[late]] - t[late], R[late],
                                                   Hi[late])
-        return update(xp, Pp, z, R, Hi)
+        return update(xp, Pp, z, R, Hi, self.consider)
 
     def commit(self, i: np.ndarray, t: np.ndarray, x: np.ndarray, P: np.ndarray) -> None:
         """Store states ``x``, ``P`` of rows ``i`` as of times ``t`` (a late one keeps its

@@ -103,7 +103,8 @@ class DPIMapper:
         # with the bearing's alone the range state is there with variance 0
         colour = (None if c.vd_error_tau is None and c.vd_angle_error_tau is None
                   else CorrelatedRangeError(c.vd_error_tau or c.vd_angle_error_tau,
-                                            c.vd_angle_error_tau))
+                                            c.vd_angle_error_tau,
+                                            c.vd_error_consider and c.vd_error_tau is not None))
         self.store = TrackStore(
             KalmanBank(ConstantVelocity(c.sigma_a), max_lag=c.beacon_max_lag, bias=bias,
                        colour=colour)

@@ -60,7 +60,10 @@ class MapperConfig:
     errors (``polar.angle_bias_sigma``: a camera's mounting calibration and the box centre's
     offset from the body), carried as two Gauss–Markov states per track (the line of sight's
     cross angles), beside the range error's state or, without ``vd_error_tau``, with the range
-    error folded into R; None (default): folded into R as white.
+    error folded into R; None (default): folded into R as white. ``vd_error_consider`` (with
+    ``vd_error_tau``): the range error's state is a Schmidt consider state
+    (:class:`~pipeline.kalman.CorrelatedRangeError` ``consider_range``): carried in the
+    covariance, never estimated.
     ``beacon_hz`` [Hz]: the beacon rate the range-scale registration counts on to decide whether
     RSSI can inform a VD source's scale (1 Hz, the lowest rate of the testbed's beacons).
 
@@ -101,6 +104,7 @@ class MapperConfig:
     imm: IMMModes | None = dataclasses.field(default_factory=IMMModes)
     vd_error_tau: float | None = None
     vd_angle_error_tau: float | None = None
+    vd_error_consider: bool = False
     beacon_hz: float = 1.0
     bim_covariance: str = "mean"
 

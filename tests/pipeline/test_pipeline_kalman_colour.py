@@ -41,7 +41,7 @@ def test_coloured_prediction_is_f_p_ft_plus_q():
         np.testing.assert_allclose(Pp[i], F @ P[i] @ F.T + Q, rtol=1e-11, atol=1e-11)
 
 
-def _monte_carlo(coloured: bool, runs: int = 400, seed: int = 9):
+def _monte_carlo(coloured: bool, runs: int = 400, seed: int = 9, consider: bool = False):
     """A target about 10 m away drifting at a velocity drawn from the filter's prior (N(0,
     0.1² m²/s²) per axis), seen at 30 Hz for 6 s: each point's range carries a Gauss–Markov log
     error (τ = 0.4 s, σ_c = 3 %) and white noise (1 %) along the line of sight, plus a little
@@ -51,7 +51,8 @@ def _monte_carlo(coloured: bool, runs: int = 400, seed: int = 9):
     p0, v = np.array([8.0, 6.0, 0.0]), rng.normal(0, 0.1, (runs, 3))
     a = np.exp(-dt / tau)
     bank = KalmanBank(ConstantVelocity(1e-3),
-                      colour=CorrelatedRangeError(tau) if coloured else None)
+                      colour=CorrelatedRangeError(tau, consider_range=consider)
+                      if coloured else None)
 
     def measure(p, c):
         r = np.linalg.norm(p, axis=1)
@@ -274,3 +275,39 @@ def test_polar_measurement_refuses_a_bad_angle_bias_and_folds_a_good_one():
             PolarMeasurement(10.0, 0.0, 0.0, 0.1, 1e-3, 1e-3, angle_bias_sigma=bad)
     pm = PolarMeasurement(10.0, 0.0, 0.0, 0.1, 3e-3, 1e-3, angle_bias_sigma=(4e-3, 0.0))
     assert pm.total_sigma_theta == pytest.approx(5e-3) and pm.total_sigma_phi == 1e-3
+
+
+def test_consider_update_is_the_schmidt_kalman_update():
+    """With the range state considered, the update equals the textbook Schmidt–Kalman form
+    (Simon 2006, §7.4), written out by blocks: K_x = (P_xx H_xᵀ + P_xc H_cᵀ) S⁻¹,
+    P_xx ← P_xx − K_x S K_xᵀ, P_xc ← P_xc − K_x (H_x P_xc + H_c P_cc), P_cc and x_c unchanged."""
+    from pipeline.kalman import update
+
+    rng = np.random.default_rng(12)
+    k, n = 6, 7
+    x, P = rng.normal(size=(k, n)), _spd(rng, n, k)
+    H = rng.normal(size=(k, 3, n))
+    R = _spd(rng, 3, k)
+    z = rng.normal(size=(k, 3))
+    xu, Pu, _, S = update(x, P, z, R, H, np.array([6]))
+    for i in range(k):
+        Hx, Hc = H[i, :, :6], H[i, :, 6:]
+        Pxx, Pxc, Pcc = P[i, :6, :6], P[i, :6, 6:], P[i, 6:, 6:]
+        Si = Hx @ Pxx @ Hx.T + Hx @ Pxc @ Hc.T + Hc @ Pxc.T @ Hx.T + Hc @ Pcc @ Hc.T + R[i]
+        Kx = (Pxx @ Hx.T + Pxc @ Hc.T) @ np.linalg.inv(Si)
+        np.testing.assert_allclose(S[i], Si, rtol=1e-10)
+        np.testing.assert_allclose(xu[i, :6], x[i, :6] + Kx @ (z[i] - H[i] @ x[i]), rtol=1e-9,
+                                   atol=1e-9)
+        assert xu[i, 6] == x[i, 6]
+        np.testing.assert_allclose(Pu[i, :6, :6], Pxx - Kx @ Si @ Kx.T, rtol=1e-8, atol=1e-9)
+        np.testing.assert_allclose(Pu[i, :6, 6:], Pxc - Kx @ (Hx @ Pxc + Hc @ Pcc), rtol=1e-8,
+                                   atol=1e-9)
+        np.testing.assert_allclose(Pu[i, 6:, 6:], Pcc, rtol=1e-9, atol=1e-12)
+
+
+def test_considered_range_error_is_consistent_by_monte_carlo():
+    """The Monte Carlo above with the range error considered instead of estimated: suboptimal
+    but consistent, the mean NEES inside its 99 % χ² interval (and far from the white fold)."""
+    nees = _monte_carlo(True, consider=True)
+    lo, hi = chi2.ppf([0.005, 0.995], 3 * nees.size) / nees.size
+    assert lo <= nees.mean() <= hi, nees.mean()
