@@ -22,6 +22,12 @@ either lag the manoeuvre or stay noisy in cruise. Per track, with mode probabili
 A gate (:meth:`update_gated`) tests the measurement against the mixture's predicted measurement
 ``ẑ = Σ c̄_j ẑ_j``, ``S = Σ c̄_j (S_j + (ẑ_j − ẑ)(ẑ_j − ẑ)ᵀ)``, so all modes accept or reject
 it together. Late measurements are retrodicted per mode as in the inner bank.
+
+Cost: the mixing, the mixture and, for tracks without VD error states, the CV prediction of
+the mixed modes run as numba kernels that read the rows in place and repeat numpy's operations
+in numpy's order (no fused multiply-add), so every result is the einsum / :func:`pipeline.kalman
+.predict` one bit for bit; the Kalman update and the likelihoods stay numpy's. Doubling the rows
+then costs little more than one CV model's filter.
 """
 
 from __future__ import annotations
@@ -285,12 +291,11 @@ class IMMBank:
         self._eig = tuple(np.ascontiguousarray(a.real) for a in (d, V, np.linalg.inv(V)))
         self._own_t = np.zeros(0)
         self._own_v = np.zeros((0, 3))
-        # per-call constants: the mode count, the following modes, a row's mode offsets
+        # constants read on every call: the mode count, the following modes, a track's rows
         self._m = self.modes.m
         self._followers = self.modes.followers
         self._follow = bool(self._followers.any())
         self._offsets = np.arange(self._m)
-        self._t_of = (None, None)  # (inner.t, its every M-th row): the view `t` hands out
 
     def observe_own(self, t: float, velocity: np.ndarray) -> None:
         """The observer's velocity [m/s] at ``t`` [s] (its navigation solution): the known
@@ -340,7 +345,7 @@ class IMMBank:
 
     @property
     def colour_var(self) -> np.ndarray:
-        return self.inner.colour_var[::self.modes.m]
+        return self.inner.colour_var[::self._m]
 
     def set_colour_var(self, idx, var) -> None:
         """The VD error states' stationary variances of rows ``idx`` (every mode), ``var`` as
@@ -361,18 +366,11 @@ class IMMBank:
 
     @property
     def bias_var(self) -> np.ndarray:
-        return self.inner.bias_var[::self.modes.m]
+        return self.inner.bias_var[::self._m]
 
     @property
     def t(self) -> np.ndarray:
-        # a view of the inner times, made again only when the inner array is replaced (the
-        # mapper reads it once per track and step)
-        src, view = self._t_of
-        if src is not self.inner.t:
-            src = self.inner.t
-            view = src[::self._m]
-            self._t_of = (src, view)
-        return view
+        return self.inner.t[::self._m]
 
     @property
     def x(self) -> np.ndarray:
@@ -392,7 +390,7 @@ class IMMBank:
     def add(self, x0, P0, t0, bias_var=None, colour_var=None, colour_cross=None) -> None:
         """Append tracks (as :meth:`KalmanBank.add`); every mode starts at ``x0``, ``P0``,
         the mode probabilities at the chain's stationary ones."""
-        m = self.modes.m
+        m = self._m
         x0 = np.asarray(x0, float)
         k = x0.shape[0] if x0.ndim == 2 else 0
         def rep(a):
@@ -404,13 +402,13 @@ class IMMBank:
         self.mu = np.concatenate([self.mu, np.tile(self.modes.stationary(), (k, 1))])
 
     def remove(self, keep: np.ndarray) -> None:
-        self.inner.remove(np.repeat(np.asarray(keep, bool), self.modes.m))
+        self.inner.remove(np.repeat(np.asarray(keep, bool), self._m))
         self.mu = self.mu[keep]
 
     def reset_bias(self, idx, bias_var) -> None:
         idx = np.asarray(idx, np.intp)
         self.inner.reset_bias(self._rows(idx), np.repeat(
-            np.asarray(bias_var, float).reshape(idx.size, 3), self.modes.m, axis=0))
+            np.asarray(bias_var, float).reshape(idx.size, 3), self._m, axis=0))
 
     def add_frame_noise(self, D: np.ndarray) -> None:
         self.inner.add_frame_noise(D)
@@ -446,7 +444,7 @@ class IMMBank:
         :meth:`KalmanBank.update`: distinct rows); returns the accepted mask."""
         if check:
             idx, t, z, R = self.inner._validate(self._rows_first(idx), t, z, R, H, True)
-            idx = idx // self.modes.m
+            idx = idx // self._m
         idx = np.asarray(idx, np.intp)
         t = np.broadcast_to(np.asarray(t, float), idx.shape)
         return self._fuse(idx, t, np.asarray(z, float), np.asarray(R, float), H)[0]
@@ -456,7 +454,7 @@ class IMMBank:
         """As :meth:`KalmanBank.update_gated`, the gate on the mixture (module docstring)."""
         if check:
             idx, t, z, R = self.inner._validate(self._rows_first(idx), t, z, R, H, False)
-            idx = idx // self.modes.m
+            idx = idx // self._m
             gate = check_positive("gate", gate)
         idx = np.asarray(idx, np.intp)
         t = np.broadcast_to(np.asarray(t, float), idx.shape)
@@ -472,10 +470,10 @@ class IMMBank:
         if idx.ndim != 1 or (idx.size and (not np.issubdtype(idx.dtype, np.integer) or
                                            idx.min() < 0 or idx.max() >= len(self))):
             raise InputError(f"idx: expected row indices in [0, {len(self)}), got {idx!r}")
-        return idx.astype(np.intp) * self.modes.m
+        return idx.astype(np.intp) * self._m
 
     def _modal(self, a: np.ndarray) -> np.ndarray:
-        return a.reshape(-1, self.modes.m, *a.shape[1:])
+        return a.reshape(-1, self._m, *a.shape[1:])
 
     def transition(self, dt: np.ndarray) -> np.ndarray:
         """Π(Δ) (N, M, M) for intervals ``dt`` (N,) [s]: ``V diag(e^{dΔ}) V⁻¹`` from the
@@ -505,7 +503,8 @@ class IMMBank:
         """Whether the CV prediction runs compiled (:func:`_compiled_predict`): no VD error
         states, and the kernel agrees with :func:`pipeline.kalman.predict`."""
         inner = self.inner
-        return inner.colour is None and _compiled_predict_agrees(inner.model, inner.bias)
+        return (inner.colour is None and type(inner.model) is ConstantVelocity
+                and _compiled_predict_agrees(inner.model, inner.bias))
 
     def _updated(self, rows, t, x0, P0, z, R, H, late):
         """:meth:`KalmanBank.updated` of inner rows ``rows`` started from the mixed states

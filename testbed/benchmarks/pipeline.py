@@ -12,7 +12,15 @@ from filterpy.kalman import KalmanFilter
 from pipeline.assignment import hungarian, objective
 from pipeline.bim import bim_match
 from pipeline.features import FeatureSet
-from pipeline.kalman import H_POSITION, ConstantVelocity, KalmanBank
+from pipeline.imm import IMMBank
+from pipeline.kalman import (
+    H_BEACON_POSITION,
+    H_POSITION,
+    H_VD_BIASED,
+    ConstantVelocity,
+    GaussMarkovBias,
+    KalmanBank,
+)
 from pipeline.mapper import DPIMapper, MapperConfig, vd_batch
 from pipeline.similarity import cost_matrix, feature_weights
 from testbed.benchmarks.registry import BenchContext, BenchRow, median_time, register
@@ -144,6 +152,40 @@ def kalman_vs_filterpy(ctx: BenchContext) -> list[BenchRow]:
     tb, tl = median_time(batched, reps), median_time(loop, max(3, reps // 5))
     return [BenchRow("pipeline", "kalman_batch_K140", 1e3 * tb, "ms", baseline=1e3 * tl,
                      ratio=tb / tl, note="vs 140 filterpy predict+update")]
+
+
+@register("pipeline")
+def imm_vs_kalman(ctx: BenchContext) -> list[BenchRow]:
+    """The track filter alone, as the mapper drives it per epoch at K = 140 (bias states, 10 Hz):
+    the predicted state of every track, a VD update of every track and a gated beacon update of
+    a tenth of them; the default two-mode IMM bank against one CV KalmanBank."""
+    n, dt, gate = 140, 0.1, 21.1
+    rng = np.random.default_rng(ctx.seed)
+    x0 = rng.normal(0, 50, (n, 6))
+    P0 = np.broadcast_to(np.diag([4.0, 4, 4, 25, 25, 25]), (n, 6, 6)).copy()
+    z = x0[:, :3] + rng.normal(0, 1, (n, 3))
+    R = np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
+    beacons = np.arange(0, n, 10)
+    idx = np.arange(n)
+
+    def cycle(bank, state):
+        state["t"] += dt
+        t = state["t"]
+        bank.predicted(idx, t)
+        bank.update_gated(beacons, np.full(beacons.size, t - dt / 2), z[beacons], R[beacons],
+                          H_BEACON_POSITION, gate, check=False)
+        bank.update(idx, np.full(n, t), z, R, H_VD_BIASED, check=False)
+
+    times = []
+    for bank in (IMMBank(bias=GaussMarkovBias(300.0), max_lag=1.0),
+                 KalmanBank(ConstantVelocity(2.0), bias=GaussMarkovBias(300.0), max_lag=1.0)):
+        bank.add(x0, P0, np.zeros(n), bias_var=np.full((n, 3), 2.25))
+        state = {"t": 0.0}
+        times.append(median_time(lambda b=bank, s=state: cycle(b, s), ctx.repeats(50), 3))
+    ti, tk = times
+    return [BenchRow("pipeline", "imm_vs_kalman_K140", 1e3 * ti, "ms", baseline=1e3 * tk,
+                     ratio=ti / tk, note="predicted + VD update + beacon update of 140 tracks: "
+                                         "two-mode IMM vs one CV KalmanBank")]
 
 
 @register("pipeline")

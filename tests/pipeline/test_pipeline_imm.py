@@ -8,7 +8,13 @@ from filterpy.kalman import IMMEstimator, KalmanFilter
 
 from pipeline.errors import InputError
 from pipeline.imm import IMMBank, IMMModes
-from pipeline.kalman import H_POSITION
+from pipeline.kalman import (
+    H_BEACON_POSITION,
+    H_POSITION,
+    ConstantVelocity,
+    GaussMarkovBias,
+    pad_columns,
+)
 
 DT = 1 / 30
 
@@ -126,3 +132,88 @@ def test_bad_modes_are_refused():
         IMMModes((1.0, 2.0), (1.0, 1.0), (True,))
     with pytest.raises(InputError, match="sojourn"):
         IMMModes((1.0, 2.0), (1.0, -1.0))
+
+
+def _einsum_mixed(bank, i, dt):
+    """The mixing step by its einsum formulas (module docstring), the reference of the
+    compiled kernel."""
+    m = bank.modes.m
+    mu, pi = bank.mu[i], bank.transition(dt)
+    c = np.einsum("ki,kij->kj", mu, pi)
+    w = pi * mu[:, :, None] / np.maximum(c, 1e-300)[:, None, :]
+    rows = (i[:, None] * m + np.arange(m)).ravel()
+    x = bank.inner.x[rows].reshape(i.size, m, -1)
+    P = bank.inner.P[rows].reshape(i.size, m, *bank.inner.P.shape[1:])
+    x0 = np.einsum("kij,kia->kja", w, x)
+    d = x[:, :, None, :] - x0[:, None, :, :]
+    P0 = np.einsum("kij,kijab->kjab", w, P[:, :, None] + d[..., :, None] * d[..., None, :])
+    return c, x0.reshape(-1, x.shape[-1]), P0.reshape(-1, *P.shape[-2:])
+
+
+def _random_bank(rng, modes, n, bias=None):
+    bank = IMMBank(modes, bias=bias, max_lag=1.0)
+    k = 6 if bias is None else 9
+    A = rng.standard_normal((n * modes.m, k, k))
+    bank.add(rng.normal(0, 50, (n, 6)), np.broadcast_to(np.eye(6), (n, 6, 6)), np.zeros(n),
+             **({} if bias is None else {"bias_var": rng.uniform(1, 9, (n, 3))}))
+    bank.inner.x = bank.inner.x + rng.normal(0, 3, bank.inner.x.shape)
+    bank.inner.P = A @ A.transpose(0, 2, 1) + np.eye(k)
+    bank.mu = rng.dirichlet(np.ones(modes.m), n)
+    return bank
+
+
+@pytest.mark.parametrize("modes", [IMMModes(), IMMModes((0.5, 2.0, 6.0), (5.0, 3.0, 1.0))],
+                         ids=["two", "three"])
+def test_compiled_mixing_and_mixture_give_the_einsum_formulas_bits(modes):
+    """Exact equality, not a tolerance: the kernels do the formulas' products and sums in the
+    same order, so the tracker's outputs do not move when the kernels replace the einsums."""
+    from pipeline.imm import _mixture
+
+    rng = np.random.default_rng(5)
+    bank = _random_bank(rng, modes, 40, GaussMarkovBias(300.0))
+    bank.mu[3] = np.r_[1.0, np.full(modes.m - 1, 1e-10)]  # a mode at the probability floor
+    i = rng.permutation(40)[:25].astype(np.intp)
+    dt = rng.choice([0.0, 1 / 30, 0.1, 1.7], i.size)
+    for got, want in zip(bank._mixed(i, dt), _einsum_mixed(bank, i, dt), strict=True):
+        assert got.tobytes() == want.tobytes()
+    m = modes.m
+    x, P = bank.inner.x.reshape(40, m, -1), bank.inner.P.reshape(40, m, 9, 9)
+    xm = np.einsum("nj,nji->ni", bank.mu, x)
+    d = x - xm[:, None, :]
+    Pm = np.einsum("nj,njab->nab", bank.mu, P + d[..., :, None] * d[..., None, :])
+    got_x, got_P = _mixture(bank.mu, bank.inner.x, bank.inner.P)
+    assert got_x.tobytes() == xm.tobytes() and got_P.tobytes() == Pm.tobytes()
+
+
+@pytest.mark.parametrize("bias", [None, GaussMarkovBias(300.0)], ids=["cv", "bias"])
+def test_compiled_cycle_gives_the_numpy_cycle_bits(bias, monkeypatch):
+    """The compiled CV prediction (predicted, predict_to and the updates) against the numpy one
+    (:func:`pipeline.kalman.predict` through the inner bank), bit for bit, over gated, late and
+    dropped measurements."""
+    import pipeline.imm as imm
+
+    assert imm._compiled_predict_agrees(ConstantVelocity(0.5), bias)  # else it never runs
+    rng = np.random.default_rng(9)
+    fast = _random_bank(rng, IMMModes(), 12, bias)
+    slow = _random_bank(np.random.default_rng(9), IMMModes(), 12, bias)
+    H = pad_columns(H_BEACON_POSITION if bias else H_POSITION, fast.dim)
+    R = np.broadcast_to(np.eye(3), (16, 3, 3))
+    for step in range(1, 15):
+        t = 0.1 * step
+        idx = rng.integers(0, 12, 16)  # repeated rows: fused in rounds
+        tb = t - rng.uniform(0, 1.3, 16) * (rng.random(16) < 0.3)  # late, some beyond max_lag
+        z = fast.x[idx, :3] + rng.normal(0, 1, (16, 3)) * rng.choice([1.0, 40.0], (16, 1))
+        out = []
+        for bank, compiled in ((fast, True), (slow, False)):
+            with monkeypatch.context() as mp:
+                if not compiled:
+                    mp.setattr(imm, "_compiled_predict_agrees", lambda *a: False)
+                xp, Pp = bank.predicted(np.arange(12), t)
+                acc, gated = bank.update_gated(idx, tb, z, R, H, 16.27, check=False)
+                bank.update(np.arange(6), np.full(6, t), z[:6], R[:6], H, check=False)
+                bank.predict_to(np.arange(12), t + 0.05)
+            out.append((xp, Pp, acc, gated, bank.inner.x, bank.inner.P, bank.inner.t, bank.mu))
+        for a, b in zip(*out, strict=True):
+            assert a.tobytes() == b.tobytes()
+        assert (fast.late, fast.rejected) == (slow.late, slow.rejected)
+    assert fast.late and fast.rejected and out[0][3].any()  # every branch was taken
