@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -67,6 +68,12 @@ def run_tree(tree: Path, kwargs: dict, seed: int, timeout_s: float) -> dict:
                                   f"{timeout_s:g} s") from None
     if r.returncode != 0:
         tail = (r.stderr.strip().splitlines() or ["no output"])[-1]
+        missing = re.search(r"No module named '([\w.]+)'", tail)
+        if missing:  # an older revision's own dependency, no longer one of today's
+            pkg = missing.group(1).split(".")[0]
+            raise BaselineUnavailable(f"swarm baseline: the code in {tree} needs the package "
+                                      f"{pkg!r}, which today's install does not have "
+                                      f"(pip install {pkg})")
         raise BaselineUnavailable(f"swarm baseline: the run in {tree} failed: {tail}")
     return json.loads(r.stdout.strip().splitlines()[-1])
 

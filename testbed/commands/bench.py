@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 import platform
 import time
 from pathlib import Path
@@ -48,8 +49,20 @@ def bench(
             "machine": {"python": platform.python_version(), "processor": platform.processor(),
                         "machine": platform.machine()},
             "quick": quick,
-            "rows": [dataclasses.asdict(r) for r in rows],
+            "rows": [json_safe(dataclasses.asdict(r)) for r in rows],
         })
+
+
+def json_safe(obj):
+    """``obj`` with every float that is not finite (a row that could not be timed, a ratio
+    against a missing baseline) replaced by None, so that bench.json stays strict JSON."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    return obj
 
 
 def _table(rows):

@@ -21,3 +21,31 @@ def test_without_git_on_the_path_the_bench_gives_one_row_saying_so(monkeypatch):
     rows = swarm_study.against_baseline(BenchContext(quick=True))
     assert len(rows) == 1 and rows[0].note == "swarm baseline: git is not on PATH"
     assert rows[0].value != rows[0].value  # nan: no timing
+
+
+def test_a_tree_that_needs_a_missing_package_says_which(tmp_path):
+    """An older revision whose code imports a package today's install lacks: one line naming
+    the package and how to get it."""
+    from testbed.benchmarks.swarm_baseline import run_tree
+
+    pkg = tmp_path / "testbed" / "swarm"
+    pkg.mkdir(parents=True)
+    (tmp_path / "testbed" / "__init__.py").write_text("")
+    (pkg / "__init__.py").write_text("")
+    (pkg / "study.py").write_text("import no_such_package_0123\n")
+    with pytest.raises(BaselineUnavailable) as e:
+        run_tree(tmp_path, {"uavs": 2}, 0, 60.0)
+    msg = str(e.value)
+    assert "'no_such_package_0123'" in msg and "pip install no_such_package_0123" in msg
+    assert "\n" not in msg
+
+
+def test_bench_json_holds_a_row_that_could_not_be_timed(tmp_path):
+    """A row whose value is NaN (no timing) is written as null: bench.json stays strict JSON."""
+    import json
+
+    from testbed.commands.bench import json_safe
+
+    row = {"value": float("nan"), "ratio": float("inf"), "extra": {"x": [1.0, float("nan")]}}
+    out = json.loads(json.dumps(json_safe(row), allow_nan=False))
+    assert out == {"value": None, "ratio": None, "extra": {"x": [1.0, None]}}
