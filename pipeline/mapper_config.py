@@ -159,3 +159,46 @@ class MapperConfig:
         f = self._bias_fraction
         d = np.sqrt(1.0 - f)
         return f * np.diagonal(cov), d[:, None] * cov * d[None, :]
+
+
+#: MapperConfig fields settable as ``KEY=VALUE`` text (scalars; the IMM modes and the GNSS
+#: tuples are set from Python)
+_TEXT_FIELDS = {f.name: f for f in dataclasses.fields(MapperConfig)
+                if f.name not in ("imm", "gnss_bias_sigma", "gnss_white_sigma")}
+
+
+def mapper_config_from_text(items) -> MapperConfig:
+    """A :class:`MapperConfig` with ``KEY=VALUE`` overrides (e.g. ``vd_angle_error_tau=10``,
+    ``vd_error_consider=true``, ``range_scale_tau=none``): a value is ``none``, ``true`` /
+    ``false`` for a bool field, a number, or text for a text field. A bad key or value raises
+    :class:`InputError` naming it; the config's own checks follow."""
+    kw = {}
+    for item in items:
+        key, sep, text = str(item).partition("=")
+        key, text = key.strip(), text.strip()
+        if not sep or key not in _TEXT_FIELDS:
+            raise InputError(f"mapper option {item!r}: KEY=VALUE with KEY one of "
+                             f"{', '.join(sorted(_TEXT_FIELDS))}")
+        default = _TEXT_FIELDS[key].default
+        low = text.lower()
+        if low == "none":
+            kw[key] = None
+        elif isinstance(default, bool):
+            if low not in ("true", "false"):
+                raise InputError(f"mapper option {key}: true or false, got {text!r}")
+            kw[key] = low == "true"
+        elif isinstance(default, str):
+            kw[key] = text
+        else:
+            try:
+                kw[key] = float(text)
+            except ValueError:
+                raise InputError(f"mapper option {key}: a number or none, got {text!r}") from None
+    return MapperConfig(**kw)
+
+
+def mapper_overrides(config: MapperConfig) -> dict:
+    """The text-settable fields of ``config`` that differ from the defaults."""
+    base = MapperConfig()
+    return {k: getattr(config, k) for k in _TEXT_FIELDS
+            if getattr(config, k) != getattr(base, k)}

@@ -74,6 +74,10 @@ def replay(
     range_model: Annotated[Path | None, typer.Option(
         help="Range-from-box model JSON (default: shipped).")] = None,
     faults: FaultOptions = NO_FAULTS,
+    mapper: Annotated[list[str] | None, typer.Option(
+        help="A track-filter option of every mapper, KEY=VALUE (repeatable), e.g. "
+             "vd_angle_error_tau=10, vd_error_consider=true, range_scale_tau=none; the keys "
+             "are MapperConfig's.", rich_help_panel="Track filter")] = None,
 ) -> None:
     """Replay the M300/ZF-F1200 experiment: ranging-error CDFs of AD, VD, radar and DPI."""
     from testbed.experiments.fly_run import PAPER_D_IDS, TARGET
@@ -90,17 +94,30 @@ def replay(
     recorded = _recorded_options(trajectory_format, origin, align, follow, smoothing)
     check_weights(weights)
     check_range_model(range_model)
+    mapper_config = _mapper_config(mapper or [])
     cfg = ReplayConfig(trials=trials, seed=seed, camera_hz=camera_hz, width=width,
                        height=height, record=rrd, workers=workers, trajectory=traj,
                        sensors=load_sensors_config(sensors),
                        calibration_error=calibration_error, faults=fault_config,
                        weights=None if weights is None else str(weights),
                        range_model=None if range_model is None else str(range_model),
-                       recorded=recorded)
+                       recorded=recorded, mapper=mapper_config)
     with OutputFolder(out):
         summary = run_replay(cfg, out)
     if strict and not all(f["ok"] for f in (summary.get("fidelity") or {}).values()):
         raise typer.Exit(1)
+
+
+def _mapper_config(items: list[str]):
+    """The mappers' :class:`~pipeline.mapper_config.MapperConfig` from ``--mapper KEY=VALUE``
+    items; a bad one is a one-line usage error naming it."""
+    from pipeline.errors import InputError
+    from pipeline.mapper_config import mapper_config_from_text
+
+    try:
+        return mapper_config_from_text(items)
+    except InputError as e:
+        raise typer.BadParameter(str(e), param_hint="--mapper") from None
 
 
 def _recorded_options(fmt: str | None, origin: str | None, align: str | None,

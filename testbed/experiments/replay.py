@@ -43,6 +43,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pipeline.mapper_config import MapperConfig, mapper_overrides
 from testbed.errors import ConfigError
 from testbed.experiments.recorded_scenario import RecordedOptions, RecordedPlan, recorded_plan
 from testbed.experiments.replay_consistency import (
@@ -102,6 +103,7 @@ class ReplayConfig:
     weights: str | None = None  # detector weights (default: the shipped assets/detectors file)
     range_model: str | None = None  # range-from-box constants (default: the shipped file)
     recorded: RecordedOptions = dataclasses.field(default_factory=RecordedOptions)  # trajectory
+    mapper: MapperConfig = dataclasses.field(default_factory=MapperConfig)  # of every mapper
 
     def __post_init__(self) -> None:
         check_run_options(self)
@@ -142,7 +144,7 @@ def trial_settings(cfg: ReplayConfig, plan: RecordedPlan | None) -> TrialSetting
     settings = TrialSettings(camera_hz=cfg.camera_hz, width=cfg.width, height=cfg.height,
                              sensors=cfg.sensors, calibration_error=cfg.calibration_error,
                              record=cfg.record, record_image_hz=cfg.record_image_hz,
-                             faults=cfg.faults)
+                             faults=cfg.faults, mapper=cfg.mapper)
     if plan is None:
         return settings
     refs = {n: (s.sample_times, s.samples) for n, s in plan.shaping.items()}
@@ -233,6 +235,7 @@ def summarise(outcomes: list[TrialOutcome], cfg: ReplayConfig, wall_s: float) ->
         "workers": cfg.workers,
         "stage_cpu_s": stages,
         "faults": None if cfg.faults is None else dataclasses.asdict(cfg.faults),
+        "mapper_options": mapper_overrides(cfg.mapper),
         "calibration_errors": {o.index: dataclasses.asdict(o.calibration) for o in outcomes},
         "counters": {o.index: o.counters for o in outcomes},
     }

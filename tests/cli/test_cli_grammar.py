@@ -236,3 +236,12 @@ def test_swarm_diagnose_writes_the_breakdown(tmp_path, capsys):
     assert sum(d["missed"].values()) == d["ni"] and sum(d["disturbed"].values()) == d["ru"]
     assert f"wrote {out / 'diagnose.json'}" in capsys.readouterr().out
     assert main(["swarm", "diagnose", "--methods", "broadcast", "--out", str(out)]) == 2
+
+
+def test_a_bad_mapper_option_is_one_line_naming_it(tmp_path, capsys):
+    for bad, words in (("foo=1", "'foo=1'"), ("vd_error_tau=abc", "vd_error_tau"),
+                       ("vd_error_tau=-1", "vd_error_tau"), ("gnss_bias_model=maybe", "true or")):
+        assert main(["replay", "--mapper", bad, "--out", str(tmp_path / "r")]) == 2
+        err = capsys.readouterr().err.strip()
+        assert words in err and len(err.splitlines()) == 1, err
+        assert not (tmp_path / "r").exists()

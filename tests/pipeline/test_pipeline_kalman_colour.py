@@ -311,3 +311,26 @@ def test_considered_range_error_is_consistent_by_monte_carlo():
     nees = _monte_carlo(True, consider=True)
     lo, hi = chi2.ppf([0.005, 0.995], 3 * nees.size) / nees.size
     assert lo <= nees.mean() <= hi, nees.mean()
+
+
+def test_mapper_options_from_text():
+    """``KEY=VALUE`` text (the replay's ``--mapper``) becomes typed MapperConfig fields, and
+    the summary's overrides list exactly what differs from the defaults."""
+    import pytest
+
+    from pipeline.errors import InputError
+    from pipeline.mapper_config import MapperConfig, mapper_config_from_text, mapper_overrides
+
+    cfg = mapper_config_from_text(["vd_error_tau=0.4", "vd_angle_error_tau=10",
+                                   "vd_error_consider=True", "range_scale_tau=none",
+                                   "bim_covariance=full"])
+    assert (cfg.vd_error_tau, cfg.vd_angle_error_tau, cfg.vd_error_consider,
+            cfg.range_scale_tau, cfg.bim_covariance) == (0.4, 10.0, True, None, "full")
+    assert mapper_overrides(cfg) == {"vd_error_tau": 0.4, "vd_angle_error_tau": 10.0,
+                                     "vd_error_consider": True, "range_scale_tau": None,
+                                     "bim_covariance": "full"}
+    assert mapper_overrides(mapper_config_from_text([])) == {} and \
+        mapper_config_from_text([]) == MapperConfig()
+    for bad in ("imm=none", "vd_error_tau", "vd_error_tau=x", "bim_covariance=round"):
+        with pytest.raises(InputError):
+            mapper_config_from_text([bad])
