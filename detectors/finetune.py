@@ -6,8 +6,8 @@ is the loop of :mod:`detectors.yolo.train` (:func:`detectors.yolo.train.run_epoc
 the shipped weights (or ``--weights``), with:
 
 - **Untyped labels.** The labels of these loaders carry no airframe type, so every box is a
-  target of unknown type (class :data:`detectors.yolo.untyped_loss.UNTYPED`). It trains the
-  objectness and the box; its class loss is masked (:mod:`detectors.yolo.untyped_loss` says
+  target of unknown type (class :data:`detectors.yolo.loss.UNTYPED`). It trains the
+  objectness and the box; its class loss is masked (:mod:`detectors.yolo.loss` says
   why: a "UAV" target on both classes would erase the quadrotor/hexacopter decision, a target
   on the best class would reinforce the current guess). The type head learns only from typed
   labels: those of the rendered frames mixed in.
@@ -72,7 +72,7 @@ from detectors.dataset import (
 from detectors.errors import ModelConfigError, WeightsError
 from detectors.labelled_set import IMAGE_SUFFIXES, LabelledSet, LabelledSetError, load_sequences
 from detectors.yolo.infer import DEFAULT_WEIGHTS, load_weights, save_weights, to_tensor
-from detectors.yolo.loss import LossConfig
+from detectors.yolo.loss import UNTYPED, LossConfig, detection_loss
 from detectors.yolo.metrics import ImageTruth
 from detectors.yolo.model import YoloDetector, make_grids, num_parameters
 from detectors.yolo.train import (
@@ -86,7 +86,6 @@ from detectors.yolo.train import (
     new_run,
     run_epochs,
 )
-from detectors.yolo.untyped_loss import UNTYPED, detection_loss_untyped
 from testbed.io import atomic
 
 WEIGHTS_FILE = "weights.pt"
@@ -328,7 +327,7 @@ def _frame_targets(t: ImageTruth, w: int, h: int) -> torch.Tensor:
 def frame_loss(model: YoloDetector, source: FrameSource, indices=None,
                cfg: LossConfig | None = None) -> float:
     """Mean over frames (``indices``, default all) of the training loss
-    (:func:`detectors.yolo.untyped_loss.detection_loss_untyped`, class −1 untyped) of ``model``
+    (:func:`detectors.yolo.loss.detection_loss`, class −1 untyped) of ``model``
     in eval mode on each whole frame, padded to multiples of 32 as at inference."""
     was = model.training
     model.eval()
@@ -338,7 +337,7 @@ def frame_loss(model: YoloDetector, source: FrameSource, indices=None,
             img = source.image(int(k))
             x, H, W = to_tensor([img])
             t = _frame_targets(source.truth(int(k)), img.shape[1], img.shape[0])
-            losses.append(float(detection_loss_untyped(model(x), make_grids(H, W), [t],
+            losses.append(float(detection_loss(model(x), make_grids(H, W), [t],
                                                        cfg).total))
         return float(np.mean(losses)) if losses else float("nan")
     finally:
@@ -486,7 +485,7 @@ def _run(out: Path, ds: LabelledSet, split: Split, init: YoloDetector, cfg: Fine
 
     if not state["stopped"]:
         run_epochs(run, train_src, loop, seed, iters, validate, on_epoch, progress,
-                   loss_fn=detection_loss_untyped, fill=True, describe=_describe)
+                   fill=True, describe=_describe)
     return _export(out, run, init, state, settings, user_train, loss_idx, cfg, n_render,
                    iters, t_data, progress)
 

@@ -110,11 +110,11 @@ def fit_range_on_split(
         if ann.visible_fraction < 0.95:
             continue
         K, _, _ = ds.camera(m.image)
+        f = float(0.5 * (K[0, 0] + K[1, 1]))
         if m.det_class == m.class_id:
-            samples.append((m.class_id, m.det_box, float(0.5 * (K[0, 0] + K[1, 1])), ann.range_m))
+            samples.append((m.class_id, m.det_box, f, ann.range_m))
         c = np.array([(m.det_box[0] + m.det_box[2]) / 2, (m.det_box[1] + m.det_box[3]) / 2])
         centre_err.append(np.linalg.norm(c - ann.centre_px))
-        f = float(0.5 * (K[0, 0] + K[1, 1]))
         offsets.append((m.class_id, ann.range_m, *((c - np.asarray(ann.centre_px)) / f)))
     # per-axis σ from the median 2-D error: for isotropic normal errors |e| is Rayleigh with
     # median σ·√(2 ln 2) = 1.1774·σ

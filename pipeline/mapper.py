@@ -191,8 +191,9 @@ class DPIMapper:
         R0, cv, cross = Rw[new], None, None
         if error_var is not None:
             cv = error_var[new]
-            GS = error_jacobian(vd.position[new], cv.shape[1]) * cv[:, None, :]
-            R0 = R0 + GS @ np.swapaxes(error_jacobian(vd.position[new], cv.shape[1]), 1, 2)
+            G = error_jacobian(vd.position[new], cv.shape[1])
+            GS = G * cv[:, None, :]
+            R0 = R0 + GS @ np.swapaxes(G, 1, 2)
             cross = -GS
         x0, P0 = self.initiator.initial(vd.position[new] + observer.position, R0,
                                         rel_v + observer.velocity)

@@ -39,7 +39,7 @@ from detectors.errors import ModelConfigError, WeightsError
 from detectors.evaluate import evaluate
 from detectors.synth import SynthConfig
 from detectors.yolo.infer import UavDetector, load_weights, save_weights
-from detectors.yolo.loss import LossConfig, LossParts, detection_loss
+from detectors.yolo.loss import LossConfig, detection_loss
 from detectors.yolo.model import ModelConfig, YoloDetector, make_grids, num_parameters
 from testbed.io import atomic
 
@@ -260,12 +260,9 @@ def _resume(run: _Run, ckpt_path: Path, seed: int) -> dict:
     return ck
 
 
-LossFn = Callable[[torch.Tensor, torch.Tensor, list, LossConfig], LossParts]
-
-
 def _train_epoch(
     run: _Run, train_ds: FrameSource, cfg: TrainConfig, seed: int, epoch: int, iters: int,
-    progress: bool, loss_fn: LossFn = detection_loss, fill: bool = False,
+    progress: bool, fill: bool = False,
 ) -> tuple[np.ndarray, float, float]:
     """One pass over the training crops of ``epoch``: loss sums (total, box, obj, cls), the
     number of positives, and the last learning rate. ``fill``: draw exactly ``iters`` batches
@@ -286,7 +283,7 @@ def _train_epoch(
         lr = lr_at(cfg, epoch * iters + b, iters)
         for g in opt.param_groups:
             g["lr"] = lr
-        parts = loss_fn(model(x), grids, t, cfg.loss)
+        parts = detection_loss(model(x), grids, t, cfg.loss)
         opt.zero_grad(set_to_none=True)
         parts.total.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
@@ -444,21 +441,20 @@ def run_epochs(
     validate: Callable[[ModelEMA], dict],
     on_epoch: Callable[[_Run, int, dict], bool],
     progress: bool = True,
-    loss_fn: LossFn = detection_loss,
     fill: bool = False,
     describe: Callable[[dict], str] = _describe,
 ) -> None:
     """The training loop: epochs ``run.start_epoch`` … ``cfg.epochs − 1`` of ``iters`` batches
     of crops of ``train_ds`` (``fill``: exactly ``iters``, else one pass over the frames, see
-    :func:`_batches`), the loss ``loss_fn``, the learning rate :func:`lr_at`, an EMA update
-    after every step. After each epoch ``validate(run.ema)`` gives the row's validation
-    columns, the row is appended to ``run.history``, and ``on_epoch(run, epoch, row)`` writes
-    what the caller keeps (checkpoint, logs); it returns True to stop (early stopping)."""
+    :func:`_batches`), the loss :func:`~detectors.yolo.loss.detection_loss`, the learning rate
+    :func:`lr_at`, an EMA update after every step. After each epoch ``validate(run.ema)`` gives
+    the row's validation columns, the row is appended to ``run.history``, and
+    ``on_epoch(run, epoch, row)`` writes what the caller keeps (checkpoint, logs); it returns
+    True to stop (early stopping)."""
     t_train0 = time.time()
     for epoch in range(run.start_epoch, cfg.epochs):
         t_ep = time.time()
-        sums, n_fg, lr = _train_epoch(run, train_ds, cfg, seed, epoch, iters, progress,
-                                      loss_fn, fill)
+        sums, n_fg, lr = _train_epoch(run, train_ds, cfg, seed, epoch, iters, progress, fill)
         columns = validate(run.ema)
         row = _loop_row(epoch, sums, n_fg, lr, iters, cfg, time.time() - t_ep,
                         run.wall_before + time.time() - t_train0, columns)

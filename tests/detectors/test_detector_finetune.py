@@ -33,10 +33,9 @@ from detectors.finetune import (
 )
 from detectors.labelled_set import LabelFormatError, LabelledSetError, UnmatchedLabelError
 from detectors.yolo.infer import UavDetector, load_weights
-from detectors.yolo.loss import detection_loss
+from detectors.yolo.loss import UNTYPED, detection_loss
 from detectors.yolo.metrics import ImageDetections, ImageTruth, match_agnostic
 from detectors.yolo.model import make_grids
-from detectors.yolo.untyped_loss import UNTYPED, detection_loss_untyped
 from testbed.cli import main
 
 FRAMES, SEED = 16, 7373
@@ -117,20 +116,22 @@ def _class_branch(model):
 def test_untyped_targets_train_objectness_and_box_but_not_the_class_branch():
     model, x, typed = _batch()
     grids = make_grids(x.shape[2], x.shape[3])
-    # typed targets: exactly the from-scratch loss
-    a = detection_loss(model(x), grids, typed)
-    b = detection_loss_untyped(model(x), grids, typed)
-    assert float(a.total.detach()) == pytest.approx(float(b.total.detach()), rel=1e-6)
-    assert (a.box, a.obj, a.cls, a.num_fg) == pytest.approx((b.box, b.obj, b.cls, b.num_fg),
-                                                            rel=1e-6)
-    assert a.cls > 0
-    # the same boxes untyped: positives, a box and an objectness term, no class term, and no
-    # gradient into the class branch's own layers (the box/objectness branch gets one)
     untyped = [t.clone() for t in typed]
     for t in untyped:
         t[:, 0] = UNTYPED
+    # typed targets beside untyped ones train exactly as alone: in a batch whose first image
+    # keeps its types and the others lose theirs, the first image's class and box terms (the
+    # sums, before the normalisation by all positives) are its own batch's
+    raw = model(x).detach()
+    a = detection_loss(raw[:1], grids, typed[:1])
+    b = detection_loss(raw, grids, [typed[0], *untyped[1:]])
+    assert b.cls * b.num_fg == pytest.approx(a.cls * a.num_fg, rel=1e-6)
+    assert b.num_fg > a.num_fg and b.box * b.num_fg > a.box * a.num_fg
+    assert a.cls > 0
+    # the same boxes untyped: positives, a box and an objectness term, no class term, and no
+    # gradient into the class branch's own layers (the box/objectness branch gets one)
     model.zero_grad(set_to_none=True)
-    u = detection_loss_untyped(model(x), grids, untyped)
+    u = detection_loss(model(x), grids, untyped)
     u.total.backward()
     assert u.num_fg > 0 and u.box > 0 and u.obj > 0 and u.cls == 0.0
     assert all(p.grad is None or not p.grad.any() for p in _class_branch(model))
