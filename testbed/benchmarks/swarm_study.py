@@ -7,8 +7,8 @@ from __future__ import annotations
 import tempfile
 import time
 
+from testbed.benchmarks.baseline_tree import BASELINE_REVISION, BaselineUnavailable, compare_runs
 from testbed.benchmarks.registry import BenchContext, BenchRow, register
-from testbed.benchmarks.swarm_baseline import BASELINE_REVISION, BaselineUnavailable, compare_runs
 from testbed.swarm.study import StudyConfig, run_study
 from testbed.swarm.sweep import SweepSpec, run_sweep
 
@@ -43,7 +43,7 @@ def run_cost(ctx: BenchContext) -> list[BenchRow]:
 @register("swarm_study")
 def against_baseline(ctx: BenchContext) -> list[BenchRow]:
     """The 140-UAV run (60 m/s, 3 methods, 10 s of EC traffic; 1 s with --quick) by today's
-    code and by the baseline revision (:mod:`testbed.benchmarks.swarm_baseline`), each in its
+    code and by the baseline revision (:mod:`testbed.benchmarks.baseline_tree`), each in its
     own subprocess, one after the other: wall and CPU seconds, the ratio today / baseline, and
     whether the metrics rows are identical. Without git or the revision: one row saying why."""
     duration = 1.0 if ctx.quick else 10.0

@@ -4,8 +4,8 @@ git or the revision cannot be had (the comparison itself is the bench's, minutes
 import pytest
 
 import testbed.benchmarks.swarm_study as swarm_study
+from testbed.benchmarks.baseline_tree import BaselineUnavailable, compare_runs
 from testbed.benchmarks.registry import BenchContext
-from testbed.benchmarks.swarm_baseline import BaselineUnavailable, compare_runs
 
 
 def test_an_unknown_revision_is_one_line_naming_it():
@@ -26,7 +26,7 @@ def test_without_git_on_the_path_the_bench_gives_one_row_saying_so(monkeypatch):
 def test_a_tree_that_needs_a_missing_package_says_which(tmp_path):
     """An older revision whose code imports a package today's install lacks: one line naming
     the package and how to get it."""
-    from testbed.benchmarks.swarm_baseline import run_tree
+    from testbed.benchmarks.baseline_tree import run_tree
 
     pkg = tmp_path / "testbed" / "swarm"
     pkg.mkdir(parents=True)
@@ -34,7 +34,7 @@ def test_a_tree_that_needs_a_missing_package_says_which(tmp_path):
     (pkg / "__init__.py").write_text("")
     (pkg / "study.py").write_text("import no_such_package_0123\n")
     with pytest.raises(BaselineUnavailable) as e:
-        run_tree(tmp_path, {"uavs": 2}, 0, 60.0)
+        run_tree(tmp_path, "import testbed.swarm.study", [], 60.0, "swarm baseline")
     msg = str(e.value)
     assert "'no_such_package_0123'" in msg and "pip install no_such_package_0123" in msg
     assert "\n" not in msg
