@@ -63,6 +63,7 @@ nav:
       - Frames and conventions: concepts/conventions.md
       - The mapper step: concepts/mapper.md
       - Sensor models: concepts/sensors.md
+      - The rendered world: concepts/rendering.md
       - The track filter (IMM, consistency): concepts/track-filter.md
       - Range-scale registration: concepts/range-scale.md
       - The 802.11 network model: concepts/network.md

@@ -122,6 +122,15 @@ def write_dataset(
     return atomic.write_json(folder / LABELS_FILE, doc)
 
 
+def _json_ready(doc):
+    """``doc`` as it reads back from JSON (tuples become lists)."""
+    if isinstance(doc, dict):
+        return {k: _json_ready(v) for k, v in doc.items()}
+    if isinstance(doc, list | tuple):
+        return [_json_ready(v) for v in doc]
+    return doc
+
+
 @dataclasses.dataclass
 class Annotation:
     """One target label (see the module docstring for the fields)."""
@@ -212,11 +221,14 @@ class DetectionDataset:
 def ensure_dataset(
     folder: Path, n: int, seed: int, cfg: SynthConfig | None = None, progress: bool = True
 ) -> DetectionDataset:
-    """Open ``folder`` if it holds a complete dataset of ``n`` frames from ``seed``, else render."""
+    """Open ``folder`` if it holds a complete dataset of ``n`` frames from ``seed`` made with
+    the generator settings ``cfg``, else render it."""
     labels = folder / LABELS_FILE
+    cfg = cfg or SynthConfig()
     if labels.exists():
         ds = DetectionDataset(folder)
-        if len(ds) == n and ds.info.get("seed") == seed:
+        if (len(ds) == n and ds.info.get("seed") == seed
+                and ds.info.get("config") == _json_ready(dataclasses.asdict(cfg))):
             return ds
     write_dataset(folder, n, seed, cfg, progress=progress)
     return DetectionDataset(folder)

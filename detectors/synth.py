@@ -14,11 +14,15 @@ How a frame is made (all draws from one ``numpy.random.Generator``):
 3. Each body is rendered alone by PyBullet's TinyRenderer into a window around its projection
    (:class:`testbed.sensing.render.BodyRenderer`, the simulator's image formation, shared with the
    replay's camera); the segmentation mask becomes a coverage (alpha) map.
-4. A procedural background in the same camera geometry
-   (:class:`testbed.sensing.render.BackgroundStyle`): sky above the true horizon line (gradient,
-   clouds, haze), ground below (multi-scale texture, fields, roads), drawn per frame.
+4. The scenery in the same camera geometry (:class:`testbed.sensing.scenery.Scenery`, drawn per
+   frame): sky, cloud deck, tree line and hills, textured ground seen from the camera's height
+   (1.5–4 m for an observer on the ground, else 5–60 m).
 5. Bodies are composited far to near (painter's order: bodies never interpenetrate), then random
-   occluder blobs; then global lighting/colour jitter, blur, sensor noise, JPEG artefacts.
+   occluder blobs; then global lighting/colour jitter, vignetting, blur, sensor noise, JPEG
+   artefacts.
+
+:meth:`SynthConfig.transfer` is the detector's training config: more airframes (labelled by
+rotor layout), random liveries (:data:`LIVERIES`), more drone-free frames and distractors.
 
 Labels come from the composited coverage: the box of a target is the bounding box of its pixels
 with visible coverage ≥ ``label_coverage`` inside the frame; its visible fraction is its visible
@@ -33,6 +37,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -49,30 +54,75 @@ from testbed.sensing.render import (
     gimbal_rotation,
     paste_alpha,
     paste_layer,
-    procedural_background,
-    value_noise,
 )
+from testbed.sensing.scenery import Scenery, value_noise
 
 DISTRACTORS_DIR = DETECTORS_DIR / "distractors"
 
 
-def default_targets() -> tuple[TargetSpec, ...]:
-    """The two airframe classes, from ``assets/airframes`` (spans from their TOML files)."""
+CLASS_OF_KIND = {"quadrotor": 0, "hexacopter": 1}  # the type head's classes, by rotor layout
+
+# Liveries a target may be drawn in (frame, propeller disc, motor RGBA): white, grey and black
+# plastic, and an agricultural orange. A spinning propeller reads as a faint disc, so its
+# colour is drawn between dark and the frame's.
+LIVERIES = {
+    "white": ((0.9, 0.9, 0.88, 1), (0.55, 0.55, 0.56, 1), (0.3, 0.3, 0.32, 1)),
+    "light": ((0.7, 0.71, 0.72, 1), (0.25, 0.25, 0.26, 1), (0.2, 0.2, 0.22, 1)),
+    "dark": ((0.32, 0.33, 0.35, 1), (0.45, 0.45, 0.47, 1), (0.15, 0.15, 0.16, 1)),
+    "black": ((0.07, 0.07, 0.08, 1), (0.3, 0.3, 0.31, 1), (0.1, 0.1, 0.1, 1)),
+    "orange": ((0.85, 0.45, 0.1, 1), (0.15, 0.15, 0.16, 1), (0.2, 0.2, 0.2, 1)),
+}
+
+
+def default_targets(extra: tuple[str, ...] = ()) -> tuple[TargetSpec, ...]:
+    """The two mission airframes (quadrotor class 0, hexacopter class 1) and the ``extra``
+    airframes, from ``assets/airframes`` (spans from their TOML files, class by rotor layout)."""
     from testbed.sim.airframe import load_airframe
 
     out = []
-    for name, cid in (("m300", 0), ("zf_f1200", 1)):
+    for name in ("m300", "zf_f1200", *extra):
         af = load_airframe(name)
-        out.append(TargetSpec(name, cid, Path(af.urdf_path), float(af.span_m)))
+        if af.kind not in CLASS_OF_KIND:
+            raise DatasetError(f"synth: airframe {name!r} is a {af.kind}; the detector's classes "
+                               f"are {', '.join(CLASS_OF_KIND)}")
+        out.append(TargetSpec(name, CLASS_OF_KIND[af.kind], Path(af.urdf_path),
+                              float(af.span_m)))
     return tuple(out)
 
 
 def default_distractors() -> tuple[TargetSpec, ...]:
-    """A fixed-wing UAV (2 m span, scaled 0.6–1.2) and a bird (0.25–1.0 m wing span)."""
+    """A fixed-wing UAV (2 m span, scaled 0.6–1.2), a bird (0.25–1.0 m wing span; wings level,
+    raised or lowered), a toy balloon and a kite (0.4–1.2 m)."""
     return (
         TargetSpec("fixed_wing", -1, DISTRACTORS_DIR / "fixed_wing.urdf", 2.0, (0.6, 1.2)),
         TargetSpec("bird", -1, None, 1.0, (0.25, 0.5, 1.0)),
+        TargetSpec("bird/up", -1, None, 1.0, (0.25, 0.5)),
+        TargetSpec("bird/down", -1, None, 1.0, (0.25, 0.5)),
+        TargetSpec("balloon", -1, None, 1.0, (0.4, 0.8)),
+        TargetSpec("balloon/white", -1, None, 1.0, (0.6,)),
+        TargetSpec("kite", -1, None, 1.0, (0.8,)),
+        TargetSpec("kite/blue", -1, None, 1.0, (1.2,)),
     )
+
+
+def livery_variants(spec: TargetSpec, folder: Path) -> tuple[TargetSpec, ...]:
+    """``spec`` in every livery of :data:`LIVERIES`: URDF copies with the frame, propeller and
+    motor materials recoloured, written into ``folder`` (named ``"airframe/livery"``)."""
+    import re
+
+    text = spec.urdf.read_text()
+    out = []
+    for livery, colours in LIVERIES.items():
+        t = text
+        for material, rgba in zip(("frame", "prop", "motor"), colours, strict=True):
+            t, k = re.subn(rf'(<material name="{material}"><color rgba=")[^"]*(")',
+                           rf"\g<1>{' '.join(f'{c:g}' for c in rgba)}\g<2>", t)
+            if k != 1:
+                raise DatasetError(f"synth: {spec.urdf} has no single {material!r} material")
+        path = folder / f"{spec.name}_{livery}.urdf"
+        path.write_text(t)
+        out.append(dataclasses.replace(spec, name=f"{spec.name}/{livery}", urdf=path))
+    return tuple(out)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -101,6 +151,33 @@ class SynthConfig:
     max_supersample: int = 8
     jpeg_quality: tuple[int, int] = (35, 95)
     near_clip_m: float = 0.05
+    ground_observer_p: float = 0.35  # share of frames from 1.5-4 m above the ground (else 5-60 m)
+    vignetting: float = 0.35  # the most light lost in the frame corners
+    extra_airframes: tuple[str, ...] = ()  # more multirotors, labelled by rotor layout
+    livery_p: float = 0.0  # probability that a target wears a random livery, not its own
+
+    @classmethod
+    def transfer(cls) -> SynthConfig:
+        """The detector's training frames: domain randomised for transfer to real cameras (a
+        small camera quad beside the mission airframes, random liveries, more drone-free frames
+        and distractors, close-ups). The default config keeps the two mission airframes in
+        their own liveries: what the held-out evaluation and the range fits measure."""
+        return cls(range_m=(1.5, 80.0), targets_p=(0.15, 0.55, 0.22, 0.08), distractor_p=0.4,
+                   extra_airframes=("mini_quad",), livery_p=0.6)
+
+    def folder_tag(self) -> str:
+        """A prefix for dataset folders made with these settings, so that frames of different
+        settings never share a folder: "" for the default, "transfer_" for :meth:`transfer`,
+        else "synth<crc32 of the settings>_"."""
+        if self == SynthConfig():
+            return ""
+        if self == SynthConfig.transfer():
+            return "transfer_"
+        import json
+        import zlib
+
+        doc = json.dumps(dataclasses.asdict(self), sort_keys=True).encode()
+        return f"synth{zlib.crc32(doc):08x}_"
 
     def __post_init__(self) -> None:
         if self.width % 32 or self.height % 32:
@@ -110,6 +187,11 @@ class SynthConfig:
         lo, hi = self.range_m
         if not 0.5 < lo < hi:
             raise DatasetError(f"synth: range_m must satisfy 0.5 < min < max, got {self.range_m}")
+        if not (0 <= self.livery_p <= 1 and 0 <= self.ground_observer_p <= 1
+                and 0 <= self.vignetting < 1):
+            raise DatasetError("synth: livery_p and ground_observer_p must be in [0, 1] and "
+                               f"vignetting in [0, 1), got {self.livery_p}, "
+                               f"{self.ground_observer_p}, {self.vignetting}")
         if len(self.targets_p) != self.max_targets + 1 or abs(sum(self.targets_p) - 1) > 1e-6:
             raise DatasetError(
                 f"synth: targets_p needs max_targets+1 entries summing to 1, got {self.targets_p}"
@@ -181,13 +263,19 @@ class SceneRenderer(BodyRenderer):
     ):
         self.cfg = cfg
         K = default_intrinsics(cfg.width, cfg.height) if K is None else np.asarray(K, float)
-        self.targets = default_targets() if targets is None else targets
+        self.targets = default_targets(cfg.extra_airframes) if targets is None else targets
         self.distractors = default_distractors() if distractors is None else distractors
         for spec in (*self.targets, *self.distractors):
             if spec.urdf is not None and not spec.urdf.exists():
                 raise DatasetError(f"synth: URDF {spec.urdf} of {spec.name!r} not found")
+        self._livery_dir = None
+        self.liveries: dict[str, tuple[TargetSpec, ...]] = {}
+        if cfg.livery_p > 0:
+            self._livery_dir = tempfile.TemporaryDirectory(prefix="dpi_liveries_")
+            self.liveries = {t.name: livery_variants(t, Path(self._livery_dir.name))
+                             for t in self.targets}
         super().__init__(
-            (*self.targets, *self.distractors),
+            (*self.targets, *self.distractors, *(v for vs in self.liveries.values() for v in vs)),
             K,
             cfg.width,
             cfg.height,
@@ -196,13 +284,19 @@ class SceneRenderer(BodyRenderer):
             near_clip_m=cfg.near_clip_m,
         )
 
+    def close(self) -> None:
+        super().close()
+        if self._livery_dir is not None:
+            self._livery_dir.cleanup()
+            self._livery_dir = None
+
     # one frame ---------------------------------------------------------------------------------
     def frame(self, rng: np.random.Generator) -> Frame:
         """One randomised frame: camera, bodies, background, occluders, labels, camera effects
         (every draw from ``rng``, in this order)."""
         cfg = self.cfg
         R_wc, cam_pos = self._draw_camera(rng)
-        bg = procedural_background(rng, self.K, R_wc, cfg.width, cfg.height)
+        bg = Scenery.draw(rng, cfg.width, cfg.height).compose(self.K, R_wc, float(cam_pos[2]))
         specs = self._draw_specs(rng)
         light = _draw_light(rng)
         placed = [self._place(rng, spec, R_wc, cam_pos) for spec in specs]
@@ -215,18 +309,23 @@ class SceneRenderer(BodyRenderer):
         return Frame(image, self.K.copy(), R_wc, cam_pos, objects, q)
 
     def _draw_camera(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-        """The gimbal's camera-to-world rotation and the camera position (5–60 m up)."""
+        """The gimbal's camera-to-world rotation and the camera position: 1.5–4 m up (an
+        observer on the ground, with probability ``ground_observer_p``) or 5–60 m."""
         cfg = self.cfg
         yaw = rng.uniform(-math.pi, math.pi)
         pitch = math.radians(rng.uniform(*cfg.camera_pitch_deg))
         roll = math.radians(rng.normal(0, cfg.camera_roll_sigma_deg))
-        return gimbal_rotation(yaw, pitch, roll), np.array([0.0, 0.0, rng.uniform(5, 60)])
+        z = rng.uniform(1.5, 4.0) if rng.random() < cfg.ground_observer_p else rng.uniform(5, 60)
+        return gimbal_rotation(yaw, pitch, roll), np.array([0.0, 0.0, z])
 
     def _draw_specs(self, rng: np.random.Generator) -> list[TargetSpec]:
         """The frame's targets (0–max_targets) and, sometimes, one or two distractors."""
         cfg = self.cfg
         n_t = int(rng.choice(cfg.max_targets + 1, p=cfg.targets_p))
         specs = [self.targets[rng.integers(len(self.targets))] for _ in range(n_t)]
+        if self.liveries:
+            specs = [self.liveries[t.name][rng.integers(len(LIVERIES))]
+                     if rng.random() < cfg.livery_p else t for t in specs]
         if self.distractors and rng.random() < cfg.distractor_p:
             specs += [
                 self.distractors[rng.integers(len(self.distractors))]
@@ -329,7 +428,7 @@ class SceneRenderer(BodyRenderer):
             float(K[1, 1] * p_cam[1] / p_cam[2] + K[1, 2]),
         )
         return ObjectLabel(
-            name=spec.name,
+            name=spec.name.partition("/")[0],
             class_id=spec.class_id,
             box=box,
             visible_fraction=frac,
@@ -379,9 +478,15 @@ def _occluder_mask(rng: np.random.Generator, cov: np.ndarray, W: int, H: int) ->
 def _camera_effects(
     rng: np.random.Generator, img: np.ndarray, cfg: SynthConfig
 ) -> tuple[np.ndarray, int]:
-    """Exposure, white balance and gamma jitter, blur, noise; returns (uint8 RGB, JPEG quality)."""
+    """Exposure, white balance and gamma jitter, vignetting, defocus and motion blur, noise;
+    returns (uint8 RGB, JPEG quality)."""
     gain = (rng.uniform(0.75, 1.25) * rng.uniform(0.92, 1.08, 3)).astype(np.float32)
     img = np.clip(img * gain, 0, 1) ** np.float32(rng.uniform(0.8, 1.25))
+    if cfg.vignetting > 0:  # cos⁴-like fall-off toward the corners
+        H, W = img.shape[:2]
+        r2 = (((np.arange(W, dtype=np.float32) - W / 2) / (W / 2))[None, :] ** 2
+              + ((np.arange(H, dtype=np.float32) - H / 2) / (W / 2))[:, None] ** 2) / 1.5625
+        img = img * (1 - np.float32(rng.uniform(0, cfg.vignetting)) * r2)[..., None]
     if rng.random() < 0.5:
         s = rng.uniform(0.3, 1.1)
         img = cv2.GaussianBlur(img, (0, 0), s)

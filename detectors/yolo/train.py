@@ -66,6 +66,7 @@ class TrainConfig:
     model: ModelConfig = dataclasses.field(default_factory=ModelConfig)
     crop: CropConfig = dataclasses.field(default_factory=CropConfig)
     loss: LossConfig = dataclasses.field(default_factory=LossConfig)
+    synth: SynthConfig = dataclasses.field(default_factory=SynthConfig.transfer)
 
     def __post_init__(self) -> None:
         if self.epochs < 1 or self.batch_size < 1 or self.train_frames < 1 or self.val_frames < 1:
@@ -211,16 +212,16 @@ def _load_datasets(
     cfg: TrainConfig, data_dir: Path, progress: bool
 ) -> tuple[DetectionDataset, DetectionDataset]:
     """The training and validation sets, rendered into ``data_dir`` unless already there."""
-    synth = SynthConfig()
+    synth = cfg.synth
     train_ds = ensure_dataset(
-        data_dir / f"train_s{cfg.data_seed_train}_n{cfg.train_frames}",
+        data_dir / f"{synth.folder_tag()}train_s{cfg.data_seed_train}_n{cfg.train_frames}",
         cfg.train_frames,
         cfg.data_seed_train,
         synth,
         progress,
     )
     val_ds = ensure_dataset(
-        data_dir / f"val_s{cfg.data_seed_val}_n{cfg.val_frames}",
+        data_dir / f"{synth.folder_tag()}val_s{cfg.data_seed_val}_n{cfg.val_frames}",
         cfg.val_frames,
         cfg.data_seed_val,
         synth,
@@ -350,9 +351,17 @@ def _write_history(out: Path, history: list[dict]) -> None:
     _plot(history, out / "curves.png")
 
 
-def _export(out: Path, run: _Run, cfg: TrainConfig, seed: int, t_data: float) -> Path:
-    """Write the EMA weights and ``train_summary.json``; returns the weights' path."""
+def _export(out: Path, run: _Run, cfg: TrainConfig, seed: int, t_data: float,
+            init_weights: str | Path | None = None) -> Path:
+    """Write the EMA weights and ``train_summary.json`` (with the SHA-256 of the initial
+    weights of a warm start); returns the weights' path."""
     final = run.history[-1] if run.history else {}
+    init = None
+    if init_weights is not None:
+        import hashlib
+
+        init = {"path": str(init_weights),
+                "sha256": hashlib.sha256(Path(init_weights).read_bytes()).hexdigest()}
     weights = save_weights(
         out / "weights.pt",
         run.ema.ema,
@@ -364,6 +373,7 @@ def _export(out: Path, run: _Run, cfg: TrainConfig, seed: int, t_data: float) ->
             "data_seed_val": cfg.data_seed_val,
             "val_ap50": final.get("val_ap50"),
             "val_ap50_95": final.get("val_ap50_95"),
+            "init_weights": init,
         },
     )
     atomic.write_json(
@@ -375,6 +385,7 @@ def _export(out: Path, run: _Run, cfg: TrainConfig, seed: int, t_data: float) ->
             "data_render_s": t_data,
             "train_wall_s": final.get("wall_s"),
             "final": final,
+            "init_weights": init,
             "weights": str(weights),
         },
     )
@@ -424,7 +435,7 @@ def train(
         return False
 
     run_epochs(run, train_ds, cfg, seed, iters, validate, on_epoch, progress)
-    return _export(out, run, cfg, seed, t_data)
+    return _export(out, run, cfg, seed, t_data, init_weights)
 
 
 def _describe(row: dict) -> str:

@@ -83,6 +83,10 @@ def train_cmd(
     val_frames: Annotated[int | None, typer.Option(
         min=1, help="Validation frames (seed 202; default 300).")] = None,
     data: Data = None,
+    init_weights: Annotated[Path | None, typer.Option(
+        "--init-weights", dir_okay=False,
+        help="Start training on renders from these weights instead of a seeded fresh model "
+             "(a warm start).")] = None,
     finetune: Annotated[Path | None, typer.Option(
         "--finetune", file_okay=False,
         help="Fine-tune the detector on this folder of your own labelled images (needs "
@@ -113,8 +117,8 @@ def train_cmd(
         "airframes, with their types (default 0.25; 0: your frames only).",
         rich_help_panel=_FT)] = None,
     lr: Annotated[float | None, typer.Option(
-        min=1e-7, help="Peak learning rate (default 3e-4, a tenth of from scratch).",
-        rich_help_panel=_FT)] = None,
+        min=1e-7, help="Peak learning rate (default 3e-3 on renders; with --finetune 3e-4, a "
+                       "tenth of it).")] = None,
     batch_size: Annotated[int | None, typer.Option(
         min=1, help="Crops per batch (default 16).", rich_help_panel=_FT)] = None,
     patience: Annotated[int | None, typer.Option(
@@ -129,7 +133,7 @@ def train_cmd(
 
     ft_options = {"--labels": labels, "--format": label_format, "--resize": resize,
                   "--sequences": sequences, "--weights": weights, "--val-fraction": val_fraction,
-                  "--mix": mix, "--lr": lr, "--batch-size": batch_size, "--patience": patience,
+                  "--mix": mix, "--batch-size": batch_size, "--patience": patience,
                   "--threads": threads}
     if finetune is None:
         for option, value in ft_options.items():
@@ -137,13 +141,16 @@ def train_cmd(
                 raise ConfigError(f"{option}: only with --finetune IMAGES_DIR (fine-tuning)")
         from detectors.yolo.train import TrainConfig, train
 
+        check_weights(init_weights, "--init-weights")
         cfg = TrainConfig(train_frames=8000 if train_frames is None else train_frames,
                           val_frames=300 if val_frames is None else val_frames,
-                          **({} if epochs is None else {"epochs": epochs}))
+                          **({} if epochs is None else {"epochs": epochs}),
+                          **({} if lr is None else {"lr": lr}))
         with OutputFolder(out):
-            train(out, cfg, seed=seed, resume=resume, data_dir=data)
+            train(out, cfg, seed=seed, resume=resume, data_dir=data, init_weights=init_weights)
         return
-    for option, value in (("--train-frames", train_frames), ("--val-frames", val_frames)):
+    for option, value in (("--train-frames", train_frames), ("--val-frames", val_frames),
+                          ("--init-weights", init_weights)):
         if value is not None:
             raise ConfigError(f"{option}: not with --finetune (the frames are yours)")
     if labels is None:

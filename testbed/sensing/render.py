@@ -6,8 +6,8 @@
   frame's K shifted to the window and scaled by a supersampling factor), then area-averages it
   back to frame resolution: the pinhole geometry of a full-frame render, anti-aliased, at a
   fraction of the cost. The segmentation mask becomes a coverage (alpha) map.
-- :class:`BackgroundStyle` — a procedural sky/ground drawn once (weather, textures) and composed
-  for each camera attitude, so the horizon is where the pixel rays are level.
+- the background behind the bodies is :class:`testbed.sensing.scenery.Scenery` (sky, clouds,
+  skyline and textured ground laid out in the world and seen through the same camera).
 - :func:`paste_layer` / :func:`paste_alpha` — compositing a rendered window into a frame.
 
 Frames are in the OpenCV camera convention (x right, y down, z forward); world ENU.
@@ -41,11 +41,14 @@ def default_intrinsics(width: int = 640, height: int = 480) -> np.ndarray:
 
 @dataclasses.dataclass(frozen=True)
 class TargetSpec:
-    """One renderable body type. ``class_id`` −1 for distractors (never labelled as a target)."""
+    """One renderable body type. ``class_id`` −1 for distractors (never labelled as a target).
+
+    ``name`` is unique per body: a variant of an airframe or a distractor is ``"base/variant"``
+    (a livery, a bird's wing beat); labels carry the base name."""
 
     name: str
     class_id: int
-    urdf: Path | None  # None: built procedurally (the bird blob)
+    urdf: Path | None  # None: built from primitives (bird, balloon, kite)
     span_m: float  # tip-to-tip size used to size the render window, m
     scales: tuple[float, ...] = (1.0,)
 
@@ -57,140 +60,6 @@ def gimbal_rotation(yaw: float, pitch: float, roll: float = 0.0) -> np.ndarray:
     turned towards image y). Columns: OpenCV camera x (right), y (down), z (forward) in ENU."""
     c, s = math.cos(roll), math.sin(roll)
     return yaw_pitch_rotation(yaw, pitch) @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
-# -- background -------------------------------------------------------------------------------
-def value_noise(rng: np.random.Generator, h: int, w: int, scales: tuple[int, ...]) -> np.ndarray:
-    """Multi-scale value noise in about [0, 1], (h, w) float32."""
-    out = np.zeros((h, w), np.float32)
-    total = 0.0
-    for i, s in enumerate(scales):
-        g = rng.random((max(2, h // s), max(2, w // s))).astype(np.float32)
-        out += cv2.resize(g, (w, h), interpolation=cv2.INTER_CUBIC) * (0.6**i)
-        total += 0.6**i
-    return np.clip(out / total, 0, 1)
-
-
-def procedural_background(
-    rng: np.random.Generator, K: np.ndarray, R_wc: np.ndarray, width: int, height: int
-) -> np.ndarray:
-    """Sky above the true horizon and ground below it, (H, W, 3) float32 RGB in [0, 1].
-
-    The horizon is where the pixel ray is level: n·(R_wc K⁻¹ [u, v, 1]) = 0 with n = up. Drawn at
-    half resolution (cost) and upscaled; sensor noise adds the fine grain later. Equivalent to
-    ``BackgroundStyle.draw(rng, width, height).compose(K, R_wc)``."""
-    return BackgroundStyle.draw(rng, width, height).compose(K, R_wc)
-
-
-def _half_res_K(K: np.ndarray) -> np.ndarray:
-    half = K.astype(float).copy()
-    half[:2] *= 0.5
-    half[:2, 2] = (K[:2, 2] + 0.5) / 2 - 0.5  # OpenCV pixel centres: u_half = (u + 0.5)/2 − 0.5
-    return half
-
-
-@dataclasses.dataclass(frozen=True)
-class BackgroundStyle:
-    """Every random choice of a procedural background, drawn once (weather, colours, textures in
-    image space at half resolution); :meth:`compose` lays them out for a camera pose.
-
-    Drawing is the costly part (multi-scale noise); composing for a new pose is cheap, so a
-    sequence of frames of one scene (the replay) draws one style and composes it per frame."""
-
-    width: int
-    height: int
-    top: np.ndarray
-    hor: np.ndarray
-    sky_gamma: float
-    clouds: np.ndarray | None  # (h, w, 1) cloud alpha, or None for a clear sky
-    cloud_shade: np.ndarray | None  # (h, w, 1)
-    ground_base: np.ndarray
-    ground: np.ndarray  # (h, w, 3) textured ground with patches, before haze
-    haze_k: float
-    haze_a: float
-    ridge: np.ndarray | None  # (w,) tree line / hill heights in px above the horizon, or None
-    dark: np.ndarray | None
-
-    @classmethod
-    def draw(cls, rng: np.random.Generator, width: int, height: int) -> BackgroundStyle:
-        """Draw a style for a ``width`` × ``height`` frame (textures at half resolution)."""
-        w, h = width // 2, height // 2
-        kind = rng.choice(4, p=[0.45, 0.3, 0.15, 0.1])  # clear, overcast, hazy/bright, dusk
-        if kind == 0:
-            top = np.array([0.25, 0.45, 0.85]) * rng.uniform(0.7, 1.1)
-            hor = np.array([0.7, 0.8, 0.95]) * rng.uniform(0.85, 1.05)
-        elif kind == 1:
-            g = rng.uniform(0.45, 0.85)
-            top, hor = np.full(3, g) * rng.uniform(0.95, 1.05, 3), np.full(3, min(1.0, g + 0.08))
-        elif kind == 2:
-            top = np.array([0.75, 0.82, 0.92]) * rng.uniform(0.9, 1.08)
-            hor = np.array([0.95, 0.95, 0.97])
-        else:
-            top = np.array([0.2, 0.25, 0.45]) * rng.uniform(0.7, 1.2)
-            hor = np.array([0.95, 0.6, 0.35]) * rng.uniform(0.8, 1.05)
-        top, hor = top.astype(np.float32), hor.astype(np.float32)
-        sky_gamma = float(rng.uniform(0.5, 1.0))
-        cover = rng.uniform(0, 0.9)
-        clouds = shade = None
-        if cover > 0.1:
-            n = value_noise(rng, h, w, (160, 64, 24, 8))
-            clouds = np.clip((n - (1 - cover) * 0.7 - 0.2) * rng.uniform(2, 6), 0, 1)[..., None]
-            shade = rng.uniform(0.75, 1.0) * (
-                0.85 + 0.15 * value_noise(rng, h, w, (40, 10))[..., None]
-            )
-            shade = np.clip(shade, 0, 1)
-        ground_base = rng.choice(
-            [
-                [0.25, 0.38, 0.18],
-                [0.42, 0.36, 0.25],
-                [0.45, 0.45, 0.45],
-                [0.6, 0.55, 0.4],
-                [0.18, 0.28, 0.15],
-            ]
-        )
-        ground_base = (np.asarray(ground_base) * rng.uniform(0.7, 1.2)).astype(np.float32)
-        tex = value_noise(rng, h, w, (96, 32, 8, 3))[..., None]
-        ground = ground_base * (0.6 + 0.8 * tex)
-        for _ in range(rng.integers(0, 4)):  # fields, roads, roofs: straight-edged patches
-            mask = np.zeros((h, w), np.uint8)
-            pts = rng.uniform([-0.2 * w, -0.2 * h], [1.2 * w, 1.2 * h], (4, 2))
-            cv2.fillConvexPoly(mask, cv2.convexHull(pts.astype(np.int32)), 1)
-            col = rng.uniform(0.1, 0.8, 3).astype(np.float32)
-            ground = np.where(mask[..., None] > 0, 0.5 * ground + 0.5 * col, ground)
-        haze_k, haze_a = float(rng.uniform(2, 6)), float(rng.uniform(0.2, 0.7))
-        ridge = dark = None
-        if rng.random() < 0.4:  # tree line / hills on the horizon
-            ridge = (value_noise(rng, 1, w, (64, 16))[0] * rng.uniform(3, 25)).astype(np.float32)
-            dark = ground_base * rng.uniform(0.3, 0.7)
-        return cls(width, height, top, hor, sky_gamma, clouds, shade, ground_base, ground, haze_k,
-                   haze_a, ridge, dark)
-
-    def compose(self, K: np.ndarray, R_wc: np.ndarray) -> np.ndarray:
-        """The background seen with intrinsics ``K`` and attitude ``R_wc`` (OpenCV camera → ENU):
-        (H, W, 3) float32 RGB in [0, 1]."""
-        small = self._compose_half(_half_res_K(np.asarray(K, float)), R_wc)
-        return cv2.resize(small, (self.width, self.height), interpolation=cv2.INTER_LINEAR)
-
-    def _compose_half(self, K: np.ndarray, R_wc: np.ndarray) -> np.ndarray:
-        width, height = self.width // 2, self.height // 2
-        lin = np.array([0.0, 0.0, 1.0]) @ R_wc @ np.linalg.inv(K)  # (3,): a·u + b·v + c
-        uu = np.arange(width, dtype=np.float32)[None, :]
-        vv = np.arange(height, dtype=np.float32)[:, None]
-        norm = float(np.hypot(lin[0], lin[1])) or 1.0
-        dist = ((lin[0] * uu + lin[1] * vv + lin[2]) / norm * K[0, 0]).astype(np.float32)
-        elev = np.clip(dist / (0.5 * height), -1.5, 1.5)[..., None]
-        t = np.clip(elev, 0, 1) ** np.float32(self.sky_gamma)
-        sky = self.hor * (1 - t) + self.top * t
-        if self.clouds is not None:
-            sky = sky * (1 - self.clouds) + self.cloud_shade * self.clouds
-        haze = np.clip(1 - (-np.clip(elev, -1.5, 0)) * self.haze_k, 0, 1) * self.haze_a
-        ground = self.ground * (1 - haze) + self.hor * haze
-        sky_mask = np.clip(dist + 0.5, 0, 1)[..., None]  # anti-aliased horizon
-        if self.ridge is not None:
-            hill = np.clip(self.ridge[None, :] - dist + 0.5, 0, 1)[..., None] * (
-                dist[..., None] > -2)
-            sky = sky * (1 - hill) + self.dark * hill
-        return np.clip(sky * sky_mask + ground * (1 - sky_mask), 0, 1).astype(np.float32)
 
 
 # -- the renderer -----------------------------------------------------------------------------
@@ -233,41 +102,57 @@ class BodyRenderer:
 
     def _load(self, spec: TargetSpec, scale: float) -> int:
         c = self.client
-        if spec.urdf is None:  # bird: an ellipsoid-ish body with two flat wings, dark brown
-            half = spec.span_m * scale / 2
-            col = [0.22, 0.18, 0.14, 1]
-            shapes = [
-                pb.createVisualShape(
-                    pb.GEOM_SPHERE, radius=0.12 * half * 2, rgbaColor=col, physicsClientId=c
-                ),
-                pb.createVisualShape(
-                    pb.GEOM_BOX,
-                    halfExtents=[0.1 * half * 2, half, 0.01 * half * 2],
-                    rgbaColor=col,
-                    physicsClientId=c,
-                ),
-            ]
-            return pb.createMultiBody(
-                baseMass=0,
-                baseVisualShapeIndex=shapes[0],
-                basePosition=self._PARK,
-                linkMasses=[0],
-                linkCollisionShapeIndices=[-1],
-                linkVisualShapeIndices=[shapes[1]],
-                linkPositions=[[0, 0, 0]],
-                linkOrientations=[[0, 0, 0, 1]],
-                linkInertialFramePositions=[[0, 0, 0]],
-                linkInertialFrameOrientations=[[0, 0, 0, 1]],
-                linkParentIndices=[0],
-                linkJointTypes=[pb.JOINT_FIXED],
-                linkJointAxis=[[0, 0, 1]],
-                physicsClientId=c,
-            )
+        if spec.urdf is None:
+            return self._procedural(spec.name.partition("/")[0], spec.span_m * scale,
+                                    spec.name.partition("/")[2])
         if not spec.urdf.exists():
             raise AssetError(f"render: URDF {spec.urdf} of {spec.name!r} not found")
         return pb.loadURDF(
             str(spec.urdf), self._PARK, globalScaling=scale, useFixedBase=True, physicsClientId=c
         )
+
+    def _procedural(self, kind: str, size: float, pose: str) -> int:
+        """A distractor body built from primitives, ``size`` m across: ``bird`` (a body and
+        two wings, ``pose`` "up"/"down" for a wing beat), ``balloon`` (a sphere on a string)
+        or ``kite`` (a thin diamond with a tail)."""
+        c = self.client
+        half = size / 2
+
+        def vis(geom, colour, **kw):
+            return pb.createVisualShape(geom, rgbaColor=colour, physicsClientId=c, **kw)
+
+        if kind == "balloon":
+            col = [0.9, 0.15, 0.15, 1] if pose != "white" else [0.92, 0.92, 0.92, 1]
+            base = vis(pb.GEOM_SPHERE, col, radius=0.35 * half)
+            parts = [(vis(pb.GEOM_BOX, [0.2, 0.2, 0.2, 1], halfExtents=[0.004, 0.004, 0.3 * half]),
+                      [0, 0, -0.65 * half], [0, 0, 0, 1])]
+        elif kind == "kite":
+            col = [0.95, 0.8, 0.1, 1] if pose != "blue" else [0.15, 0.3, 0.85, 1]
+            base = vis(pb.GEOM_BOX, col, halfExtents=[0.35 * half, 0.35 * half, 0.005 * half],
+                       visualFrameOrientation=pb.getQuaternionFromEuler([0, 0, math.pi / 4]))
+            parts = [(vis(pb.GEOM_BOX, [0.3, 0.3, 0.3, 1], halfExtents=[0.004, 0.3 * half, 0.004]),
+                      [0, -0.7 * half, 0], [0, 0, 0, 1])]
+        else:  # bird: a dark brown body and two wings
+            col = [0.22, 0.18, 0.14, 1]
+            base = vis(pb.GEOM_SPHERE, col, radius=0.24 * half)
+            beat = {"up": 0.6, "down": -0.5}.get(pose, 0.0)  # wing dihedral, rad
+            parts = []
+            for side in (-1, 1):
+                wing = vis(pb.GEOM_BOX, col, halfExtents=[0.2 * half, half / 2, 0.02 * half])
+                y = side * half / 2 * math.cos(beat)
+                z = half / 2 * math.sin(beat)
+                parts.append((wing, [0, y, z], pb.getQuaternionFromEuler([side * beat, 0, 0])))
+        n = len(parts)
+        body = pb.createMultiBody(
+            baseMass=0, baseVisualShapeIndex=base, basePosition=self._PARK,
+            linkMasses=[0] * n, linkCollisionShapeIndices=[-1] * n,
+            linkVisualShapeIndices=[p[0] for p in parts],
+            linkPositions=[p[1] for p in parts], linkOrientations=[p[2] for p in parts],
+            linkInertialFramePositions=[[0, 0, 0]] * n,
+            linkInertialFrameOrientations=[[0, 0, 0, 1]] * n,
+            linkParentIndices=[0] * n, linkJointTypes=[pb.JOINT_FIXED] * n,
+            linkJointAxis=[[0, 0, 1]] * n, physicsClientId=c)
+        return body
 
     def close(self) -> None:
         if self.client is not None and pb.isConnected(self.client):

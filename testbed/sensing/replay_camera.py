@@ -7,7 +7,7 @@ true pose and rendered by TinyRenderer into a window around its projection (the 
 geometry of a full-frame render, anti-aliased, at a fraction of its cost — see ``dpi-testbed bench
 --only render``), composited far to near over a procedural sky/ground in the same camera
 geometry, then sensor noise is added. The background's weather and textures
-(:class:`testbed.sensing.render.BackgroundStyle`) are drawn once per trial (seeded from the trial)
+(:class:`testbed.sensing.scenery.Scenery`) are drawn once per trial (seeded from the trial)
 and composed for each frame's camera attitude, so the horizon moves with the camera and nothing
 flickers; the sensor noise is drawn per frame.
 
@@ -26,7 +26,8 @@ import math
 import numpy as np
 
 from testbed.sensing.camera import CameraPose
-from testbed.sensing.render import BackgroundStyle, BodyRenderer, TargetSpec, paste_layer
+from testbed.sensing.render import BodyRenderer, TargetSpec, paste_layer
+from testbed.sensing.scenery import Scenery
 from testbed.sim.airframe import Airframe
 from testbed.sim.state import VehicleState
 
@@ -80,7 +81,7 @@ class ReplayCamera:
                                      max_supersample=MAX_SUPERSAMPLE, near_clip_m=NEAR_CLIP_M)
         self.radius = {name: 0.5 * float(af.span_m) * 1.15 for name, af in airframes.items()}
         self.body = {name: self.renderer.bodies[(af.name, 1.0)] for name, af in airframes.items()}
-        self.background = BackgroundStyle.draw(np.random.default_rng([seed, 2]), self.width,
+        self.background = Scenery.draw(np.random.default_rng([seed, 2]), self.width,
                                                self.height)
         rng = np.random.default_rng(seed)
         self.light = {  # one light per trial (the sun does not move in 14 s)
@@ -99,7 +100,7 @@ class ReplayCamera:
         """Render the vehicles in ``states`` (name → true state) from ``pose``."""
         W, H = self.width, self.height
         R_wc, cam = pose.rotation, pose.position
-        img = self.background.compose(self.K, R_wc)
+        img = self.background.compose(self.K, R_wc, float(cam[2]))
         order = sorted(states, key=lambda n: -float(np.linalg.norm(states[n].position - cam)))
         layers = []
         for name in order:

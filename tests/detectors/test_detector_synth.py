@@ -123,3 +123,74 @@ def test_dataset_round_trip_and_crops(tmp_path):
         SceneRenderer(
             SynthConfig(), targets=(TargetSpec("x", 0, tmp_path / "no.urdf", 1.0),), distractors=()
         )
+
+
+def test_transfer_frames_draw_liveries_and_label_by_rotor_layout(tmp_path):
+    """The training config's liveries are URDF copies with only the three material colours
+    changed; a liveried or extra airframe is labelled with its base name and the class of its
+    rotor layout (quadrotor 0, hexacopter 1)."""
+    from detectors.synth import LIVERIES, livery_variants
+    from testbed.sim.airframe import load_airframe
+
+    af = load_airframe("m300")
+    spec = TargetSpec("m300", 0, af.urdf_path, float(af.span_m))
+    variants = livery_variants(spec, tmp_path)
+    assert [v.name for v in variants] == [f"m300/{k}" for k in LIVERIES]
+    src = af.urdf_path.read_text().splitlines()
+    for v, (frame, _prop, _motor) in zip(variants, LIVERIES.values(), strict=True):
+        lines = v.urdf.read_text().splitlines()
+        changed = [a for a, b in zip(src, lines, strict=True) if a != b]
+        assert len(changed) == 3 and all("<material name=" in c for c in changed)
+        assert f'<color rgba="{" ".join(f"{c:g}" for c in frame)}"/>' in v.urdf.read_text()
+    cfg = SynthConfig.transfer()
+    names, classes = set(), {}
+    with SceneRenderer(cfg) as r:
+        assert r.liveries and all(len(v) == len(LIVERIES) for v in r.liveries.values())
+        for i in range(40):
+            for o in r.frame(np.random.default_rng([5, i])).objects:
+                if o.class_id >= 0:
+                    names.add(o.name)
+                    classes[o.name] = o.class_id
+    assert names == {"m300", "zf_f1200", "mini_quad"}  # base names, never "m300/white"
+    assert classes == {"m300": 0, "zf_f1200": 1, "mini_quad": 0}
+    with pytest.raises(DatasetError, match="octocopter"):
+        SceneRenderer(SynthConfig(extra_airframes=("octo_test",)))
+    with pytest.raises(DatasetError, match="livery_p"):
+        SynthConfig(livery_p=1.5)
+
+
+def test_distractor_bodies_render_as_background():
+    """Every distractor (fixed wing, birds in three wing poses, balloons, kites) renders with
+    coverage where it projects, and is never a target."""
+    from detectors.synth import default_distractors
+
+    specs = default_distractors()
+    cfg = SynthConfig()
+    pose = CameraPose.look_at([0.0, 0.0, 10.0], [6.0, 0.0, 10.0])
+    with SceneRenderer(cfg, targets=(), distractors=specs) as r:
+        for spec in specs:
+            assert spec.class_id == -1
+            for s in spec.scales:
+                out = r.render_body(r.bodies[(spec.name, s)], 0.5 * spec.span_m * s * 1.15,
+                                    np.array([6.0, 0.0, 10.0]), np.array([0.3, 0.1, 0.2, 0.93]),
+                                    pose.rotation, pose.position, {"lightDirection": [0, 0, 1]})
+                assert out is not None and out[3].sum() > 20, (spec.name, s)
+
+
+def test_a_dataset_is_rerendered_when_its_generator_settings_change(tmp_path):
+    from detectors.dataset import ensure_dataset
+
+    a = ensure_dataset(tmp_path / "ds", 2, 4, SynthConfig(), progress=False)
+    stamp = (tmp_path / "ds" / "labels.json").stat().st_mtime_ns
+    ensure_dataset(tmp_path / "ds", 2, 4, SynthConfig(), progress=False)
+    assert (tmp_path / "ds" / "labels.json").stat().st_mtime_ns == stamp  # reused
+    b = ensure_dataset(tmp_path / "ds", 2, 4, SynthConfig(livery_p=1.0, max_targets=1,
+                                                          targets_p=(0.0, 1.0)), progress=False)
+    assert b.info["config"]["livery_p"] == 1.0 and a.info["config"]["livery_p"] == 0.0
+
+
+def test_frames_of_different_settings_get_different_folders():
+    assert SynthConfig().folder_tag() == ""
+    assert SynthConfig.transfer().folder_tag() == "transfer_"
+    a, b = SynthConfig(livery_p=0.5).folder_tag(), SynthConfig(livery_p=0.6).folder_tag()
+    assert a.startswith("synth") and a.endswith("_") and a != b

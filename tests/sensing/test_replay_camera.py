@@ -9,33 +9,10 @@ import pytest
 
 from testbed.errors import AssetError
 from testbed.sensing.camera import CameraIntrinsics, CameraPose, project_points
-from testbed.sensing.render import BackgroundStyle, BodyRenderer, TargetSpec, gimbal_rotation
+from testbed.sensing.render import BodyRenderer, TargetSpec
 from testbed.sensing.replay_camera import ReplayCamera
 from testbed.sim.airframe import load_airframe
 from testbed.sim.state import VehicleState
-
-
-def test_background_horizon_is_where_rays_are_level():
-    intr = CameraIntrinsics()
-    W, H = intr.width, intr.height
-    blue, green = np.array([0.1, 0.2, 0.9], np.float32), np.array([0.1, 0.7, 0.1], np.float32)
-    style = BackgroundStyle(W, H, top=blue, hor=blue, sky_gamma=1.0, clouds=None,
-                            cloud_shade=None, ground_base=green,
-                            ground=np.broadcast_to(green, (H // 2, W // 2, 3)).copy(),
-                            haze_k=1.0, haze_a=0.0, ridge=None, dark=None)
-    K = intr.K
-    for yaw, pitch_deg, roll_deg in ((0.4, -10.0, 0.0), (2.0, 0.0, 0.0), (-1.0, 12.0, 8.0)):
-        R = gimbal_rotation(yaw, math.radians(pitch_deg), math.radians(roll_deg))
-        img = style.compose(K, R)
-        # oracle: a pixel shows sky iff its ray R·K⁻¹[u, v, 1] points up
-        uu, vv = np.meshgrid(np.arange(W, dtype=float), np.arange(H, dtype=float))
-        rays = np.stack([(uu - K[0, 2]) / K[0, 0], (vv - K[1, 2]) / K[1, 1], np.ones_like(uu)])
-        up = np.einsum("j,jhw->hw", R[2], rays) / np.linalg.norm(rays, axis=0)
-        clear = np.abs(up) > 0.02  # a margin of ≈ 1° (the edge is anti-aliased at half res)
-        is_sky = np.linalg.norm(img - blue, axis=2) < 0.05
-        is_ground = np.linalg.norm(img - green, axis=2) < 0.05
-        assert (is_sky[clear] == (up[clear] > 0)).all()
-        assert (is_ground[clear] == (up[clear] < 0)).all()
 
 
 def test_replay_frame_boxes_the_target_where_it_projects():

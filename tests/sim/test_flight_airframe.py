@@ -15,14 +15,14 @@ from testbed.sim.airframe import available_airframes, load_airframe
 from testbed.sim.vehicle import Vehicle
 from testbed.sim.world import World, WorldConfig
 
-SHIPPED = ("m300", "zf_f1200", "octo_test")
+SHIPPED = ("m300", "zf_f1200", "octo_test", "mini_quad")
 
 
 def test_shipped_airframes_load_with_their_documented_facts():
     assert set(SHIPPED) <= set(available_airframes())
-    m300, zf, octo = (load_airframe(n) for n in SHIPPED)
-    assert (m300.kind, m300.n_rotors, zf.kind, zf.n_rotors, octo.n_rotors) == (
-        "quadrotor", 4, "hexacopter", 6, 8)
+    m300, zf, octo, mini = (load_airframe(n) for n in SHIPPED)
+    assert (m300.kind, m300.n_rotors, zf.kind, zf.n_rotors, octo.n_rotors, mini.n_rotors) == (
+        "quadrotor", 4, "hexacopter", 6, 8, 4)
     # the airframes' published geometry: M300 diagonal wheelbase 0.895 m (arm 0.4475 m);
     # ZF-F1200 arm 0.6 m, arms 60° apart
     assert np.allclose(np.hypot(*m300.rotor_positions[:, :2].T), 0.4475, atol=1e-4)
@@ -32,7 +32,10 @@ def test_shipped_airframes_load_with_their_documented_facts():
     # span = wheelbase + one propeller diameter (21 in, 22 in)
     assert math.isclose(m300.span_m, 0.895 + 21 * 0.0254, abs_tol=1e-3)
     assert math.isclose(zf.span_m, 1.2 + 22 * 0.0254, abs_tol=1e-3)
-    for af in (m300, zf, octo):
+    # the small quad: 350 mm wheelbase, 9.45-inch propellers (Phantom 4-class)
+    assert np.allclose(np.hypot(*mini.rotor_positions[:, :2].T), 0.175, atol=1e-5)
+    assert math.isclose(mini.span_m, 0.35 + 9.45 * 0.0254, abs_tol=1e-2)
+    for af in (m300, zf, octo, mini):
         # every layout is torque-balanced in hover: as many CCW as CW rotors
         assert af.rotor_spin.sum() == 0
         # the documented design rule: hover at 50-60 % of the maximum rotor speed

@@ -17,7 +17,7 @@ from testbed.sim.setpoints import HoldSetpoint, Setpoint
 from testbed.sim.vehicle import Vehicle
 from testbed.sim.world import World
 
-FRAMES = ("m300", "zf_f1200", "octo_test")
+FRAMES = ("m300", "zf_f1200", "octo_test", "mini_quad")
 G = 9.80665
 
 
