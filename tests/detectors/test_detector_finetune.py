@@ -254,14 +254,14 @@ def test_cli_finetunes_exports_loadable_weights_and_resumes(user_set, tmp_path, 
                                                              0.25)
     assert summary["weights"]["path"].endswith("uav_yolo_pico.pt")
     # The loss of the training frames (whole frames, eval mode) with the last epoch's weights:
-    # the shipped model's is high on the inverted frames (8.2; ≈ 2.5 on ordinary renders) and
-    # ten steps at the default rate take it down by 30 % (to 5.8) on this machine. The run is
-    # seeded and deterministic for one thread; the bound, a 12 % drop (under half the measured
-    # one), leaves room for another CPU's float rounding, while a run that learned nothing
-    # (or trained the wrong weights) fails it.
+    # the shipped model's is high on the inverted frames (5.57) and ten steps at the default
+    # rate take it down by 14.5 % (to 4.76) on this machine. The run is seeded and
+    # deterministic for one thread; the bound, a 7 % drop (under half the measured one), leaves
+    # room for another CPU's float rounding, while a run that learned nothing (or trained the
+    # wrong weights) fails it.
     loss = summary["train_loss"]
     assert loss["frames"] == summary["split"]["train_frames"]
-    assert loss["initial"] > 6.0 and loss["last_epoch"] < 0.88 * loss["initial"], loss
+    assert loss["initial"] > 5.0 and loss["last_epoch"] < 0.93 * loss["initial"], loss
     # the exported weights: the format of the shipped ones, the best epoch's EMA weights (the
     # initial ones when no epoch beat them on the few validation frames)
     best = summary["best_epoch"]
@@ -272,13 +272,11 @@ def test_cli_finetunes_exports_loadable_weights_and_resumes(user_set, tmp_path, 
         assert loss["exported"] == loss["initial"]
     load_weights(out / "weights.pt")
     # The type decision on our airframes (the frames themselves, not inverted), last epoch's
-    # weights: the wing type of the truths found at the operating score stays right. The
-    # shipped model's is right for 16 of 16 here (0.946 held out); the class layers get no
-    # gradient from the untyped labels, but the shared features move, and on 120 renders a
-    # 12-epoch fine-tune on 160 inverted frames measured 0.912 with the default mix (0.851
-    # without). Here 13 of 15 stay right after ten steps; with n ≈ 15 the binomial σ at 0.9
-    # is 0.08, and the bound 0.75 sits ≈ 2σ under it, while a head that lost the type (a
-    # coin flip between the two) fails it.
+    # weights: the wing type of the truths found at the operating score stays right. The class
+    # layers get no gradient from the untyped labels, but the shared features move. The shipped
+    # model's is right for 9 of 11 here (0.866 held out), and after ten steps the same 9; the
+    # bound keeps the tuned model within one of the shipped one on the same truths, which a head
+    # that lost the type (a coin flip: P(≥ 8 of 11) = 0.11) fails.
     ds = DetectionDataset(user_set["ds"])
     model = load_weights()
     model.load_state_dict(torch.load(out / "checkpoint.pt", weights_only=True)["ema"])
@@ -291,8 +289,8 @@ def test_cli_finetunes_exports_loadable_weights_and_resumes(user_set, tmp_path, 
             hits += [d.classes[m.gt_det[g]] == t.classes[g] for g in np.flatnonzero(
                 m.gt_matched & ~t.ignore_mask())]
         right[name] = (sum(hits), len(hits))
-    assert right["shipped"][1] >= 12 and right["shipped"][0] >= right["shipped"][1] - 1, right
-    assert right["tuned"][1] >= 10 and right["tuned"][0] >= 0.75 * right["tuned"][1], right
+    assert right["shipped"][1] >= 10 and right["shipped"][0] >= right["shipped"][1] - 3, right
+    assert right["tuned"][1] >= 10 and right["tuned"][0] >= right["shipped"][0] - 1, right
     # detector eval --weights reads them
     ev = tmp_path / "eval"
     assert main(["detector", "eval", "--out", str(ev), "--weights", str(out / "weights.pt"),

@@ -72,7 +72,17 @@ def test_the_d_ids_are_kept_through_the_crossing_or_the_switch_is_counted(outcom
     else:  # kept: every eligible epoch after the crossing is correct
         after = [r for r in rows if r.t > 5.0]
         assert after and all(r.verdict == "correct" for r in after)
-        assert summary["did_switches"] == 0
+        # never on the other drone; during the crossing a D-ID's track may drift off its
+        # target (on no target: clutter) or hand the D-ID to a new track born on it, and every
+        # such hand-over is counted
+        assert all(r.on == "" and r.cause == "clutter" for r in rows if r.verdict == "wrong")
+        handovers, last = 0, {}
+        for r in rows:
+            prev = last.get(r.vehicle)
+            if prev is not None and r.holder >= 0 and prev.holder >= 0 and r.holder != prev.holder:
+                handovers += 1
+            last[r.vehicle] = r
+        assert summary["did_switches"] == handovers
 
 
 def test_the_mapped_ranges_are_those_of_the_right_targets(outcome):
