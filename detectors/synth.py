@@ -46,6 +46,7 @@ import numpy as np
 import pybullet as pb
 
 from detectors.errors import DatasetError
+from detectors.yolo.model import CLASS_NAMES
 from testbed.io.paths import DETECTORS_DIR
 from testbed.sensing.render import (
     BodyRenderer,
@@ -60,7 +61,8 @@ from testbed.sensing.scenery import Scenery, value_noise
 DISTRACTORS_DIR = DETECTORS_DIR / "distractors"
 
 
-CLASS_OF_KIND = {"quadrotor": 0, "hexacopter": 1}  # the type head's classes, by rotor layout
+# the type head's classes, by rotor layout (an airframe's ``kind`` is its class name)
+CLASS_OF_KIND = {name: k for k, name in enumerate(CLASS_NAMES)}
 
 # Liveries a target may be drawn in (frame, propeller disc, motor RGBA): white, grey and black
 # plastic, and an agricultural orange. A spinning propeller reads as a faint disc, so its
@@ -428,7 +430,7 @@ class SceneRenderer(BodyRenderer):
             float(K[1, 1] * p_cam[1] / p_cam[2] + K[1, 2]),
         )
         return ObjectLabel(
-            name=spec.name.partition("/")[0],
+            name=spec.base,
             class_id=spec.class_id,
             box=box,
             visible_fraction=frac,

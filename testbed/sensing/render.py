@@ -52,6 +52,16 @@ class TargetSpec:
     span_m: float  # tip-to-tip size used to size the render window, m
     scales: tuple[float, ...] = (1.0,)
 
+    @property
+    def base(self) -> str:
+        """The airframe or distractor this body is a variant of (the name before "/")."""
+        return self.name.partition("/")[0]
+
+    @property
+    def variant(self) -> str:
+        """The variant ("" for none): a livery, a bird's wing beat, a colour."""
+        return self.name.partition("/")[2]
+
 
 # -- geometry ---------------------------------------------------------------------------------
 def gimbal_rotation(yaw: float, pitch: float, roll: float = 0.0) -> np.ndarray:
@@ -103,8 +113,7 @@ class BodyRenderer:
     def _load(self, spec: TargetSpec, scale: float) -> int:
         c = self.client
         if spec.urdf is None:
-            return self._procedural(spec.name.partition("/")[0], spec.span_m * scale,
-                                    spec.name.partition("/")[2])
+            return self._procedural(spec.base, spec.span_m * scale, spec.variant)
         if not spec.urdf.exists():
             raise AssetError(f"render: URDF {spec.urdf} of {spec.name!r} not found")
         return pb.loadURDF(
