@@ -68,13 +68,16 @@ Correlated and white parts of the range error
 -----------------------------------------------
 Most of the range error does not change from frame to frame: it is the shape factor of the
 target's attitude and view (truth boxes, no box noise, leave it whole) and the focal error. A
-fraction ρ of σ_ln² is that correlated part, measured as the ratio of the squared median errors
-with truth boxes and with detector boxes at 3–20 m on the held-out set (MODEL_CARD.md,
-``dpi-testbed detector eval --frames 800 --seed 909``): box-size (0.078 / 0.086)² = 0.82,
-learned (0.020 / 0.025)² = 0.64 (``RangeModel.correlated_fraction``). :class:`VDFeatures`
-carries ``range_bias_sigma`` = √(ρσ_ln² + σ_f²) (a log scale) beside the total σ_r; a VD P-ID
-made from it lets the DPI mapper register the scale against RSSI
-(:mod:`pipeline.range_scale`) with ``sigma_range_white`` as its white σ.
+fraction ρ of σ_ln² is that correlated part, with a correlation time τ
+(``RangeModel.correlated_fraction``, ``RangeModel.correlation_time``, per estimator), measured on
+rendered flights by :mod:`detectors.range_error_process` (``dpi-testbed detector
+fit-error-process``). Without a measurement ρ defaults to the ratio of the squared median errors
+with truth boxes and with detector boxes at 3–20 m on the held-out set, box-size
+(0.078 / 0.086)² = 0.82, learned (0.020 / 0.025)² = 0.64, and τ to None. :class:`VDFeatures`
+carries ``range_bias_sigma`` = √(ρσ_ln² + σ_f²) (a log scale) and ``range_bias_tau`` = τ beside
+the total σ_r; a VD P-ID made from it lets the DPI mapper register the scale against RSSI
+(:mod:`pipeline.range_scale`) with ``sigma_range_white`` as its white σ, or carry it as a
+Gauss–Markov state of that τ (:class:`pipeline.kalman.CorrelatedRangeError`).
 
 A box touching the frame edge is flagged ``truncated``: its extent is a lower bound, so r̂ is an
 upper bound; its σ_r is raised to at least r̂/2 (the raise is white).
@@ -103,8 +106,8 @@ if TYPE_CHECKING:
 
 RANGE_MODEL_PATH = DETECTORS_DIR / "range_model.json"
 CORRELATED_FRACTION = (0.82, 0.64)
-"""ρ (box-size, learned) measured on the held-out set (module docstring, "Correlated and white
-parts of the range error")."""
+"""ρ (box-size, learned) from the held-out set when no flight measurement is given (module
+docstring, "Correlated and white parts of the range error")."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -171,6 +174,9 @@ class RangeModel:
     source: str = ""
     correlated_fraction: tuple[float, float] = CORRELATED_FRACTION
     """ρ (box-size, learned): the share of σ_ln² that is correlated in time (module docstring)."""
+    correlation_time: tuple[float | None, float | None] = (None, None)
+    """(box-size, learned): the correlation time [s] of that part measured on rendered flights
+    (:mod:`detectors.range_error_process`); None: not measured or longer than the flights."""
     centre_m: tuple[tuple[float, float], ...] = ()
     """Per class, the σ [m] of the box centre's offset from the body origin across the line of
     sight (image x, image y): correlated in time (module docstring, "Bearing"); () for none."""
@@ -204,14 +210,16 @@ class RangeModel:
         try:
             d = json.loads(path.read_text())
             model = cls(
-                tuple(d["c"]),
-                tuple(d["b"]),
-                tuple(d["sigma_ln"]),
-                float(d["centre_px"]),
-                tuple(d["spans_m"]),
-                d.get("source", ""),
-                tuple(d.get("correlated_fraction", CORRELATED_FRACTION)),
-                tuple(tuple(float(v) for v in c) for c in d.get("centre_m", ())),
+                c=tuple(d["c"]),
+                b=tuple(d["b"]),
+                sigma_ln=tuple(d["sigma_ln"]),
+                centre_px=float(d["centre_px"]),
+                spans_m=tuple(d["spans_m"]),
+                source=d.get("source", ""),
+                correlated_fraction=tuple(d.get("correlated_fraction", CORRELATED_FRACTION)),
+                correlation_time=tuple(None if v is None else float(v)
+                                       for v in d.get("correlation_time", (None, None))),
+                centre_m=tuple(tuple(float(v) for v in c) for c in d.get("centre_m", ())),
             )
         except (OSError, KeyError, json.JSONDecodeError, TypeError) as exc:
             raise DatasetError(f"range model {path}: unreadable ({exc})") from None
@@ -372,6 +380,7 @@ class VDFeatures:
     p_multirotor: float = 1.0  # the second stage's P(a multirotor at all); 1 without it
     # the bearing's correlated part (azimuth, elevation) [rad]: gimbal calibration, box offset
     angle_bias_sigma: tuple[float, float] = (0.0, 0.0)
+    range_bias_tau: float | None = None  # the correlation time [s] of range_bias_sigma's part
 
     @property
     def sigma_range_white(self) -> float:
@@ -436,7 +445,8 @@ def vd_features(
         r, _ = range_from_box(box, det.class_id, f, model)
         s_ln = model.sigma_ln[det.class_id]
     sr = r * math.hypot(s_ln, s.focal_rel)
-    rho = model.correlated_fraction[0 if model.head is None else 1]
+    which = 0 if model.head is None else 1
+    rho = model.correlated_fraction[which]
     s_bias = math.hypot(math.sqrt(rho) * s_ln, s.focal_rel)
     H, W = frame.shape[:2]
     truncated = bool(box[0] <= 0.5 or box[1] <= 0.5 or box[2] >= W - 1.5 or box[3] >= H - 1.5)
@@ -472,4 +482,5 @@ def vd_features(
         s_bias,
         p_multi,
         (s_yaw / max(math.cos(el), 1e-3), s_pitch),
+        model.correlation_time[which],
     )

@@ -45,11 +45,13 @@ class VDUpdater:
 
     def update(self, store: TrackStore, t: float, m: Matching, track_of: np.ndarray,
                y: np.ndarray, own_position: np.ndarray, Rw: np.ndarray,
-               error_var: np.ndarray | None = None) -> None:
+               error_var: np.ndarray | None = None, error_tau: np.ndarray | None = None
+               ) -> None:
         """Fuse the matched points (relative ``y`` plus ``own_position``, covariance ``Rw``)
         into their tracks at ``t`` and mark every track with a point (born ones too) as seen.
         With the tracks' VD error states, ``Rw`` is the white part and ``error_var`` (M, m)
-        each point's correlated variances (0: none; the track's Σ_c follows them)."""
+        each point's correlated variances (0: none; the track's Σ_c follows them) and
+        ``error_tau`` their correlation times (the track's follow them too)."""
         old = track_of[m.rows] if m.rows.size else np.zeros(0, np.int64)
         if old.size:
             if store.coloured:  # ∂z/∂c at the predicted relative position (error_jacobian)
@@ -57,7 +59,7 @@ class VDUpdater:
                 has = (ev > 0).any(axis=1)
                 H = store.vd_models(self._h[m.cols], has)
                 if has.any():
-                    store.bank.set_colour_var(old[has], ev[has])
+                    store.bank.set_colour_var(old[has], ev[has], error_tau[m.rows][has])
             else:
                 H = store.vd_model
             store.bank.update(old, np.full(old.size, t), y[m.rows] + own_position, Rw[m.rows],

@@ -347,14 +347,20 @@ class IMMBank:
     def colour_var(self) -> np.ndarray:
         return self.inner.colour_var[::self._m]
 
-    def set_colour_var(self, idx, var) -> None:
-        """The VD error states' stationary variances of rows ``idx`` (every mode), ``var`` as
-        :meth:`KalmanBank.set_colour_var` takes it."""
+    @property
+    def colour_tau(self) -> np.ndarray:
+        return self.inner.colour_tau[::self._m]
+
+    def set_colour_var(self, idx, var, tau=None) -> None:
+        """The VD error states' stationary variances (and with ``tau`` correlation times) of
+        rows ``idx`` (every mode), as :meth:`KalmanBank.set_colour_var` takes them."""
         idx = np.asarray(idx, np.intp)
         var = np.asarray(var, float)
         if var.ndim == 0:
             var = np.full(idx.size, var)
-        self.inner.set_colour_var(self._rows(idx), np.repeat(var, self._m, axis=0))
+        tau = None if tau is None else np.repeat(np.asarray(tau, float).reshape(idx.size, -1),
+                                                 self._m, axis=0)
+        self.inner.set_colour_var(self._rows(idx), np.repeat(var, self._m, axis=0), tau)
 
     @property
     def late(self) -> int:
@@ -387,7 +393,8 @@ class IMMBank:
     def __len__(self) -> int:
         return self.mu.shape[0]
 
-    def add(self, x0, P0, t0, bias_var=None, colour_var=None, colour_cross=None) -> None:
+    def add(self, x0, P0, t0, bias_var=None, colour_var=None, colour_cross=None,
+            colour_tau=None) -> None:
         """Append tracks (as :meth:`KalmanBank.add`); every mode starts at ``x0``, ``P0``,
         the mode probabilities at the chain's stationary ones."""
         m = self._m
@@ -398,7 +405,7 @@ class IMMBank:
 
         self.inner.add(rep(x0), rep(P0), rep(np.atleast_1d(np.asarray(t0, float))),
                        rep(bias_var), np.tile(self._scale, k), rep(colour_var),
-                       rep(colour_cross))
+                       rep(colour_cross), rep(colour_tau))
         self.mu = np.concatenate([self.mu, np.tile(self.modes.stationary(), (k, 1))])
 
     def remove(self, keep: np.ndarray) -> None:
@@ -497,7 +504,8 @@ class IMMBank:
             return _compiled_predict(x0, P0, dt, inner.model, inner.bias, inner.bias_var[rows],
                                      inner.q_scale[rows])
         return predict(x0, P0, dt, inner.model, inner.bias, inner.bias_var[rows],
-                       inner.q_scale[rows], inner.colour, inner.colour_var[rows])
+                       inner.q_scale[rows], inner.colour, inner.colour_var[rows],
+                       inner.colour_tau[rows])
 
     def _compiled(self) -> bool:
         """Whether the CV prediction runs compiled (:func:`_compiled_predict`): no VD error

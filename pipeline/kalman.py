@@ -72,13 +72,15 @@ class CorrelatedRangeError:
     cross angles ``c_a`` (horizontal, along ``e_a = ẑ × u``) and ``c_e`` (along ``e_e = u ×
     e_a``) [rad]. A VD point of relative vector ``y`` (range r, direction u) measures
     ``y·e^{c_r} + r(c_a e_a + c_e e_e) ≈ y + y c_r + r c_a e_a + r c_e e_e``; each state
-    ``c ← a c + q``, ``a = e^{−Δt/τ}``, ``q ~ N(0, (1 − a²) σ²)``, σ per track and component
-    (``KalmanBank.colour_var``). ``tau`` [s] > 0: the range error's correlation time;
-    ``angle_tau`` [s] > 0 or None: the angles'. ``consider_range``: the range error is a
-    Schmidt *consider* state — its variance and cross-covariances are carried through every
-    prediction and update, its estimate never (gain 0, so it stays 0): the filter accounts for
-    the error without trying to tell it from the motion, which a range-only camera cannot do
-    (Schmidt 1966; Simon, *Optimal State Estimation*, 2006, §7.4)."""
+    ``c ← a c + q``, ``a = e^{−Δt/τ}``, ``q ~ N(0, (1 − a²) σ²)``, σ and τ per track and
+    component (``KalmanBank.colour_var``, ``KalmanBank.colour_tau``: what the track's last
+    point declared, else these defaults; τ = ∞ is a random constant). ``tau`` [s] > 0: the
+    range error's default correlation time; ``angle_tau`` [s] > 0 or None: the angles'.
+    ``consider_range``: the range error is a Schmidt *consider* state — its variance and
+    cross-covariances are carried through every prediction and update, its estimate never
+    (gain 0, so it stays 0): the filter accounts for the error without trying to tell it from
+    the motion, which a range-only camera cannot do (Schmidt 1966; Simon, *Optimal State
+    Estimation*, 2006, §7.4)."""
 
     tau: float
     angle_tau: float | None = None
@@ -96,7 +98,7 @@ class CorrelatedRangeError:
 
     @property
     def taus(self) -> np.ndarray:
-        """(size,) the states' correlation times [s]."""
+        """(size,) the states' default correlation times [s]."""
         return np.array([self.tau] if self.angle_tau is None
                         else [self.tau, self.angle_tau, self.angle_tau])
 
@@ -180,15 +182,16 @@ class ConstantVelocity:
 def predict(x: np.ndarray, P: np.ndarray, dt: np.ndarray, model: ConstantVelocity,
             bias: GaussMarkovBias | None = None, bias_var: np.ndarray | None = None,
             q_scale: np.ndarray | None = None, colour: CorrelatedRangeError | None = None,
-            colour_var: np.ndarray | None = None):
+            colour_var: np.ndarray | None = None, colour_tau: np.ndarray | None = None):
     """Predict states ``x`` (N, 6) or, with ``bias``, (N, 9) and covariances ``P`` (N, n, n) by
     ``dt`` (N,) [s] ≥ 0; ``bias_var`` (N, 3) [m²] the bias rows' stationary variances;
     ``q_scale`` (N,) multiplies each row's white-acceleration variance (None: 1). With
     ``colour`` the last states are the VD errors (:class:`CorrelatedRangeError`, stationary
-    variances ``colour_var`` (N,) for one state or (N, m))."""
+    variances ``colour_var`` (N,) for one state or (N, m), correlation times ``colour_tau``
+    (N, m) [s], default ``colour.taus``)."""
     if colour is not None:
         return _predict_coloured(x, P, np.asarray(dt, float), model, bias, bias_var, q_scale,
-                                 colour, colour_var)
+                                 colour, colour_var, colour_tau)
     # CV structure: x_p += dt·x_v (= F x)
     dt = np.asarray(dt, float)
     x = x.copy()
@@ -219,14 +222,16 @@ def predict(x: np.ndarray, P: np.ndarray, dt: np.ndarray, model: ConstantVelocit
     return x, Pn
 
 
-def _predict_coloured(x, P, dt, model, bias, bias_var, q_scale, colour, colour_var):
+def _predict_coloured(x, P, dt, model, bias, bias_var, q_scale, colour, colour_var,
+                      colour_tau=None):
     """:func:`predict` with the VD error states last (m of them): the rest as without them,
     the cross covariance ``F P_xc A`` and ``P_cc ← A P_cc A + (I − A²) Σ_c``,
     ``A = diag(e^{−Δt/τ})``."""
     m = colour.size
     colour_var = np.asarray(colour_var, float).reshape(len(dt), m)
     xb, Pb = predict(x[:, :-m], P[:, :-m, :-m], dt, model, bias, bias_var, q_scale)
-    e = -dt[:, None] / colour.taus[None, :]  # (N, m)
+    taus = colour.taus[None, :] if colour_tau is None else colour_tau
+    e = -dt[:, None] / taus  # (N, m); τ = ∞: a = 1, no process noise
     a = np.exp(e)
     cross = a[:, None, :] * _f_times(P[:, :-m, -m:], dt, bias)
     Pn = np.empty_like(P)
@@ -328,8 +333,9 @@ class KalmanBank:
         self.t = np.zeros(0)
         self.bias_var = np.zeros((0, 3))
         self.q_scale = np.zeros(0)  # per row: factor on the model's white-acceleration variance
-        # per row and VD error state: its stationary variance
+        # per row and VD error state: its stationary variance and correlation time
         self.colour_var = np.zeros((0, 0 if colour is None else colour.size))
+        self.colour_tau = np.zeros_like(self.colour_var)
         self.rejected = 0  # out-of-order measurements dropped (non-strict mode)
         self.late = 0  # late measurements fused out of sequence (within max_lag)
 
@@ -337,14 +343,14 @@ class KalmanBank:
         return self.t.shape[0]
 
     def add(self, x0, P0, t0, bias_var=None, q_scale=None, colour_var=None,
-            colour_cross=None) -> None:
+            colour_cross=None, colour_tau=None) -> None:
         """Append tracks: ``x0`` (M, 6), ``P0`` (M, 6, 6), ``t0`` (M,) [s]. With a bias model
         the bias starts at 0 with covariance diag(``bias_var``) ((M, 3) [m²], default 0),
         uncorrelated with the rest (or give ``x0``/``P0`` of the full size). ``q_scale`` (M,)
         > 0: each row's factor on the model's white-acceleration variance (default 1). With a
         VD error states they start at 0 with variances ``colour_var`` ((M,) for one state or
-        (M, m)) and covariance ``colour_cross`` with the position ((M, 3) or (M, 3, m); default
-        0)."""
+        (M, m)), correlation times ``colour_tau`` ((M, m) [s], default the model's) and
+        covariance ``colour_cross`` with the position ((M, 3) or (M, 3, m); default 0)."""
         x0 = as_float_array("x0", x0, ndim=2)
         n = x0.shape[1]
         if n not in (6, self.dim):
@@ -364,6 +370,11 @@ class KalmanBank:
         mc = self.colour_var.shape[1]
         cv = np.zeros((m, mc)) if colour_var is None else np.broadcast_to(
             as_float_array("colour_var", colour_var).reshape(m, -1), (m, mc))
+        if colour_tau is not None:
+            ct = np.broadcast_to(np.asarray(colour_tau, float).reshape(m, -1), (m, mc))
+        else:
+            ct = np.broadcast_to(np.zeros(0) if self.colour is None else self.colour.taus,
+                                 (m, mc))
         if n < self.dim:
             x0 = np.hstack([x0, np.zeros((m, self.dim - 6))])
             full = np.zeros((m, self.dim, self.dim))
@@ -384,6 +395,7 @@ class KalmanBank:
         self.bias_var = np.concatenate([self.bias_var, bv])
         self.q_scale = np.concatenate([self.q_scale, qs])
         self.colour_var = np.concatenate([self.colour_var, cv])
+        self.colour_tau = np.concatenate([self.colour_tau, ct])
 
     def reset_bias(self, idx, bias_var) -> None:
         """Restart the bias of rows ``idx`` (M,) at 0 with covariance diag(``bias_var``) (M, 3)
@@ -402,17 +414,19 @@ class KalmanBank:
         """``(x, P)`` of every row (the bank's own arrays)."""
         return self.x, self.P
 
-    def set_colour_var(self, idx, var) -> None:
+    def set_colour_var(self, idx, var, tau=None) -> None:
         """The VD error states' stationary variances of rows ``idx`` (M,): ``var`` (M,) for
-        one state or (M, m)."""
+        one state or (M, m); with ``tau`` (M, m) [s] their correlation times too."""
         idx = np.asarray(idx, np.intp)
         self.colour_var[idx] = np.asarray(var, float).reshape(idx.size, -1)
+        if tau is not None:
+            self.colour_tau[idx] = np.asarray(tau, float).reshape(idx.size, -1)
 
     def remove(self, keep: np.ndarray) -> None:
         """Keep only rows where the boolean mask ``keep`` (N,) is true."""
         self.x, self.P, self.t = self.x[keep], self.P[keep], self.t[keep]
         self.bias_var, self.q_scale = self.bias_var[keep], self.q_scale[keep]
-        self.colour_var = self.colour_var[keep]
+        self.colour_var, self.colour_tau = self.colour_var[keep], self.colour_tau[keep]
 
     def add_frame_noise(self, D: np.ndarray) -> None:
         """A random shift of variance ``D`` (3, 3) [m²] of the frame every row is kept in: it
@@ -427,7 +441,7 @@ class KalmanBank:
 
     def _predict(self, i: np.ndarray, dt: np.ndarray):
         return predict(self.x[i], self.P[i], dt, self.model, self.bias, self.bias_var[i],
-                       self.q_scale[i], self.colour, self.colour_var[i])
+                       self.q_scale[i], self.colour, self.colour_var[i], self.colour_tau[i])
 
     def _in_order(self, idx: np.ndarray, t: np.ndarray, lag: float = 0.0):
         """Masks ``(ok, late)``: measurements usable (in order, or late by at most ``lag``) and
@@ -480,8 +494,9 @@ class KalmanBank:
                 Q[:, 6 + k, 6 + k] = -np.expm1(-2.0 * lag / self.bias.tau) * self.bias_var[i, k]
         if self.colour is not None:
             k = np.arange(self.base, self.dim)
-            F[:, k, k] = np.exp(lag[:, None] / self.colour.taus)
-            Q[:, k, k] = -np.expm1(-2.0 * lag[:, None] / self.colour.taus) * self.colour_var[i]
+            taus = self.colour_tau[i]
+            F[:, k, k] = np.exp(lag[:, None] / taus)
+            Q[:, k, k] = -np.expm1(-2.0 * lag[:, None] / taus) * self.colour_var[i]
         HF = H @ F
         return HF, R + HF @ Q @ np.swapaxes(HF, 1, 2)
 

@@ -137,16 +137,16 @@ class DPIMapper:
         c = self.config
         t, vd_pids, beacons = validate_step(t, observer, vd_pids, beacons, self.t,
                                             c.vd_time_tolerance)
-        carried = self.store.bank.colour.size if self.store.coloured else 0
-        vd, R, R_white, error_var = convert_vd(vd_pids, t, c.mucm_variant, self.registration,
-                                               carried, c.vd_error_tau is not None)
+        carried = self.store.bank.colour if self.store.coloured else None
+        vd, R, R_white, error_var, error_tau = convert_vd(
+            vd_pids, t, c.mucm_variant, self.registration, carried, c.vd_error_tau is not None)
         # every check is above: from here on the step changes state
         Rw = self._observe_self(t, observer, R)
         Rw_white = None if R_white is None else R_white + self._own_white
         y, o = vd.position, observer.position
         m, track_of = self.vd_updater.associate(self.store, t, y, R, o, self._own_white)
         self._initiate(t, observer, vd, Rw if Rw_white is None else Rw_white, track_of,
-                       error_var)
+                       error_var, error_tau)
         fresh = self._receive_beacons(t, beacons)
         if self.bim.due(len(vd), len(self.ad_table), bool(fresh)):
             bim_vd = self.bim.vd_view(self.store, t, observer, vd, Rw, m, track_of,
@@ -158,7 +158,7 @@ class DPIMapper:
                                           y + o, R, track_of, fresh)
         self.beacon_fuser.fuse(self.store, fresh)
         self.vd_updater.update(self.store, t, m, track_of, y, o,
-                               Rw if Rw_white is None else Rw_white, error_var)
+                               Rw if Rw_white is None else Rw_white, error_var, error_tau)
         if self.registration is not None and fresh:
             self._register(t, vd_pids, track_of, fresh)
         self.store.coast_to(t)
@@ -178,26 +178,28 @@ class DPIMapper:
         return R + self._own_white if self._own_white.any() else R
 
     def _initiate(self, t: float, observer: ObserverState, vd: VDBatch, Rw: np.ndarray,
-                  track_of: np.ndarray, error_var: np.ndarray | None = None) -> None:
+                  track_of: np.ndarray, error_var: np.ndarray | None = None,
+                  error_tau: np.ndarray | None = None) -> None:
         """Start a track for every VD point left over by association (``track_of`` −1). With
         VD error states (``Rw`` then white, ``error_var`` (M, m) the points' correlated
-        variances Σ_c, G the point's :func:`~pipeline.kalman.error_jacobian`): the point
+        variances Σ_c and ``error_tau`` their correlation times, G the point's
+        :func:`~pipeline.kalman.error_jacobian`): the point
         ``z = p + G c`` gives ``P_pp = R + G Σ_c Gᵀ``, ``P_pc = −G Σ_c`` (p = z − G c) and
         ``P_cc = Σ_c``."""
         new = np.flatnonzero(track_of < 0)
         if not new.size:
             return
         rel_v = np.where(np.isnan(vd.velocity[new]), 0.0, vd.velocity[new])
-        R0, cv, cross = Rw[new], None, None
+        R0, cv, ct, cross = Rw[new], None, None, None
         if error_var is not None:
-            cv = error_var[new]
+            cv, ct = error_var[new], error_tau[new]
             G = error_jacobian(vd.position[new], cv.shape[1])
             GS = G * cv[:, None, :]
             R0 = R0 + GS @ np.swapaxes(G, 1, 2)
             cross = -GS
         x0, P0 = self.initiator.initial(vd.position[new] + observer.position, R0,
                                         rel_v + observer.velocity)
-        track_of[new] = self.store.birth(x0, P0, t, cv, cross)
+        track_of[new] = self.store.birth(x0, P0, t, cv, cross, ct)
         self.counters["births"] += int(new.size)
 
     def _receive_beacons(self, t: float, beacons: list[ADPID]) -> list[ADPID]:

@@ -63,7 +63,8 @@ class MapperConfig:
     error folded into R; None (default): folded into R as white. ``vd_error_consider`` (with
     ``vd_error_tau``): the range error's state is a Schmidt consider state
     (:class:`~pipeline.kalman.CorrelatedRangeError` ``consider_range``): carried in the
-    covariance, never estimated.
+    covariance, never estimated. A point's declared ``polar.range_bias_tau`` overrides
+    ``vd_error_tau`` for its track (``math.inf``: a constant).
     ``beacon_hz`` [Hz]: the beacon rate the range-scale registration counts on to decide whether
     RSSI can inform a VD source's scale (1 Hz, the lowest rate of the testbed's beacons).
 
@@ -167,11 +168,12 @@ _TEXT_FIELDS = {f.name: f for f in dataclasses.fields(MapperConfig)
                 if f.name not in ("imm", "gnss_bias_sigma", "gnss_white_sigma")}
 
 
-def mapper_config_from_text(items) -> MapperConfig:
+def mapper_config_from_text(items, base: MapperConfig | None = None) -> MapperConfig:
     """A :class:`MapperConfig` with ``KEY=VALUE`` overrides (e.g. ``vd_angle_error_tau=10``,
     ``vd_error_consider=true``, ``range_scale_tau=none``): a value is ``none``, ``true`` /
     ``false`` for a bool field, a number, or text for a text field. A bad key or value raises
-    :class:`InputError` naming it; the config's own checks follow."""
+    :class:`InputError` naming it; the config's own checks follow. The overrides apply to
+    ``base`` (default: :class:`MapperConfig`'s defaults)."""
     kw = {}
     for item in items:
         key, sep, text = str(item).partition("=")
@@ -194,11 +196,12 @@ def mapper_config_from_text(items) -> MapperConfig:
                 kw[key] = float(text)
             except ValueError:
                 raise InputError(f"mapper option {key}: a number or none, got {text!r}") from None
-    return MapperConfig(**kw)
+    return MapperConfig(**kw) if base is None else dataclasses.replace(base, **kw)
 
 
-def mapper_overrides(config: MapperConfig) -> dict:
-    """The text-settable fields of ``config`` that differ from the defaults."""
-    base = MapperConfig()
+def mapper_overrides(config: MapperConfig, base: MapperConfig | None = None) -> dict:
+    """The text-settable fields of ``config`` that differ from ``base`` (default: the
+    defaults)."""
+    base = base or MapperConfig()
     return {k: getattr(config, k) for k in _TEXT_FIELDS
             if getattr(config, k) != getattr(base, k)}

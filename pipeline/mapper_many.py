@@ -214,7 +214,7 @@ def _checked_inputs(mappers, inputs) -> list[tuple]:
     else:
         conv = []
         for m, (t, pids, _) in zip(mappers, checked, strict=True):
-            vd, R, _, error_var = convert_vd(pids, t, variant, m.registration)
+            vd, R, _, error_var, _ = convert_vd(pids, t, variant, m.registration)
             conv.append((vd, R, error_var))
     return [(t, inp[1], pids, beacons, vd, R, ev)
             for (t, pids, beacons), inp, (vd, R, ev) in zip(checked, inputs, conv, strict=True)]

@@ -17,7 +17,7 @@ import numpy as np
 from .imm import IMMBank
 from .kalman import KalmanBank
 
-_INNER_ROWS = ("x", "P", "t", "bias_var", "q_scale", "colour_var")
+_INNER_ROWS = ("x", "P", "t", "bias_var", "q_scale", "colour_var", "colour_tau")
 
 
 def mergeable(banks: Sequence[object]) -> bool:

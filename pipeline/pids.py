@@ -91,7 +91,12 @@ class PolarMeasurement:
     ``angle_bias_sigma`` (optional, (σ_θ, σ_φ) [rad]): the same for the bearing — azimuth and
     elevation errors with a part correlated in time (a camera's mounting and attitude
     calibration, constant over a flight); ``sigma_theta``/``sigma_phi`` are then only the white
-    parts, and :attr:`total_sigma_theta`/:attr:`total_sigma_phi` fold the two together."""
+    parts, and :attr:`total_sigma_theta`/:attr:`total_sigma_phi` fold the two together.
+
+    ``range_bias_tau`` (optional) [s]: the correlation time the sensor measured for the
+    ``range_bias_sigma`` part, for a filter that carries it as a first-order Gauss–Markov state
+    (:class:`pipeline.kalman.CorrelatedRangeError`; ``math.inf``: constant over a track; None:
+    the filter's own assumption)."""
 
     r: float
     theta: float
@@ -101,6 +106,7 @@ class PolarMeasurement:
     sigma_phi: float
     range_bias_sigma: float | None = None
     angle_bias_sigma: tuple[float, float] | None = None
+    range_bias_tau: float | None = None
 
     def __post_init__(self):
         v = np.array([self.r, self.theta, self.phi, self.sigma_r, self.sigma_theta,
@@ -113,6 +119,11 @@ class PolarMeasurement:
         if b is not None and not (np.isfinite(b) and b >= 0):
             raise InputError(f"polar measurement: range_bias_sigma must be a finite std >= 0 "
                              f"or None, got {b!r}")
+        tau = self.range_bias_tau
+        if tau is not None and not (isinstance(tau, (int, float)) and tau > 0
+                                    and not np.isnan(tau)):
+            raise InputError(f"polar measurement: range_bias_tau must be a time > 0 [s] (inf: "
+                             f"constant) or None, got {tau!r}")
         a = self.angle_bias_sigma
         if a is not None and not (np.shape(a) == (2,) and np.isfinite(a).all()
                                   and min(a) >= 0):

@@ -11,6 +11,7 @@ import numpy as np
 from ._checks import check_covariance
 from .errors import InputError, OutOfOrderError
 from .features import VDBatch
+from .kalman import CorrelatedRangeError
 from .mucm import convert
 from .pids import ADPID, VDPID, ObserverState, PolarMeasurement
 from .range_scale import RangeScaleRegistration
@@ -46,26 +47,26 @@ def validate_step(t, observer, vd_pids, beacons, t_prev: float | None,
 
 
 def convert_vd(vd_pids: Sequence[VDPID], t: float, variant: str,
-               registration: RangeScaleRegistration | None, carried: int = 0,
-               range_carried: bool = True
-               ) -> tuple[VDBatch, np.ndarray, np.ndarray | None, np.ndarray | None]:
-    """``(vd, R, R_white, error_var)``: :func:`vd_batch` of ``vd_pids`` after dividing biased
-    ranges by their source's registered scale (``registration``, read only), refusing a point or
-    covariance that is not finite or not positive definite (:class:`InputError`). With
-    ``carried`` VD error states on the tracks (1: the log range; 3: and the two cross angles,
-    :class:`~pipeline.kalman.CorrelatedRangeError`), also each point's covariance without
-    those correlated errors and their variances (M, carried) (``range_bias_sigma²``, then the
-    cross angles' ``(σ_θ cos φ)²`` and ``σ_φ²`` of ``angle_bias_sigma``; 0 for none); else
-    both None. ``range_carried=False`` (three states only): the range's correlated error stays
-    folded into R and its state's variance is 0."""
+               registration: RangeScaleRegistration | None,
+               carried: CorrelatedRangeError | None = None, range_carried: bool = True):
+    """``(vd, R, R_white, error_var, error_tau)``: :func:`vd_batch` of ``vd_pids`` after
+    dividing biased ranges by their source's registered scale (``registration``, read only),
+    refusing a point or covariance that is not finite or not positive definite
+    (:class:`InputError`). With VD error states on the tracks (``carried``, their layout), also
+    each point's covariance without the correlated errors the states carry, and per point and
+    state (M, size) the variance and correlation time the point declares
+    (:func:`correlated_variances`); else those three are None. ``range_carried=False``: the
+    ``range_bias_sigma`` part stays folded into R and its state's variance is 0."""
     if registration is not None:
         vd_pids = registration.correct(vd_pids, t)
     vd, R = vd_batch(vd_pids, variant)
-    R_white = error_var = None
-    if carried:
+    R_white = error_var = error_tau = None
+    if carried is not None:
         R_white = vd_batch(vd_pids, variant, carried, range_carried)[1]
-        error_var = np.array([correlated_variances(p.polar, carried, range_carried)
-                              for p in vd_pids]).reshape(len(vd_pids), carried)
+        m = carried.size
+        declared = [correlated_variances(p.polar, carried, range_carried) for p in vd_pids]
+        error_var = np.array([v for v, _ in declared]).reshape(len(vd_pids), m)
+        error_tau = np.array([tau for _, tau in declared]).reshape(len(vd_pids), m)
     if not (np.isfinite(vd.position).all() and np.isfinite(R).all()):
         raise InputError("vd_pids: a measurement converts to a non-finite point or "
                          "covariance (magnitudes beyond float range)")
@@ -73,40 +74,45 @@ def convert_vd(vd_pids: Sequence[VDPID], t: float, variant: str,
         check_covariance("vd_pids (converted position covariance)", R, 3)
         if R_white is not None:
             check_covariance("vd_pids (converted white covariance)", R_white, 3)
-    return vd, R, R_white, error_var
+    return vd, R, R_white, error_var, error_tau
 
 
-def correlated_variances(pm: PolarMeasurement | None, carried: int,
-                         range_carried: bool = True) -> list[float]:
-    """The variances of the ``carried`` VD error states a polar measurement declares (0 for
-    what it does not declare or what is not carried): the log range's, then the two cross
-    angles'."""
+def correlated_variances(pm: PolarMeasurement | None, carried: CorrelatedRangeError,
+                         range_carried: bool = True) -> tuple[list[float], list[float]]:
+    """``(variances, taus)`` of the VD error states of layout ``carried`` for one polar
+    measurement: the ``range_bias_sigma`` part's (variance 0 when not declared or not
+    ``range_carried``; τ its ``range_bias_tau`` if declared), then the two cross angles'
+    ``(σ_θ cos φ)²`` and ``σ_φ²`` of ``angle_bias_sigma``; the other τ the layout's."""
+    taus = [float(x) for x in carried.taus]
     if pm is None:
-        return [0.0] * carried
+        return [0.0] * carried.size, taus
     out = [0.0 if pm.range_bias_sigma is None or not range_carried
            else pm.range_bias_sigma**2]
-    if carried == 3:
+    if pm.range_bias_tau is not None:
+        taus[0] = float(pm.range_bias_tau)
+    if carried.angle_tau is not None:
         a = pm.angle_bias_sigma or (0.0, 0.0)
         out += [(a[0] * math.cos(pm.phi))**2, a[1]**2]
-    return out
+    return out, taus
 
 
-def vd_batch(pids: Sequence[VDPID], variant: str = "mucm", carried: int = 0,
-             range_carried: bool = True):
+def vd_batch(pids: Sequence[VDPID], variant: str = "mucm",
+             carried: CorrelatedRangeError | None = None, range_carried: bool = True):
     """VD records → (:class:`VDBatch`, R (K, 3, 3)), positions relative [m]. A polar
     measurement's correlated errors (``range_bias_sigma``, ``angle_bias_sigma``) enter R as
     white (:attr:`~pipeline.pids.PolarMeasurement.total_sigma_r` and the total angles), except
-    those the tracks carry as states (``carried``: 1 the range's, 3 the angles' too; the
-    range's only with ``range_carried``)."""
+    those the tracks carry as states (``carried``, their layout; the range's only with
+    ``range_carried``)."""
     k = len(pids)
     pos = np.empty((k, 3))
     R = np.empty((k, 3, 3))
     polar = [i for i, p in enumerate(pids) if p.polar is not None]
+    angles = carried is not None and carried.angle_tau is not None
     if polar:
         pm = np.array([[q.r, q.theta, q.phi,
-                        q.sigma_r if carried and range_carried else q.total_sigma_r,
-                        q.sigma_theta if carried == 3 else q.total_sigma_theta,
-                        q.sigma_phi if carried == 3 else q.total_sigma_phi]
+                        q.sigma_r if carried is not None and range_carried else q.total_sigma_r,
+                        q.sigma_theta if angles else q.total_sigma_theta,
+                        q.sigma_phi if angles else q.total_sigma_phi]
                        for q in (pids[i].polar for i in polar)])
         pos[polar], R[polar] = convert(*pm.T, variant=variant)
     for i, p in enumerate(pids):
@@ -152,4 +158,3 @@ def convert_vd_many(pid_lists: Sequence[Sequence[VDPID]], variant: str
         out.append((part, R[a:e]))
         a = e
     return out
-

@@ -115,15 +115,15 @@ class TrackStore:
         return H
 
     def birth(self, x0: np.ndarray, P0: np.ndarray, t: float, colour_var=None,
-              colour_cross=None) -> np.ndarray:
+              colour_cross=None, colour_tau=None) -> np.ndarray:
         """Start one track per row of ``x0`` (M, 6), ``P0`` (M, 6, 6) at ``t`` [s], each with a
         new P-ID, no D-ID and one VD hit (with VD error states: their variances ``colour_var``
-        (M, m) and covariance with the position ``colour_cross`` (M, 3, m)); returns their
-        rows."""
+        (M, m), correlation times ``colour_tau`` (M, m) and covariance with the position
+        ``colour_cross`` (M, 3, m)); returns their rows."""
         k, n = x0.shape[0], len(self.bank)
         if self.coloured:
             self.bank.add(x0, P0, np.full(k, t), colour_var=colour_var,
-                          colour_cross=colour_cross)
+                          colour_cross=colour_cross, colour_tau=colour_tau)
         else:
             self.bank.add(x0, P0, np.full(k, t))
         ids = np.arange(self.next_id, self.next_id + k)

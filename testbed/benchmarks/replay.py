@@ -30,8 +30,9 @@ def one_trial(ctx: BenchContext) -> list[BenchRow]:
     fit = calibrate_rssi(settings.sensors, ctx.seed)
     detector, range_model = UavDetector.load(), RangeModel.load()
     trial = paper_trial(0, ctx.seed)
-    # the same trial with one CV model per track (the baseline of the IMM tracks), then default
-    base = run_trial(trial, dataclasses.replace(settings, mapper=MapperConfig(imm=None)), fit,
+    # the same trial with the mapper's plain defaults (IMM tracks, no VD range-error state:
+    # the replay's mapper before it carried one), then the replay's default
+    base = run_trial(trial, dataclasses.replace(settings, mapper=MapperConfig()), fit,
                      detector, range_model)
     out = run_trial(trial, settings, fit, detector, range_model)
     frames = round(out.sim_s * settings.camera_hz) + 1
@@ -40,11 +41,12 @@ def one_trial(ctx: BenchContext) -> list[BenchRow]:
                      extra={"camera_hz": settings.camera_hz, "frames": frames})]
     rows.append(BenchRow("replay", "trial_wall_s", out.wall_s, "s", baseline=base.wall_s,
                          ratio=out.wall_s / base.wall_s,
-                         note="IMM tracks; baseline: the same trial with one CV model per track"))
+                         note="the replay's mapper (VD range-error state); baseline: the same "
+                              "trial with MapperConfig() (no error state)"))
     rows.append(BenchRow("replay", "stage_pipeline_s", out.stage_s["pipeline"], "s",
                          baseline=base.stage_s["pipeline"],
                          ratio=out.stage_s["pipeline"] / base.stage_s["pipeline"],
-                         note="VD features + the mappers; baseline: one CV model per track"))
+                         note="VD features + the mappers; baseline: MapperConfig()"))
     for stage in STAGES:
         rows.append(BenchRow("replay", f"stage_{stage}_ms_per_frame",
                              1000 * out.stage_s[stage] / frames, "ms/frame"))

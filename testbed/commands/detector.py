@@ -8,6 +8,10 @@
   → ``weights.pt``, ``training_history.csv``, ``training_curves.png``,
   ``finetune_summary.json``, ``checkpoint.pt``.
 - ``fit-range --out DIR [--weights]``: validation-split detector boxes → ``range_model.json``.
+- ``fit-error-process --replay RUN --out DIR [--range-model]``: the camera's range error
+  process over time on a replay run's flights (:mod:`testbed.experiments.replay_error_process`)
+  → ``range_model.json`` with the measured correlated fraction and correlation time,
+  ``range_error_process.png``.
 - ``train-range --out DIR [--weights] [--data] [--seed] [--epochs]``: the learned range head
   (:mod:`detectors.range_train`) → ``range_head.pt``, ``range_history.csv``,
   ``range_train_summary.json``.
@@ -190,6 +194,37 @@ def fit_range(
     with OutputFolder(out):
         model, _ = fit_range_on_split(out, weights, frames)
         typer.echo(f"c={model.c} b={model.b} sigma_ln={model.sigma_ln}")
+
+
+@detector_app.command("fit-error-process")
+def fit_error_process_cmd(
+    replay: Annotated[Path, typer.Option(
+        help="A replay run's folder (its errors.csv and summary.json); use a seed the results "
+             "are not quoted on.", file_okay=False, exists=True)],
+    out: Annotated[Path, out_option("Folder for range_model.json and the plot.")],
+    range_model: Annotated[Path | None, typer.Option(
+        help="Range model to update (default: the shipped one).")] = None,
+) -> None:
+    """Measure how the camera's range error evolves over a flight (correlated share, time)."""
+    from detectors.vd_features import RangeModel
+    from testbed.experiments.replay_error_process import (
+        ESTIMATOR_NAMES,
+        fit_replay_error_process,
+        plot_error_process,
+    )
+
+    check_range_model(range_model)
+    base = RangeModel.load(head=None) if range_model is None else RangeModel.load(
+        range_model, head=None)
+    model, fits, data = fit_replay_error_process(replay, base)
+    with OutputFolder(out):
+        model.save(out / "range_model.json")
+        plot_error_process(fits, data, out / "range_error_process.png")
+    for i, p in sorted(fits.items()):
+        tau = "not resolved" if p.correlation_time is None else f"{p.correlation_time:.3f} s"
+        typer.echo(f"{ESTIMATOR_NAMES[i]}: rho {p.correlated_fraction:.3f} (slow tau "
+                   f"{p.slow_tau:.3g} s), correlation time {tau}; fast {p.fast:.3g} "
+                   f"(tau {p.fast_tau:.3g} s), white {p.white:.3g}; {p.samples} frames")
 
 
 @detector_app.command("train-range")

@@ -113,9 +113,10 @@ def _mapper_config(items: list[str]):
     items; a bad one is a one-line usage error naming it."""
     from pipeline.errors import InputError
     from pipeline.mapper_config import mapper_config_from_text
+    from testbed.experiments.replay_trial import replay_mapper_config
 
     try:
-        return mapper_config_from_text(items)
+        return mapper_config_from_text(items, replay_mapper_config())
     except InputError as e:
         raise typer.BadParameter(str(e), param_hint="--mapper") from None
 

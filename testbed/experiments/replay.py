@@ -52,7 +52,13 @@ from testbed.experiments.replay_consistency import (
     write_consistency_csv,
 )
 from testbed.experiments.replay_fidelity import fidelity_summary, fidelity_warnings, plot_fidelity
-from testbed.experiments.replay_trial import METHODS, STAGES, TrialOutcome, TrialSettings
+from testbed.experiments.replay_trial import (
+    METHODS,
+    STAGES,
+    TrialOutcome,
+    TrialSettings,
+    replay_mapper_config,
+)
 from testbed.io import atomic
 from testbed.sensing.rssi_ranging import RssiFit, fit_log_distance, simulate_calibration
 from testbed.sensing.suite import SensorsConfig
@@ -103,7 +109,7 @@ class ReplayConfig:
     weights: str | None = None  # detector weights (default: the shipped assets/detectors file)
     range_model: str | None = None  # range-from-box constants (default: the shipped file)
     recorded: RecordedOptions = dataclasses.field(default_factory=RecordedOptions)  # trajectory
-    mapper: MapperConfig = dataclasses.field(default_factory=MapperConfig)  # of every mapper
+    mapper: MapperConfig = dataclasses.field(default_factory=replay_mapper_config)  # every mapper
 
     def __post_init__(self) -> None:
         check_run_options(self)
@@ -235,7 +241,7 @@ def summarise(outcomes: list[TrialOutcome], cfg: ReplayConfig, wall_s: float) ->
         "workers": cfg.workers,
         "stage_cpu_s": stages,
         "faults": None if cfg.faults is None else dataclasses.asdict(cfg.faults),
-        "mapper_options": mapper_overrides(cfg.mapper),
+        "mapper_options": mapper_overrides(cfg.mapper, replay_mapper_config()),
         "calibration_errors": {o.index: dataclasses.asdict(o.calibration) for o in outcomes},
         "counters": {o.index: o.counters for o in outcomes},
     }

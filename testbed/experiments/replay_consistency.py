@@ -8,7 +8,11 @@ target's D-ID gives
 - position NEES ``ε_p = (p̂ − p)ᵀ P_pp⁻¹ (p̂ − p)`` (3 dof) and state NEES over position and
   velocity (6 dof) against the target's true state. The track lives in the frame of the observer's
   RTK fix, whose bias (≈ 1 cm) is far below the track's position σ, so the truth is taken as is;
-- the NIS of the epoch's VD point against the track's prediction (3 dof).
+- the NIS of the epoch's VD point against the track's prediction (3 dof);
+- the position NEES split by the line of sight from the observer to the target: its marginal
+  along the line (1 dof: range) and across it (2 dof: bearing). A missed range error shows in the
+  first, a missed bearing error in the second (the two need not add up to the whole: the
+  marginals leave out their cross-covariance).
 
 For a consistent filter ε ~ χ²_n. Pooled over N samples the mean ``ε̄`` has ``N ε̄ ~ χ²_{Nn}``
 *if the samples were independent*; successive 30 Hz epochs are not, so the summary gives beside
@@ -31,10 +35,23 @@ from testbed.experiments.replay_epoch import Epoch
 from testbed.experiments.replay_estimators import best_track
 from testbed.io import atomic
 
-#: (trial, t, mapper, nees_position, nees_state, nis)
-ConsistencyRow = tuple[int, float, str, float, float, float]
-COLUMNS = ["trial", "t", "mapper", "nees_position", "nees_state", "nis"]
-MEASURES = {"nees_position": 3, "nees_state": 6, "nis": 3}  # column → degrees of freedom
+#: (trial, t, mapper, nees_position, nees_state, nis, nees_along, nees_across)
+ConsistencyRow = tuple[int, float, str, float, float, float, float, float]
+COLUMNS = ["trial", "t", "mapper", "nees_position", "nees_state", "nis", "nees_along",
+           "nees_across"]
+#: column → degrees of freedom
+MEASURES = {"nees_position": 3, "nees_state": 6, "nis": 3, "nees_along": 1, "nees_across": 2}
+
+
+def line_of_sight_nees(d: np.ndarray, P: np.ndarray, los: np.ndarray) -> tuple[float, float]:
+    """``(along, across)``: the NEES of position error ``d`` (3,) under covariance ``P`` (3, 3)
+    marginalised along the unit line of sight ``los`` (1 dof) and across it (2 dof)."""
+    ea = np.cross([0.0, 0.0, 1.0], los)
+    ea = ea / np.linalg.norm(ea) if np.linalg.norm(ea) > 1e-9 else np.array([1.0, 0.0, 0.0])
+    B = np.stack([los, ea, np.cross(los, ea)])
+    dl, Pl = B @ d, B @ P @ B.T
+    return (float(dl[0] ** 2 / Pl[0, 0]),
+            float(dl[1:] @ np.linalg.solve(Pl[1:, 1:], dl[1:])))
 
 
 class ConsistencyStage:
@@ -46,14 +63,19 @@ class ConsistencyStage:
 
     def __call__(self, epoch: Epoch) -> None:
         truth = epoch.states[epoch.target]
+        los = None if epoch.own is None else truth.position - epoch.own
+        if los is not None and np.linalg.norm(los) > 0:
+            los = los / np.linalg.norm(los)
         for name in self.mappers:
             tr = best_track(epoch.tracks.get(name, ()), self.d_id)
             if tr is None:
                 continue
             d = np.r_[tr.position - truth.position, tr.velocity - truth.velocity]
+            split = ((math.nan, math.nan) if los is None
+                     else line_of_sight_nees(d[:3], tr.P[:3, :3], los))
             self.rows.append((self.trial, round(epoch.t, 6), name,
                               float(d[:3] @ np.linalg.solve(tr.P[:3, :3], d[:3])),
-                              float(d @ np.linalg.solve(tr.P, d)), float(tr.nis)))
+                              float(d @ np.linalg.solve(tr.P, d)), float(tr.nis), *split))
 
 
 def _interval(n_samples: float, dof: int) -> list[float]:
@@ -137,7 +159,8 @@ def plot_consistency(rows: Sequence[ConsistencyRow], summary: Mapping[str, dict]
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, len(MEASURES), figsize=(13, 4), dpi=110, sharex=True)
+    fig, axes = plt.subplots(1, len(MEASURES), figsize=(4.3 * len(MEASURES), 4), dpi=110,
+                             sharex=True)
     for ax, (k, (measure, dof)) in zip(axes, enumerate(MEASURES.items()), strict=True):
         for name in summary:
             by_t: dict[float, list[float]] = {}

@@ -102,7 +102,8 @@ def camera_vdpids(dets, frame, K, R_wc, model: RangeModel, cal: CalibrationError
             t=t, polar=PolarMeasurement(f.range_m, f.azimuth, f.elevation, f.sigma_range_white,
                                         *f.sigma_angles_white,
                                         range_bias_sigma=f.range_bias_sigma,
-                                        angle_bias_sigma=f.angle_bias_sigma),
+                                        angle_bias_sigma=f.angle_bias_sigma,
+                                        range_bias_tau=f.range_bias_tau),
             wing_type=f.class_name, wing_confidence=float(np.clip(det.score, 0.0, 1.0)),
             colour=name, colour_confidence=1.0 if colour is None else colour.confidence(name),
             source="camera"))

@@ -12,9 +12,10 @@ from testbed.sim.state import VehicleState
 
 
 def _rows(values: np.ndarray, runs: int) -> list:
-    """(trial, t, mapper, nees_p, nees_s, nis) rows: ``values`` (runs, epochs) as position NEES,
-    state NEES = twice it (a 6-dof stand-in), NIS = it."""
-    return [(k, round(0.1 * j, 6), "dpi", float(v), float(2 * v), float(v))
+    """(trial, t, mapper, nees_p, nees_s, nis, along, across) rows: ``values`` (runs, epochs) as
+    position NEES, state NEES = twice it (a 6-dof stand-in), NIS = it, along/across a third and
+    two thirds of it."""
+    return [(k, round(0.1 * j, 6), "dpi", float(v), float(2 * v), float(v), v / 3, 2 * v / 3)
             for k in range(runs) for j, v in enumerate(values[k])]
 
 
@@ -61,11 +62,32 @@ def test_stage_nees_is_the_hand_computed_quadratic_form():
     other = Track(1, None, 1.0, x + 5, P, np.nan, None, 99)
     truth = VehicleState("zf", 1.0, np.array([10.0, 5.0, 1.0]), np.array([0.5, 0.0, 0.0]),
                          np.array([0, 0, 0, 1.0]), np.zeros(3))
-    epoch = Epoch(1.0, "m300", "zf", {"zf": truth}, 11.0)
+    epoch = Epoch(1.0, "m300", "zf", {"zf": truth}, 11.0, own=np.array([0.0, 5.0, 1.0]))
     epoch.tracks["dpi"] = [other, tr]
     rows = []
     ConsistencyStage(rows, 3, "10.0.0.2", ("dpi", "dpi_learned"))(epoch)
     d = x - np.r_[truth.position, truth.velocity]
+    # the line of sight is +east: along it the east error 0.2 m of σ 0.2, across it the
+    # north 0.3 (σ 0.3) and up 0.5 (σ 0.5)
     assert rows == [(3, 1.0, "dpi", pytest.approx(0.04 / 0.04 + 0.09 / 0.09 + 0.25 / 0.25),
-                     pytest.approx(3 + 0.25 / 1.0), 2.5)]
+                     pytest.approx(3 + 0.25 / 1.0), 2.5, pytest.approx(1.0), pytest.approx(2.0))]
     assert rows[0][4] == pytest.approx(float(d @ np.linalg.solve(P, d)))
+
+
+def test_line_of_sight_split_against_a_rotated_frame():
+    """Along/across marginals of a random error and covariance equal those computed in a
+    frame rotated to put the line of sight on the first axis (scipy's rotation)."""
+    from scipy.spatial.transform import Rotation
+
+    from testbed.experiments.replay_consistency import line_of_sight_nees
+
+    rng = np.random.default_rng(5)
+    A = rng.normal(size=(3, 3))
+    P, d = A @ A.T + np.eye(3), rng.normal(size=3)
+    los = rng.normal(size=3)
+    los /= np.linalg.norm(los)
+    Rm = Rotation.align_vectors([[1.0, 0, 0]], [los])[0].as_matrix()  # los → x
+    dr, Pr = Rm @ d, Rm @ P @ Rm.T
+    along, across = line_of_sight_nees(d, P, los)
+    assert along == pytest.approx(dr[0] ** 2 / Pr[0, 0])
+    assert across == pytest.approx(float(dr[1:] @ np.linalg.solve(Pr[1:, 1:], dr[1:])))

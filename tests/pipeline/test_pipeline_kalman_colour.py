@@ -334,3 +334,69 @@ def test_mapper_options_from_text():
     for bad in ("imm=none", "vd_error_tau", "vd_error_tau=x", "bim_covariance=round"):
         with pytest.raises(InputError):
             mapper_config_from_text([bad])
+    # over another base (the replay's): its fields stay unless overridden, and the summary
+    # lists what differs from that base
+    base = MapperConfig(vd_error_tau=10.0)
+    cfg = mapper_config_from_text(["sigma_a=3"], base)
+    assert (cfg.vd_error_tau, cfg.sigma_a) == (10.0, 3.0)
+    assert mapper_overrides(cfg, base) == {"sigma_a": 3.0}
+    assert mapper_config_from_text(["vd_error_tau=none"], base).vd_error_tau is None
+
+
+def test_each_track_predicts_its_error_state_with_its_own_correlation_time():
+    """Rows whose points declared τ = 0.5 s, 3 s or ∞ (a constant) predict their error state
+    with that τ, not the layout's default: against the brute-force F P Fᵀ + Q of each row's
+    first-order Gauss–Markov state (a = e^{−Δt/τ}, q = (1 − a²)σ²; a = 1, q = 0 for ∞)."""
+    rng = np.random.default_rng(12)
+    taus = np.array([0.5, 3.0, np.inf])
+    k, n = taus.size, 7
+    bank = KalmanBank(ConstantVelocity(0.8), colour=CorrelatedRangeError(10.0))
+    x, P = rng.normal(size=(k, n)), _spd(rng, n, k)
+    var = rng.uniform(0.001, 0.02, k)
+    bank.add(x, P, np.zeros(k), colour_var=var, colour_tau=taus[:, None])
+    dt = 0.7
+    bank.predict_to(np.arange(k), dt)
+    for i in range(k):
+        F = np.eye(n)
+        F[:3, 3:6] = dt * np.eye(3)
+        a = np.exp(-dt / taus[i])
+        F[6, 6] = a
+        Q = np.zeros((n, n))
+        Q[:6, :6] = ConstantVelocity(0.8).noise(np.array([dt]))[0]
+        Q[6, 6] = (1 - a * a) * var[i]
+        np.testing.assert_allclose(bank.x[i], F @ x[i], rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(bank.P[i], F @ P[i] @ F.T + Q, rtol=1e-11, atol=1e-11)
+    # a late measurement is retrodicted with the row's τ too: Q over the lag for the ∞ row is 0
+    H = np.hstack([np.eye(3), np.zeros((3, 4))])
+    HF, Rl = bank._retrodicted(np.array([2]), np.array([0.2]), np.eye(3)[None], H[None])
+    np.testing.assert_allclose(HF[0][:, 6], 0.0)
+    np.testing.assert_allclose(Rl[0] - np.eye(3), (H @ _lag_q(0.2, 0.8, n) @ H.T), atol=1e-12)
+
+
+def _lag_q(lag, sigma_a, n):
+    """The CV process noise over ``lag`` mapped back by F(−lag) (what retrodiction adds to R)."""
+    F = np.eye(n)
+    F[:3, 3:6] = -lag * np.eye(3)
+    Q = np.zeros((n, n))
+    Q[:6, :6] = ConstantVelocity(sigma_a).noise(np.array([lag]))[0]
+    return F @ Q @ F.T
+
+
+def test_mapper_tracks_take_the_correlation_time_their_points_declare():
+    """A point that declares ``range_bias_tau`` gives its track that τ (a born track and an
+    updated one); a point without keeps ``vd_error_tau``."""
+    from pipeline.mapper import DPIMapper, MapperConfig
+    from pipeline.pids import VDPID, ObserverState, PolarMeasurement
+
+    m = DPIMapper(MapperConfig(vd_error_tau=10.0, range_scale_tau=None))
+    for k, tau in enumerate((None, 2.5, 2.5)):
+        pm = PolarMeasurement(10.0, 0.4, 0.1, 0.1, 1e-3, 1e-3, range_bias_sigma=0.03,
+                              range_bias_tau=tau)
+        m.step(k / 30, ObserverState(k / 30, np.zeros(3)), [VDPID(t=k / 30, polar=pm)])
+        assert m.bank.colour_tau[0, 0] == (10.0 if tau is None else tau)
+    import pytest
+
+    from pipeline.errors import InputError
+    for bad in (0.0, -1.0, float("nan")):
+        with pytest.raises(InputError, match="range_bias_tau"):
+            PolarMeasurement(10.0, 0.4, 0.1, 0.1, 1e-3, 1e-3, range_bias_tau=bad)

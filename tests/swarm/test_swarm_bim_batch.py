@@ -77,7 +77,7 @@ def test_batched_vd_conversion_is_each_lists_own():
     P, V = sim.paths.positions(1.0), sim.paths.velocities(1.0)
     det = sim.strategy.sensing.sense(1.0, P, V, np.random.default_rng(3))
     for (vd, R), pids in zip(convert_vd_many(det.pids, "mucm"), det.pids, strict=True):
-        vd0, R0, _, _ = convert_vd(pids, 1.0, "mucm", None)
+        vd0, R0, _, _, _ = convert_vd(pids, 1.0, "mucm", None)
         assert np.array_equal(R, R0) and np.array_equal(vd.position, vd0.position)
         assert np.array_equal(vd.position_var, vd0.position_var)
         assert vd.wing == vd0.wing and np.array_equal(vd.wing_conf, vd0.wing_conf)
