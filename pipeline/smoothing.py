@@ -9,7 +9,11 @@ linear-Gaussian filter with transitions ``F_k+1`` (Rauch, Tung & Striebel, AIAA 
 
 :func:`smooth_cv_track` applies it to a CV track's record (per epoch its filtered state and
 covariance), rebuilding each prediction as ``F x``, ``F P Fᵀ + Q̄`` with ``Q̄`` the white-acceleration
-noise of the epoch's mode mix (``Σ μ_j σ_j²``; one σ_a for a single model). For an IMM's
+noise of the epoch's mode mix (``Σ μ_j σ_j²``; one σ_a for a single model). States past the six
+of position and velocity (a GNSS bias, a VD error) are first-order Gauss–Markov processes of
+their own correlation time τ and stationary variance σ²: ``a = e^{−Δt/τ}`` on the diagonal of
+``F``, ``(1 − a²)σ²`` on that of ``Q`` — the mapper's own transition, so a track carrying them is
+smoothed on its whole state, not on a marginal that leaves them out. For an IMM's
 moment-matched mixture this is the Gaussian approximation of the IMM smoother: every mode shares
 ``F``, so the mixture's prediction mean is exactly ``F x`` and only ``Q`` is averaged.
 """
@@ -28,23 +32,35 @@ def rts(x_f: np.ndarray, P_f: np.ndarray, x_p: np.ndarray, P_p: np.ndarray,
     unused)."""
     x_s, P_s = x_f.copy(), P_f.copy()
     for k in range(x_f.shape[0] - 2, -1, -1):
-        C = np.linalg.solve(P_p[k + 1], F[k + 1] @ P_f[k]).T  # P_f Fᵀ P_p⁻¹ (P_p symmetric)
+        try:
+            C = np.linalg.solve(P_p[k + 1], F[k + 1] @ P_f[k]).T  # P_f Fᵀ P_p⁻¹ (P_p symmetric)
+        except np.linalg.LinAlgError:  # a state of no variance (e.g. a bias not yet known)
+            C = (np.linalg.pinv(P_p[k + 1], hermitian=True) @ F[k + 1] @ P_f[k]).T
         x_s[k] = x_f[k] + C @ (x_s[k + 1] - x_p[k + 1])
         P_s[k] = P_f[k] + C @ (P_s[k + 1] - P_p[k + 1]) @ C.T
     return x_s, P_s
 
 
-def smooth_cv_track(t: np.ndarray, x: np.ndarray, P: np.ndarray,
-                    sigma_a2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """RTS-smoothed states of a CV track filtered at times ``t`` (N,) [s]: ``x`` (N, 6), ``P``
-    (N, 6, 6); ``sigma_a2`` (N,) [m²/s⁴] the white-acceleration variance over the interval
-    ending at each epoch (the mode mix's, module docstring)."""
-    n = t.size
+def smooth_cv_track(t: np.ndarray, x: np.ndarray, P: np.ndarray, sigma_a2: np.ndarray,
+                    taus: np.ndarray | None = None, variances: np.ndarray | None = None
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """RTS-smoothed states of a CV track filtered at times ``t`` (N,) [s]: ``x`` (N, n), ``P``
+    (N, n, n), n = 6 or 6 + m with ``taus`` and ``variances`` (N, m): the correlation times [s]
+    (∞: a constant) and stationary variances of the m Gauss–Markov states after the first six
+    over the interval ending at each epoch; ``sigma_a2`` (N,) [m²/s⁴] the white-acceleration
+    variance over that interval (the mode mix's, module docstring)."""
+    n, dim = t.size, x.shape[1]
     dt = np.r_[0.0, np.diff(t)]
-    F = np.broadcast_to(np.eye(6), (n, 6, 6)).copy()
+    F = np.broadcast_to(np.eye(dim), (n, dim, dim)).copy()
     for k in range(3):
         F[:, k, k + 3] = dt
-    unit = ConstantVelocity(1.0).noise(dt)
+    Q = np.zeros((n, dim, dim))
+    Q[:, :6, :6] = sigma_a2[:, None, None] * ConstantVelocity(1.0).noise(dt)
+    if dim > 6:
+        a = np.exp(-dt[:, None] / taus)
+        j = np.arange(6, dim)
+        F[:, j, j] = a
+        Q[:, j, j] = -np.expm1(-2.0 * dt[:, None] / taus) * variances
     x_p = np.einsum("nij,nj->ni", F[1:], x[:-1])
-    P_p = F[1:] @ P[:-1] @ np.swapaxes(F[1:], 1, 2) + sigma_a2[1:, None, None] * unit[1:]
+    P_p = F[1:] @ P[:-1] @ np.swapaxes(F[1:], 1, 2) + Q[1:]
     return rts(x, P, np.vstack([x[:1], x_p]), np.concatenate([P[:1], P_p]), F)

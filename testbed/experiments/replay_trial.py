@@ -206,7 +206,8 @@ def _wire_observer(trial: ScenarioTrial, settings: TrialSettings, world: World,
     stages += [("pipeline", MapperStage(feeds)), (tail, EstimateStage(estimators)),
                (tail, ConsistencyStage(record.consistency, trial.index, PAPER_D_IDS[target],
                                        fused)),
-               (tail, TrackLogStage(record.track_log, PAPER_D_IDS[target])),
+               (tail, TrackLogStage(record.track_log, PAPER_D_IDS[target], "dpi",
+                                    mappers["dpi"])),
                (tail, RecordStage(record, trial.index, {d: n for n, d in PAPER_D_IDS.items()},
                                   settings.record, image_every, "dpi"))]
     counted = {n: m for n, m in mappers.items() if n != "radar_only"}
