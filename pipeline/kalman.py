@@ -370,11 +370,9 @@ class KalmanBank:
         mc = self.colour_var.shape[1]
         cv = np.zeros((m, mc)) if colour_var is None else np.broadcast_to(
             as_float_array("colour_var", colour_var).reshape(m, -1), (m, mc))
-        if colour_tau is not None:
-            ct = np.broadcast_to(np.asarray(colour_tau, float).reshape(m, -1), (m, mc))
-        else:
-            ct = np.broadcast_to(np.zeros(0) if self.colour is None else self.colour.taus,
-                                 (m, mc))
+        default = self.colour.taus if self.colour is not None else np.zeros(0)
+        ct = np.broadcast_to(default if colour_tau is None
+                             else np.asarray(colour_tau, float).reshape(m, -1), (m, mc))
         if n < self.dim:
             x0 = np.hstack([x0, np.zeros((m, self.dim - 6))])
             full = np.zeros((m, self.dim, self.dim))

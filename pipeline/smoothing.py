@@ -32,10 +32,7 @@ def rts(x_f: np.ndarray, P_f: np.ndarray, x_p: np.ndarray, P_p: np.ndarray,
     unused)."""
     x_s, P_s = x_f.copy(), P_f.copy()
     for k in range(x_f.shape[0] - 2, -1, -1):
-        try:
-            C = np.linalg.solve(P_p[k + 1], F[k + 1] @ P_f[k]).T  # P_f Fᵀ P_p⁻¹ (P_p symmetric)
-        except np.linalg.LinAlgError:  # a state of no variance (e.g. a bias not yet known)
-            C = (np.linalg.pinv(P_p[k + 1], hermitian=True) @ F[k + 1] @ P_f[k]).T
+        C = np.linalg.solve(P_p[k + 1], F[k + 1] @ P_f[k]).T  # P_f Fᵀ P_p⁻¹ (P_p symmetric)
         x_s[k] = x_f[k] + C @ (x_s[k + 1] - x_p[k + 1])
         P_s[k] = P_f[k] + C @ (P_s[k + 1] - P_p[k + 1]) @ C.T
     return x_s, P_s

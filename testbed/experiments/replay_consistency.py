@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 from scipy.stats import chi2
 
+from pipeline.kalman import error_jacobian
 from testbed.experiments.replay_epoch import Epoch
 from testbed.experiments.replay_estimators import best_track
 from testbed.io import atomic
@@ -46,9 +47,7 @@ MEASURES = {"nees_position": 3, "nees_state": 6, "nis": 3, "nees_along": 1, "nee
 def line_of_sight_nees(d: np.ndarray, P: np.ndarray, los: np.ndarray) -> tuple[float, float]:
     """``(along, across)``: the NEES of position error ``d`` (3,) under covariance ``P`` (3, 3)
     marginalised along the unit line of sight ``los`` (1 dof) and across it (2 dof)."""
-    ea = np.cross([0.0, 0.0, 1.0], los)
-    ea = ea / np.linalg.norm(ea) if np.linalg.norm(ea) > 1e-9 else np.array([1.0, 0.0, 0.0])
-    B = np.stack([los, ea, np.cross(los, ea)])
+    B = error_jacobian(np.asarray(los, float)[None], 3)[0].T  # rows: los, e_a, e_e (unit)
     dl, Pl = B @ d, B @ P @ B.T
     return (float(dl[0] ** 2 / Pl[0, 0]),
             float(dl[1:] @ np.linalg.solve(Pl[1:, 1:], dl[1:])))
