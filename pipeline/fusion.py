@@ -54,18 +54,31 @@ class VDUpdater:
         ``error_tau`` their correlation times (the track's follow them too)."""
         old = track_of[m.rows] if m.rows.size else np.zeros(0, np.int64)
         if old.size:
+            z = y[m.rows] + own_position
             if store.coloured:  # ∂z/∂c at the predicted relative position (error_jacobian)
                 ev = error_var[m.rows]
                 has = (ev > 0).any(axis=1)
                 H = store.vd_models(self._h[m.cols], has)
                 if has.any():
                     store.bank.set_colour_var(old[has], ev[has], error_tau[m.rows][has])
+                store.vd_nis[old] = self._update_nis(store, old, t, z, Rw[m.rows], H)
             else:
                 H = store.vd_model
-            store.bank.update(old, np.full(old.size, t), y[m.rows] + own_position, Rw[m.rows],
-                              H, check=False)
+            store.bank.update(old, np.full(old.size, t), z, Rw[m.rows], H, check=False)
             store.hits[old] += 1
         store.last_vd_t[track_of] = t
+
+    @staticmethod
+    def _update_nis(store: TrackStore, rows: np.ndarray, t: float, z: np.ndarray,
+                    R: np.ndarray, H: np.ndarray) -> np.ndarray:
+        """The NIS of the update about to run: ``ν = z − H x̂⁻``, ``S = H P⁻ Hᵀ + R`` with the
+        prior the update starts from (after this step's beacons) and the VD error states in
+        ``H``. The association's NIS (point against predicted position, the correlated errors
+        folded into R) counts those errors as if every frame drew them afresh: with the states
+        carried its S is too large."""
+        xp, Pp = store.bank.predicted(rows, t)
+        nu = z - np.einsum("nij,nj->ni", H, xp)
+        return nis(nu, H @ Pp @ np.swapaxes(H, 1, 2) + R)
 
 
 class BeaconFuser:

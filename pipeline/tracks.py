@@ -17,8 +17,9 @@ class Track(NamedTuple):
     [s], state ``x`` (6,) world ENU [m, m/s] and ``P`` (6, 6), ``last_match_cost`` (BIM cost of
     its D-ID, dimensionless, nan if never matched), ``vd_index`` (index into this step's VD
     P-IDs that updated it, or None), ``hits`` (VD updates so far), ``nis`` (this step's VD
-    point's normalised innovation squared against the track's prediction, 3 dof; nan without
-    one), ``mode_probabilities`` (the IMM's μ per mode, None for one model). Immutable and
+    point's normalised innovation squared against the track's prediction, 3 dof; with VD
+    error states that of the update itself, the states in the prediction; nan without one),
+    ``mode_probabilities`` (the IMM's μ per mode, None for one model). Immutable and
     cheap to make (a NamedTuple: every live track gets one each epoch)."""
 
     p_id: int

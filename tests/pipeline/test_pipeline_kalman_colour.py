@@ -400,3 +400,66 @@ def test_mapper_tracks_take_the_correlation_time_their_points_declare():
     for bad in (0.0, -1.0, float("nan")):
         with pytest.raises(InputError, match="range_bias_tau"):
             PolarMeasurement(10.0, 0.4, 0.1, 0.1, 1e-3, 1e-3, range_bias_tau=bad)
+
+
+def test_imm_keeps_a_considered_range_error_at_its_prior():
+    """The interacting multiple model honours a consider state as the single-model bank does
+    (its mode-matched updates run through the same update): fed range-biased points, the
+    estimated range error moves off 0 in every mode, the considered one stays at exactly 0,
+    and its variance stays above the estimated state's (it learns nothing of its own)."""
+    from pipeline.imm import IMMBank, IMMModes
+
+    rng = np.random.default_rng(3)
+    z_rel = np.array([8.0, 6.0, 0.0])  # 10 m away, the range read 5 % long
+    H = np.concatenate([H_POSITION, (z_rel[:, None])], axis=1)
+    out = {}
+    for consider in (False, True):
+        bank = IMMBank(IMMModes(), colour=CorrelatedRangeError(5.0, consider_range=consider))
+        P0 = np.diag([4.0, 4.0, 4.0, 1.0, 1.0, 1.0])
+        bank.add(np.zeros((1, 6)), P0[None], np.zeros(1), colour_var=np.array([0.05**2]))
+        for k in range(1, 31):
+            z = z_rel * 1.05 + rng.normal(0, 0.01, 3)
+            bank.update(np.array([0]), np.array([k / 30]), z[None], 1e-4 * np.eye(3)[None],
+                        H)
+        out[consider] = bank.inner.x[:, 6], bank.inner.P[:, 6, 6]
+    assert np.all(np.abs(out[False][0]) > 1e-3)
+    assert np.all(out[True][0] == 0.0)
+    assert np.all(out[True][1] > out[False][1])
+
+
+def test_mapper_nis_with_carried_range_error_is_chi_square_by_monte_carlo():
+    """A mapper that carries the range error as a state reports the NIS of its own update: a
+    still target 10 m away seen at 30 Hz, each point's log range off by a Gauss–Markov error
+    (τ = 1 s, σ_c = 5 %) plus white noise (1 %), as the points declare. The innovations of a
+    right model are white with S as claimed, so the mean NIS over 100 runs × 40 frames (after
+    5) lies in the χ²₃ 99 % interval of its count (the association's NIS, which folds the
+    correlated error into R afresh every frame, reads 2.07 on these runs)."""
+    import dataclasses
+
+    from pipeline.mapper import DPIMapper, MapperConfig
+    from pipeline.pids import VDPID, ObserverState, PolarMeasurement
+
+    rng = np.random.default_rng(21)
+    runs, frames, burn, dt, tau, sc, sw = 100, 40, 5, 1 / 30, 1.0, 0.05, 0.01
+    th, ph, r = 0.4, 0.1, 10.0
+    a = np.exp(-dt / tau)
+    cfg = MapperConfig(vd_error_tau=tau, range_scale_tau=None, imm=None, sigma_a=1e-3)
+    own = ObserverState(0.0, np.zeros(3), position_cov=1e-8 * np.eye(3))
+    got = []
+    for _ in range(runs):
+        m = DPIMapper(cfg)
+        c = rng.normal(0, sc)
+        for k in range(frames):
+            t = k * dt
+            if k:
+                c = a * c + rng.normal(0, sc * np.sqrt(1 - a * a))
+            pm = PolarMeasurement(r * np.exp(c) + rng.normal(0, r * sw),
+                                  th + rng.normal(0, 1e-3), ph + rng.normal(0, 1e-3),
+                                  r * sw, 1e-3, 1e-3, range_bias_sigma=sc)
+            tracks = m.step(t, dataclasses.replace(own, t=t), [VDPID(t=t, polar=pm)])
+            assert len(tracks) == 1
+            if k >= burn:
+                got.append(tracks[0].nis)
+    got = np.array(got)
+    lo, hi = chi2.ppf([0.005, 0.995], 3 * got.size) / got.size
+    assert lo < got.mean() < hi, (got.mean(), lo, hi)
