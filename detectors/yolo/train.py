@@ -29,6 +29,7 @@ import torch
 from tqdm import tqdm
 
 from detectors.dataset import (
+    ConcatFrames,
     CropConfig,
     DetectionDataset,
     FrameSource,
@@ -67,8 +68,14 @@ class TrainConfig:
     crop: CropConfig = dataclasses.field(default_factory=CropConfig)
     loss: LossConfig = dataclasses.field(default_factory=LossConfig)
     synth: SynthConfig = dataclasses.field(default_factory=SynthConfig.transfer)
+    # frames of the mission generator (SynthConfig(): the two paper airframes in their own
+    # liveries, the world the replay and the crowd fly in) trained on beside ``synth``'s
+    mission_frames: int = 0
 
     def __post_init__(self) -> None:
+        if self.mission_frames < 0:
+            raise ModelConfigError(
+                f"train: mission_frames must be >= 0, got {self.mission_frames}")
         if self.epochs < 1 or self.batch_size < 1 or self.train_frames < 1 or self.val_frames < 1:
             raise ModelConfigError(
                 "train: epochs, batch_size, train_frames, val_frames must be >= 1"
@@ -210,8 +217,10 @@ class _Run:
 
 def _load_datasets(
     cfg: TrainConfig, data_dir: Path, progress: bool
-) -> tuple[DetectionDataset, DetectionDataset]:
-    """The training and validation sets, rendered into ``data_dir`` unless already there."""
+) -> tuple[FrameSource, DetectionDataset]:
+    """The training and validation sets, rendered into ``data_dir`` unless already there;
+    with ``cfg.mission_frames`` the training set is ``synth``'s frames followed by that many
+    of the mission generator's (same seed, their own folder)."""
     synth = cfg.synth
     train_ds = ensure_dataset(
         data_dir / f"{synth.folder_tag()}train_s{cfg.data_seed_train}_n{cfg.train_frames}",
@@ -220,6 +229,12 @@ def _load_datasets(
         synth,
         progress,
     )
+    if cfg.mission_frames:
+        mission = SynthConfig()
+        train_ds = ConcatFrames([train_ds, ensure_dataset(
+            data_dir / f"{mission.folder_tag()}train_s{cfg.data_seed_train}"
+                       f"_n{cfg.mission_frames}",
+            cfg.mission_frames, cfg.data_seed_train, mission, progress)])
     val_ds = ensure_dataset(
         data_dir / f"{synth.folder_tag()}val_s{cfg.data_seed_val}_n{cfg.val_frames}",
         cfg.val_frames,

@@ -86,6 +86,9 @@ def train_cmd(
         min=1, help="Training frames (seed 101; default 8000).")] = None,
     val_frames: Annotated[int | None, typer.Option(
         min=1, help="Validation frames (seed 202; default 300).")] = None,
+    mission_frames: Annotated[int | None, typer.Option(
+        min=0, help="Also train on this many frames of the mission scenes (the two paper "
+                    "airframes in their own liveries; seed 101; default 0).")] = None,
     data: Data = None,
     init_weights: Annotated[Path | None, typer.Option(
         "--init-weights", dir_okay=False,
@@ -148,12 +151,14 @@ def train_cmd(
         check_weights(init_weights, "--init-weights")
         cfg = TrainConfig(train_frames=8000 if train_frames is None else train_frames,
                           val_frames=300 if val_frames is None else val_frames,
+                          mission_frames=mission_frames or 0,
                           **({} if epochs is None else {"epochs": epochs}),
                           **({} if lr is None else {"lr": lr}))
         with OutputFolder(out):
             train(out, cfg, seed=seed, resume=resume, data_dir=data, init_weights=init_weights)
         return
     for option, value in (("--train-frames", train_frames), ("--val-frames", val_frames),
+                          ("--mission-frames", mission_frames),
                           ("--init-weights", init_weights)):
         if value is not None:
             raise ConfigError(f"{option}: not with --finetune (the frames are yours)")

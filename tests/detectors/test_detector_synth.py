@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -194,3 +195,27 @@ def test_frames_of_different_settings_get_different_folders():
     assert SynthConfig.transfer().folder_tag() == "transfer_"
     a, b = SynthConfig(livery_p=0.5).folder_tag(), SynthConfig(livery_p=0.6).folder_tag()
     assert a.startswith("synth") and a.endswith("_") and a != b
+
+
+def test_training_frames_with_mission_frames_are_both_generators_in_turn(tmp_path):
+    """``mission_frames``: the training set is the transfer frames, then that many frames of
+    the mission generator from the same seed — each frame the one its own generator renders
+    (the same labels), the validation set untouched."""
+    from detectors.dataset import ensure_dataset
+    from detectors.errors import ModelConfigError
+    from detectors.yolo.train import TrainConfig, _load_datasets
+
+    cfg = TrainConfig(train_frames=2, val_frames=1, mission_frames=2, data_seed_train=7,
+                      data_seed_val=8)
+    train, val = _load_datasets(cfg, tmp_path / "data", progress=False)
+    assert len(train) == 4 and len(val) == 1
+    transfer = ensure_dataset(tmp_path / "t", 2, 7, SynthConfig.transfer(), progress=False)
+    mission = ensure_dataset(tmp_path / "m", 2, 7, SynthConfig(), progress=False)
+    for k, (src, j) in enumerate([(transfer, 0), (transfer, 1), (mission, 0), (mission, 1)]):
+        a, b = train.truth(k), src.truth(j)
+        np.testing.assert_array_equal(a.boxes, b.boxes)
+        np.testing.assert_array_equal(a.classes, b.classes)
+    assert len(_load_datasets(dataclasses.replace(cfg, mission_frames=0), tmp_path / "data",
+                              progress=False)[0]) == 2
+    with pytest.raises(ModelConfigError, match="mission_frames"):
+        TrainConfig(mission_frames=-1)
