@@ -197,8 +197,10 @@ def _bim_batched(mappers, due, pre, Rw, match, track_of, found) -> bool:
 
 def _checked_inputs(mappers, inputs) -> list[tuple]:
     """Per mapper ``(t, observer, vd_pids, beacons, vd, R, error_var)``: the checked input
-    and its converted VD, all mappers' VD records converted at once when none registers
-    range scales; the first bad input raises what the mappers' own steps, in order, raise."""
+    and its converted VD, all mappers' VD records converted at once (each list first
+    corrected by its mapper's range-scale registration, as :func:`convert_vd` does; the
+    batched mappers carry no VD error states, so ``error_var`` is None); the first bad input
+    raises what the mappers' own steps, in order, raise."""
     checked = []
     for m, (t, obs, vd_pids, beacons) in zip(mappers, inputs, strict=True):
         try:
@@ -209,13 +211,9 @@ def _checked_inputs(mappers, inputs) -> list[tuple]:
                 convert_vd(pids, tk, mk.config.mucm_variant, mk.registration)  # fails first?
             raise
     variant = mappers[0].config.mucm_variant
-    if all(m.registration is None for m in mappers):
-        conv = [(vd, R, None) for vd, R in convert_vd_many([c[1] for c in checked], variant)]
-    else:
-        conv = []
-        for m, (t, pids, _) in zip(mappers, checked, strict=True):
-            vd, R, _, error_var, _ = convert_vd(pids, t, variant, m.registration)
-            conv.append((vd, R, error_var))
+    corrected = [pids if m.registration is None else m.registration.correct(pids, t)
+                 for m, (t, pids, _) in zip(mappers, checked, strict=True)]
+    conv = [(vd, R, None) for vd, R in convert_vd_many(corrected, variant)]
     return [(t, inp[1], pids, beacons, vd, R, ev)
             for (t, pids, beacons), inp, (vd, R, ev) in zip(checked, inputs, conv, strict=True)]
 
