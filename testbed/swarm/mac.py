@@ -37,15 +37,19 @@ from typing import Protocol
 
 import numpy as np
 
+from testbed.swarm.events import EventQueue
 from testbed.swarm.packet import Packet
 from testbed.swarm.phy import ACK, BROADCAST, DATA, Frame, Medium
 from testbed.swarm.timing import Dot11aTiming, ack_rate
 
 
 class MacHost(Protocol):
-    """What a MAC needs of the network it serves (:class:`testbed.swarm.network.Network`)."""
+    """What a MAC needs of the network it serves (:class:`testbed.swarm.network.Network`):
+    ``clock`` takes the backoff expiries directly (the MAC's hottest path, always in the
+    future, so ``call_at``'s checks are skipped)."""
 
     medium: Medium
+    clock: EventQueue
 
     def call_at(self, t_ns: int, fn: Callable, *args) -> None: ...
 
@@ -81,6 +85,9 @@ class DcfMac:
         self.awaiting_ack_frame = False
         self.seq = 0
         self.last_seq: dict[int, int] = {}
+        self._push = net.clock.push
+        self._expiry_fn = self._on_expiry  # bound once: one expiry per idle turn of the medium
+        self._slot_ns = timing.slot_ns
 
     # -- upper side --------------------------------------------------------------------------------
     def enqueue(self, pkt: Packet, now: int) -> bool:
@@ -142,8 +149,8 @@ class DcfMac:
         self.token += 1
         s = self._count_start(now)
         self.count_start = s
-        self.expiry = e = s + self.bo * self.t.slot_ns
-        self.net.call_at(e, self._on_expiry, self.token)
+        self.expiry = e = s + self.bo * self._slot_ns
+        self._push(e, self._expiry_fn, (self.token,))  # e >= s >= now: no past check needed
 
     def on_idle(self, now: int) -> None:
         """The medium at this node turned idle at ``now``: resume the countdown."""
