@@ -12,6 +12,7 @@ in [0, 1]; ``None`` = not observed.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -47,6 +48,30 @@ def _gnss_split(obj, name: str) -> None:
             object.__setattr__(obj, attr, a)
 
 
+def _rows(name: str, v, k: int | None = None) -> np.ndarray:
+    """``v`` as a float (k, 3) array of finite rows (a batch of :func:`_vec` checks)."""
+    a = as_float_array(name, v)
+    if a.ndim != 2 or a.shape[1] != 3 or (k is not None and a.shape[0] != k):
+        want = "(k, 3)" if k is None else f"({k}, 3)"
+        raise InputError(f"{name}: expected shape {want}, got {a.shape}")
+    return a
+
+
+def _copies(proto, per_record: dict[str, Sequence]) -> list:
+    """Copies of the checked record ``proto`` with the fields of ``per_record`` (name: one
+    value per copy, already checked as a batch) replaced; ``__post_init__`` does not run again
+    (the shared fields were checked once, on ``proto``)."""
+    names = list(per_record)
+    out = []
+    for values in zip(*per_record.values(), strict=True):
+        r = object.__new__(type(proto))
+        d = r.__dict__
+        d.update(proto.__dict__)
+        d.update(zip(names, values, strict=True))
+        out.append(r)
+    return out
+
+
 @dataclasses.dataclass(frozen=True)
 class ObserverState:
     """The UAV running DPI-Mapping: time ``t`` [s], ``position``, ``velocity`` (3,) in world ENU
@@ -74,6 +99,24 @@ class ObserverState:
         object.__setattr__(self, "position_cov",
                            check_covariance("observer.position_cov", cov, 3))
         _gnss_split(self, "observer")
+
+    @classmethod
+    def many(cls, t: float, positions, velocities, headings: Sequence[float],
+             position_cov=None, bias_sigma=None, white_sigma=None) -> list[ObserverState]:
+        """``[ObserverState(t, p, v, h, position_cov, bias_sigma, white_sigma) for p, v, h in
+        zip(positions, velocities, headings)]`` (positions and velocities (k, 3)): the same
+        records and the same checks, the shared fields checked once for the batch."""
+        positions = _rows("observer.position", positions)
+        velocities = _rows("observer.velocity", velocities, len(positions))
+        headings = [float(h) for h in headings]
+        if len(headings) != len(positions):
+            raise InputError(f"observers: {len(positions)} positions but {len(headings)} "
+                             "headings")
+        if not np.isfinite(headings).all():
+            raise InputError("observer: t and heading must be finite")
+        proto = cls(t, np.zeros(3), np.zeros(3), 0.0, position_cov, bias_sigma, white_sigma)
+        return _copies(proto, {"position": list(positions), "velocity": list(velocities),
+                               "heading": headings})
 
 
 @dataclasses.dataclass(frozen=True)
@@ -129,6 +172,23 @@ class PolarMeasurement:
                                   and min(a) >= 0):
             raise InputError(f"polar measurement: angle_bias_sigma must be two finite stds "
                              f">= 0 (azimuth, elevation) [rad] or None, got {a!r}")
+
+    @classmethod
+    def many(cls, r, theta, phi, sigma_r, sigma_theta, sigma_phi) -> list[PolarMeasurement]:
+        """``[PolarMeasurement(*row) for row in zip(r, theta, phi, sigma_r, sigma_theta,
+        sigma_phi)]`` (each (k,), no correlated parts): the same records (float fields) and
+        the same checks, made once for the batch."""
+        v = np.array([r, theta, phi, sigma_r, sigma_theta, sigma_phi], float)
+        if v.ndim != 2:
+            raise InputError(f"polar measurements: expected six (k,) arrays, got {v.shape}")
+        for row in v.T[~(np.isfinite(v).all(axis=0)
+                         & (v[0] >= 0) & (v[3:] >= 0).all(axis=0))][:1]:
+            cls(*row.tolist())  # the first bad one raises as its own record would
+        if not v.shape[1]:
+            return []
+        proto = cls(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        return _copies(proto, dict(zip(("r", "theta", "phi", "sigma_r", "sigma_theta",
+                                        "sigma_phi"), v.tolist(), strict=True)))
 
     @property
     def total_sigma_r(self) -> float:
@@ -230,3 +290,28 @@ class ADPID:
             cov = np.eye(3) * 0.25 if self.velocity_cov is None else self.velocity_cov
             object.__setattr__(self, "velocity_cov",
                                check_covariance("beacon velocity_cov", cov, 3))
+
+    @classmethod
+    def many(cls, d_ids: Sequence[str], ts: Sequence[float], positions, position_cov,
+             velocities, velocity_cov, airframes: Sequence[str | None],
+             colours: Sequence[str | None]) -> list[ADPID]:
+        """``[ADPID(d, t, p, position_cov, v, velocity_cov, a, c) for ...]`` with one
+        ``position_cov`` and one ``velocity_cov`` (3, 3) shared by all (positions and
+        velocities (k, 3)): the same records and the same checks, the covariances checked once
+        for the batch. Each record has its own ``extra`` dict."""
+        k = len(d_ids)
+        ts = [float(t) for t in ts]
+        if len(ts) != k or len(airframes) != k or len(colours) != k:
+            raise InputError(f"beacons: {k} D-IDs but {len(ts)} times, {len(airframes)} "
+                             f"airframes, {len(colours)} colours")
+        bad = [q for q, t in enumerate(ts) if not np.isfinite(t)]
+        if bad:
+            raise InputError(f"beacon {d_ids[bad[0]]!r}: t must be finite")
+        positions = _rows("beacon position", positions, k)
+        velocities = _rows("beacon velocity", velocities, k)
+        if not k:
+            return []
+        proto = cls("", 0.0, np.zeros(3), position_cov, np.zeros(3), velocity_cov)
+        return _copies(proto, {"d_id": d_ids, "t": ts, "position": list(positions),
+                               "velocity": list(velocities), "airframe": airframes,
+                               "colour": colours, "extra": [{} for _ in range(k)]})

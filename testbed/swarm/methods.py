@@ -305,7 +305,7 @@ class DpiMethod(ECMethod):
         own_p, own_v = sim.gnss.fix(np.arange(sim.cfg.uavs), t, P, V)
         own_cov = sim.gnss.position_cov  # the fix's own error: the mapper must know it
         scoring = t >= sim.cfg.warmup_s
-        stepping, inputs = [], []
+        stepping, vds, ads = [], [], []
         for i, mapper in enumerate(self.mappers):
             if sim.trust is not None:
                 det.pids[i], det.truth[i] = sim.trust.vd(t, det.pids[i], det.truth[i])
@@ -315,11 +315,13 @@ class DpiMethod(ECMethod):
                 ad = sim.trust.ad(t, ad)
             if not vd and not ad and not mapper.tracks:
                 continue
-            heading = float(np.arctan2(own_v[i, 1], own_v[i, 0]))
-            obs = ObserverState(t, own_p[i], own_v[i], heading, own_cov,
-                                sim.gnss.model.bias_sigma, sim.gnss.model.white_sigma)
             stepping.append(i)
-            inputs.append((t, obs, vd, ad))
+            vds.append(vd)
+            ads.append(ad)
+        headings = [float(np.arctan2(own_v[i, 1], own_v[i, 0])) for i in stepping]
+        observers = ObserverState.many(t, own_p[stepping], own_v[stepping], headings, own_cov,
+                                       sim.gnss.model.bias_sigma, sim.gnss.model.white_sigma)
+        inputs = [(t, obs, vd, ad) for obs, vd, ad in zip(observers, vds, ads, strict=True)]
         # the mappers are independent: one batched step of all of them (pipeline.mapper_many)
         stepped = step_many([self.mappers[i] for i in stepping], inputs)
         for i, (_, _, vd, _), tracks in zip(stepping, inputs, stepped, strict=True):

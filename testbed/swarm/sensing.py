@@ -305,6 +305,7 @@ class VDSensing:
         s_r = np.where(use_radar, self._sig[0], r_m * cam.sigma_ln)
         labelled = cam_hit[obs, tgt]
         u = rng.random((m, 4))
+        pms = PolarMeasurement.many(r_m, th_m, ph_m, s_r, s_th, s_ph)
         pids: list[list[VDPID]] = [[] for _ in range(n)]
         truth: list[list[int]] = [[] for _ in range(n)]
         for q in range(m):
@@ -314,10 +315,8 @@ class VDSensing:
                 wing = self._label(self.wings[j], WINGS, u[q, 0], u[q, 1], cam.class_accuracy)
                 colour = self._label(self.colours[j], COLOURS, u[q, 2], u[q, 3],
                                      c.colour_accuracy)
-            pm = PolarMeasurement(float(r_m[q]), float(th_m[q]), float(ph_m[q]), float(s_r[q]),
-                                  float(s_th[q]), float(s_ph[q]))
             i = int(obs[q])
-            pids[i].append(VDPID(t, polar=pm, wing_type=wing,
+            pids[i].append(VDPID(t, polar=pms[q], wing_type=wing,
                                  wing_confidence=cam.class_accuracy, colour=colour,
                                  colour_confidence=c.colour_accuracy,
                                  source="radar" if use_radar[q] else "camera"))
@@ -443,7 +442,9 @@ class BeaconInbox:
 
     One validated :class:`ADPID` is built per beacon (sender, seq) and shared by its receivers;
     each receiver gets a shallow copy with its own RSSI range (the only receiver-specific
-    field), which skips re-validating identical content."""
+    field), which skips re-validating identical content. The beacons decoded since the last
+    :meth:`take` are built together at the next one (:meth:`ADPID.many`: the GNSS model's
+    covariances checked once per batch)."""
 
     def __init__(self, n: int, gnss: SwarmGnss, channel: LogDistanceChannel,
                  wings: list[str], colours: list[str], gate_m: float):
@@ -457,6 +458,7 @@ class BeaconInbox:
         self._ids = [d_id(i) for i in range(n)]
         self._beacons: dict[tuple[int, int], GnssBeacon] = {}
         self._base: dict[tuple[int, int], ADPID] = {}
+        self._unbuilt: list[tuple[int, int]] = []  # decoded, no ADPID yet
 
     def on_beacon(self, receivers: np.ndarray, rssi_dbm: np.ndarray, b: GnssBeacon) -> None:
         """Record beacon ``b`` decoded by ``receivers`` (k,) with powers ``rssi_dbm`` (k,)."""
@@ -466,6 +468,7 @@ class BeaconInbox:
         self.position[receivers, j] = b.position
         self.new[receivers, j] = True
         self._beacons[(j, b.seq)] = b
+        self._unbuilt.append((j, b.seq))
         if len(self._beacons) > 64 * self.seq.shape[0]:
             self._prune(b.t_s - 5.0)
 
@@ -486,9 +489,28 @@ class BeaconInbox:
             self._base[key] = a
         return a
 
+    def _build_unbuilt(self) -> None:
+        """The ADPIDs of the beacons decoded since the last build that carry the nominal GNSS
+        covariance, in one :meth:`ADPID.many` (the others are built one by one in
+        :meth:`_adpid`)."""
+        keys = [k for k in self._unbuilt if k not in self._base and k in self._beacons
+                and self._beacons[k].position_cov is None]
+        self._unbuilt.clear()
+        if not keys:
+            return
+        bs = [self._beacons[k] for k in keys]
+        js = [k[0] for k in keys]
+        built = ADPID.many([self._ids[j] for j in js], [b.t_s for b in bs],
+                           [b.position for b in bs], self.gnss.position_cov,
+                           [b.velocity for b in bs], self.gnss.velocity_cov,
+                           [self.wings[j] for j in js], [self.colours[j] for j in js])
+        self._base.update(zip(keys, built, strict=True))
+
     def take(self, i: int, own_position: np.ndarray) -> list[ADPID]:
         """ADPIDs of the beacons receiver ``i`` decoded since the last call, within ``gate_m``
         of ``own_position`` (3,) [m]; marks them taken."""
+        if self._unbuilt:
+            self._build_unbuilt()
         js = np.flatnonzero(self.new[i])
         if js.size == 0:
             return []
