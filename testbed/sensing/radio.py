@@ -123,7 +123,7 @@ class LogDistanceChannel:
     # -- model ---------------------------------------------------------------------------------
     def _distance(self, d: np.ndarray | float) -> np.ndarray:
         d = np.asarray(d, dtype=float)
-        if not np.all(np.isfinite(d)) or np.any(d < 0):
+        if not np.isfinite(d).all() or (d < 0).any():  # methods: no dispatch per frame
             raise RadioInputError("radio: distances must be finite and >= 0 m")
         return np.maximum(d, self.min_distance_m)
 

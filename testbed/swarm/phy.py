@@ -47,7 +47,7 @@ import numpy as np
 
 from testbed.sensing.radio import LogDistanceChannel
 from testbed.swarm.errors import NetworkError
-from testbed.swarm.phy_kernels import carrier_sense, frame_end, frame_start
+from testbed.swarm.phy_kernels import carrier_sense, distances_from, frame_end, frame_start
 from testbed.swarm.shadowing import CorrelatedShadowing
 from testbed.swarm.timing import SECOND, SENSITIVITY_DBM
 
@@ -196,7 +196,7 @@ class Medium:
         if self.tx_active[s]:
             raise NetworkError(f"node {s} started a transmission while already transmitting")
         pos = self._positions_at(now / SECOND)
-        d = np.linalg.norm(pos - pos[s], axis=1)
+        d = distances_from(np.asarray(pos, float), s)
         if self._shadow is None:
             rssi = self.channel.sample_rx_power_dbm(d, self._rng)
         else:

@@ -3,15 +3,30 @@
 Each kernel does, node by node and in place, the arithmetic the medium used to do with a
 dozen whole-array numpy operations per frame start, frame end and carrier-sense check (each
 numpy call costs about a microsecond at 140 nodes, more than the work). Only additions,
-subtractions, one product, maxima and comparisons, in the same order as the array
-expressions they replace, so every value is the same bit for bit; the channel draws and the
-dB ↔ mW conversions stay in numpy (their transcendental functions are numpy's).
+subtractions, products, square roots (correctly rounded in both), maxima and comparisons, in
+the same order as the array expressions they replace, so every value is the same bit for bit;
+the channel draws and the dB ↔ mW conversions stay in numpy (their transcendental functions
+are numpy's).
 """
 
 from __future__ import annotations
 
 import numba
 import numpy as np
+
+
+@numba.njit(cache=True)
+def distances_from(pos, s):  # pragma: no cover
+    """``np.linalg.norm(pos - pos[s], axis=1)``: each node's distance [m] from node ``s``
+    (``pos`` (n, 3)), its squares summed in numpy's order, ``(dx² + dy²) + dz²``."""
+    n = pos.shape[0]
+    d = np.empty(n)
+    for i in range(n):
+        dx = pos[i, 0] - pos[s, 0]
+        dy = pos[i, 1] - pos[s, 1]
+        dz = pos[i, 2] - pos[s, 2]
+        d[i] = np.sqrt((dx * dx + dy * dy) + dz * dz)
+    return d
 
 
 @numba.njit(cache=True)
