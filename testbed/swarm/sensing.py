@@ -521,12 +521,15 @@ class BeaconInbox:
         if js.size == 0:
             return []
         rng_m = self.channel.range_from_rssi(self.rssi[i, js])
-        s_ln = self.channel.sigma_ln_range
+        sigma = rng_m * self.channel.sigma_ln_range
+        base = self._base
         out = []
-        for q, (j, sq) in enumerate(zip(js.tolist(), seqs.tolist(), strict=True)):
+        for j, sq, r, sr in zip(js.tolist(), seqs.tolist(), rng_m.tolist(), sigma.tolist(),
+                                strict=True):
             a = object.__new__(ADPID)  # a shallow copy (copy.copy's cost, less its dispatch)
-            a.__dict__.update(self._adpid(j, sq).__dict__)
-            a.__dict__["rssi_range"] = float(rng_m[q])
-            a.__dict__["rssi_range_sigma"] = float(rng_m[q] * s_ln)
+            d = a.__dict__
+            d.update((base.get((j, sq)) or self._adpid(j, sq)).__dict__)
+            d["rssi_range"] = r
+            d["rssi_range_sigma"] = sr
             out.append(a)
         return out
