@@ -91,19 +91,19 @@ class BeaconFuser:
 
     def _fuse(self, store: TrackStore, sel: list[tuple[int, ADPID]], with_vel: bool) -> None:
         rows = np.array([r for r, _ in sel], np.intp)
-        tb = np.array([b.t for _, b in sel])
-        split = self.config.gnss_split
+        beacons = [b for _, b in sel]
+        tb = np.array([b.t for b in beacons])
+        white = self.config.gnss_white_many(beacons)
+        z = np.array([b.position for b in beacons])
         if with_vel:
             H = H_BEACON_STATE if store.biased else H_STATE
-            z = np.array([np.r_[b.position, b.velocity] for _, b in sel])
+            z = np.concatenate([z, np.array([b.velocity for b in beacons])], axis=1)
             Rb = np.zeros((len(sel), 6, 6))
-            for k, (_, b) in enumerate(sel):
-                Rb[k, :3, :3] = split(b)[1]
-                Rb[k, 3:, 3:] = b.velocity_cov
+            Rb[:, :3, :3] = white
+            Rb[:, 3:, 3:] = [b.velocity_cov for b in beacons]
         else:
             H = H_BEACON_POSITION if store.biased else H_POSITION
-            z = np.array([b.position for _, b in sel])
-            Rb = np.array([split(b)[1] for _, b in sel])
+            Rb = white
         bank = store.bank
         H = pad_columns(H, bank.dim)
         late0, rej0 = bank.late, bank.rejected

@@ -161,6 +161,22 @@ class MapperConfig:
         d = np.sqrt(1.0 - f)
         return f * np.diagonal(cov), d[:, None] * cov * d[None, :]
 
+    def gnss_white_many(self, records) -> np.ndarray:
+        """(k, 3, 3): the white covariance :meth:`gnss_split` gives each of ``records``, those
+        split by the config's ratio computed together (the same products, row by row)."""
+        if not self.gnss_bias_model:
+            return np.array([r.position_cov for r in records], float).reshape(-1, 3, 3)
+        out = np.empty((len(records), 3, 3))
+        ratio = [q for q, r in enumerate(records) if r.bias_sigma is None]
+        for q, r in enumerate(records):
+            if r.bias_sigma is not None:
+                out[q] = np.diag(r.white_sigma**2)
+        if ratio:
+            d = np.sqrt(1.0 - self._bias_fraction)
+            cov = np.array([records[q].position_cov for q in ratio])
+            out[ratio] = d[None, :, None] * cov * d[None, None, :]
+        return out
+
 
 #: MapperConfig fields settable as ``KEY=VALUE`` text (scalars; the IMM modes and the GNSS
 #: tuples are set from Python)
