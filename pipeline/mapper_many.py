@@ -54,7 +54,7 @@ class _BankCalls:
 
     def predicted(self, idx, t):
         want_idx, want_t, x, P = self._predicted
-        if not (np.array_equal(idx, want_idx) and np.all(np.asarray(t) == want_t)):
+        if not (np.array_equal(idx, want_idx) and (np.asarray(t) == want_t).all()):
             raise RuntimeError("_BankCalls: a stage asked for another prediction than the "
                                "one computed for it")
         return x, P

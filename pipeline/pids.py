@@ -193,7 +193,9 @@ class PolarMeasurement:
     @property
     def total_sigma_r(self) -> float:
         """σ of the range with the correlated part folded in [m]."""
-        b = self.range_bias_sigma or 0.0
+        b = self.range_bias_sigma
+        if not b:  # hypot(σ, 0) = |σ| exactly, without a numpy call per measurement
+            return abs(float(self.sigma_r))
         return float(np.hypot(self.sigma_r, self.r * b))
 
     @property

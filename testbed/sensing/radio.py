@@ -22,6 +22,7 @@ Units: distances in m, powers in dBm, gains and losses in dB, frequency in Hz.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import numpy as np
@@ -98,14 +99,14 @@ class LogDistanceChannel:
             )
 
     # -- derived constants ---------------------------------------------------------------------
-    @property
+    @functools.cached_property  # a constant of the frozen channel, read per frame and beacon
     def reference_loss(self) -> float:
         """Path loss L0 (dB) at the reference distance d0."""
         if self.reference_loss_db is not None:
             return float(self.reference_loss_db)
         return free_space_loss_db(self.reference_distance_m, self.carrier_hz)
 
-    @property
+    @functools.cached_property
     def p0_dbm(self) -> float:
         """Mean received power P0 (dBm) at the reference distance d0."""
         return self.tx_power_dbm - self.reference_loss
@@ -177,6 +178,6 @@ class LogDistanceChannel:
         Non-finite RSSI raises :class:`RadioInputError`.
         """
         rssi = np.asarray(rssi_dbm, dtype=float)
-        if not np.all(np.isfinite(rssi)):
+        if not np.isfinite(rssi).all():
             raise RadioInputError("radio: RSSI values must be finite dBm")
         return self.reference_distance_m * 10.0 ** ((self.p0_dbm - rssi) / (10.0 * self.exponent))

@@ -376,7 +376,7 @@ class SwarmGnss:
         from their true states (k, 3)."""
         nodes = np.atleast_1d(np.asarray(nodes, np.intp))
         dt = t - self.t[nodes]
-        if np.any(dt < -1e-12):
+        if (dt < -1e-12).any():
             raise ConfigError(f"gnss: fix at t={t} s precedes a node's previous fix")
         m = self.model
         tau = m.bias_time_constant_s
