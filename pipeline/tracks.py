@@ -169,11 +169,13 @@ class TrackStore:
         x, P = self.bank.estimate()
         xs, Ps = x[:, :6].copy(), P[:, :6, :6].copy()
         mu = getattr(self.bank, "mu", None)
-        mu = None if mu is None else mu.copy()
+        mu = [None] * len(self.bank) if mu is None else list(mu.copy())
+        # the columns as Python ints and floats in one conversion each (what int()/float()
+        # of each element gives)
         return [
-            Track(int(self.p_ids[k]), self.d_ids[k], float(self.bank.t[k]), xs[k], Ps[k],
-                  float(self.last_cost[k]),
-                  None if vd_index[k] < 0 else int(vd_index[k]), int(self.hits[k]),
-                  float(self.vd_nis[k]), None if mu is None else mu[k])
-            for k in range(len(self.bank))
+            Track(p, d, t, x, P, c, None if v < 0 else v, h, e, m)
+            for p, d, t, x, P, c, v, h, e, m in zip(
+                self.p_ids.tolist(), self.d_ids, self.bank.t.tolist(), xs, Ps,
+                self.last_cost.tolist(), np.asarray(vd_index).tolist(), self.hits.tolist(),
+                self.vd_nis.tolist(), mu, strict=True)
         ]
