@@ -45,8 +45,8 @@ from testbed.swarm.timing import Dot11aTiming, ack_rate
 
 class MacHost(Protocol):
     """What a MAC needs of the network it serves (:class:`testbed.swarm.network.Network`):
-    ``clock`` takes the backoff expiries directly (the MAC's hottest path, always in the
-    future, so ``call_at``'s checks are skipped)."""
+    ``clock`` takes the backoff expiries directly, as deferred events (the MAC's hottest
+    path, always in the future, so ``call_at``'s checks are skipped)."""
 
     medium: Medium
     clock: EventQueue
@@ -80,14 +80,20 @@ class DcfMac:
         self.immediate = False  # deferring DIFS without a backoff (access on an idle medium)
         self.count_start: int | None = None  # S: the countdown's start (ns)
         self.expiry: int | None = None  # E = S + bo·slot (ns)
-        self.token = 0
+        self.token = 0  # bumped by every change that makes a scheduled callback stale
         self.ack_timeout_end = -(10**18)
         self.awaiting_ack_frame = False
         self.seq = 0
         self.last_seq: dict[int, int] = {}
-        self._push = net.clock.push
+        self._clock = net.clock
         self._expiry_fn = self._on_expiry  # bound once: one expiry per idle turn of the medium
         self._slot_ns = timing.slot_ns
+        # the backoff expiry as a deferred event (testbed.swarm.events): the live one's
+        # (t, seq) and the one this MAC has on the heap; a live expiry later than that entry
+        # waits off the heap until the entry pops, so a countdown frozen and resumed by many
+        # busy periods puts one event on the heap instead of one per idle period
+        self._live: tuple[int, int] | None = None
+        self._on_heap: tuple[int, int] | None = None
 
     # -- upper side --------------------------------------------------------------------------------
     def enqueue(self, pkt: Packet, now: int) -> bool:
@@ -124,6 +130,17 @@ class DcfMac:
             self._contend(now)
 
     # -- backoff -----------------------------------------------------------------------------------
+    def _bump(self) -> None:
+        """Make every scheduled callback stale: the token for the ACK timeout, and the live
+        backoff expiry dropped (counted as the stale event it would have been if it never
+        reached the heap)."""
+        self.token += 1
+        live = self._live
+        if live is not None:
+            self._live = None
+            if live != self._on_heap:
+                self._clock.count_unrun(live[0])
+
     def _draw(self) -> None:
         self.bo = int(self.rng.integers(0, self.cw + 1))
         self.immediate = False
@@ -141,16 +158,20 @@ class DcfMac:
         self.state = CONTEND
         self.medium.watch[self.node] = True
         self.count_start = self.expiry = None
-        self.token += 1
+        self._bump()
         if not self.medium.busy[self.node]:
             self._schedule_expiry(now)
 
     def _schedule_expiry(self, now: int) -> None:
-        self.token += 1
+        self._bump()
         s = self._count_start(now)
         self.count_start = s
         self.expiry = e = s + self.bo * self._slot_ns
-        self._push(e, self._expiry_fn, (self.token,))  # e >= s >= now: no past check needed
+        key = (e, self._clock.take_seq())  # e >= s >= now: no past check needed
+        self._live = key
+        if self._on_heap is None or key < self._on_heap:
+            self._clock.push_keyed(e, key[1], self._expiry_fn, (key[1],))
+            self._on_heap = key
 
     def on_idle(self, now: int) -> None:
         """The medium at this node turned idle at ``now``: resume the countdown."""
@@ -165,14 +186,21 @@ class DcfMac:
             return  # counter reaches zero in this very slot: transmit (collision if others do)
         if now > self.count_start:
             self.bo -= (now - self.count_start) // self.t.slot_ns
-        self.token += 1
+        self._bump()
         self.count_start = self.expiry = None
         if self.immediate:
             self._draw()
 
-    def _on_expiry(self, now: int, token: int) -> None:
-        if token != self.token or self.state != CONTEND:
-            return
+    def _on_expiry(self, now: int, seq: int) -> None:
+        live = self._live
+        if self._on_heap is not None and self._on_heap[1] == seq:
+            self._on_heap = None
+            if live is not None and live[1] != seq:  # the live expiry waited for this entry
+                self._clock.push_keyed(live[0], live[1], self._expiry_fn, (live[1],))
+                self._on_heap = live
+        if live is None or live[1] != seq or self.state != CONTEND:
+            return  # stale: the countdown was frozen or the MAC moved on since
+        self._live = None
         self.bo = 0
         self.immediate = False
         self.count_start = self.expiry = None
@@ -187,7 +215,7 @@ class DcfMac:
         pkt = self.cur
         self.state = TX
         self.medium.watch[self.node] = False
-        self.token += 1
+        self._bump()
         pkt.attempts += 1
         if pkt.t_first_tx_ns is None:
             pkt.t_first_tx_ns = now
@@ -205,7 +233,7 @@ class DcfMac:
             return
         self.state = WAIT_ACK
         self.awaiting_ack_frame = False
-        self.token += 1
+        self._bump()
         self.net.call_at(now + self.t.ack_timeout_ns, self._on_ack_timeout, self.token)
 
     def _on_ack_timeout(self, now: int, token: int) -> None:
@@ -220,7 +248,7 @@ class DcfMac:
     def on_ack(self, frame: Frame, now: int) -> None:
         """An ACK addressed to us was decoded at ``now``."""
         if self.state == WAIT_ACK and frame.src == self.cur.dst:
-            self.token += 1
+            self._bump()
             self._finish(now, "acked")
 
     def on_rx_failed(self, now: int) -> None:
