@@ -124,7 +124,9 @@ class LogDistanceChannel:
     # -- model ---------------------------------------------------------------------------------
     def _distance(self, d: np.ndarray | float) -> np.ndarray:
         d = np.asarray(d, dtype=float)
-        if not np.isfinite(d).all() or (d < 0).any():  # methods: no dispatch per frame
+        # finite and >= 0 in two reductions (NaN fails the first comparison): one check per
+        # frame of the swarm network
+        if d.size and not (d.min() >= 0 and d.max() < np.inf):
             raise RadioInputError("radio: distances must be finite and >= 0 m")
         return np.maximum(d, self.min_distance_m)
 

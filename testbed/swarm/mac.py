@@ -87,7 +87,7 @@ class DcfMac:
         self.last_seq: dict[int, int] = {}
         self._clock = net.clock
         self._expiry_fn = self._on_expiry  # bound once: one expiry per idle turn of the medium
-        self._slot_ns = timing.slot_ns
+        self._slot_ns, self._difs_ns, self._eifs_ns = timing.slot_ns, timing.difs_ns, timing.eifs_ns
         # the backoff expiry as a deferred event (testbed.swarm.events): the live one's
         # (t, seq) and the one this MAC has on the heap; a live expiry later than that entry
         # waits off the heap until the entry pops, so a countdown frozen and resumed by many
@@ -146,10 +146,10 @@ class DcfMac:
         self.immediate = False
 
     def _count_start(self, now: int) -> int:
-        i, t, m = self.node, self.t, self.medium
-        ifs = t.eifs_ns if m.rx_error[i] else t.difs_ns
+        i, m = self.node, self.medium
+        ifs = self._eifs_ns if m.rx_error[i] else self._difs_ns
         s = int(m.idle_since[i]) + ifs
-        a = self.ack_timeout_end + t.difs_ns
+        a = self.ack_timeout_end + self._difs_ns
         if a > s:
             s = a
         return s if s > now else now
