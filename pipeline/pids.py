@@ -251,6 +251,25 @@ class VDPID:
         _conf("wing_confidence", self.wing_confidence)
         _conf("colour_confidence", self.colour_confidence)
 
+    @classmethod
+    def many(cls, t: float, polars: Sequence[PolarMeasurement],
+             wing_types: Sequence[str | None], colours: Sequence[str | None],
+             sources: Sequence[str], wing_confidence: float = 1.0,
+             colour_confidence: float = 1.0) -> list[VDPID]:
+        """``[VDPID(t, polar=p, wing_type=w, wing_confidence=wing_confidence, colour=c,
+        colour_confidence=colour_confidence, source=s) for p, w, c, s in zip(...)]``: the same
+        records and the same checks, the shared fields checked once for the batch. Each
+        record has its own ``extra`` dict."""
+        polars = list(polars)
+        if any(p is None for p in polars):
+            raise InputError("VD P-ID: give exactly one of polar or position")
+        if not polars:
+            return []
+        proto = cls(t, polar=polars[0], wing_confidence=wing_confidence,
+                    colour_confidence=colour_confidence)
+        return _copies(proto, {"polar": polars, "wing_type": wing_types, "colour": colours,
+                               "source": sources, "extra": [{} for _ in polars]})
+
 
 @dataclasses.dataclass(frozen=True)
 class ADPID:

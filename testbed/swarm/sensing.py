@@ -306,20 +306,19 @@ class VDSensing:
         labelled = cam_hit[obs, tgt]
         u = rng.random((m, 4))
         pms = PolarMeasurement.many(r_m, th_m, ph_m, s_r, s_th, s_ph)
+        wings, colours = [None] * m, [None] * m
+        for q in np.flatnonzero(labelled).tolist():
+            j = int(tgt[q])
+            wings[q] = self._label(self.wings[j], WINGS, u[q, 0], u[q, 1], cam.class_accuracy)
+            colours[q] = self._label(self.colours[j], COLOURS, u[q, 2], u[q, 3],
+                                     c.colour_accuracy)
+        records = VDPID.many(t, pms, wings, colours,
+                             ["radar" if r else "camera" for r in use_radar.tolist()],
+                             cam.class_accuracy, c.colour_accuracy)
         pids: list[list[VDPID]] = [[] for _ in range(n)]
         truth: list[list[int]] = [[] for _ in range(n)]
-        for q in range(m):
-            j = int(tgt[q])
-            wing = colour = None
-            if labelled[q]:
-                wing = self._label(self.wings[j], WINGS, u[q, 0], u[q, 1], cam.class_accuracy)
-                colour = self._label(self.colours[j], COLOURS, u[q, 2], u[q, 3],
-                                     c.colour_accuracy)
-            i = int(obs[q])
-            pids[i].append(VDPID(t, polar=pms[q], wing_type=wing,
-                                 wing_confidence=cam.class_accuracy, colour=colour,
-                                 colour_confidence=c.colour_accuracy,
-                                 source="radar" if use_radar[q] else "camera"))
+        for i, j, rec in zip(obs.tolist(), tgt.tolist(), records, strict=True):
+            pids[i].append(rec)
             truth[i].append(j)
         self._false_alarms(t, n, pids, truth, rng)
         return Detections(pids, truth)

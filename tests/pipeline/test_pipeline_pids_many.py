@@ -1,6 +1,6 @@
 """The batch constructors of the pipeline's records (``ObserverState.many``,
-``PolarMeasurement.many``, ``ADPID.many``) give the records one constructor call per row gives,
-field for field, and refuse a bad row with that row's own error."""
+``PolarMeasurement.many``, ``VDPID.many``, ``ADPID.many``) give the records one constructor
+call per row gives, field for field, and refuse a bad row with that row's own error."""
 
 import dataclasses
 
@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from pipeline.errors import InputError
-from pipeline.pids import ADPID, ObserverState, PolarMeasurement
+from pipeline.pids import ADPID, VDPID, ObserverState, PolarMeasurement
 
 
 def _same(a, b) -> bool:
@@ -82,3 +82,22 @@ def test_beacons_are_each_rows_own_with_their_own_extra():
         ADPID.many(ids, ts, p, pc, v, vc, wings, colours)
     with pytest.raises(InputError, match="negative variance"):
         ADPID.many(ids[:1], [0.0], p[:1], -pc, v[:1], vc, wings[:1], colours[:1])
+
+
+def test_vd_pids_are_each_rows_own_with_their_own_extra():
+    pms = PolarMeasurement.many([10.0, 20.0, 30.0], [0.1, 0.2, 0.3], [0.0, 0.1, -0.1],
+                                [1.0, 1.0, 2.0], [0.01] * 3, [0.02] * 3)
+    wings, colours, sources = ["quad", None, "hex"], [None, "red", "black"], ["camera",
+                                                                             "radar", "camera"]
+    got = VDPID.many(1.5, pms, wings, colours, sources, 0.9, 0.8)
+    want = [VDPID(1.5, polar=p, wing_type=w, wing_confidence=0.9, colour=c,
+                  colour_confidence=0.8, source=s)
+            for p, w, c, s in zip(pms, wings, colours, sources, strict=True)]
+    assert all(_same(a, b) for a, b in zip(got, want, strict=True))
+    got[0].extra["x"] = 1
+    assert got[1].extra == {}
+    assert VDPID.many(1.0, [], [], [], []) == []
+    with pytest.raises(InputError, match="exactly one of polar or position"):
+        VDPID.many(1.0, [None], [None], [None], ["camera"])
+    with pytest.raises(InputError, match="confidence must be in"):
+        VDPID.many(1.0, pms, wings, colours, sources, 1.5)
