@@ -305,22 +305,20 @@ class VDSensing:
         s_r = np.where(use_radar, self._sig[0], r_m * cam.sigma_ln)
         labelled = cam_hit[obs, tgt]
         u = rng.random((m, 4))
+        pms = PolarMeasurement.many(r_m, th_m, ph_m, s_r, s_th, s_ph)
+        wings, colours = [None] * m, [None] * m
+        for q in np.flatnonzero(labelled).tolist():
+            j = int(tgt[q])
+            wings[q] = self._label(self.wings[j], WINGS, u[q, 0], u[q, 1], cam.class_accuracy)
+            colours[q] = self._label(self.colours[j], COLOURS, u[q, 2], u[q, 3],
+                                     c.colour_accuracy)
+        records = VDPID.many(t, pms, wings, colours,
+                             ["radar" if r else "camera" for r in use_radar.tolist()],
+                             cam.class_accuracy, c.colour_accuracy)
         pids: list[list[VDPID]] = [[] for _ in range(n)]
         truth: list[list[int]] = [[] for _ in range(n)]
-        for q in range(m):
-            j = int(tgt[q])
-            wing = colour = None
-            if labelled[q]:
-                wing = self._label(self.wings[j], WINGS, u[q, 0], u[q, 1], cam.class_accuracy)
-                colour = self._label(self.colours[j], COLOURS, u[q, 2], u[q, 3],
-                                     c.colour_accuracy)
-            pm = PolarMeasurement(float(r_m[q]), float(th_m[q]), float(ph_m[q]), float(s_r[q]),
-                                  float(s_th[q]), float(s_ph[q]))
-            i = int(obs[q])
-            pids[i].append(VDPID(t, polar=pm, wing_type=wing,
-                                 wing_confidence=cam.class_accuracy, colour=colour,
-                                 colour_confidence=c.colour_accuracy,
-                                 source="radar" if use_radar[q] else "camera"))
+        for i, j, rec in zip(obs.tolist(), tgt.tolist(), records, strict=True):
+            pids[i].append(rec)
             truth[i].append(j)
         self._false_alarms(t, n, pids, truth, rng)
         return Detections(pids, truth)
@@ -377,7 +375,7 @@ class SwarmGnss:
         from their true states (k, 3)."""
         nodes = np.atleast_1d(np.asarray(nodes, np.intp))
         dt = t - self.t[nodes]
-        if np.any(dt < -1e-12):
+        if (dt < -1e-12).any():
             raise ConfigError(f"gnss: fix at t={t} s precedes a node's previous fix")
         m = self.model
         tau = m.bias_time_constant_s
@@ -443,7 +441,9 @@ class BeaconInbox:
 
     One validated :class:`ADPID` is built per beacon (sender, seq) and shared by its receivers;
     each receiver gets a shallow copy with its own RSSI range (the only receiver-specific
-    field), which skips re-validating identical content."""
+    field), which skips re-validating identical content. The beacons decoded since the last
+    :meth:`take` are built together at the next one (:meth:`ADPID.many`: the GNSS model's
+    covariances checked once per batch)."""
 
     def __init__(self, n: int, gnss: SwarmGnss, channel: LogDistanceChannel,
                  wings: list[str], colours: list[str], gate_m: float):
@@ -457,6 +457,7 @@ class BeaconInbox:
         self._ids = [d_id(i) for i in range(n)]
         self._beacons: dict[tuple[int, int], GnssBeacon] = {}
         self._base: dict[tuple[int, int], ADPID] = {}
+        self._unbuilt: list[tuple[int, int]] = []  # decoded, no ADPID yet
 
     def on_beacon(self, receivers: np.ndarray, rssi_dbm: np.ndarray, b: GnssBeacon) -> None:
         """Record beacon ``b`` decoded by ``receivers`` (k,) with powers ``rssi_dbm`` (k,)."""
@@ -466,6 +467,7 @@ class BeaconInbox:
         self.position[receivers, j] = b.position
         self.new[receivers, j] = True
         self._beacons[(j, b.seq)] = b
+        self._unbuilt.append((j, b.seq))
         if len(self._beacons) > 64 * self.seq.shape[0]:
             self._prune(b.t_s - 5.0)
 
@@ -486,9 +488,28 @@ class BeaconInbox:
             self._base[key] = a
         return a
 
+    def _build_unbuilt(self) -> None:
+        """The ADPIDs of the beacons decoded since the last build that carry the nominal GNSS
+        covariance, in one :meth:`ADPID.many` (the others are built one by one in
+        :meth:`_adpid`)."""
+        keys = [k for k in self._unbuilt if k not in self._base and k in self._beacons
+                and self._beacons[k].position_cov is None]
+        self._unbuilt.clear()
+        if not keys:
+            return
+        bs = [self._beacons[k] for k in keys]
+        js = [k[0] for k in keys]
+        built = ADPID.many([self._ids[j] for j in js], [b.t_s for b in bs],
+                           [b.position for b in bs], self.gnss.position_cov,
+                           [b.velocity for b in bs], self.gnss.velocity_cov,
+                           [self.wings[j] for j in js], [self.colours[j] for j in js])
+        self._base.update(zip(keys, built, strict=True))
+
     def take(self, i: int, own_position: np.ndarray) -> list[ADPID]:
         """ADPIDs of the beacons receiver ``i`` decoded since the last call, within ``gate_m``
         of ``own_position`` (3,) [m]; marks them taken."""
+        if self._unbuilt:
+            self._build_unbuilt()
         js = np.flatnonzero(self.new[i])
         if js.size == 0:
             return []
@@ -499,12 +520,15 @@ class BeaconInbox:
         if js.size == 0:
             return []
         rng_m = self.channel.range_from_rssi(self.rssi[i, js])
-        s_ln = self.channel.sigma_ln_range
+        sigma = rng_m * self.channel.sigma_ln_range
+        base = self._base
         out = []
-        for q, (j, sq) in enumerate(zip(js.tolist(), seqs.tolist(), strict=True)):
+        for j, sq, r, sr in zip(js.tolist(), seqs.tolist(), rng_m.tolist(), sigma.tolist(),
+                                strict=True):
             a = object.__new__(ADPID)  # a shallow copy (copy.copy's cost, less its dispatch)
-            a.__dict__.update(self._adpid(j, sq).__dict__)
-            a.__dict__["rssi_range"] = float(rng_m[q])
-            a.__dict__["rssi_range_sigma"] = float(rng_m[q] * s_ln)
+            d = a.__dict__
+            d.update((base.get((j, sq)) or self._adpid(j, sq)).__dict__)
+            d["rssi_range"] = r
+            d["rssi_range_sigma"] = sr
             out.append(a)
         return out
