@@ -180,12 +180,16 @@ def test_resize_undoes_a_stretched_export(sets, detector):
         assert np.allclose(coco.truth(k).boxes, orig.truth(k).boxes, rtol=0, atol=1e-9)
     m_yolo, m_coco = _pooled(yolo, detector)[0], _pooled(coco, detector)[0]
     assert m_yolo == _pooled(restored, detector)[0] == m_coco
-    # Against the original frames the export lost resolution (416 of 640 columns), so a target
-    # near the detector's limit may flip: allow one truth's share, 1/N of the recall axis.
+    # Against the original frames the export lost resolution (416 of 640 columns), so one
+    # detection near the detector's limit may change: the recall by at most one truth's share,
+    # 1/N; the AP by at most H(N+1)/N (harmonic number): one detection more or less above the
+    # k-th true positive moves that one's precision k/r by at most 1/(k+1), and a truth found
+    # or lost adds or takes its own 1/N of the recall axis.
     m0 = _pooled(orig, detector)[0]
     n = m0["truths"]
-    for key in ("ap30", "recall30_at_operating"):
-        assert abs(m_yolo[key] - m0[key]) <= 1 / n + 1e-12, key
+    assert abs(m_yolo["recall30_at_operating"] - m0["recall30_at_operating"]) <= 1 / n + 1e-12
+    harmonic = sum(1.0 / k for k in range(1, n + 2))
+    assert abs(m_yolo["ap30"] - m0["ap30"]) <= harmonic / n + 1e-12
     assert abs(m_yolo["centre_hit_recall_small"] - m0["centre_hit_recall_small"]) \
         <= 1 / m0["n_small"] + 1e-12
 

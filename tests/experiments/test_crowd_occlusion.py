@@ -7,6 +7,8 @@ shipped detector's training range."""
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -43,15 +45,30 @@ def test_the_nearer_target_hides_the_farther_one_while_they_cross(outcome):
 
 
 def _truth_holder_on(e, d_id):
-    """Independent of the metrics module: the target nearest to the track holding ``d_id``,
-    if within that target's gate; None without holder or when it is near no target."""
-    held = [tr for tr in e.tracks if tr.d_id == d_id]
+    """Independent of the metrics module: the target the track holding ``d_id`` is paired with
+    when tracks and targets are paired one to one (CLEAR-MOT: at most one track per target),
+    by brute force over every pairing within the targets' gates — the most pairs, then the
+    least total distance. None without holder, -1 when the holder is paired with no target
+    (a second track on a target, or on none). Both targets are in view from 1.5 s on, which
+    the rows start after, so every target takes part."""
+    held = [i for i, tr in enumerate(e.tracks) if tr.d_id == d_id]
     if not held:
         return None
-    tr = max(held, key=lambda tr: tr.hits)
-    d = np.linalg.norm(e.positions - tr.position, axis=1)
-    k = int(np.argmin(d))
-    return k if d[k] <= cm.gates(e)[k] else -1
+    h = max(held, key=lambda i: e.tracks[i].hits)
+    pos = np.array([tr.position for tr in e.tracks])
+    d = np.linalg.norm(e.positions[:, None, :] - pos[None, :, :], axis=2)  # (targets, tracks)
+    gate = cm.gates(e)
+    best, best_key = {}, None
+    choices = [[None] + [j for j in range(len(e.tracks)) if d[k, j] <= gate[k]]
+               for k in range(len(e.positions))]
+    for pick in itertools.product(*choices):
+        used = [j for j in pick if j is not None]
+        if len(used) != len(set(used)):
+            continue
+        key = (-len(used), sum(d[k, j] for k, j in enumerate(pick) if j is not None))
+        if best_key is None or key < best_key:
+            best, best_key = {j: k for k, j in enumerate(pick) if j is not None}, key
+    return best.get(h, -1)
 
 
 def test_the_d_ids_are_kept_through_the_crossing_or_the_switch_is_counted(outcome):
