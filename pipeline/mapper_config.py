@@ -157,9 +157,7 @@ class MapperConfig:
             return np.zeros(3), cov
         if record.bias_sigma is not None:
             return record.bias_sigma**2, np.diag(record.white_sigma**2)
-        f = self._bias_fraction
-        d = np.sqrt(1.0 - f)
-        return f * np.diagonal(cov), d[:, None] * cov * d[None, :]
+        return self._bias_fraction * np.diagonal(cov), self._white_by_ratio(cov[None])[0]
 
     def gnss_white_many(self, records) -> np.ndarray:
         """(k, 3, 3): the white covariance :meth:`gnss_split` gives each of ``records``, those
@@ -172,10 +170,14 @@ class MapperConfig:
             if r.bias_sigma is not None:
                 out[q] = np.diag(r.white_sigma**2)
         if ratio:
-            d = np.sqrt(1.0 - self._bias_fraction)
-            cov = np.array([records[q].position_cov for q in ratio])
-            out[ratio] = d[None, :, None] * cov * d[None, None, :]
+            out[ratio] = self._white_by_ratio(np.array([records[q].position_cov for q in ratio]))
         return out
+
+    def _white_by_ratio(self, cov: np.ndarray) -> np.ndarray:
+        """The white part D cov D of fixes' covariances ``cov`` (k, 3, 3) split by the config's
+        bias² : white² ratio, D = diag(√(1 − f))."""
+        d = np.sqrt(1.0 - self._bias_fraction)
+        return d[None, :, None] * cov * d[None, None, :]
 
 
 #: MapperConfig fields settable as ``KEY=VALUE`` text (scalars; the IMM modes and the GNSS

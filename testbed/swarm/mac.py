@@ -185,7 +185,7 @@ class DcfMac:
         if now >= self.expiry:
             return  # counter reaches zero in this very slot: transmit (collision if others do)
         if now > self.count_start:
-            self.bo -= (now - self.count_start) // self.t.slot_ns
+            self.bo -= (now - self.count_start) // self._slot_ns
         self._bump()
         self.count_start = self.expiry = None
         if self.immediate:
