@@ -274,6 +274,24 @@ class DPIMapper:
         """The AD table: {D-ID: latest beacon}."""
         return self.ad_table.latest
 
+    @property
+    def own_bias_var(self) -> np.ndarray:
+        """(3,) [m²] the bias part of the own fix's error at the last step (per axis): what a
+        beacon's position, not in the frame of the own earlier fixes as the tracks are, is
+        uncertain by beside its sender's error."""
+        return self._own_bias_var
+
+    def ad_only(self, t: float) -> list[ADPID]:
+        """The neighbours this mapper only hears: the latest beacon of each D-ID no track
+        holds, younger than ``ad_max_age`` at ``t`` [s], with a velocity and not flagged by
+        the spoof detector (the AD table's order). An EC sender can judge them by their beacon
+        (its whole GNSS error, no VD to sharpen it)."""
+        held = {tr.d_id for tr in self._tracks if tr.d_id is not None}
+        sd = self.spoof_detector
+        return [b for d, b in self.ad.items() if d not in held and b.velocity is not None
+                and t - b.t <= self.config.ad_max_age
+                and (sd is None or not sd.is_flagged(d))]
+
     def ad_batch(self, t: float, observer: ObserverState) -> ADBatch:
         """The AD table as an :class:`ADBatch` at time ``t`` [s], relative to ``observer``:
         entries younger than ``ad_max_age``, extrapolated with their velocity (without the

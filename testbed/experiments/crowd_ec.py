@@ -17,6 +17,12 @@ paper's intended receivers).
   query holds with probability at least :data:`SELECT_PROBABILITY` under its Gaussian state
   (position and velocity, :func:`pipeline.ec.gaussian_draws`' fixed draws): a miss is taken to
   cost nine disturbances, so P·9 ≥ (1 − P) ⇔ P ≥ 0.1.
+- **DPI with the heard neighbours** (``dpi_ad``, ``dpi_ad_p``): ``dpi`` (``dpi_p``) plus the
+  neighbours the mapper only hears — D-IDs no track holds, with a fresh beacon
+  (:meth:`~pipeline.mapper.DPIMapper.ad_only`) — judged by the same rule on their beacon moved
+  on to the epoch: on its mean, or with probability ≥ 0.1 under the beacon's GNSS error plus
+  the observer's own GNSS bias (the EC study's ``dpi_ad``). What the camera has not seen or
+  not mapped, the radio still tells.
 - **Broadcast**: every target receives.
 
 Per (epoch, query, method): RI (intended and addressed), RU (addressed, not intended), NI
@@ -43,7 +49,7 @@ from testbed.experiments.crowd_stages import CrowdEpoch
 
 RADIUS_M = 50.0
 QUERIES = ("within", "behind", "approaching", "approaching_behind")
-METHODS = ("broadcast", "dpi", "dpi_p")
+METHODS = ("broadcast", "dpi", "dpi_p", "dpi_ad", "dpi_ad_p")
 SELECT_PROBABILITY = 0.1
 EC_COLUMNS = ["trial", "t", "query", "method", "ri", "ru", "ni"]
 _EPS = 1e-9
@@ -59,17 +65,35 @@ def query_masks(d: np.ndarray, dv: np.ndarray, heading: float) -> dict[str, np.n
             "approaching_behind": near & back & closing}
 
 
-def _likely(tracks, own: np.ndarray, own_v: np.ndarray, heading: float
-            ) -> dict[str, np.ndarray] | None:
-    """Per query, which ``tracks`` hold it with probability ≥ :data:`SELECT_PROBABILITY`
-    under their Gaussian states; None when a track has no covariance on record."""
-    if any(tr.state_cov is None for tr in tracks):
-        return None
-    mu = np.array([np.concatenate([tr.position - own, tr.velocity - own_v]) for tr in tracks])
-    x = gaussian_draws(mu, np.array([tr.state_cov for tr in tracks]))
+def _likely(offsets: np.ndarray, covs: np.ndarray, heading: float) -> dict[str, np.ndarray]:
+    """Per query, which of the states ``offsets`` (k, 6) relative to the observer (position,
+    velocity) hold it with probability ≥ :data:`SELECT_PROBABILITY` under their Gaussian error
+    ``covs`` (k, 6, 6)."""
+    x = gaussian_draws(offsets, covs)
     k, n = x.shape[:2]
     masks = query_masks(x[..., :3].reshape(-1, 3), x[..., 3:].reshape(-1, 3), heading)
     return {q: m.reshape(k, n).mean(axis=1) >= SELECT_PROBABILITY for q, m in masks.items()}
+
+
+def _addressed(items, index: dict[str, int], n: int, own: np.ndarray, own_v: np.ndarray,
+               heading: float, with_p: bool) -> tuple[dict, dict | None]:
+    """Per query, the targets addressed among ``items`` — ``(d_id, state (6,), cov (6, 6) or
+    None)`` in world ENU — by the rule on their means, and (``with_p``) with probability ≥
+    :data:`SELECT_PROBABILITY` (None when an item has no covariance on record)."""
+    mean = {q: np.zeros(n, bool) for q in QUERIES}
+    likely = {q: np.zeros(n, bool) for q in QUERIES} if with_p else None
+    if not items:
+        return mean, likely
+    rows = np.array([index[d] for d, _, _ in items])
+    rel = np.array([np.concatenate([x[:3] - own, x[3:] - own_v]) for _, x, _ in items])
+    for q, m in query_masks(rel[:, :3], rel[:, 3:], heading).items():
+        np.logical_or.at(mean[q], rows, m)
+    if with_p:
+        if any(c is None for _, _, c in items):
+            return mean, None
+        for q, m in _likely(rel, np.array([c for _, _, c in items]), heading).items():
+            np.logical_or.at(likely[q], rows, m)
+    return mean, likely
 
 
 def ec_rows(trial: int, epochs: Sequence[CrowdEpoch], d_ids: Sequence[str]) -> list[list]:
@@ -82,28 +106,23 @@ def ec_rows(trial: int, epochs: Sequence[CrowdEpoch], d_ids: Sequence[str]) -> l
         if e.t - t0 < SEEN_S - _EPS or e.velocities is None:
             continue
         truth = query_masks(e.positions - e.observer, e.velocities, e.heading)
-        mapped = [tr for tr in e.tracks if tr.d_id in index and tr.velocity is not None]
         own_v = e.own_velocity if e.own_velocity is not None else np.zeros(3)
-        if mapped:
-            pos = np.array([tr.position for tr in mapped])
-            vel = np.array([tr.velocity for tr in mapped])
-            dpi = query_masks(pos - e.own, vel - own_v, e.heading)
-            likely = _likely(mapped, e.own, own_v, e.heading)
+        tracks = [(tr.d_id, np.r_[tr.position, tr.velocity], tr.state_cov) for tr in e.tracks
+                  if tr.d_id in index and tr.velocity is not None]
+        heard = [(h.d_id, h.state, h.state_cov) for h in e.heard if h.d_id in index]
+        dpi, dpi_p = _addressed(tracks, index, n, e.own, own_v, e.heading, True)
+        ad, ad_p = _addressed(heard, index, n, e.own, own_v, e.heading, True)
         for q in QUERIES:
             intended = truth[q]
-            chosen = {"broadcast": np.ones(n, bool), "dpi": np.zeros(n, bool),
-                      "dpi_p": np.zeros(n, bool)}
-            if mapped:
-                for j, tr in enumerate(mapped):
-                    chosen["dpi"][index[tr.d_id]] |= bool(dpi[q][j])
-                    if likely is not None:
-                        chosen["dpi_p"][index[tr.d_id]] |= bool(likely[q][j])
+            chosen = {"broadcast": np.ones(n, bool), "dpi": dpi[q], "dpi_ad": dpi[q] | ad[q]}
+            if dpi_p is not None:  # records without the tracks' covariances: no P rule
+                chosen["dpi_p"] = dpi_p[q]
+                chosen["dpi_ad_p"] = dpi_p[q] | ad_p[q]
             for m in METHODS:
-                if m == "dpi_p" and mapped and likely is None:
-                    continue  # records without the tracks' covariances
-                c = chosen[m]
-                rows.append([trial, round(e.t, 6), q, m, int((c & intended).sum()),
-                             int((c & ~intended).sum()), int((~c & intended).sum())])
+                if m in chosen:
+                    c = chosen[m]
+                    rows.append([trial, round(e.t, 6), q, m, int((c & intended).sum()),
+                                 int((c & ~intended).sum()), int((~c & intended).sum())])
     return rows
 
 

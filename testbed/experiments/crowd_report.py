@@ -87,7 +87,9 @@ def plot_ranging(scored: Sequence, summary: dict, path: Path) -> None:
     atomic.write_figure(fig, path)
 
 
-METHOD_LABELS = {"dpi": "DPI (track mean)", "dpi_p": "DPI (P ≥ 0.1)"}
+METHOD_LABELS = {"dpi": "DPI (track mean)", "dpi_p": "DPI (P ≥ 0.1)",
+                 "dpi_ad": "DPI + heard (mean)", "dpi_ad_p": "DPI + heard (P ≥ 0.1)"}
+METHOD_COLOURS = ("#999999", "#0072B2", "#56B4E9", "#D55E00", "#E69F00")
 
 
 def plot_ec(summary: dict, path: Path) -> None:
@@ -105,8 +107,7 @@ def plot_ec(summary: dict, path: Path) -> None:
     for ax, key, title in ((axes[0], "hit_rate", "hit rate Hr"),
                            (axes[1], "disturbance_rate", "disturbance rate Dr")):
         width = 0.8 / len(METHODS)
-        for j, (m, colour) in enumerate(zip(METHODS, ("#999999", "#0072B2", "#56B4E9"),
-                                            strict=True)):
+        for j, (m, colour) in enumerate(zip(METHODS, METHOD_COLOURS, strict=True)):
             y = np.array([np.nan if ec[q][m][key] is None else ec[q][m][key] for q in QUERIES])
             ci = [ec[q][m][f"{key}_ci90"] or [v, v] for q, v in zip(QUERIES, y, strict=True)]
             err = np.array([[v - c[0], c[1] - v] for v, c in zip(y, ci, strict=True)]).T
@@ -166,11 +167,16 @@ def print_summary(summary: dict, console) -> None:
     ec = summary.get("ec", {}).get("approaching_behind", {})
     if ec.get("dpi", {}).get("hit_rate") is not None:
         b, d, dp = ec["broadcast"], ec["dpi"], ec.get("dpi_p", {})
+        da, dap = ec.get("dpi_ad", {}), ec.get("dpi_ad_p", {})
         console.print(f"EC 'approaching behind me' within {summary['ec']['radius_m']:g} m: "
                       f"Hr broadcast {_fmt(b['hit_rate'])}, DPI {_fmt(d['hit_rate'])} "
-                      f"(P ≥ 0.1: {_fmt(dp.get('hit_rate'))}); Dr broadcast "
-                      f"{_fmt(b['disturbance_rate'])}, DPI {_fmt(d['disturbance_rate'])} "
-                      f"(P ≥ 0.1: {_fmt(dp.get('disturbance_rate'))})")
+                      f"(P ≥ 0.1: {_fmt(dp.get('hit_rate'))}; with the heard ones "
+                      f"{_fmt(da.get('hit_rate'))} / {_fmt(dap.get('hit_rate'))}); Dr "
+                      f"broadcast {_fmt(b['disturbance_rate'])}, DPI "
+                      f"{_fmt(d['disturbance_rate'])} (P ≥ 0.1: "
+                      f"{_fmt(dp.get('disturbance_rate'))}; with the heard ones "
+                      f"{_fmt(da.get('disturbance_rate'))} / "
+                      f"{_fmt(dap.get('disturbance_rate'))})")
     fm = summary["frame_ms"]
     console.print(f"{summary['frames']} frames, per frame: " + ", ".join(
         f"{k} {_fmt(v, '.1f')} ms" for k, v in fm.items()) + f"; wall {summary['wall_s']:.1f} s")

@@ -15,10 +15,13 @@ import dataclasses
 
 import numpy as np
 
+from pipeline.kalman import ConstantVelocity
+from pipeline.mapper import DPIMapper
 from testbed.experiments.replay_epoch import Epoch
 from testbed.experiments.replay_stages import encode_jpeg
 from testbed.sensing.camera_rig import CubeRig
 from testbed.sensing.gimbal import GimbalCamera
+from testbed.swarm.selection import report_gaussian
 
 
 class CentroidPointing:
@@ -62,6 +65,21 @@ class TrackRecord:
 
 
 @dataclasses.dataclass(frozen=True)
+class HeardNeighbour:
+    """A neighbour known only by its latest beacon, as an EC sender would judge it at the
+    epoch: its D-ID, the beacon's age [s], and the beacon's position and velocity moved on to
+    the epoch (``state`` (6,) ENU [m, m/s]) with their error as the sender sees it
+    (``state_cov`` (6, 6): the beacon's whole GNSS error plus the sender's own GNSS bias,
+    predicted with the tracks' white-acceleration model,
+    :func:`~testbed.swarm.selection.report_gaussian`)."""
+
+    d_id: str
+    age: float
+    state: np.ndarray
+    state_cov: np.ndarray
+
+
+@dataclasses.dataclass(frozen=True)
 class CrowdEpoch:
     """What one camera epoch leaves for the metrics (world ENU m; targets in trial order).
 
@@ -77,7 +95,9 @@ class CrowdEpoch:
     its VD P-ID's range (m), azimuth and elevation (rad) from the believed camera centre.
     ``velocities`` (N, 3): the targets' true velocities; ``own_velocity`` and ``heading``: the
     observer's own state as its mapper knew it (its fix's velocity, its heading, rad). With a
-    camera rig, pixels and boxes are in the rig's atlas and ``K`` is None."""
+    camera rig, pixels and boxes are in the rig's atlas and ``K`` is None. ``heard``: the
+    neighbours the mapper only hears after the epoch (:meth:`~pipeline.mapper.DPIMapper
+    .ad_only`)."""
 
     t: float
     observer: np.ndarray
@@ -99,6 +119,7 @@ class CrowdEpoch:
     velocities: np.ndarray | None = None
     own_velocity: np.ndarray | None = None
     heading: float = 0.0
+    heard: tuple[HeardNeighbour, ...] = ()
 
 
 def project(K: np.ndarray, R_wc: np.ndarray, cam: np.ndarray, points: np.ndarray) -> np.ndarray:
@@ -114,12 +135,14 @@ def project(K: np.ndarray, R_wc: np.ndarray, cam: np.ndarray, points: np.ndarray
 class CrowdRecordStage:
     """Appends a :class:`CrowdEpoch` of mapper ``mapper``'s tracks to ``log``, with a JPEG of
     every ``image_every``-th frame (0: none); the colour labels are those of the camera's VD
-    P-IDs of range model ``camera``."""
+    P-IDs of range model ``camera``. ``source``: that mapper, whose only-heard neighbours the
+    epoch records (None: none recorded)."""
 
     def __init__(self, log: list[CrowdEpoch], targets: tuple[str, ...], mapper: str,
-                 image_every: int = 0, camera: str = "box", rig: CubeRig | None = None):
+                 image_every: int = 0, camera: str = "box", rig: CubeRig | None = None,
+                 source: DPIMapper | None = None):
         self.log, self.targets, self.mapper = log, tuple(targets), mapper
-        self.camera, self.rig = camera, rig
+        self.camera, self.rig, self.source = camera, rig, source
         self.index = {n: i for i, n in enumerate(self.targets)}
         self.image_every = int(image_every)
 
@@ -155,4 +178,19 @@ class CrowdRecordStage:
             pose.rotation.copy(), K, encode_jpeg(frame.rgb) if shoot else None,
             tuple(p.colour for p in vd), tuple((float(p.polar.r), float(p.polar.theta),
                                                 float(p.polar.phi)) for p in vd),
-            vel, np.array(epoch.cam_obs.velocity, float), float(epoch.cam_obs.heading)))
+            vel, np.array(epoch.cam_obs.velocity, float), float(epoch.cam_obs.heading),
+            self._heard(epoch.t)))
+
+    def _heard(self, t: float) -> tuple[HeardNeighbour, ...]:
+        """The source mapper's only-heard neighbours at ``t`` (:class:`HeardNeighbour`)."""
+        live = [] if self.source is None else self.source.ad_only(t)
+        if not live:
+            return ()
+        bias = np.asarray(self.source.own_bias_var, float)
+        age = t - np.array([b.t for b in live], float)
+        x, P = report_gaussian(np.array([np.r_[b.position, b.velocity] for b in live], float),
+                               np.array([b.position_cov for b in live]),
+                               np.array([b.velocity_cov for b in live]), age, np.diag(bias),
+                               ConstantVelocity(self.source.config.sigma_a))
+        return tuple(HeardNeighbour(b.d_id, float(a), xi, Pi) for b, a, xi, Pi
+                     in zip(live, age, x, P, strict=True))

@@ -179,7 +179,8 @@ def run_crowd_trial(trial: CrowdTrial, settings: CrowdSettings, rssi_fit: RssiFi
             point = []
         stages = [*look, ("pipeline", features),
                   ("pipeline", MapperStage([MapperFeed(MAPPER, mapper, key, False)])), *point,
-                  ("pipeline", CrowdRecordStage(log, targets, MAPPER, image_every, key, rig))]
+                  ("pipeline", CrowdRecordStage(log, targets, MAPPER, image_every, key, rig,
+                                                mapper))]
         pipeline = ObserverPipeline(trial.observer, None, stages)
         timer = StageTimer(stage)
         last_t = [0.0]

@@ -453,11 +453,7 @@ class DpiAd(DpiMethod):
         ``obs``: by the tracks' rule (:meth:`_selected`), with P(intended) under
         :meth:`ad_candidates`' Gaussian when ``select_probability`` is set (then offered to
         the candidate log as message ``k``'s when given)."""
-        held = {tr.d_id for tr in mapper.tracks if tr.d_id is not None}
-        sd = mapper.spoof_detector
-        live = [b for d, b in mapper.ad.items() if d not in held and b.velocity is not None
-                and t - b.t <= mapper.config.ad_max_age
-                and (sd is None or not sd.is_flagged(d))]
+        live = mapper.ad_only(t)
         if not live:
             return []
         x, P = self.ad_candidates(live, t)

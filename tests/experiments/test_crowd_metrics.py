@@ -252,3 +252,60 @@ def test_ec_dpi_p_selects_by_the_probability_under_the_track_gaussian():
     w = ec_summary(ec_rows(0, epochs, D_IDS))["within"]
     assert (w["dpi"]["ri"], w["dpi"]["ru"]) == (0, 0)
     assert (w["dpi_p"]["ri"], w["dpi_p"]["ru"], w["dpi_p"]["ni"]) == (0, 5, 0)
+
+
+def test_ec_dpi_ad_addresses_the_neighbours_only_heard():
+    """t01 is 20 m behind and closing (the one intended receiver of "approaching behind"), but
+    no track holds it: dpi misses it (NI), dpi_ad takes it from its beacon (RI). t02, ahead,
+    is heard too and not addressed by either. Its beacon is 51 m out along x with σ 2 m: the
+    mean rule leaves it out of "within", P ≥ 0.1 takes it (Φ(−0.5) ≈ 0.31)."""
+    import dataclasses
+
+    from testbed.experiments.crowd_ec import ec_rows, ec_summary
+    from testbed.experiments.crowd_stages import HeardNeighbour
+
+    behind, ahead = [-20.0, 0.0, 0.0], [51.0, 0.0, 0.0]
+    vel = np.array([[3.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    tight = np.eye(6) * 0.01
+    loose = np.diag([4.0, 0.01, 0.01, 0.01, 0.01, 0.01])
+    heard = (HeardNeighbour(D_IDS[0], 0.1, np.r_[behind, vel[0]], tight),
+             HeardNeighbour(D_IDS[1], 0.1, np.r_[ahead, vel[1]], loose))
+    epochs = [dataclasses.replace(epoch(0.1 * k, [behind, ahead], []), velocities=vel,
+                                  own_velocity=np.zeros(3), heading=0.0, heard=heard)
+              for k in range(25)]
+    s = ec_summary(ec_rows(0, epochs, D_IDS))
+    ab = s["approaching_behind"]
+    assert (ab["dpi"]["ri"], ab["dpi"]["ni"]) == (0, 5)
+    assert (ab["dpi_ad"]["ri"], ab["dpi_ad"]["ru"], ab["dpi_ad"]["ni"]) == (5, 0, 0)
+    assert (ab["dpi_ad_p"]["ri"], ab["dpi_ad_p"]["ru"]) == (5, 0)
+    w = s["within"]  # t02 is truly 51 m out: not intended
+    assert (w["dpi_ad"]["ri"], w["dpi_ad"]["ru"]) == (5, 0)
+    assert (w["dpi_ad_p"]["ri"], w["dpi_ad_p"]["ru"]) == (5, 5)
+
+
+def test_the_record_stage_keeps_the_heard_neighbours_as_the_sender_would_judge_them():
+    """A mapper that heard one beacon 0.4 s ago and sees nothing: the epoch records it with
+    its position moved on by velocity × age and, as covariance, the beacon's plus the own
+    bias plus the white-acceleration growth (the textbook discrete white-noise model, filterpy's
+    ``Q_discrete_white_noise``)."""
+    from filterpy.common import Q_discrete_white_noise
+
+    from pipeline.mapper import DPIMapper
+    from pipeline.pids import ADPID, ObserverState
+    from testbed.experiments.crowd_stages import CrowdRecordStage
+
+    m = DPIMapper()
+    pc, vc = np.diag([2.0, 2.0, 5.0]), np.eye(3) * 0.09
+    b = ADPID("10.0.0.9", 0.6, np.array([30.0, 4.0, 2.0]), pc, np.array([1.0, -2.0, 0.5]), vc)
+    own = ObserverState(1.0, np.zeros(3), position_cov=np.eye(3) * 0.5)
+    m.step(1.0, own, [], [b])
+    stage = CrowdRecordStage([], (), "dpi", source=m)
+    (h,) = stage._heard(1.0)
+    assert h.d_id == "10.0.0.9" and h.age == pytest.approx(0.4)
+    np.testing.assert_allclose(h.state, np.r_[b.position + 0.4 * b.velocity, b.velocity])
+    q = Q_discrete_white_noise(2, dt=0.4, var=m.config.sigma_a ** 2)
+    expect_pp = pc + np.diag(m.own_bias_var) + 0.16 * vc + q[0, 0] * np.eye(3)
+    np.testing.assert_allclose(h.state_cov[:3, :3], expect_pp, rtol=1e-12)
+    np.testing.assert_allclose(h.state_cov[:3, 3:], 0.4 * vc + q[0, 1] * np.eye(3), rtol=1e-12)
+    assert m.own_bias_var.sum() > 0
+    assert CrowdRecordStage([], (), "dpi")._heard(1.0) == ()

@@ -221,3 +221,21 @@ def test_mapper_exposes_the_store_and_table_it_composes():
     assert m.bank is m.store.bank and m.d_ids is m.store.d_ids and m.ad is m.ad_table.latest
     assert m.p_ids.tolist() == [0] and m._next_id == 1 and m.hits.tolist() == [1]
     assert m.tracks[0].d_id == m.d_ids[0] == "A"
+
+
+def test_ad_only_lists_the_fresh_beacons_with_velocity_that_no_track_holds():
+    """A is seen and mapped, B only heard, C heard without a velocity, D heard too long ago:
+    only B is a neighbour the mapper knows by its beacon alone, and A joins it once its track
+    is gone."""
+    m = DPIMapper()
+    age = m.config.ad_max_age
+    stale = ADPID("D", -age - 0.5, np.array([0.0, 9.0, 0]), np.eye(3), np.zeros(3))
+    m.step(0.0, ObserverState(0.0, np.zeros(3)),
+           [VDPID(0.0, position=np.array([5.0, 0, 0]), position_cov=np.eye(3))],
+           [stale, _beacon("A", 0.0, x=5.0, v=[0, 0, 0]), _beacon("B", 0.0, x=30.0, v=[1, 0, 0]),
+            ADPID("C", 0.0, np.array([0.0, 40.0, 0]), np.eye(3))])
+    assert m.tracks[0].d_id == "A"
+    assert [b.d_id for b in m.ad_only(0.0)] == ["B"]
+    assert m.ad_only(age + 0.01) == []  # B's beacon too old by then
+    m.step(5.0, ObserverState(5.0, np.zeros(3)), [], [_beacon("A", 5.0, x=5.0, v=[0, 0, 0])])
+    assert not m.tracks and [b.d_id for b in m.ad_only(5.0)] == ["A"]
