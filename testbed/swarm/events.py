@@ -47,6 +47,16 @@ class EventQueue:
         self._seq += 1
         return self._seq
 
+    @property
+    def last_seq(self) -> int:
+        """The ``seq`` last taken or pushed with (the next is one more)."""
+        return self._seq
+
+    def take_seqs(self, k: int) -> None:
+        """Take the next ``k`` seqs at once (for deferred events numbered ``last_seq + 1``
+        onwards by their caller, in the order :meth:`take_seq` would have given them)."""
+        self._seq += k
+
     def push_keyed(self, t_ns: int, seq: int, fn: Callable, args: tuple[Any, ...]) -> None:
         """Push a deferred event with the ``seq`` taken for it (``t_ns`` ≥ now, and the
         clock has not run past ``(t_ns, seq)``)."""
@@ -59,6 +69,18 @@ class EventQueue:
             self._virtual += 1
         else:
             self._unrun_later.append(t_ns)
+
+    @property
+    def run_end(self) -> int:
+        """The end of the run in progress (ns), −1 outside a run."""
+        return -1 if self._until is None else self._until
+
+    def count_unrun_many(self, before_end: int, later: list[int]) -> None:
+        """:meth:`count_unrun` of many dropped deferred events: ``before_end`` of them before
+        the end of the run in progress, and the times ``later`` of those at or after it (all
+        of them when no run is in progress)."""
+        self._virtual += before_end
+        self._unrun_later.extend(later)
 
     def run(self, until_ns: int) -> None:
         """Run every event before ``until_ns`` (one at exactly ``until_ns`` waits, as under

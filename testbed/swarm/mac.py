@@ -37,7 +37,27 @@ from typing import Protocol
 
 import numpy as np
 
+from testbed.swarm.errors import NetworkError
 from testbed.swarm.events import EventQueue
+from testbed.swarm.mac_kernels import (
+    ACK_END,
+    BO,
+    CONTEND,
+    COUNT_START,
+    EXPIRY,
+    HEAP_SEQ,
+    HEAP_T,
+    IDLE,
+    IMMEDIATE,
+    LIVE_SEQ,
+    LIVE_T,
+    NONE,
+    STATE,
+    TOKEN,
+    TX,
+    WAIT_ACK,
+    sense_and_react,
+)
 from testbed.swarm.packet import Packet
 from testbed.swarm.phy import ACK, BROADCAST, DATA, Frame, Medium
 from testbed.swarm.timing import Dot11aTiming, ack_rate
@@ -50,6 +70,7 @@ class MacHost(Protocol):
 
     medium: Medium
     clock: EventQueue
+    mac_table: np.ndarray  # (n, NCOL) int64: every MAC's backoff state (mac_kernels)
 
     def call_at(self, t_ns: int, fn: Callable, *args) -> None: ...
 
@@ -57,11 +78,11 @@ class MacHost(Protocol):
 
     def packet_done(self, pkt: Packet, status: str, now: int) -> None: ...
 
-IDLE, CONTEND, TX, WAIT_ACK = range(4)
-
-
 class DcfMac:
-    """DCF state machine of node ``node`` in network ``net`` (see the module docstring)."""
+    """DCF state machine of node ``node`` in network ``net`` (see the module docstring). Its
+    backoff state is its row of ``net.mac_table`` (:mod:`~testbed.swarm.mac_kernels`), so
+    that a carrier-sense change of many nodes is one compiled pass (:class:`CarrierSense`);
+    the rest is attributes."""
 
     def __init__(self, node: int, net: MacHost, timing: Dot11aTiming, queue_limit: int,
                  rng: np.random.Generator):
@@ -73,27 +94,38 @@ class DcfMac:
         self.rng = rng
         self.queue: deque[Packet] = deque()
         self.cur: Packet | None = None
-        self.state = IDLE
         self.cw = timing.cw_min
         self.failures = 0
-        self.bo = 0  # remaining backoff slots
-        self.immediate = False  # deferring DIFS without a backoff (access on an idle medium)
-        self.count_start: int | None = None  # S: the countdown's start (ns)
-        self.expiry: int | None = None  # E = S + bo·slot (ns)
-        self.token = 0  # bumped by every change that makes a scheduled callback stale
-        self.ack_timeout_end = -(10**18)
         self.awaiting_ack_frame = False
         self.seq = 0
         self.last_seq: dict[int, int] = {}
         self._clock = net.clock
         self._expiry_fn = self._on_expiry  # bound once: one expiry per idle turn of the medium
         self._slot_ns, self._difs_ns, self._eifs_ns = timing.slot_ns, timing.difs_ns, timing.eifs_ns
-        # the backoff expiry as a deferred event (testbed.swarm.events): the live one's
-        # (t, seq) and the one this MAC has on the heap; a live expiry later than that entry
-        # waits off the heap until the entry pops, so a countdown frozen and resumed by many
-        # busy periods puts one event on the heap instead of one per idle period
-        self._live: tuple[int, int] | None = None
-        self._on_heap: tuple[int, int] | None = None
+        # the row: state; bo (remaining backoff slots); immediate (deferring DIFS without a
+        # backoff: access on an idle medium); S, the countdown's start (ns); E = S + bo·slot
+        # (ns); a token bumped by every change that makes a scheduled callback stale; the ACK
+        # timeout's end; and the backoff expiry as a deferred event (testbed.swarm.events):
+        # the live one's (t, seq) and the one this MAC has on the heap. A live expiry later
+        # than that entry waits off the heap until the entry pops, so a countdown frozen and
+        # resumed by many busy periods puts one event on the heap instead of one per idle period
+        self._r = r = net.mac_table[node]
+        r[:] = NONE
+        r[STATE], r[BO], r[IMMEDIATE], r[TOKEN] = IDLE, 0, 0, 0
+        r[ACK_END] = -(10**18)
+
+    @property
+    def state(self) -> int:
+        return int(self._r[STATE])
+
+    @property
+    def bo(self) -> int:
+        return int(self._r[BO])
+
+    @property
+    def expiry(self) -> int | None:
+        e = int(self._r[EXPIRY])
+        return None if e == NONE else e
 
     # -- upper side --------------------------------------------------------------------------------
     def enqueue(self, pkt: Packet, now: int) -> bool:
@@ -103,7 +135,7 @@ class DcfMac:
         self.queue.append(pkt)
         if self.cur is None:
             self._load_next(now)
-            if self.state == IDLE:
+            if self._r[STATE] == IDLE:
                 self._access_idle_mac(now)
         return True
 
@@ -125,8 +157,9 @@ class DcfMac:
         if start <= now:
             self._transmit(now)
         else:
-            self.bo = 0
-            self.immediate = True
+            r = self._r
+            r[BO] = 0
+            r[IMMEDIATE] = 1
             self._contend(now)
 
     # -- backoff -----------------------------------------------------------------------------------
@@ -134,86 +167,96 @@ class DcfMac:
         """Make every scheduled callback stale: the token for the ACK timeout, and the live
         backoff expiry dropped (counted as the stale event it would have been if it never
         reached the heap)."""
-        self.token += 1
-        live = self._live
-        if live is not None:
-            self._live = None
-            if live != self._on_heap:
-                self._clock.count_unrun(live[0])
+        r = self._r
+        r[TOKEN] += 1
+        live_seq = r[LIVE_SEQ]
+        if live_seq != NONE:
+            r[LIVE_SEQ] = NONE
+            if live_seq != r[HEAP_SEQ]:
+                self._clock.count_unrun(int(r[LIVE_T]))
 
     def _draw(self) -> None:
-        self.bo = int(self.rng.integers(0, self.cw + 1))
-        self.immediate = False
+        r = self._r
+        r[BO] = int(self.rng.integers(0, self.cw + 1))
+        r[IMMEDIATE] = 0
 
     def _count_start(self, now: int) -> int:
         i, m = self.node, self.medium
         ifs = self._eifs_ns if m.rx_error[i] else self._difs_ns
         s = int(m.idle_since[i]) + ifs
-        a = self.ack_timeout_end + self._difs_ns
+        a = int(self._r[ACK_END]) + self._difs_ns
         if a > s:
             s = a
         return s if s > now else now
 
     def _contend(self, now: int) -> None:
-        self.state = CONTEND
+        r = self._r
+        r[STATE] = CONTEND
         self.medium.watch[self.node] = True
-        self.count_start = self.expiry = None
+        r[COUNT_START] = r[EXPIRY] = NONE
         self._bump()
         if not self.medium.busy[self.node]:
             self._schedule_expiry(now)
 
     def _schedule_expiry(self, now: int) -> None:
         self._bump()
+        r = self._r
         s = self._count_start(now)
-        self.count_start = s
-        self.expiry = e = s + self.bo * self._slot_ns
-        key = (e, self._clock.take_seq())  # e >= s >= now: no past check needed
-        self._live = key
-        if self._on_heap is None or key < self._on_heap:
-            self._clock.push_keyed(e, key[1], self._expiry_fn, (key[1],))
-            self._on_heap = key
+        e = s + int(r[BO]) * self._slot_ns
+        r[COUNT_START] = s
+        r[EXPIRY] = r[LIVE_T] = e
+        seq = self._clock.take_seq()  # e >= s >= now: no past check needed
+        r[LIVE_SEQ] = seq
+        hs = int(r[HEAP_SEQ])
+        if hs == NONE or (e, seq) < (int(r[HEAP_T]), hs):
+            r[HEAP_T], r[HEAP_SEQ] = e, seq
+            self._clock.push_keyed(e, seq, self._expiry_fn, (seq,))
 
     def on_idle(self, now: int) -> None:
         """The medium at this node turned idle at ``now``: resume the countdown."""
-        if self.state == CONTEND:
+        if self._r[STATE] == CONTEND:
             self._schedule_expiry(now)
 
     def on_busy(self, now: int) -> None:
         """The medium at this node turned busy at ``now``: freeze the countdown."""
-        if self.state != CONTEND or self.expiry is None:
+        r = self._r
+        e = r[EXPIRY]
+        if r[STATE] != CONTEND or e == NONE:
             return
-        if now >= self.expiry:
+        if now >= e:
             return  # counter reaches zero in this very slot: transmit (collision if others do)
-        if now > self.count_start:
-            self.bo -= (now - self.count_start) // self._slot_ns
+        s = r[COUNT_START]
+        if now > s:
+            r[BO] -= (now - int(s)) // self._slot_ns
         self._bump()
-        self.count_start = self.expiry = None
-        if self.immediate:
+        r[COUNT_START] = r[EXPIRY] = NONE
+        if r[IMMEDIATE]:
             self._draw()
 
     def _on_expiry(self, now: int, seq: int) -> None:
-        live = self._live
-        if self._on_heap is not None and self._on_heap[1] == seq:
-            self._on_heap = None
-            if live is not None and live[1] != seq:  # the live expiry waited for this entry
-                self._clock.push_keyed(live[0], live[1], self._expiry_fn, (live[1],))
-                self._on_heap = live
-        if live is None or live[1] != seq or self.state != CONTEND:
+        r = self._r
+        live_seq = int(r[LIVE_SEQ])
+        if r[HEAP_SEQ] == seq:
+            r[HEAP_SEQ] = NONE
+            if live_seq != NONE and live_seq != seq:  # the live expiry waited for this entry
+                lt = int(r[LIVE_T])
+                r[HEAP_T], r[HEAP_SEQ] = lt, live_seq
+                self._clock.push_keyed(lt, live_seq, self._expiry_fn, (live_seq,))
+        if live_seq != seq or r[STATE] != CONTEND:
             return  # stale: the countdown was frozen or the MAC moved on since
-        self._live = None
-        self.bo = 0
-        self.immediate = False
-        self.count_start = self.expiry = None
+        r[LIVE_SEQ] = NONE
+        r[BO] = r[IMMEDIATE] = 0
+        r[COUNT_START] = r[EXPIRY] = NONE
         if self.cur is not None:
             self._transmit(now)
         else:
-            self.state = IDLE
+            r[STATE] = IDLE
             self.medium.watch[self.node] = False
 
     # -- transmission ------------------------------------------------------------------------------
     def _transmit(self, now: int) -> None:
         pkt = self.cur
-        self.state = TX
+        self._r[STATE] = TX
         self.medium.watch[self.node] = False
         self._bump()
         pkt.attempts += 1
@@ -231,29 +274,29 @@ class DcfMac:
         if frame.dst == BROADCAST:
             self._finish(now, "sent")
             return
-        self.state = WAIT_ACK
+        self._r[STATE] = WAIT_ACK
         self.awaiting_ack_frame = False
         self._bump()
-        self.net.call_at(now + self.t.ack_timeout_ns, self._on_ack_timeout, self.token)
+        self.net.call_at(now + self.t.ack_timeout_ns, self._on_ack_timeout, int(self._r[TOKEN]))
 
     def _on_ack_timeout(self, now: int, token: int) -> None:
-        if token != self.token or self.state != WAIT_ACK:
+        if token != self._r[TOKEN] or self._r[STATE] != WAIT_ACK:
             return
         if self.medium.receiving_from(self.node, self.cur.dst, ACK):
             self.awaiting_ack_frame = True  # its PHY-RXSTART came in time; decide at its end
             return
-        self.ack_timeout_end = now
+        self._r[ACK_END] = now
         self._failure(now)
 
     def on_ack(self, frame: Frame, now: int) -> None:
         """An ACK addressed to us was decoded at ``now``."""
-        if self.state == WAIT_ACK and frame.src == self.cur.dst:
+        if self._r[STATE] == WAIT_ACK and frame.src == self.cur.dst:
             self._bump()
             self._finish(now, "acked")
 
     def on_rx_failed(self, now: int) -> None:
         """A frame we were locked onto was lost; matters only if it was the awaited ACK."""
-        if self.state == WAIT_ACK and self.awaiting_ack_frame:
+        if self._r[STATE] == WAIT_ACK and self.awaiting_ack_frame:
             self._failure(now)
 
     def _failure(self, now: int) -> None:
@@ -295,3 +338,41 @@ class DcfMac:
         frame = Frame(fid=0, kind=ACK, src=self.node, dst=dst, rate_mbps=rate,
                       duration_ns=self.t.ack_airtime_ns(rate))
         self.net.transmit(frame, now)
+
+
+class CarrierSense:
+    """The medium's carrier-sense check with the MACs' reactions as one compiled pass
+    (:func:`~testbed.swarm.mac_kernels.sense_and_react`), a drop-in for the per-node path
+    (:meth:`~testbed.swarm.phy.Medium.sense_per_node` calling each changed node's
+    :meth:`DcfMac.on_busy` / :meth:`DcfMac.on_idle`): the same states, event seqs, heap
+    entries, counter draws and event counts. ``macs[i]`` is node ``i``'s MAC, its row in
+    ``table``."""
+
+    def __init__(self, medium: Medium, macs: list[DcfMac], table: np.ndarray,
+                 clock: EventQueue, timing: Dot11aTiming):
+        if len(macs) != medium.n or table.shape[0] != medium.n:
+            raise NetworkError(f"carrier sense: {len(macs)} MACs and {table.shape[0]} table rows "
+                             f"for {medium.n} nodes")
+        self.medium, self.macs, self.table, self.clock = medium, macs, table, clock
+        self._ifs = timing.slot_ns, timing.difs_ns, timing.eifs_ns
+        # the kernel's array arguments, bound once (the medium updates them in place)
+        m = medium
+        self._arrays = (m.tx_active, m.lock, m.rx_total_mw, m.cs_mw, m.nav_until, m.busy,
+                        m.idle_since, m.watch, m.rx_error, table)
+        self._expiry_fns = [mac._expiry_fn for mac in macs]
+
+    def __call__(self, now: int) -> None:
+        clock = self.clock
+        r = sense_and_react(now, *self._arrays, clock.last_seq + 1, clock.run_end, *self._ifs)
+        kp, kd, kx, taken, before_end, *rest = r.tolist()
+        if not (taken or kd or kx or before_end):
+            return  # no countdown frozen or resumed
+        clock.take_seqs(taken)
+        clock.count_unrun_many(before_end, rest[3 * kp + kd:])
+        fns, push = self._expiry_fns, clock.push_keyed
+        for q in range(0, 3 * kp, 3):
+            seq = rest[q + 2]
+            push(rest[q + 1], seq, fns[rest[q]], (seq,))
+        macs = self.macs
+        for i in rest[3 * kp:3 * kp + kd]:
+            macs[i]._draw()

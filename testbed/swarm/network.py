@@ -33,7 +33,8 @@ import numpy as np
 from testbed.sensing.radio import LogDistanceChannel
 from testbed.swarm.errors import NetworkError
 from testbed.swarm.events import EventQueue
-from testbed.swarm.mac import DcfMac
+from testbed.swarm.mac import CarrierSense, DcfMac
+from testbed.swarm.mac_kernels import NCOL
 from testbed.swarm.packet import Packet
 from testbed.swarm.phy import ACK, BROADCAST, DATA, Frame, Medium, PhyConfig, RxOutcome
 from testbed.swarm.timing import SECOND, Dot11aTiming, ack_rate, check_rate
@@ -121,9 +122,11 @@ class Network:
         self.medium = Medium(self.n, channel, mobility.positions, phy_rng, self.config.phy,
                              self.call_at)
         t = self.config.timing
+        self.mac_table = np.zeros((self.n, NCOL), np.int64)
         self.macs = [DcfMac(i, self, t, self.config.queue_limit, r)
                      for i, r in enumerate(mac_rng.spawn(self.n))]
         self.medium.listeners = self.macs
+        self.medium.sense = CarrierSense(self.medium, self.macs, self.mac_table, self.clock, t)
 
     # -- clock and events --------------------------------------------------------------------------
     @property

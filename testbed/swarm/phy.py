@@ -133,7 +133,7 @@ class Medium:
     ``positions_at(t_s)`` returns ``(n, 3)`` positions (m); ``schedule(t_ns, fn)`` runs ``fn()``
     at time ``t_ns`` (used for NAV expiry). ``listeners`` (set by the network) is the list of the
     nodes' MACs: a node with ``watch[i]`` true gets ``on_busy(t_ns)`` / ``on_idle(t_ns)`` when its
-    carrier-sense state changes.
+    carrier-sense state changes (by :meth:`sense_per_node`, or by the pass put in ``sense``).
     """
 
     def __init__(self, n: int, channel: LogDistanceChannel, positions_at: Callable,
@@ -165,11 +165,16 @@ class Medium:
         self.idle_since = np.zeros(n, dtype=np.int64)
         self.watch = np.zeros(n, dtype=bool)
         self.listeners: list = []
+        # the carrier-sense check run after every change of the air; a network may put in a
+        # pass that does the listeners' reactions too (testbed.swarm.mac.CarrierSense)
+        self.sense: Callable[[int], None] = self.sense_per_node
         self._active: dict[int, tuple[Frame, np.ndarray, np.ndarray]] = {}
         self.counters = PhyCounters()
 
     # -- carrier sense ---------------------------------------------------------------------------
-    def _update_busy(self, now: int) -> None:
+    def sense_per_node(self, now: int) -> None:
+        """The carrier-sense check (the default :attr:`sense`): every node's state
+        recomputed, then each watched node that changed told, in node order."""
         listeners, busy = self.listeners, self.busy
         for i in carrier_sense(now, self.tx_active, self.lock, self.rx_total_mw, self.cs_mw,
                                self.nav_until, busy, self.idle_since, self.watch).tolist():
@@ -183,11 +188,11 @@ class Medium:
         if nodes.size == 0:
             return
         self.nav_until[nodes] = np.maximum(self.nav_until[nodes], until_ns)
-        self._update_busy(now)
+        self.sense(now)
         self._schedule(until_ns, self._nav_expired)
 
     def _nav_expired(self, now: int) -> None:
-        self._update_busy(now)
+        self.sense(now)
 
     # -- transmissions ---------------------------------------------------------------------------
     def start(self, frame: Frame, now: int) -> None:
@@ -210,7 +215,7 @@ class Medium:
             self.noise_mw)
         self.counters.rx_aborted += aborted
         self.counters.rx_not_locked += not_locked
-        self._update_busy(now)
+        self.sense(now)
 
     def end(self, frame: Frame, now: int) -> RxOutcome:
         """Take ``frame`` off the air at ``now`` (ns) and return who decoded it."""
@@ -221,7 +226,7 @@ class Medium:
                                self._thr[frame.rate_mbps], self.noise_mw)
         self.counters.rx_ok += ok.size
         self.counters.rx_sinr_fail += failed.size
-        self._update_busy(now)
+        self.sense(now)
         return RxOutcome(ok=ok, rssi_dbm=rssi[ok], failed=failed)
 
     def receiving_from(self, node: int, src: int, kind: int) -> bool:
