@@ -29,6 +29,7 @@ from pipeline.ec import IntendedRule
 from pipeline.mapper import MapperConfig
 from testbed.errors import ConfigError
 from testbed.sensing.radio import LogDistanceChannel
+from testbed.swarm.collector import rare_collections
 from testbed.swarm.methods import (
     EC_MSDU_BYTES,
     METHODS,
@@ -248,7 +249,8 @@ def run_study(cfg: StudyConfig, seed: int, run: int,
     for m in cfg.methods:
         t0, c0 = time.perf_counter(), time.process_time()
         sim = MethodSim(cfg, swarm, m)
-        row = sim.run()
+        with rare_collections():  # the run allocates fast and keeps much (testbed.swarm.collector)
+            row = sim.run()
         if candidates is not None and (rec := sim.candidate_records()) is not None:
             candidates[m] = rec
         timing[f"{m}_s"] = time.perf_counter() - t0
