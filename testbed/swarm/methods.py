@@ -306,11 +306,12 @@ class DpiMethod(ECMethod):
         own_cov = sim.gnss.position_cov  # the fix's own error: the mapper must know it
         scoring = t >= sim.cfg.warmup_s
         stepping, vds, ads = [], [], []
+        taken = self.inbox.take_many(np.arange(len(self.mappers)), own_p)
         for i, mapper in enumerate(self.mappers):
             if sim.trust is not None:
                 det.pids[i], det.truth[i] = sim.trust.vd(t, det.pids[i], det.truth[i])
             vd = det.pids[i]
-            ad = self.inbox.take(i, own_p[i])
+            ad = taken[i]
             if sim.trust is not None:
                 ad = sim.trust.ad(t, ad)
             if not vd and not ad and not mapper.tracks:

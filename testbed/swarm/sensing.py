@@ -508,27 +508,40 @@ class BeaconInbox:
     def take(self, i: int, own_position: np.ndarray) -> list[ADPID]:
         """ADPIDs of the beacons receiver ``i`` decoded since the last call, within ``gate_m``
         of ``own_position`` (3,) [m]; marks them taken."""
+        return self.take_many([i], np.reshape(own_position, (1, 3)))[0]
+
+    def take_many(self, receivers, own_positions: np.ndarray) -> list[list[ADPID]]:
+        """:meth:`take` of each of the distinct ``receivers`` (k,) at its own position
+        ``own_positions`` (k, 3) [m], in one pass over all of them: the same lists, in order."""
+        rx = np.asarray(receivers, np.intp).reshape(-1)
+        own = np.asarray(own_positions, float)
+        if own.shape != (rx.size, 3):
+            raise ConfigError(f"take_many: own_positions must be ({rx.size}, 3), got "
+                              f"{own.shape}")
+        if np.unique(rx).size != rx.size:
+            raise ConfigError("take_many: receivers must be distinct")
         if self._unbuilt:
             self._build_unbuilt()
-        js = np.flatnonzero(self.new[i])
-        if js.size == 0:
-            return []
-        self.new[i, js] = False
-        seqs = self.seq[i, js]
-        keep = np.linalg.norm(self.position[i, js] - own_position, axis=1) <= self.gate_m
-        js, seqs = js[keep], seqs[keep]
-        if js.size == 0:
-            return []
-        rng_m = self.channel.range_from_rssi(self.rssi[i, js])
+        out: list[list[ADPID]] = [[] for _ in range(rx.size)]
+        q, js = np.nonzero(self.new[rx])  # q: position in rx; each receiver's senders in order
+        if q.size == 0:
+            return out
+        ii = rx[q]
+        self.new[ii, js] = False
+        seqs = self.seq[ii, js]
+        keep = np.linalg.norm(self.position[ii, js] - own[q], axis=1) <= self.gate_m
+        q, ii, js, seqs = q[keep], ii[keep], js[keep], seqs[keep]
+        if q.size == 0:
+            return out
+        rng_m = self.channel.range_from_rssi(self.rssi[ii, js])
         sigma = rng_m * self.channel.sigma_ln_range
         base = self._base
-        out = []
-        for j, sq, r, sr in zip(js.tolist(), seqs.tolist(), rng_m.tolist(), sigma.tolist(),
-                                strict=True):
+        for k, j, sq, r, sr in zip(q.tolist(), js.tolist(), seqs.tolist(), rng_m.tolist(),
+                                   sigma.tolist(), strict=True):
             a = object.__new__(ADPID)  # a shallow copy (copy.copy's cost, less its dispatch)
             d = a.__dict__
             d.update((base.get((j, sq)) or self._adpid(j, sq)).__dict__)
             d["rssi_range"] = r
             d["rssi_range_sigma"] = sr
-            out.append(a)
+            out[k].append(a)
         return out
