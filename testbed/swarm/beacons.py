@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from testbed.sensing.beacon import BeaconIntervalConfig, beacon_interval
+from testbed.swarm.beacon_kernels import max_relative_speed_sq
 from testbed.swarm.network import BROADCAST, Delivery, Network
 from testbed.swarm.timing import SECOND
 from testbed.trust.wire import PACKET_SIZE
@@ -74,11 +75,10 @@ class BeaconService:
 
     def relative_speed(self, node: int, t_s: float, own_velocity: np.ndarray) -> float:
         """Largest neighbour speed (m/s) relative to ``node`` over beacons heard recently."""
-        fresh = self.heard_t[node] >= t_s - self.cfg.neighbour_timeout_s
-        if not fresh.any():
-            return 0.0
-        rel = self.heard_velocity[node, fresh] - own_velocity
-        return float(np.sqrt(np.max(np.einsum("ij,ij->i", rel, rel))))
+        found, sq = max_relative_speed_sq(self.heard_t[node], self.heard_velocity[node],
+                                          t_s - self.cfg.neighbour_timeout_s,
+                                          np.asarray(own_velocity, float))
+        return float(np.sqrt(sq)) if found else 0.0
 
     def _beacon(self, now: int, node: int) -> None:
         t = now / SECOND
