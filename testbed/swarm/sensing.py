@@ -368,6 +368,8 @@ class SwarmGnss:
         self.model, self.rng = model, rng
         self.bias = model.bias_sigma * rng.standard_normal((n, 3))
         self.t = np.zeros(n)
+        # the model's per-axis σ (bias, white position, velocity), made once: the model is frozen
+        self._sigmas = model.bias_sigma, model.white_sigma, model.velocity_sigma
 
     def fix(self, nodes, t: float, true_pos: np.ndarray, true_vel: np.ndarray
             ) -> tuple[np.ndarray, np.ndarray]:
@@ -377,18 +379,19 @@ class SwarmGnss:
         dt = t - self.t[nodes]
         if (dt < -1e-12).any():
             raise ConfigError(f"gnss: fix at t={t} s precedes a node's previous fix")
-        m = self.model
-        tau = m.bias_time_constant_s
-        phi = np.exp(-np.maximum(dt, 0.0) / tau)[:, None]
-        q = np.sqrt(-np.expm1(-2.0 * np.maximum(dt, 0.0) / tau))[:, None]
+        tau = self.model.bias_time_constant_s
+        bias_sigma, white_sigma, velocity_sigma = self._sigmas
+        d = np.maximum(dt, 0.0)
+        phi = np.exp(-d / tau)[:, None]
+        q = np.sqrt(-np.expm1(-2.0 * d / tau))[:, None]
         k = nodes.size
-        self.bias[nodes] = phi * self.bias[nodes] + q * m.bias_sigma * \
-            self.rng.standard_normal((k, 3))
+        # the bias, white position and velocity draws in one call: the generator fills the
+        # array in order, so they are the three draws of (k, 3) one after the other
+        z = self.rng.standard_normal((3, k, 3))
+        self.bias[nodes] = phi * self.bias[nodes] + q * bias_sigma * z[0]
         self.t[nodes] = t
-        pos = np.asarray(true_pos, float).reshape(k, 3) + self.bias[nodes] + \
-            m.white_sigma * self.rng.standard_normal((k, 3))
-        vel = np.asarray(true_vel, float).reshape(k, 3) + \
-            m.velocity_sigma * self.rng.standard_normal((k, 3))
+        pos = np.asarray(true_pos, float).reshape(k, 3) + self.bias[nodes] + white_sigma * z[1]
+        vel = np.asarray(true_vel, float).reshape(k, 3) + velocity_sigma * z[2]
         return pos, vel
 
     @property
