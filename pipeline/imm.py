@@ -46,6 +46,7 @@ from .kalman import (
     CorrelatedRangeError,
     GaussMarkovBias,
     KalmanBank,
+    _check_alike,
     fuse_in_rounds,
     nis,
     predict,
@@ -407,6 +408,26 @@ class IMMBank:
                        rep(bias_var), np.tile(self._scale, k), rep(colour_var),
                        rep(colour_cross), rep(colour_tau))
         self.mu = np.concatenate([self.mu, np.tile(self.modes.stationary(), (k, 1))])
+
+    @classmethod
+    def add_many(cls, banks, counts, x0, P0, t0, bias_var=None) -> None:
+        """``banks[k].add`` of the ``counts[k]`` consecutive rows of ``x0``, ``P0``, ``t0``
+        and ``bias_var`` for every bank at once (:meth:`KalmanBank.add_many` of their inner
+        banks); the banks must share one mode set."""
+        _check_alike("add_many", banks, counts)
+        b0 = banks[0]
+        if any(b.modes != b0.modes for b in banks):
+            raise InputError("add_many: the banks have different mode sets")
+        m = b0._m
+
+        def rep(a):
+            return None if a is None else np.repeat(np.asarray(a, float), m, axis=0)
+
+        KalmanBank.add_many([b.inner for b in banks], [int(c) * m for c in counts], rep(x0),
+                            rep(P0), rep(np.atleast_1d(np.asarray(t0, float))), rep(bias_var),
+                            np.tile(b0._scale, int(sum(counts))))
+        for b, c in zip(banks, counts, strict=True):
+            b.mu = np.concatenate([b.mu, np.tile(b.modes.stationary(), (int(c), 1))])
 
     def remove(self, keep: np.ndarray) -> None:
         self.inner.remove(np.repeat(np.asarray(keep, bool), self._m))

@@ -302,6 +302,24 @@ def _rounds(idx: np.ndarray, t: np.ndarray) -> list[np.ndarray]:
     return [order[rank == r] for r in range(int(rank.max()) + 1)]
 
 
+def _check_alike(what: str, banks, counts) -> None:
+    """Banks that take rows together: as many as ``counts`` (integers >= 0), configured alike
+    (state size, motion, bias and VD error models)."""
+    if not banks or len(banks) != len(counts):
+        raise InputError(f"{what}: {len(banks)} banks but {len(counts)} counts")
+    if any(isinstance(c, bool) or int(c) != c or c < 0 for c in counts):
+        raise InputError(f"{what}: counts must be integers >= 0, got {list(counts)}")
+    b0 = banks[0]
+    for b in banks:
+        if type(b) is not type(b0):
+            raise InputError(f"{what}: banks of types {type(b0).__name__} and "
+                             f"{type(b).__name__}")
+        inner, inner0 = getattr(b, "inner", b), getattr(b0, "inner", b0)
+        if (inner.dim, inner.model, inner.bias, inner.colour) != \
+                (inner0.dim, inner0.model, inner0.bias, inner0.colour):
+            raise InputError(f"{what}: the banks are not configured alike")
+
+
 class KalmanBank:
     """States of many tracks, each with its own time; predict and update subsets by index.
 
@@ -351,6 +369,31 @@ class KalmanBank:
         VD error states they start at 0 with variances ``colour_var`` ((M,) for one state or
         (M, m)), correlation times ``colour_tau`` ((M, m) [s], default the model's) and
         covariance ``colour_cross`` with the position ((M, 3) or (M, 3, m); default 0)."""
+        self._append(self._new_rows(x0, P0, t0, bias_var, q_scale, colour_var, colour_cross,
+                                    colour_tau))
+
+    @classmethod
+    def add_many(cls, banks, counts, x0, P0, t0, bias_var=None, q_scale=None) -> None:
+        """``banks[k].add`` of the ``counts[k]`` consecutive rows of ``x0``, ``P0``, ``t0``,
+        ``bias_var`` and ``q_scale`` (as :meth:`add`; no VD error states) for every bank at
+        once: the rows checked and made full size once, then each bank's appended. The banks
+        must be configured alike; a bad row raises before any bank changes."""
+        _check_alike("add_many", banks, counts)
+        if banks[0].colour is not None:
+            raise InputError("add_many: banks with VD error states take their rows by add")
+        rows = banks[0]._new_rows(x0, P0, t0, bias_var, q_scale)
+        if rows[0].shape[0] != sum(counts):
+            raise InputError(f"add_many: {rows[0].shape[0]} rows for counts summing to "
+                             f"{sum(counts)}")
+        cut = np.cumsum(counts)[:-1]
+        pieces = [np.split(a, cut) for a in rows]
+        for k, b in enumerate(banks):
+            b._append(tuple(p[k] for p in pieces))
+
+    def _new_rows(self, x0, P0, t0, bias_var=None, q_scale=None, colour_var=None,
+                  colour_cross=None, colour_tau=None) -> tuple[np.ndarray, ...]:
+        """The checked rows :meth:`add` appends, full size: (x, P, t, bias_var, q_scale,
+        colour_var, colour_tau)."""
         x0 = as_float_array("x0", x0, ndim=2)
         n = x0.shape[1]
         if n not in (6, self.dim):
@@ -387,6 +430,10 @@ class KalmanBank:
                     full[:, :3, self.base:] = cc
                     full[:, self.base:, :3] = np.swapaxes(cc, 1, 2)
             P0 = full
+        return x0, P0, t0, bv, qs, cv, ct
+
+    def _append(self, rows: tuple[np.ndarray, ...]) -> None:
+        x0, P0, t0, bv, qs, cv, ct = rows
         self.x = np.concatenate([self.x, x0])
         self.P = np.concatenate([self.P, P0])
         self.t = np.concatenate([self.t, t0])

@@ -186,9 +186,22 @@ class DPIMapper:
         :func:`~pipeline.kalman.error_jacobian`): the point
         ``z = p + G c`` gives ``P_pp = R + G Σ_c Gᵀ``, ``P_pc = −G Σ_c`` (p = z − G c) and
         ``P_cc = Σ_c``."""
+        born = self._birth_states(observer, vd, Rw, track_of, error_var, error_tau)
+        if born is None:
+            return
+        new, x0, P0, cv, cross, ct = born
+        track_of[new] = self.store.birth(x0, P0, t, cv, cross, ct)
+        self.counters["births"] += int(new.size)
+
+    def _birth_states(self, observer: ObserverState, vd: VDBatch, Rw: np.ndarray,
+                      track_of: np.ndarray, error_var: np.ndarray | None = None,
+                      error_tau: np.ndarray | None = None):
+        """What :meth:`_initiate` starts: (the left-over points, x0, P0, and with VD error
+        states their variances, covariance with the position and correlation times), or
+        None when every point found a track."""
         new = np.flatnonzero(track_of < 0)
         if not new.size:
-            return
+            return None
         rel_v = np.where(np.isnan(vd.velocity[new]), 0.0, vd.velocity[new])
         R0, cv, ct, cross = Rw[new], None, None, None
         if error_var is not None:
@@ -199,8 +212,7 @@ class DPIMapper:
             cross = -GS
         x0, P0 = self.initiator.initial(vd.position[new] + observer.position, R0,
                                         rel_v + observer.velocity)
-        track_of[new] = self.store.birth(x0, P0, t, cv, cross, ct)
-        self.counters["births"] += int(new.size)
+        return new, x0, P0, cv, cross, ct
 
     def _receive_beacons(self, t: float, beacons: list[ADPID]) -> list[ADPID]:
         """Beacons into the AD table (stale ones counted and dropped), D-IDs silent for

@@ -7,7 +7,8 @@ mapper's call is collected (:class:`_BankCalls` stands in for its bank), and the
 mappers run as one on their merged rows (:class:`~pipeline.merged_bank.MergedBanks`). Each
 mapper sees exactly the calls, in exactly the order, that its own step makes, and a row's
 result does not depend on the other rows of a batch, so every mapper ends in the state (and
-returns the tracks) its own :meth:`~DPIMapper.step` would give, bit for bit. The VD records
+returns the tracks) its own :meth:`~DPIMapper.step` would give, bit for bit. The births of
+all mappers are added at once (:meth:`~pipeline.tracks.TrackStore.birth_many`), the VD records
 of all mappers are converted in one call (:func:`~pipeline.step_input.convert_vd_many`), and
 BIM's views, AD batches and cost matrices are computed for all due mappers at once
 (:mod:`pipeline.bim_batch`; mappers on other features or full covariances run their own
@@ -28,7 +29,7 @@ from .mapper import DPIMapper
 from .merged_bank import MergedBanks, mergeable
 from .pids import ADPID, VDPID, ObserverState
 from .step_input import convert_vd, convert_vd_many, validate_step
-from .tracks import Track
+from .tracks import Track, TrackStore
 
 StepInput = tuple[float, ObserverState, Sequence[VDPID], Sequence[ADPID]]
 
@@ -246,11 +247,15 @@ def step_many(mappers: Sequence[DPIMapper], inputs: Sequence[StepInput]) -> list
                                                            obs.position, m._own_white)
         finally:
             m.store.bank = bank
-    fresh = [None] * n
-    for k, m in enumerate(mappers):
-        t, obs, _, beacons, vd, _, error_var = pre[k]
-        m._initiate(t, obs, vd, Rw[k], track_of[k], error_var)
-        fresh[k] = m._receive_beacons(t, beacons)
+    # births: every mapper's left-over points started as tracks, their rows added at once
+    born = [(k, b) for k, m in enumerate(mappers)
+            if (b := m._birth_states(pre[k][1], pre[k][4], Rw[k], track_of[k])) is not None]
+    rows = TrackStore.birth_many([mappers[k].store for k, _ in born], [b[1] for _, b in born],
+                                 [b[2] for _, b in born], [pre[k][0] for k, _ in born])
+    for (k, b), r in zip(born, rows, strict=True):
+        track_of[k][b[0]] = r
+        mappers[k].counters["births"] += int(b[0].size)
+    fresh = [mappers[k]._receive_beacons(pre[k][0], pre[k][3]) for k in range(n)]
 
     # BIM: the VD P-IDs' tracks predicted to the step time, at once, then each mapper's BIM
     due = [k for k, m in enumerate(mappers)

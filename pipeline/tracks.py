@@ -9,6 +9,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .errors import InputError
 from .kalman import H_POSITION, H_VD_BIASED, KalmanBank, error_jacobian, pad_columns
 
 
@@ -127,6 +128,11 @@ class TrackStore:
                           colour_cross=colour_cross, colour_tau=colour_tau)
         else:
             self.bank.add(x0, P0, np.full(k, t))
+        self._book_births(k, t)
+        return np.arange(n, n + k)
+
+    def _book_births(self, k: int, t: float) -> None:
+        """The bookkeeping columns of ``k`` tracks born at ``t`` (their bank rows added)."""
         ids = np.arange(self.next_id, self.next_id + k)
         self.next_id += k
         self.p_ids = np.concatenate([self.p_ids, ids])
@@ -135,7 +141,29 @@ class TrackStore:
         self.last_cost = np.concatenate([self.last_cost, np.full(k, np.nan)])
         self.hits = np.concatenate([self.hits, np.ones(k, np.int64)])
         self.vd_nis = np.concatenate([self.vd_nis, np.full(k, np.nan)])
-        return np.arange(n, n + k)
+
+    @staticmethod
+    def birth_many(stores, x0s, P0s, ts) -> list[np.ndarray]:
+        """``[s.birth(x0, P0, t) for ...]`` over distinct ``stores`` (no VD error states), their
+        banks' rows added in one :meth:`~pipeline.kalman.KalmanBank.add_many`; returns each
+        store's new rows. A bad row raises before any store changes."""
+        if not (len(stores) == len(x0s) == len(P0s) == len(ts)):
+            raise InputError(f"birth_many: {len(stores)} stores but {len(x0s)} x0, "
+                             f"{len(P0s)} P0 and {len(ts)} times")
+        if not stores:
+            return []
+        if any(s.coloured for s in stores):
+            raise InputError("birth_many: stores with VD error states are born by birth")
+        counts = [len(x) for x in x0s]
+        t0 = np.concatenate([np.full(k, t) for k, t in zip(counts, ts, strict=True)])
+        type(stores[0].bank).add_many([s.bank for s in stores], counts, np.concatenate(x0s),
+                                      np.concatenate(P0s), t0)
+        rows = []
+        for s, k, t in zip(stores, counts, ts, strict=True):
+            n = len(s.bank) - k
+            s._book_births(k, t)
+            rows.append(np.arange(n, n + k))
+        return rows
 
     def remove(self, keep: np.ndarray) -> None:
         """Keep only the rows where the bool mask ``keep`` (len(self),) is true."""
