@@ -83,15 +83,20 @@ def _batchable(mappers: Sequence[DPIMapper]) -> bool:
         for m in mappers)
 
 
-def _merged_predicted(mappers, queries):
-    """``queries`` {k: (rows, t)}: every mapper's predicted mixture at once, {k: (x, P)}."""
+def _merged_predicted(mappers, queries, merged: MergedBanks | None = None):
+    """``queries`` {k: (rows, t)}: every mapper's predicted mixture at once, {k: (x, P)};
+    ``merged``: all mappers' banks merged (else the queried ones are merged for this call)."""
     if not queries:
         return {}
     ks = list(queries)
-    mb = MergedBanks([mappers[k].store.bank for k in ks])
     rows = [queries[k][0] for k in ks]
+    if merged is None:
+        mb = MergedBanks([mappers[k].store.bank for k in ks])
+        idx = mb.rows(rows)
+    else:
+        mb, idx = merged, merged.rows_of(ks, rows)
     t = np.concatenate([np.full(len(r), queries[k][1]) for k, r in zip(ks, rows, strict=True)])
-    x, P = mb.bank.predicted(mb.rows(rows), t)
+    x, P = mb.bank.predicted(idx, t)
     sizes = [len(r) for r in rows]
     return {k: (xk, Pk) for k, xk, Pk in zip(ks, mb.split(x, sizes), mb.split(P, sizes),
                                              strict=True)}
@@ -106,11 +111,20 @@ def _key(call) -> tuple:
     return (kind, H.shape, H.tobytes(), *a[5:])
 
 
-def _run_calls(mappers, proxies: dict[int, _BankCalls]) -> dict[int, list]:
+def _times(args) -> np.ndarray:
+    """The calls' times, one per row (a call's time is one for all its rows, or one each)."""
+    return np.concatenate([a[1] if isinstance(a[1], np.ndarray) and a[1].dtype == float
+                           and a[1].shape == np.shape(a[0])
+                           else np.broadcast_to(np.asarray(a[1], float), np.shape(a[0]))
+                           for a in args])
+
+
+def _run_calls(mappers, proxies: dict[int, _BankCalls], merged: MergedBanks) -> dict[int, list]:
     """Run the recorded calls of every mapper merged: round ``j`` runs each mapper's ``j``-th
-    call, those that agree (:func:`_key`) as one merged call, so a mapper's calls run in its
-    own order and see each other's results; returns per mapper the ``gated`` mask of each
-    ``update_gated`` call."""
+    call, those that agree (:func:`_key`) as one call on ``merged`` (every mapper's bank, its
+    rows shared: :meth:`MergedBanks.shared`), so a mapper's calls run in its own order and
+    see each other's results; returns per mapper the ``gated`` mask of each ``update_gated``
+    call."""
     gated: dict[int, list] = {k: [] for k in proxies}
     depth = max((len(p.calls) for p in proxies.values()), default=0)
     for j in range(depth):
@@ -120,10 +134,9 @@ def _run_calls(mappers, proxies: dict[int, _BankCalls]) -> dict[int, list]:
                 groups.setdefault(_key(p.calls[j]), []).append(k)
         for key, ks in groups.items():
             args = [proxies[k].calls[j][1] for k in ks]
-            mb = MergedBanks([mappers[k].store.bank for k in ks])
-            idx = mb.rows([a[0] for a in args])
-            t = np.concatenate([np.broadcast_to(np.asarray(a[1], float), np.shape(a[0]))
-                                for a in args])
+            mb = merged
+            idx = mb.rows_of(ks, [a[0] for a in args])
+            t = _times(args)
             if key[0] == "predict_to":
                 mb.bank.predict_to(idx, t)
             else:
@@ -140,16 +153,17 @@ def _run_calls(mappers, proxies: dict[int, _BankCalls]) -> dict[int, list]:
     return gated
 
 
-def _staged(mappers, proxies, stage) -> dict[int, list]:
+def _staged(mappers, proxies, stage, merged: MergedBanks) -> dict[int, list]:
     """Run ``stage(k)`` for every mapper in ``proxies`` with its bank recording, then the
-    recorded calls merged; each mapper's bank is put back before the merged run."""
+    recorded calls merged (on ``merged``, :func:`_run_calls`); each mapper's bank is put back
+    before the merged run."""
     for k, p in proxies.items():
         mappers[k].store.bank = p
         try:
             stage(k)
         finally:
             mappers[k].store.bank = p.real
-    return _run_calls(mappers, proxies)
+    return _run_calls(mappers, proxies, merged)
 
 
 def _bim_one_by_one(mappers, due, pre, Rw, match, track_of, queries, found) -> None:
@@ -256,13 +270,16 @@ def step_many(mappers: Sequence[DPIMapper], inputs: Sequence[StepInput]) -> list
         track_of[k][b[0]] = r
         mappers[k].counters["births"] += int(b[0].size)
     fresh = [mappers[k]._receive_beacons(pre[k][0], pre[k][3]) for k in range(n)]
+    # from here to the deaths no bank adds or removes rows: one merge, its rows shared with
+    # the banks, serves BIM's prediction, the bias resets and every merged call
+    merged = MergedBanks.shared([m.store.bank for m in mappers])
 
     # BIM: the VD P-IDs' tracks predicted to the step time, at once, then each mapper's BIM
     due = [k for k, m in enumerate(mappers)
            if m.bim.due(len(pre[k][4]), len(m.ad_table), bool(fresh[k]))]
     queries = {k: (track_of[k], pre[k][0]) for k in due
                if mappers[k].bim.config.bim_input == "track"}
-    found = _merged_predicted(mappers, queries)
+    found = _merged_predicted(mappers, queries, merged)
     if not (due and all(bim_batch.batchable(mappers[k]) for k in due)
             and _bim_batched(mappers, due, pre, Rw, match, track_of, found)):
         _bim_one_by_one(mappers, due, pre, Rw, match, track_of, queries, found)
@@ -270,7 +287,7 @@ def step_many(mappers: Sequence[DPIMapper], inputs: Sequence[StepInput]) -> list
     # beacon fusion at the beacons' time stamps, merged; then the counts each mapper keeps
     proxies = {k: _BankCalls(mappers[k].store.bank) for k in range(n) if fresh[k]}
     gated = _staged(mappers, proxies, lambda k: mappers[k].beacon_fuser.fuse(
-        mappers[k].store, fresh[k]))
+        mappers[k].store, fresh[k]), merged)
     for k, p in proxies.items():
         ctr = mappers[k].counters
         ctr["gated_beacons"] += int(sum(int(g.sum()) for g in gated[k]))
@@ -281,14 +298,14 @@ def step_many(mappers: Sequence[DPIMapper], inputs: Sequence[StepInput]) -> list
     proxies = {k: _BankCalls(mappers[k].store.bank) for k in range(n)}
     _staged(mappers, proxies, lambda k: mappers[k].vd_updater.update(
         mappers[k].store, pre[k][0], match[k], track_of[k], pre[k][4].position,
-        pre[k][1].position, Rw[k], pre[k][6]))
+        pre[k][1].position, Rw[k], pre[k][6]), merged)
     for k, m in enumerate(mappers):
         if m.registration is not None and fresh[k]:
             m._register(pre[k][0], pre[k][2], track_of[k], fresh[k])
 
     # coasting to the step time, merged; then deaths and the records
     proxies = {k: _BankCalls(mappers[k].store.bank) for k in range(n)}
-    _staged(mappers, proxies, lambda k: mappers[k].store.coast_to(pre[k][0]))
+    _staged(mappers, proxies, lambda k: mappers[k].store.coast_to(pre[k][0]), merged)
     out = []
     for k, m in enumerate(mappers):
         m._tracks = m._delete_and_record(pre[k][0], track_of[k])

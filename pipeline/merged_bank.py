@@ -59,6 +59,16 @@ class MergedBanks:
         bank.mu = np.concatenate([b.mu for b in self.banks])
         self.bank = bank
 
+    @classmethod
+    def shared(cls, banks: Sequence[IMMBank]) -> MergedBanks:
+        """The merge of ``banks`` with every bank's rows made views of the merged arrays at
+        once (:meth:`scatter`): the operations change rows in place, so either side sees the
+        other's changes, and one merge serves every call until a bank adds or removes rows
+        (which gives it arrays of its own again)."""
+        merged = cls(banks)
+        merged.scatter()
+        return merged
+
     def _counted_in_order(self, idx, t, lag: float = 0.0):
         """The inner bank's order check, its late and rejected rows booked per source bank."""
         inner = self.bank.inner
@@ -74,19 +84,27 @@ class MergedBanks:
         return np.concatenate([np.asarray(r, np.intp) + o
                                for r, o in zip(per_bank, self.offset[:-1], strict=True)])
 
+    def rows_of(self, ks: Sequence[int], per_bank: Sequence[np.ndarray]) -> np.ndarray:
+        """Rows of the banks ``ks`` (positions in ``banks``; bank-local indices, one array
+        each) as merged rows, in that order."""
+        off = self.offset
+        return np.concatenate([np.asarray(r, np.intp) + off[k]
+                               for k, r in zip(ks, per_bank, strict=True)])
+
     def split(self, a: np.ndarray, per_bank_sizes: Sequence[int]) -> list[np.ndarray]:
         """``a`` (rows in the order :meth:`rows` gave) cut back into one piece per bank."""
         return np.split(a, np.cumsum(per_bank_sizes)[:-1])
 
     def scatter(self) -> None:
-        """Write the merged rows' states, times and mode probabilities back to their banks
-        (views into the merged arrays) and add each bank's late and rejected counts."""
+        """Write the merged rows (states, times, per-row model figures) and mode
+        probabilities back to their banks (views into the merged arrays) and add each bank's
+        late and rejected counts."""
         inner, m = self.bank.inner, self.bank.modes.m
         for k, b in enumerate(self.banks):
-            a, e = self.offset[k], self.offset[k + 1]
-            b.inner.x, b.inner.P = inner.x[a * m:e * m], inner.P[a * m:e * m]
-            b.inner.t = inner.t[a * m:e * m]
-            b.mu = self.bank.mu[a:e]
+            a, e = self.offset[k] * m, self.offset[k + 1] * m
+            for name in _INNER_ROWS:
+                setattr(b.inner, name, getattr(inner, name)[a:e])
+            b.mu = self.bank.mu[self.offset[k]:self.offset[k + 1]]
             b.inner.late += int(self._late[k])
             b.inner.rejected += int(self._rejected[k])
         self._late[:] = 0
