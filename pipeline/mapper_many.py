@@ -149,7 +149,7 @@ def _run_calls(mappers, proxies: dict[int, _BankCalls], merged: MergedBanks) -> 
                                                 args[0][6], check=False)
                     for k, gk in zip(ks, mb.split(g, [len(a[0]) for a in args]), strict=True):
                         gated[k].append(gk)
-            mb.scatter()
+            mb.settle()
     return gated
 
 

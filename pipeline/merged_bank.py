@@ -58,6 +58,7 @@ class MergedBanks:
         bank.inner = inner
         bank.mu = np.concatenate([b.mu for b in self.banks])
         self.bank = bank
+        self._viewed: tuple[np.ndarray, ...] = ()  # the merged arrays the banks view
 
     @classmethod
     def shared(cls, banks: Sequence[IMMBank]) -> MergedBanks:
@@ -109,3 +110,22 @@ class MergedBanks:
             b.inner.rejected += int(self._rejected[k])
         self._late[:] = 0
         self._rejected[:] = 0
+        self._viewed = self._arrays()
+
+    def settle(self) -> None:
+        """After a mutating call on a merge whose banks view its rows (:meth:`shared`, or
+        after :meth:`scatter`): each bank's late and rejected counts added; the views are
+        re-made (:meth:`scatter`) only if the call replaced a merged array instead of
+        changing its rows in place."""
+        if any(a is not b for a, b in zip(self._arrays(), self._viewed, strict=True)):
+            self.scatter()
+            return
+        for k in np.flatnonzero(self._late | self._rejected).tolist():
+            self.banks[k].inner.late += int(self._late[k])
+            self.banks[k].inner.rejected += int(self._rejected[k])
+        self._late[:] = 0
+        self._rejected[:] = 0
+
+    def _arrays(self) -> tuple[np.ndarray, ...]:
+        inner = self.bank.inner
+        return (*(getattr(inner, name) for name in _INNER_ROWS), self.bank.mu)

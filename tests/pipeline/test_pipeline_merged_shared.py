@@ -65,3 +65,19 @@ def test_shared_merge_serves_a_steps_calls_as_each_bank_does(seed):
     x, P = merged.bank.predicted(merged.rows_of([4], [np.arange(9)]), 5.4)
     xo, Po = ref[4].predicted(np.arange(9), 5.4)
     assert np.array_equal(x, xo) and np.array_equal(P, Po)
+
+
+def test_settle_books_the_counts_and_remakes_views_only_when_an_array_was_replaced():
+    banks = _banks(3, (2, 4))
+    merged = MergedBanks.shared(banks)
+    x_view = banks[1].inner.x
+    # a late measurement on bank 1 (row 0 at 5.0 - 0.2 at most; 4.5 is late, within the lag)
+    merged.bank.update(merged.rows_of([1], [np.array([0])]), np.array([4.5]),
+                       np.zeros((1, 3)), np.eye(3)[None] * 4.0, H, check=False)
+    merged.settle()
+    assert (banks[0].late, banks[1].late) == (0, 1)
+    assert banks[1].inner.x is x_view and np.shares_memory(x_view, merged.bank.inner.x)
+    merged.bank.inner.x = merged.bank.inner.x.copy()  # a call that replaced an array
+    merged.settle()
+    assert banks[1].inner.x is not x_view
+    assert np.shares_memory(banks[1].inner.x, merged.bank.inner.x)
