@@ -368,6 +368,8 @@ class SwarmGnss:
         self.model, self.rng = model, rng
         self.bias = model.bias_sigma * rng.standard_normal((n, 3))
         self.t = np.zeros(n)
+        # the model's per-axis σ (bias, white position, velocity), made once: the model is frozen
+        self._sigmas = model.bias_sigma, model.white_sigma, model.velocity_sigma
 
     def fix(self, nodes, t: float, true_pos: np.ndarray, true_vel: np.ndarray
             ) -> tuple[np.ndarray, np.ndarray]:
@@ -377,18 +379,19 @@ class SwarmGnss:
         dt = t - self.t[nodes]
         if (dt < -1e-12).any():
             raise ConfigError(f"gnss: fix at t={t} s precedes a node's previous fix")
-        m = self.model
-        tau = m.bias_time_constant_s
-        phi = np.exp(-np.maximum(dt, 0.0) / tau)[:, None]
-        q = np.sqrt(-np.expm1(-2.0 * np.maximum(dt, 0.0) / tau))[:, None]
+        tau = self.model.bias_time_constant_s
+        bias_sigma, white_sigma, velocity_sigma = self._sigmas
+        d = np.maximum(dt, 0.0)
+        phi = np.exp(-d / tau)[:, None]
+        q = np.sqrt(-np.expm1(-2.0 * d / tau))[:, None]
         k = nodes.size
-        self.bias[nodes] = phi * self.bias[nodes] + q * m.bias_sigma * \
-            self.rng.standard_normal((k, 3))
+        # the bias, white position and velocity draws in one call: the generator fills the
+        # array in order, so they are the three draws of (k, 3) one after the other
+        z = self.rng.standard_normal((3, k, 3))
+        self.bias[nodes] = phi * self.bias[nodes] + q * bias_sigma * z[0]
         self.t[nodes] = t
-        pos = np.asarray(true_pos, float).reshape(k, 3) + self.bias[nodes] + \
-            m.white_sigma * self.rng.standard_normal((k, 3))
-        vel = np.asarray(true_vel, float).reshape(k, 3) + \
-            m.velocity_sigma * self.rng.standard_normal((k, 3))
+        pos = np.asarray(true_pos, float).reshape(k, 3) + self.bias[nodes] + white_sigma * z[1]
+        vel = np.asarray(true_vel, float).reshape(k, 3) + velocity_sigma * z[2]
         return pos, vel
 
     @property
@@ -508,27 +511,40 @@ class BeaconInbox:
     def take(self, i: int, own_position: np.ndarray) -> list[ADPID]:
         """ADPIDs of the beacons receiver ``i`` decoded since the last call, within ``gate_m``
         of ``own_position`` (3,) [m]; marks them taken."""
+        return self.take_many([i], np.reshape(own_position, (1, 3)))[0]
+
+    def take_many(self, receivers, own_positions: np.ndarray) -> list[list[ADPID]]:
+        """:meth:`take` of each of the distinct ``receivers`` (k,) at its own position
+        ``own_positions`` (k, 3) [m], in one pass over all of them: the same lists, in order."""
+        rx = np.asarray(receivers, np.intp).reshape(-1)
+        own = np.asarray(own_positions, float)
+        if own.shape != (rx.size, 3):
+            raise ConfigError(f"take_many: own_positions must be ({rx.size}, 3), got "
+                              f"{own.shape}")
+        if np.unique(rx).size != rx.size:
+            raise ConfigError("take_many: receivers must be distinct")
         if self._unbuilt:
             self._build_unbuilt()
-        js = np.flatnonzero(self.new[i])
-        if js.size == 0:
-            return []
-        self.new[i, js] = False
-        seqs = self.seq[i, js]
-        keep = np.linalg.norm(self.position[i, js] - own_position, axis=1) <= self.gate_m
-        js, seqs = js[keep], seqs[keep]
-        if js.size == 0:
-            return []
-        rng_m = self.channel.range_from_rssi(self.rssi[i, js])
+        out: list[list[ADPID]] = [[] for _ in range(rx.size)]
+        q, js = np.nonzero(self.new[rx])  # q: position in rx; each receiver's senders in order
+        if q.size == 0:
+            return out
+        ii = rx[q]
+        self.new[ii, js] = False
+        seqs = self.seq[ii, js]
+        keep = np.linalg.norm(self.position[ii, js] - own[q], axis=1) <= self.gate_m
+        q, ii, js, seqs = q[keep], ii[keep], js[keep], seqs[keep]
+        if q.size == 0:
+            return out
+        rng_m = self.channel.range_from_rssi(self.rssi[ii, js])
         sigma = rng_m * self.channel.sigma_ln_range
         base = self._base
-        out = []
-        for j, sq, r, sr in zip(js.tolist(), seqs.tolist(), rng_m.tolist(), sigma.tolist(),
-                                strict=True):
+        for k, j, sq, r, sr in zip(q.tolist(), js.tolist(), seqs.tolist(), rng_m.tolist(),
+                                   sigma.tolist(), strict=True):
             a = object.__new__(ADPID)  # a shallow copy (copy.copy's cost, less its dispatch)
             d = a.__dict__
             d.update((base.get((j, sq)) or self._adpid(j, sq)).__dict__)
             d["rssi_range"] = r
             d["rssi_range_sigma"] = sr
-            out.append(a)
+            out[k].append(a)
         return out
