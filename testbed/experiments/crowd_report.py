@@ -118,7 +118,7 @@ def plot_ec(summary: dict, path: Path) -> None:
         ax.set_ylim(0, 1.05)
         ax.set_title(title, fontsize=9)
         ax.grid(alpha=0.3, axis="y")
-    axes[0].legend(fontsize=8, loc="lower left")
+    axes[1].legend(fontsize=8, loc="upper left")  # above the low Dr bars of DPI
     fig.suptitle(f"EC queries from pixels ({ec['radius_m']:g} m), {summary['targets']} "
                  f"targets, {summary['trials']} trial(s), rig {summary.get('rig', 'gimbal')}",
                  fontsize=9)
