@@ -82,7 +82,10 @@ def plot_ranging(scored: Sequence, summary: dict, path: Path) -> None:
     ax.set_ylabel("CDF")
     ax.set_title(f"Ranging error, {summary['targets']} targets, {summary['trials']} trial(s), "
                  f"seed {summary['seed']}", fontsize=9)
-    ax.legend(loc="lower right", fontsize=8)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(loc="lower right", fontsize=8)
+    else:  # no D-ID was ever held (e.g. a trial too short to map anyone)
+        ax.text(0.5, 0.5, "no D-ID-mapped track", ha="center", transform=ax.transAxes)
     ax.grid(alpha=0.3)
     atomic.write_figure(fig, path)
 

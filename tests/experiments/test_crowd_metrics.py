@@ -309,3 +309,16 @@ def test_the_record_stage_keeps_the_heard_neighbours_as_the_sender_would_judge_t
     np.testing.assert_allclose(h.state_cov[:3, 3:], 0.4 * vc + q[0, 1] * np.eye(3), rtol=1e-12)
     assert m.own_bias_var.sum() > 0
     assert CrowdRecordStage([], (), "dpi")._heard(1.0) == ()
+
+
+def test_ranging_plot_of_a_run_without_mapped_tracks_says_so(tmp_path):
+    """No track ever held a D-ID: the CDF figure is written, with a note instead of an empty
+    legend (matplotlib warns on a legend without labels)."""
+    import warnings
+
+    from testbed.experiments.crowd_report import plot_ranging
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        plot_ranging([], {"targets": 2, "trials": 1, "seed": 0}, tmp_path / "r.png")
+    assert (tmp_path / "r.png").stat().st_size > 0
