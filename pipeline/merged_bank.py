@@ -106,10 +106,7 @@ class MergedBanks:
             for name in _INNER_ROWS:
                 setattr(b.inner, name, getattr(inner, name)[a:e])
             b.mu = self.bank.mu[self.offset[k]:self.offset[k + 1]]
-            b.inner.late += int(self._late[k])
-            b.inner.rejected += int(self._rejected[k])
-        self._late[:] = 0
-        self._rejected[:] = 0
+        self._book_counts()
         self._viewed = self._arrays()
 
     def settle(self) -> None:
@@ -119,7 +116,11 @@ class MergedBanks:
         changing its rows in place."""
         if any(a is not b for a, b in zip(self._arrays(), self._viewed, strict=True)):
             self.scatter()
-            return
+        else:
+            self._book_counts()
+
+    def _book_counts(self) -> None:
+        """Add the late and rejected rows counted since the last booking to their banks."""
         for k in np.flatnonzero(self._late | self._rejected).tolist():
             self.banks[k].inner.late += int(self._late[k])
             self.banks[k].inner.rejected += int(self._rejected[k])

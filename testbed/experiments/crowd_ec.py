@@ -76,23 +76,22 @@ def _likely(offsets: np.ndarray, covs: np.ndarray, heading: float) -> dict[str, 
 
 
 def _addressed(items, index: dict[str, int], n: int, own: np.ndarray, own_v: np.ndarray,
-               heading: float, with_p: bool) -> tuple[dict, dict | None]:
+               heading: float) -> tuple[dict, dict | None]:
     """Per query, the targets addressed among ``items`` — ``(d_id, state (6,), cov (6, 6) or
-    None)`` in world ENU — by the rule on their means, and (``with_p``) with probability ≥
+    None)`` in world ENU — by the rule on their means, and with probability ≥
     :data:`SELECT_PROBABILITY` (None when an item has no covariance on record)."""
     mean = {q: np.zeros(n, bool) for q in QUERIES}
-    likely = {q: np.zeros(n, bool) for q in QUERIES} if with_p else None
+    likely = {q: np.zeros(n, bool) for q in QUERIES}
     if not items:
         return mean, likely
     rows = np.array([index[d] for d, _, _ in items])
     rel = np.array([np.concatenate([x[:3] - own, x[3:] - own_v]) for _, x, _ in items])
     for q, m in query_masks(rel[:, :3], rel[:, 3:], heading).items():
         np.logical_or.at(mean[q], rows, m)
-    if with_p:
-        if any(c is None for _, _, c in items):
-            return mean, None
-        for q, m in _likely(rel, np.array([c for _, _, c in items]), heading).items():
-            np.logical_or.at(likely[q], rows, m)
+    if any(c is None for _, _, c in items):
+        return mean, None
+    for q, m in _likely(rel, np.array([c for _, _, c in items]), heading).items():
+        np.logical_or.at(likely[q], rows, m)
     return mean, likely
 
 
@@ -110,8 +109,8 @@ def ec_rows(trial: int, epochs: Sequence[CrowdEpoch], d_ids: Sequence[str]) -> l
         tracks = [(tr.d_id, np.r_[tr.position, tr.velocity], tr.state_cov) for tr in e.tracks
                   if tr.d_id in index and tr.velocity is not None]
         heard = [(h.d_id, h.state, h.state_cov) for h in e.heard if h.d_id in index]
-        dpi, dpi_p = _addressed(tracks, index, n, e.own, own_v, e.heading, True)
-        ad, ad_p = _addressed(heard, index, n, e.own, own_v, e.heading, True)
+        dpi, dpi_p = _addressed(tracks, index, n, e.own, own_v, e.heading)
+        ad, ad_p = _addressed(heard, index, n, e.own, own_v, e.heading)
         for q in QUERIES:
             intended = truth[q]
             chosen = {"broadcast": np.ones(n, bool), "dpi": dpi[q], "dpi_ad": dpi[q] | ad[q]}
