@@ -80,16 +80,31 @@ class CorrelatedRangeError:
     cross-covariances are carried through every prediction and update, its estimate never
     (gain 0, so it stays 0): the filter accounts for the error without trying to tell it from
     the motion, which a range-only camera cannot do (Schmidt 1966; Simon, *Optimal State
-    Estimation*, 2006, §7.4)."""
+    Estimation*, 2006, §7.4).
+
+    ``angles_covariance_only`` (with ``angle_tau``): the two cross angles are carried in the
+    covariance only — never estimated (gain 0) and left out of the other states' gain, which
+    takes them as white noise in R (``R + H_c P_cc H_cᵀ``, their cross-covariances ignored).
+    The Joseph update then makes P the error covariance of that estimator under the full error
+    model: a consider covariance analysis (Tapley, Schutz & Born, *Statistical Orbit
+    Determination*, 2004, §6.3). Estimating the angles instead, or the Schmidt filter, lets
+    the gain use a Jacobian linearised at the track's own jittering prediction: where the
+    geometry leaves an error state unobservable (a camera's bearing offset against the
+    target's position across the line of sight) that jitter reads as information, the state
+    covariance collapses and the estimate drifts — the EKF's observability inconsistency
+    (Huang, Mourikis & Roumeliotis, IJRR 2010)."""
 
     tau: float
     angle_tau: float | None = None
     consider_range: bool = False
+    angles_covariance_only: bool = False
 
     def __post_init__(self):
         check_positive("tau", self.tau)
         if self.angle_tau is not None:
             check_positive("angle_tau", self.angle_tau)
+        elif self.angles_covariance_only:
+            raise InputError("angles_covariance_only: needs angle_tau (the angle states)")
 
     @property
     def size(self) -> int:
@@ -246,13 +261,17 @@ def _predict_coloured(x, P, dt, model, bias, bias_var, q_scale, colour, colour_v
 
 
 def update(x: np.ndarray, P: np.ndarray, z: np.ndarray, R: np.ndarray, H: np.ndarray,
-           consider: np.ndarray | None = None):
+           consider: np.ndarray | None = None, folded: np.ndarray | None = None):
     """Kalman update of N tracks with measurements ``z`` (N, m) of covariance ``R`` (N, m, m).
 
     ``H`` (m, n) shared or (N, m, n) per row, n = the state size. Returns ``(x, P, nu, S)``:
     updated state (N, n) and covariance (N, n, n), innovation ν (N, m) and its covariance S
     (N, m, m) (for gating and NIS). ``consider``: indices of consider states, whose gain rows
     are set to 0 (the Schmidt–Kalman update; the Joseph form keeps P right for any gain).
+    ``folded``: indices of covariance-only states (:class:`CorrelatedRangeError`
+    ``angles_covariance_only``): gain rows 0, and the other states' gain computed without them,
+    their ``H P Hᵀ`` folded into R; S stays the innovation's covariance under the full model,
+    ``H P Hᵀ + R``.
     """
     if H.ndim == 2:
         nu = z - np.einsum("ij,nj->ni", H, x)  # not x @ H.T: a 2-D BLAS call stalls when busy
@@ -262,13 +281,35 @@ def update(x: np.ndarray, P: np.ndarray, z: np.ndarray, R: np.ndarray, H: np.nda
         Ht = np.swapaxes(H, 1, 2)
     HP = H @ P  # (N, m, n)
     S = HP @ Ht + R
-    K = np.swapaxes(np.linalg.solve(S, HP), 1, 2)  # P Hᵀ S⁻¹, S symmetric
+    if folded is None:
+        K = np.swapaxes(np.linalg.solve(S, HP), 1, 2)  # P Hᵀ S⁻¹, S symmetric
+    else:
+        K = _folded_gain(P, H, R, folded)
     if consider is not None:
         K[:, consider, :] = 0.0
     x = x + np.einsum("nij,nj->ni", K, nu)
     IKH = np.eye(P.shape[-1]) - K @ H
     P = IKH @ P @ np.swapaxes(IKH, 1, 2) + K @ R @ np.swapaxes(K, 1, 2)
+    if folded is not None:  # the gain is not P's own: keep P exactly symmetric
+        P = 0.5 * (P + np.swapaxes(P, 1, 2))
     return x, P, nu, S
+
+
+def _folded_gain(P: np.ndarray, H: np.ndarray, R: np.ndarray, folded: np.ndarray) -> np.ndarray:
+    """The gain (N, n, m) of the states other than ``folded`` from their own block of P with
+    the folded states' ``H_f P_ff H_fᵀ`` added to R (cross-covariances left out), 0 for the
+    folded states."""
+    n = P.shape[-1]
+    if H.ndim == 2:
+        H = np.broadcast_to(H, (P.shape[0], *H.shape))
+    kept = np.setdiff1d(np.arange(n), folded)
+    Hf, Hk = H[:, :, folded], H[:, :, kept]
+    Rf = R + Hf @ P[:, folded][:, :, folded] @ np.swapaxes(Hf, 1, 2)
+    HPk = Hk @ P[:, kept][:, :, kept]
+    S = HPk @ np.swapaxes(Hk, 1, 2) + Rf
+    K = np.zeros((P.shape[0], n, H.shape[1]))
+    K[:, kept] = np.swapaxes(np.linalg.solve(S, HPk), 1, 2)
+    return K
 
 
 def nis(nu: np.ndarray, S: np.ndarray, dims: int | None = None) -> np.ndarray:
@@ -346,6 +387,9 @@ class KalmanBank:
         # the states whose estimate is never updated (CorrelatedRangeError.consider_range)
         self.consider = (np.array([self.base]) if colour is not None and colour.consider_range
                          else None)
+        # the states carried in the covariance only (CorrelatedRangeError.angles_covariance_only)
+        self.folded = (np.array([self.base + 1, self.base + 2])
+                       if colour is not None and colour.angles_covariance_only else None)
         self.x = np.zeros((0, self.dim))
         self.P = np.zeros((0, self.dim, self.dim))
         self.t = np.zeros(0)
@@ -577,7 +621,7 @@ class KalmanBank:
             R = R.copy()
             Hi[late], R[late] = self._retrodicted(i[late], self.t[i[late]] - t[late], R[late],
                                                   Hi[late])
-        return update(xp, Pp, z, R, Hi, self.consider)
+        return update(xp, Pp, z, R, Hi, self.consider, self.folded)
 
     def commit(self, i: np.ndarray, t: np.ndarray, x: np.ndarray, P: np.ndarray) -> None:
         """Store states ``x``, ``P`` of rows ``i`` as of times ``t`` (a late one keeps its

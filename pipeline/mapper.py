@@ -104,7 +104,8 @@ class DPIMapper:
         colour = (None if c.vd_error_tau is None and c.vd_angle_error_tau is None
                   else CorrelatedRangeError(c.vd_error_tau or c.vd_angle_error_tau,
                                             c.vd_angle_error_tau,
-                                            c.vd_error_consider and c.vd_error_tau is not None))
+                                            c.vd_error_consider and c.vd_error_tau is not None,
+                                            c.vd_angle_error_covariance_only))
         self.store = TrackStore(
             KalmanBank(ConstantVelocity(c.sigma_a), max_lag=c.beacon_max_lag, bias=bias,
                        colour=colour)

@@ -63,7 +63,11 @@ class MapperConfig:
     error folded into R; None (default): folded into R as white. ``vd_error_consider`` (with
     ``vd_error_tau``): the range error's state is a Schmidt consider state
     (:class:`~pipeline.kalman.CorrelatedRangeError` ``consider_range``): carried in the
-    covariance, never estimated. A point's declared ``polar.range_bias_tau`` overrides
+    covariance, never estimated. ``vd_angle_error_covariance_only`` (with
+    ``vd_angle_error_tau``): the bearing's two states are carried in the covariance only —
+    never estimated and folded into R for the gain (``angles_covariance_only``: a consider
+    covariance analysis; the estimate is that of a filter without them, P its error
+    covariance with them). A point's declared ``polar.range_bias_tau`` overrides
     ``vd_error_tau`` for its track (``math.inf``: a constant).
     ``beacon_hz`` [Hz]: the beacon rate the range-scale registration counts on to decide whether
     RSSI can inform a VD source's scale (1 Hz, the lowest rate of the testbed's beacons).
@@ -106,6 +110,7 @@ class MapperConfig:
     vd_error_tau: float | None = None
     vd_angle_error_tau: float | None = None
     vd_error_consider: bool = False
+    vd_angle_error_covariance_only: bool = False
     beacon_hz: float = 1.0
     bim_covariance: str = "mean"
 
@@ -129,6 +134,10 @@ class MapperConfig:
         at = self.vd_angle_error_tau
         if at is not None and not (isinstance(at, (int, float)) and np.isfinite(at) and at > 0):
             raise InputError(f"vd_angle_error_tau: None or a finite number > 0 [s], got {at!r}")
+        if self.vd_angle_error_covariance_only and at is None:
+            raise InputError("vd_angle_error_covariance_only: needs vd_angle_error_tau (the "
+                             "bearing's error states); set it false to fold the bearing's "
+                             "error into R")
         st = self.range_scale_tau
         if st is not None and not (isinstance(st, (int, float)) and np.isfinite(st) and st > 0):
             raise InputError(f"range_scale_tau: None or a finite number > 0 [s], got {st!r}")

@@ -331,9 +331,13 @@ def test_mapper_options_from_text():
                                      "bim_covariance": "full"}
     assert mapper_overrides(mapper_config_from_text([])) == {} and \
         mapper_config_from_text([]) == MapperConfig()
-    for bad in ("imm=none", "vd_error_tau", "vd_error_tau=x", "bim_covariance=round"):
+    for bad in ("imm=none", "vd_error_tau", "vd_error_tau=x", "bim_covariance=round",
+                "vd_angle_error_covariance_only=true"):  # the last without the angle states
         with pytest.raises(InputError):
             mapper_config_from_text([bad])
+    assert mapper_config_from_text(["vd_angle_error_tau=10",
+                                    "vd_angle_error_covariance_only=true"]
+                                   ).vd_angle_error_covariance_only is True
     # over another base (the replay's): its fields stay unless overridden, and the summary
     # lists what differs from that base
     base = MapperConfig(vd_error_tau=10.0)
@@ -463,3 +467,110 @@ def test_mapper_nis_with_carried_range_error_is_chi_square_by_monte_carlo():
     got = np.array(got)
     lo, hi = chi2.ppf([0.005, 0.995], 3 * got.size) / got.size
     assert lo < got.mean() < hi, (got.mean(), lo, hi)
+
+
+def test_covariance_only_update_is_the_folded_gain_with_its_joseph_covariance():
+    """With the angle states carried in the covariance only, the update is written out by
+    blocks (k: the other states, f: the folded ones): K_k = P_kk H_kᵀ (H_k P_kk H_kᵀ + R +
+    H_f P_ff H_fᵀ)⁻¹, K_f = 0, P ← (I − K H) P (I − K H)ᵀ + K R Kᵀ, S = H P Hᵀ + R."""
+    from pipeline.kalman import update
+
+    rng = np.random.default_rng(21)
+    k, n = 5, 9
+    f = np.array([7, 8])
+    x, P = rng.normal(size=(k, n)), _spd(rng, n, k)
+    H, R, z = rng.normal(size=(k, 3, n)), _spd(rng, 3, k), rng.normal(size=(k, 3))
+    xu, Pu, _, S = update(x, P, z, R, H, folded=f)
+    kept = np.arange(7)
+    for i in range(k):
+        Hk, Hf = H[i][:, kept], H[i][:, f]
+        Pkk, Pff = P[i][np.ix_(kept, kept)], P[i][np.ix_(f, f)]
+        K = np.zeros((n, 3))
+        K[kept] = Pkk @ Hk.T @ np.linalg.inv(Hk @ Pkk @ Hk.T + R[i] + Hf @ Pff @ Hf.T)
+        IKH = np.eye(n) - K @ H[i]
+        np.testing.assert_allclose(xu[i], x[i] + K @ (z[i] - H[i] @ x[i]), rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(Pu[i], IKH @ P[i] @ IKH.T + K @ R[i] @ K.T, rtol=1e-8,
+                                   atol=1e-9)
+        np.testing.assert_allclose(S[i], H[i] @ P[i] @ H[i].T + R[i], rtol=1e-10)
+        assert (xu[i, f] == x[i, f]).all()
+
+
+def test_covariance_only_posterior_is_the_monte_carlo_error_covariance():
+    """The covariance after a covariance-only update is that estimator's true error covariance:
+    states and noise drawn from the prior (x ~ N(x̂, P), w ~ N(0, R)), each draw's estimate
+    made with the same gain; the sample covariance of the errors over 200 000 draws matches P
+    to 3 % of each diagonal entry (the sampling error of a variance is √(2/N) ≈ 0.3 %; the
+    rest is the product of correlated entries' sampling errors)."""
+    from pipeline.kalman import update
+
+    rng = np.random.default_rng(22)
+    n, draws = 9, 200_000
+    P = _spd(rng, n, 1)[0] / n
+    H = rng.normal(size=(1, 3, n))
+    R = _spd(rng, 3, 1) / 3
+    x_hat = rng.normal(size=(1, n))
+    z0 = rng.normal(size=(1, 3))
+    _, Pu, _, _ = update(x_hat, P[None], z0, R, H, folded=np.array([7, 8]))
+    # the gain is linear: recover it from the update of unit innovations
+    K = np.stack([update(x_hat, P[None], (H[0] @ x_hat[0] + e)[None], R, H,
+                         folded=np.array([7, 8]))[0][0] - x_hat[0] for e in np.eye(3)], axis=1)
+    x = x_hat[0] + rng.multivariate_normal(np.zeros(n), P, draws)
+    z = x @ H[0].T + rng.multivariate_normal(np.zeros(3), R[0], draws)
+    err = x_hat[0] + (z - H[0] @ x_hat[0]) @ K.T - x
+    C = np.cov(err.T)
+    np.testing.assert_allclose(np.diag(C), np.diag(Pu[0]), rtol=0.03)
+    assert np.abs(C - Pu[0]).max() < 0.03 * np.diag(Pu[0]).max()
+
+
+def _final_nees_with_bearing_states(covariance_only: bool, runs: int = 30, frames: int = 150):
+    """Per run (independent), the last epoch's position NEES of a mapper tracking a target in
+    constant velocity (drawn from N(0, 1 m²/s²) per axis, 30 m out) from an observer flying
+    across the line of sight at 4 m/s, seen at 30 Hz for 5 s. Each run draws the camera's
+    log-range scale (σ 0.116) and cross-angle offsets (σ 11.5 / 10.2 mrad) once, as a
+    calibration does, and adds white noise (3 % range, 2 mrad angles); every VD point declares
+    exactly that (``range_bias_sigma``, ``angle_bias_sigma``), and the mapper carries both as
+    states of τ = 1000 s (a constant over the flight). Only ``covariance_only`` differs."""
+    from pipeline.mapper import DPIMapper, MapperConfig
+    from pipeline.pids import VDPID, ObserverState, PolarMeasurement
+
+    cfg = MapperConfig(imm=None, sigma_a=0.5, range_scale_tau=None, vd_error_tau=1000.0,
+                       vd_angle_error_tau=1000.0,
+                       vd_angle_error_covariance_only=covariance_only)
+    br_s, ba_s, be_s, sw, sa = 0.116, 0.0115, 0.0102, 0.03, 0.002
+    out = []
+    for run in range(runs):
+        rng = np.random.default_rng(run)
+        br, ba, be = rng.normal(0, br_s), rng.normal(0, ba_s), rng.normal(0, be_s)
+        p0, v = np.array([30.0, 10.0, 5.0]), rng.normal(0, 1.0, 3)
+        vo = np.array([0.0, 4.0, 0.0])
+        m = DPIMapper(cfg)
+        for k in range(frames):
+            t = k / 30
+            p, o = p0 + v * t, vo * t
+            rel = p - o
+            r = np.linalg.norm(rel)
+            th, ph = np.arctan2(rel[1], rel[0]), np.arcsin(rel[2] / r)
+            pm = PolarMeasurement(
+                r * np.exp(br) + rng.normal(0, sw * r),
+                th + ba / np.cos(ph) + rng.normal(0, sa / np.cos(ph)),
+                ph + be + rng.normal(0, sa), sw * r, sa / np.cos(ph), sa,
+                range_bias_sigma=br_s, angle_bias_sigma=(ba_s / np.cos(ph), be_s))
+            tracks = m.step(t, ObserverState(t, o, vo, position_cov=np.eye(3) * 1e-6),
+                            [VDPID(t=t, polar=pm)])
+        (track,) = tracks
+        d = track.position - p
+        out.append(d @ np.linalg.solve(track.P[:3, :3], d))
+    return np.array(out)
+
+
+def test_bearing_states_in_the_covariance_only_keep_the_mapper_consistent_and_estimated_do_not():
+    """The bearing offset is unobservable against the target's position across the line of
+    sight except through the slow turn of the line of sight; estimated with a Jacobian taken at
+    the track's own jittering prediction, the filter reads that jitter as information, and its
+    covariance collapses. Carried in the covariance only, the mean last-epoch NEES over the
+    independent runs lies inside the 99 % interval of χ²₃ averaged over them; estimated, it is
+    more than twice the interval's top."""
+    lo, hi = chi2.ppf([0.005, 0.995], 3 * 30) / 30
+    nees = _final_nees_with_bearing_states(True)
+    assert lo <= nees.mean() <= hi, nees.mean()
+    assert _final_nees_with_bearing_states(False).mean() > 2 * hi
