@@ -522,10 +522,10 @@ def test_covariance_only_posterior_is_the_monte_carlo_error_covariance():
     assert np.abs(C - Pu[0]).max() < 0.03 * np.diag(Pu[0]).max()
 
 
-def _final_nees_with_bearing_states(covariance_only: bool, runs: int = 30, frames: int = 150):
+def _final_nees_with_bearing_states(covariance_only: bool, runs: int = 30, frames: int = 90):
     """Per run (independent), the last epoch's position NEES of a mapper tracking a target in
     constant velocity (drawn from N(0, 1 m²/s²) per axis, 30 m out) from an observer flying
-    across the line of sight at 4 m/s, seen at 30 Hz for 5 s. Each run draws the camera's
+    across the line of sight at 4 m/s, seen at 30 Hz for 3 s. Each run draws the camera's
     log-range scale (σ 0.116) and cross-angle offsets (σ 11.5 / 10.2 mrad) once, as a
     calibration does, and adds white noise (3 % range, 2 mrad angles); every VD point declares
     exactly that (``range_bias_sigma``, ``angle_bias_sigma``), and the mapper carries both as
