@@ -3,13 +3,13 @@
 These run the real pipeline (physics, rendered frames, the shipped detector, radar, beacons, DPI)
 on short configurations, plus the full default replay against the committed reference
 (``recordings/reference/replay_reference.json``, made by
-``dpi-testbed regress --update``).
+``dpi-testbed regress --update``). The short replay against its reference, and its failure with
+the RSSI σ doubled, run through the CLI in ``tests/cli/test_cli_regress.py``.
 """
 
 from __future__ import annotations
 
 import csv
-import dataclasses
 import json
 
 import pytest
@@ -18,7 +18,6 @@ from rerun.chunk import RrdReader
 from testbed.experiments.regression import CONFIGS, compare, load_reference, run_config
 from testbed.experiments.replay import ReplayConfig, run_replay
 from testbed.experiments.replay_trial import METHODS
-from testbed.sensing.suite import SensorsConfig
 
 
 def _quiet():
@@ -73,21 +72,6 @@ def test_same_seed_gives_identical_numbers(tmp_path):
     with open(tmp_path / "a" / "errors.csv") as fh:
         rows = list(csv.DictReader(fh))
     assert {r["method"] for r in rows} >= {"ad_only", "vd_only", "dpi"}
-
-
-@pytest.mark.slow
-def test_short_replay_matches_reference_and_a_sigma_change_fails(tmp_path, reference):
-    ref = reference["configs"]["short"]["methods"]
-    rows = run_config("short", tmp_path / "same")
-    checks = compare(rows, ref)
-    assert all(c.passed for c in checks), "\n".join(map(str, checks))
-    # a deliberate change of one sensor σ (RSSI shadowing doubled) must fail the regression
-    base = SensorsConfig()
-    noisier = dataclasses.replace(base, radio=dataclasses.replace(
-        base.radio, shadowing_sigma_db=2 * base.radio.shadowing_sigma_db))
-    rows2 = run_config("short", tmp_path / "noisier", sensors=noisier)
-    failed = [c for c in compare(rows2, ref) if not c.passed]
-    assert failed and {c.method for c in failed} >= {"ad_only"}, "\n".join(map(str, failed))
 
 
 @pytest.mark.slow
