@@ -65,8 +65,8 @@ class MapperConfig:
     (:class:`~pipeline.kalman.CorrelatedRangeError` ``consider_range``): carried in the
     covariance, never estimated. ``vd_angle_error_covariance_only`` (with
     ``vd_angle_error_tau``): the bearing's two states are carried in the covariance only —
-    never estimated and folded into R for the gain (``angles_covariance_only``: a consider
-    covariance analysis; the estimate is that of a filter without them, P its error
+    never estimated and folded into R as white for the gain of the other states
+    (``angles_covariance_only``: a consider covariance analysis; P is that estimator's error
     covariance with them). A point's declared ``polar.range_bias_tau`` overrides
     ``vd_error_tau`` for its track (``math.inf``: a constant).
     ``beacon_hz`` [Hz]: the beacon rate the range-scale registration counts on to decide whether
