@@ -21,7 +21,7 @@ from testbed.experiments.replay_epoch import Epoch
 from testbed.experiments.replay_stages import encode_jpeg
 from testbed.sensing.camera_rig import CubeRig
 from testbed.sensing.gimbal import GimbalCamera
-from testbed.swarm.selection import report_gaussian
+from testbed.swarm.selection import beacon_gaussian
 
 
 class CentroidPointing:
@@ -71,7 +71,7 @@ class HeardNeighbour:
     the epoch (``state`` (6,) ENU [m, m/s]) with their error as the sender sees it
     (``state_cov`` (6, 6): the beacon's whole GNSS error plus the sender's own GNSS bias,
     predicted with the tracks' white-acceleration model,
-    :func:`~testbed.swarm.selection.report_gaussian`)."""
+    :func:`~testbed.swarm.selection.beacon_gaussian`)."""
 
     d_id: str
     age: float
@@ -186,11 +186,7 @@ class CrowdRecordStage:
         live = [] if self.source is None else self.source.ad_only(t)
         if not live:
             return ()
-        bias = np.asarray(self.source.own_bias_var, float)
-        age = t - np.array([b.t for b in live], float)
-        x, P = report_gaussian(np.array([np.r_[b.position, b.velocity] for b in live], float),
-                               np.array([b.position_cov for b in live]),
-                               np.array([b.velocity_cov for b in live]), age, np.diag(bias),
+        x, P = beacon_gaussian(live, t, np.diag(np.asarray(self.source.own_bias_var, float)),
                                ConstantVelocity(self.source.config.sigma_a))
-        return tuple(HeardNeighbour(b.d_id, float(a), xi, Pi) for b, a, xi, Pi
-                     in zip(live, age, x, P, strict=True))
+        return tuple(HeardNeighbour(b.d_id, t - b.t, xi, Pi) for b, xi, Pi
+                     in zip(live, x, P, strict=True))

@@ -77,7 +77,7 @@ from pipeline.pids import ObserverState
 from testbed.errors import ConfigError
 from testbed.swarm.beacons import UDP_IPV4_HEADER_BYTES
 from testbed.swarm.network import BROADCAST, Delivery
-from testbed.swarm.selection import intended_chance, report_gaussian
+from testbed.swarm.selection import beacon_gaussian, intended_chance, report_gaussian
 from testbed.swarm.sensing import BeaconInbox, VDSensing, d_id, node_of
 from testbed.swarm.timing import SECOND, ack_rate
 
@@ -478,11 +478,7 @@ class DpiAd(DpiMethod):
         sender's own GNSS bias (the beacon is not in the frame of its earlier fixes, as the
         tracks are), predicted to ``t`` with the tracks' CV model (white acceleration
         ``sigma_a``)."""
-        x0 = np.array([np.r_[b.position, b.velocity] for b in beacons], float)
-        return report_gaussian(x0, np.array([b.position_cov for b in beacons]),
-                               np.array([b.velocity_cov for b in beacons]),
-                               t - np.array([b.t for b in beacons], float),
-                               self._sender_bias_cov, self._cv)
+        return beacon_gaussian(beacons, t, self._sender_bias_cov, self._cv)
 
 
 METHODS: dict[str, type[ECMethod]] = {

@@ -80,3 +80,13 @@ def report_gaussian(states, position_covs, velocity_covs, dt, sender_bias_cov,
     P0[:, :3, :3] = position_covs + sender_bias_cov
     P0[:, 3:, 3:] = velocity_covs
     return predict(x0, P0, np.maximum(np.asarray(dt, float), 0.0), cv)
+
+
+def beacon_gaussian(beacons, t: float, sender_bias_cov, cv: ConstantVelocity
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`report_gaussian` of ``beacons`` (AD P-IDs with a velocity: their position,
+    velocity and covariances) at ``t`` [s], each as old as ``t`` less its time stamp."""
+    x0 = np.array([np.r_[b.position, b.velocity] for b in beacons], float)
+    return report_gaussian(x0, np.array([b.position_cov for b in beacons]),
+                           np.array([b.velocity_cov for b in beacons]),
+                           t - np.array([b.t for b in beacons], float), sender_bias_cov, cv)
