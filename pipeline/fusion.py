@@ -45,38 +45,60 @@ class VDUpdater:
 
     def update(self, store: TrackStore, t: float, m: Matching, track_of: np.ndarray,
                y: np.ndarray, own_position: np.ndarray, Rw: np.ndarray,
-               error_var: np.ndarray | None = None, error_tau: np.ndarray | None = None
-               ) -> None:
+               error_var: np.ndarray | None = None, error_tau: np.ndarray | None = None,
+               analysed=None) -> None:
         """Fuse the matched points (relative ``y`` plus ``own_position``, covariance ``Rw``)
         into their tracks at ``t`` and mark every track with a point (born ones too) as seen.
         With the tracks' VD error states, ``Rw`` is the white part and ``error_var`` (M, m)
         each point's correlated variances (0: none; the track's Σ_c follows them) and
-        ``error_tau`` their correlation times (the track's follow them too)."""
+        ``error_tau`` their correlation times (the track's follow them too). With an error
+        analysis, ``analysed`` is the points' ``(R_white, error_var, error_tau)`` under its
+        model: the analysis takes the points through them, the NIS is its own."""
         old = track_of[m.rows] if m.rows.size else np.zeros(0, np.int64)
         if old.size:
             z = y[m.rows] + own_position
+            h = self._h[m.cols]
             if store.coloured:  # ∂z/∂c at the predicted relative position (error_jacobian)
-                ev = error_var[m.rows]
-                has = (ev > 0).any(axis=1)
-                H = store.vd_models(self._h[m.cols], has)
-                if has.any():
-                    store.bank.set_colour_var(old[has], ev[has], error_tau[m.rows][has])
-                store.vd_nis[old] = self._update_nis(store, old, t, z, Rw[m.rows], H)
+                H = self._error_model(store.bank, old, store.vd_models, h, error_var[m.rows],
+                                      error_tau[m.rows], store.bank.set_colour_var)
+                if analysed is None:
+                    store.vd_nis[old] = self._update_nis(store, old, t, z, Rw[m.rows], H)
             else:
                 H = store.vd_model
-            store.bank.update(old, np.full(old.size, t), z, Rw[m.rows], H, check=False)
+            model = None
+            if analysed is not None:
+                Ra, ea_var, ea_tau = (a[m.rows] for a in analysed)
+                Ha = self._error_model(store.bank, old, store.vd_analysis_models, h, ea_var,
+                                       ea_tau, store.bank.set_analysis_var)
+                model = (Ha, Ra)
+                store.vd_nis[old] = self._update_nis(store, old, t, z, Ra, Ha, analysis=True)
+            store.bank.update(old, np.full(old.size, t), z, Rw[m.rows], H, check=False,
+                              **({} if model is None else {"model": model}))
             store.hits[old] += 1
         store.last_vd_t[track_of] = t
 
     @staticmethod
+    def _error_model(bank, rows, models, h, var, tau, set_var) -> np.ndarray:
+        """H (M, 3, n) of points whose correlated errors have variances ``var`` (M, m) and
+        times ``tau`` (M, m) on the tracks ``rows`` predicted at relative ``h`` (``models``:
+        the store's H builder); the tracks' error processes follow the points that declare
+        one (``set_var``)."""
+        has = (var > 0).any(axis=1)
+        if has.any():
+            set_var(rows[has], var[has], tau[has])
+        return models(h, has)
+
+    @staticmethod
     def _update_nis(store: TrackStore, rows: np.ndarray, t: float, z: np.ndarray,
-                    R: np.ndarray, H: np.ndarray) -> np.ndarray:
+                    R: np.ndarray, H: np.ndarray, analysis: bool = False) -> np.ndarray:
         """The NIS of the update about to run: ``ν = z − H x̂⁻``, ``S = H P⁻ Hᵀ + R`` with the
         prior the update starts from (after this step's beacons) and the VD error states in
-        ``H``. The association's NIS (point against predicted position, the correlated errors
-        folded into R) counts those errors as if every frame drew them afresh: with the states
+        ``H`` (``analysis``: P⁻ the analysis covariance, H and R under its model). The
+        association's NIS (point against predicted position, the correlated errors folded
+        into R) counts those errors as if every frame drew them afresh: with the states
         carried its S is too large."""
-        xp, Pp = store.bank.predicted(rows, t)
+        bank = store.bank
+        xp, Pp = bank.predicted_error(rows, t) if analysis else bank.predicted(rows, t)
         nu = z - np.einsum("nij,nj->ni", H, xp)
         return nis(nu, H @ Pp @ np.swapaxes(H, 1, 2) + R)
 

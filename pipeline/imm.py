@@ -21,7 +21,10 @@ either lag the manoeuvre or stay noisy in cruise. Per track, with mode probabili
 
 A gate (:meth:`update_gated`) tests the measurement against the mixture's predicted measurement
 ``ẑ = Σ c̄_j ẑ_j``, ``S = Σ c̄_j (S_j + (ẑ_j − ẑ)(ẑ_j − ẑ)ᵀ)``, so all modes accept or reject
-it together. Late measurements are retrodicted per mode as in the inner bank.
+it together. Late measurements are retrodicted per mode as in the inner bank. With an error
+analysis (:mod:`pipeline.error_analysis`) each mode's analysis covariance is mixed with the same
+weights and the spread of the same means, predicted with its mode's noise and updated with its
+mode's gain; the mode probabilities stay the filter's.
 
 Cost: the mixing, the mixture and, for tracks without VD error states, the CV prediction of
 the mixed modes run as numba kernels that read the rows in place and repeat numpy's operations
@@ -40,6 +43,7 @@ import numpy as np
 from scipy.linalg import expm
 
 from ._checks import check_positive
+from .error_analysis import pad_state
 from .errors import InputError
 from .kalman import (
     ConstantVelocity,
@@ -281,11 +285,13 @@ class IMMBank:
 
     def __init__(self, modes: IMMModes | None = None, tolerance: float = 1e-9,
                  strict: bool = False, bias: GaussMarkovBias | None = None,
-                 max_lag: float = 0.0, colour: CorrelatedRangeError | None = None):
+                 max_lag: float = 0.0, colour: CorrelatedRangeError | None = None,
+                 analysis: CorrelatedRangeError | None = None):
         self.modes = modes or IMMModes()
         s0 = self.modes.sigma_a[0]
         self._scale = (np.asarray(self.modes.sigma_a, float) / s0) ** 2
-        self.inner = KalmanBank(ConstantVelocity(s0), tolerance, strict, bias, max_lag, colour)
+        self.inner = KalmanBank(ConstantVelocity(s0), tolerance, strict, bias, max_lag, colour,
+                                analysis)
         self.mu = np.zeros((0, self.modes.m))
         # Λ = V diag(d) V⁻¹ (the chain is reversible, so d is real): Π(Δ) for many Δ at once
         d, V = np.linalg.eig(self.modes.generator())
@@ -349,6 +355,20 @@ class IMMBank:
         return self.inner.colour_var[::self._m]
 
     @property
+    def analysis(self):
+        """The inner bank's :class:`~pipeline.error_analysis.ErrorAnalysis` (one row per mode),
+        or None."""
+        return self.inner.analysis
+
+    def set_analysis_var(self, idx, var, tau=None) -> None:
+        """As :meth:`KalmanBank.set_analysis_var`, for every mode of rows ``idx``."""
+        idx = np.asarray(idx, np.intp)
+        var = np.repeat(np.asarray(var, float).reshape(idx.size, -1), self._m, axis=0)
+        tau = None if tau is None else np.repeat(np.asarray(tau, float).reshape(idx.size, -1),
+                                                 self._m, axis=0)
+        self.inner.set_analysis_var(self._rows(idx), var, tau)
+
+    @property
     def colour_tau(self) -> np.ndarray:
         return self.inner.colour_tau[::self._m]
 
@@ -391,11 +411,20 @@ class IMMBank:
         """The mixture's ``(x, P)`` of every row, computed once."""
         return _mixture(self.mu, self.inner.x, self.inner.P)
 
+    def error_estimate(self) -> tuple[np.ndarray, np.ndarray]:
+        """As :meth:`KalmanBank.error_estimate`: the mixture of the modes' analysis
+        covariances (the same weights and spread of the means), else :meth:`estimate`."""
+        a = self.analysis
+        if a is None:
+            return self.estimate()
+        return _mixture(self.mu, pad_state(self.inner.x, a.dim), a.P)
+
     def __len__(self) -> int:
         return self.mu.shape[0]
 
     def add(self, x0, P0, t0, bias_var=None, colour_var=None, colour_cross=None,
-            colour_tau=None) -> None:
+            colour_tau=None, analysis_P0=None, analysis_var=None, analysis_cross=None,
+            analysis_tau=None) -> None:
         """Append tracks (as :meth:`KalmanBank.add`); every mode starts at ``x0``, ``P0``,
         the mode probabilities at the chain's stationary ones."""
         m = self._m
@@ -406,7 +435,8 @@ class IMMBank:
 
         self.inner.add(rep(x0), rep(P0), rep(np.atleast_1d(np.asarray(t0, float))),
                        rep(bias_var), np.tile(self._scale, k), rep(colour_var),
-                       rep(colour_cross), rep(colour_tau))
+                       rep(colour_cross), rep(colour_tau), rep(analysis_P0), rep(analysis_var),
+                       rep(analysis_cross), rep(analysis_tau))
         self.mu = np.concatenate([self.mu, np.tile(self.modes.stationary(), (k, 1))])
 
     @classmethod
@@ -451,6 +481,19 @@ class IMMBank:
         xp, Pp = self._predict_rows(self._rows(idx), np.repeat(dt, self._m), x0, P0)
         return _mixture(c, xp, Pp)
 
+    def predicted_error(self, idx, t) -> tuple[np.ndarray, np.ndarray]:
+        """The mixture's predicted ``(x, Pa)`` of rows ``idx`` at ``t`` [s] with the analysis
+        covariance (bank unchanged; :meth:`KalmanBank.predicted_error`)."""
+        idx = np.asarray(idx, np.intp)
+        t = np.broadcast_to(np.asarray(t, float), idx.shape)
+        dt = np.maximum(t - self.t[idx], 0.0)
+        c, x0, P0 = self._mixed(idx, dt)
+        x0 = self._with_input(idx, t, dt, x0)
+        rows, dtr = self._rows(idx), np.repeat(dt, self._m)
+        xp, _ = self._predict_rows(rows, dtr, x0, P0)
+        Pa = self.inner.predict_analysis(rows, dtr, self._mixed_analysis(idx, dt))
+        return _mixture(c, pad_state(xp, self.analysis.dim), Pa)
+
     def predict_to(self, idx, t) -> np.ndarray:
         """Advance rows ``idx`` to ``t`` [s] (mix, predict each mode, μ ← c̄); returns the
         mask of rows advanced."""
@@ -462,23 +505,29 @@ class IMMBank:
         c, x0, P0 = self._mixed(i, dt)
         x0 = self._with_input(i, ti, dt, x0)
         rows = self._rows(i)
-        xp, Pp = self._predict_rows(rows, np.repeat(dt, self._m), x0, P0)
-        self.inner.commit(rows, np.repeat(ti, self._m), xp, Pp)
+        dtr = np.repeat(dt, self._m)
+        Pa = (None if self.analysis is None
+              else self.inner.predict_analysis(rows, dtr, self._mixed_analysis(i, dt)))
+        xp, Pp = self._predict_rows(rows, dtr, x0, P0)
+        self.inner.commit(rows, np.repeat(ti, self._m), xp, Pp, Pa)
         self.mu[i] = c
         return ok
 
-    def update(self, idx, t, z, R, H: np.ndarray, check: bool = True) -> np.ndarray:
+    def update(self, idx, t, z, R, H: np.ndarray, check: bool = True,
+               model=None) -> np.ndarray:
         """Predict rows ``idx`` to ``t`` and update them with ``z``, ``R``, ``H`` (as
-        :meth:`KalmanBank.update`: distinct rows); returns the accepted mask."""
+        :meth:`KalmanBank.update`: distinct rows, ``model`` for the analysis); returns the
+        accepted mask."""
         if check:
             idx, t, z, R = self.inner._validate(self._rows_first(idx), t, z, R, H, True)
             idx = idx // self._m
         idx = np.asarray(idx, np.intp)
         t = np.broadcast_to(np.asarray(t, float), idx.shape)
-        return self._fuse(idx, t, np.asarray(z, float), np.asarray(R, float), H)[0]
+        return self._fuse(idx, t, np.asarray(z, float), np.asarray(R, float), H,
+                          model=model)[0]
 
     def update_gated(self, idx, t, z, R, H: np.ndarray, gate: float, gate_dims: int = 3,
-                     check: bool = True):
+                     check: bool = True, model=None):
         """As :meth:`KalmanBank.update_gated`, the gate on the mixture (module docstring)."""
         if check:
             idx, t, z, R = self.inner._validate(self._rows_first(idx), t, z, R, H, False)
@@ -487,7 +536,7 @@ class IMMBank:
         idx = np.asarray(idx, np.intp)
         t = np.broadcast_to(np.asarray(t, float), idx.shape)
         z, R = np.asarray(z, float), np.asarray(R, float)
-        return fuse_in_rounds(self._fuse, idx, t, z, R, H, gate, gate_dims)
+        return fuse_in_rounds(self._fuse, idx, t, z, R, H, gate, gate_dims, model)
 
     # -- the IMM cycle ----------------------------------------------------------------------
     def _rows(self, idx: np.ndarray) -> np.ndarray:
@@ -518,6 +567,14 @@ class IMMBank:
         inner = self.inner
         return _mix_kernel(self.mu, e, V, Vi, inner.x, inner.P, i)
 
+    def _mixed_analysis(self, i: np.ndarray, dt: np.ndarray) -> np.ndarray:
+        """The analysis covariances (K·M, na, na) mixed as :meth:`_mixed` mixes the modes'
+        states: the same weights, the spread of the same means."""
+        d, V, Vi = self._eig
+        a = self.analysis
+        e = np.exp(np.outer(dt, d))
+        return _mix_kernel(self.mu, e, V, Vi, pad_state(self.inner.x, a.dim), a.P, i)[2]
+
     def _predict_rows(self, rows, dt, x0, P0):
         """The CV prediction of the mixed states ``x0``, ``P0`` of inner rows ``rows``."""
         inner = self.inner
@@ -546,9 +603,9 @@ class IMMBank:
             R = R.copy()
             r = rows[late]
             Hi[late], R[late] = inner._retrodicted(r, inner.t[r] - t[late], R[late], Hi[late])
-        return update(xp, Pp, z, R, Hi)
+        return update(xp, Pp, z, R, Hi, with_gain=self.analysis is not None)
 
-    def _fuse(self, idx, t, z, R, H, gate=None, gate_dims=3):
+    def _fuse(self, idx, t, z, R, H, gate=None, gate_dims=3, model=None):
         """One round (distinct tracks): mix, mode-matched update, gate on the mixture, mode
         probabilities from the likelihoods."""
         m, inner = self._m, self.inner
@@ -565,13 +622,17 @@ class IMMBank:
         Hr = H if H.ndim == 2 else rep(H[ok])
         args = rep(ti), rep(z[ok]), rep(R[ok]), Hr, rep(late[ok])
         saved = None
+        mo = None if model is None else (rep(model[0][ok]), rep(model[1][ok]))
+        Pa0 = None if self.analysis is None else self._mixed_analysis(i, dt)
         if self._compiled():
-            xu, Pu, nu, S = self._updated(rows, args[0], x0, P0, *args[1:])
+            xu, Pu, nu, S, *K = self._updated(rows, args[0], x0, P0, *args[1:])
+            Pa = (None if Pa0 is None
+                  else inner.updated_analysis(rows, args[0], K[0], Hr, args[2], args[4], mo, Pa0))
         else:
             # the inner update starts from the mixed states; a gated row gets its own back below
             saved = None if gate is None else (inner.x[rows], inner.P[rows])
             inner.x[rows], inner.P[rows] = x0, P0
-            xu, Pu, nu, S = inner.updated(rows, *args)
+            xu, Pu, nu, S, Pa = inner.updated(rows, *args, model=mo, Pa=Pa0)
         if gate is None:
             keep = np.ones(i.size, bool)
         else:
@@ -586,12 +647,13 @@ class IMMBank:
         post = np.maximum(post, MU_FLOOR)
         post /= post.sum(axis=1, keepdims=True)
         if keep.all():
-            inner.commit(rows, rep(ti), xu, Pu)
+            inner.commit(rows, rep(ti), xu, Pu, Pa)
             self.mu[i] = post
         else:
             kr = self._rows(i[keep])
             keep_rows = rep(keep)
-            inner.commit(kr, rep(ti[keep]), xu[keep_rows], Pu[keep_rows])
+            inner.commit(kr, rep(ti[keep]), xu[keep_rows], Pu[keep_rows],
+                         None if Pa is None else Pa[keep_rows])
             self.mu[i[keep]] = post[keep]
             if saved is not None:
                 gone = ~keep_rows

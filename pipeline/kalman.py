@@ -29,6 +29,9 @@ correlation with the current estimate, which Bar-Shalom's exact one-lag algorith
 neglected — small while σ_a²Δ⁴/4 ≪ the measurement variance) and counted in ``late``; older
 ones are counted in ``rejected`` and leave the track untouched (``strict=True`` raises
 :class:`pipeline.errors.OutOfOrderError` instead). ``max_lag`` is 0 by default.
+
+With ``analysis`` a bank also carries, per row, the true error covariance of its estimate under
+a fuller error model, updated with the filter's own gains (:mod:`pipeline.error_analysis`).
 """
 
 from __future__ import annotations
@@ -38,6 +41,7 @@ import dataclasses
 import numpy as np
 
 from ._checks import as_float_array, check_covariance, check_positive
+from .error_analysis import ErrorAnalysis, joseph, pad_gain, pad_state
 from .errors import InputError, OutOfOrderError
 
 H_POSITION = np.hstack([np.eye(3), np.zeros((3, 3))])
@@ -261,7 +265,8 @@ def _predict_coloured(x, P, dt, model, bias, bias_var, q_scale, colour, colour_v
 
 
 def update(x: np.ndarray, P: np.ndarray, z: np.ndarray, R: np.ndarray, H: np.ndarray,
-           consider: np.ndarray | None = None, folded: np.ndarray | None = None):
+           consider: np.ndarray | None = None, folded: np.ndarray | None = None,
+           with_gain: bool = False):
     """Kalman update of N tracks with measurements ``z`` (N, m) of covariance ``R`` (N, m, m).
 
     ``H`` (m, n) shared or (N, m, n) per row, n = the state size. Returns ``(x, P, nu, S)``:
@@ -271,7 +276,7 @@ def update(x: np.ndarray, P: np.ndarray, z: np.ndarray, R: np.ndarray, H: np.nda
     ``folded``: indices of covariance-only states (:class:`CorrelatedRangeError`
     ``angles_covariance_only``): gain rows 0, and the other states' gain computed without them,
     their ``H P Hᵀ`` folded into R; S stays the innovation's covariance under the full model,
-    ``H P Hᵀ + R``.
+    ``H P Hᵀ + R``. ``with_gain``: the gain K (N, n, m) is returned too, last.
     """
     if H.ndim == 2:
         nu = z - np.einsum("ij,nj->ni", H, x)  # not x @ H.T: a 2-D BLAS call stalls when busy
@@ -292,7 +297,7 @@ def update(x: np.ndarray, P: np.ndarray, z: np.ndarray, R: np.ndarray, H: np.nda
     P = IKH @ P @ np.swapaxes(IKH, 1, 2) + K @ R @ np.swapaxes(K, 1, 2)
     if folded is not None:  # the gain is not P's own: keep P exactly symmetric
         P = 0.5 * (P + np.swapaxes(P, 1, 2))
-    return x, P, nu, S
+    return (x, P, nu, S, K) if with_gain else (x, P, nu, S)
 
 
 def _folded_gain(P: np.ndarray, H: np.ndarray, R: np.ndarray, folded: np.ndarray) -> np.ndarray:
@@ -320,14 +325,16 @@ def nis(nu: np.ndarray, S: np.ndarray, dims: int | None = None) -> np.ndarray:
     return np.einsum("ni,ni->n", nu[:, :g], w)
 
 
-def fuse_in_rounds(fuse, idx, t, z, R, H, gate, gate_dims):
+def fuse_in_rounds(fuse, idx, t, z, R, H, gate, gate_dims, model=None):
     """``(accepted, gated)`` masks of ``fuse(idx, t, z, R, H, gate, gate_dims)`` run once per
-    round of distinct rows (:func:`_rounds`), ``H`` shared or sliced per row."""
+    round of distinct rows (:func:`_rounds`), ``H`` shared or sliced per row; ``model`` (the
+    measurements' ``(Ha, Ra)`` for an error analysis, per row) is sliced and passed on."""
     accepted = np.zeros(idx.shape, bool)
     gated = np.zeros(idx.shape, bool)
     for r in _rounds(idx, t):
+        extra = {} if model is None else {"model": (model[0][r], model[1][r])}
         accepted[r], gated[r] = fuse(idx[r], t[r], z[r], R[r], H if H.ndim == 2 else H[r],
-                                     gate, gate_dims)
+                                     gate, gate_dims, **extra)
     return accepted, gated
 
 
@@ -369,11 +376,18 @@ class KalmanBank:
     variance). Rows are added with :meth:`add` and removed with :meth:`remove`; indices are row
     positions (the mapper keeps its own ids). ``max_lag`` [s]: late measurements up to this much
     older than the state are fused out of sequence (module docstring), counted in ``late``.
+
+    ``analysis`` (a :class:`CorrelatedRangeError` layout with the bearing's states): every row
+    also carries the true error covariance of its estimate under that fuller error model
+    (:mod:`pipeline.error_analysis`, ``analysis.P``), updated with the filter's own gains; the
+    filter itself (``x``, ``P``, gains, gates) is as without it. The bank's own VD error states
+    (``colour``), if any, must be the range error alone.
     """
 
     def __init__(self, model: ConstantVelocity | None = None, tolerance: float = 1e-9,
                  strict: bool = False, bias: GaussMarkovBias | None = None,
-                 max_lag: float = 0.0, colour: CorrelatedRangeError | None = None):
+                 max_lag: float = 0.0, colour: CorrelatedRangeError | None = None,
+                 analysis: CorrelatedRangeError | None = None):
         self.model = model or ConstantVelocity()
         self.colour = colour
         self.tolerance = float(tolerance)
@@ -398,6 +412,12 @@ class KalmanBank:
         # per row and VD error state: its stationary variance and correlation time
         self.colour_var = np.zeros((0, 0 if colour is None else colour.size))
         self.colour_tau = np.zeros_like(self.colour_var)
+        self.analysis = None
+        if analysis is not None:
+            if colour is not None and (colour.size != 1 or colour.consider_range):
+                raise InputError("analysis: the bank's own VD error states must be the "
+                                 "estimated range error alone")
+            self.analysis = ErrorAnalysis(analysis, self.base, self.dim)
         self.rejected = 0  # out-of-order measurements dropped (non-strict mode)
         self.late = 0  # late measurements fused out of sequence (within max_lag)
 
@@ -405,16 +425,58 @@ class KalmanBank:
         return self.t.shape[0]
 
     def add(self, x0, P0, t0, bias_var=None, q_scale=None, colour_var=None,
-            colour_cross=None, colour_tau=None) -> None:
+            colour_cross=None, colour_tau=None, analysis_P0=None, analysis_var=None,
+            analysis_cross=None, analysis_tau=None) -> None:
         """Append tracks: ``x0`` (M, 6), ``P0`` (M, 6, 6), ``t0`` (M,) [s]. With a bias model
         the bias starts at 0 with covariance diag(``bias_var``) ((M, 3) [m²], default 0),
         uncorrelated with the rest (or give ``x0``/``P0`` of the full size). ``q_scale`` (M,)
         > 0: each row's factor on the model's white-acceleration variance (default 1). With a
         VD error states they start at 0 with variances ``colour_var`` ((M,) for one state or
         (M, m)), correlation times ``colour_tau`` ((M, m) [s], default the model's) and
-        covariance ``colour_cross`` with the position ((M, 3) or (M, 3, m); default 0)."""
-        self._append(self._new_rows(x0, P0, t0, bias_var, q_scale, colour_var, colour_cross,
-                                    colour_tau))
+        covariance ``colour_cross`` with the position ((M, 3) or (M, 3, m); default 0). With an
+        ``analysis``: its error states' variances ``analysis_var`` (M, size), correlation times
+        ``analysis_tau`` (M, size) [s] and, given ``analysis_P0`` (M, 6, 6), the analysis
+        covariance built from it as P0 is, with ``analysis_cross`` (M, 3, size); default:
+        the bank's own covariance with the left-out states' variances on the diagonal."""
+        rows = self._new_rows(x0, P0, t0, bias_var, q_scale, colour_var, colour_cross,
+                              colour_tau)
+        self._append(rows)
+        if self.analysis is not None:
+            self.analysis.append(*self._analysis_rows(rows, analysis_P0, analysis_var,
+                                                      analysis_cross, analysis_tau))
+
+    def _analysis_rows(self, rows, P0, var, cross, tau):
+        """``(Pa, var, tau)`` of the analysis for new bank rows ``rows`` (:meth:`_new_rows`),
+        see :meth:`add`."""
+        a, n = self.analysis, self.dim
+        va, ta = a.rows(rows[0].shape[0], var, tau)
+        if P0 is not None:
+            P0 = check_covariance("analysis_P0", P0, 6)
+            return self._embedded(P0, a.dim, rows[3], va, cross), va, ta
+        Pa = np.zeros((va.shape[0], a.dim, a.dim))
+        Pa[:, :n, :n] = rows[1]
+        k = np.arange(n, a.dim)
+        Pa[:, k, k] = va[:, n - self.base:]
+        va[:, :n - self.base] = rows[5]
+        return Pa, va, ta
+
+    def _embedded(self, P0, dim, bias_var, err_var, err_cross=None) -> np.ndarray:
+        """(M, dim, dim): position and velocity covariances ``P0`` (M, 6, 6) with the bias
+        states' diag(``bias_var``) and the VD error states' diag(``err_var``) (M, dim − base),
+        their covariance with the position ``err_cross`` ((M, 3) or (M, 3, dim − base))."""
+        m = P0.shape[0]
+        full = np.zeros((m, dim, dim))
+        full[:, :6, :6] = P0
+        if self.bias is not None:
+            full[:, 6:9, 6:9] = bias_var[:, :, None] * np.eye(3)
+        if dim > self.base:
+            k = np.arange(self.base, dim)
+            full[:, k, k] = err_var
+            if err_cross is not None:
+                cc = np.asarray(err_cross, float).reshape(m, 3, dim - self.base)
+                full[:, :3, self.base:] = cc
+                full[:, self.base:, :3] = np.swapaxes(cc, 1, 2)
+        return full
 
     @classmethod
     def add_many(cls, banks, counts, x0, P0, t0, bias_var=None, q_scale=None) -> None:
@@ -423,7 +485,7 @@ class KalmanBank:
         once: the rows checked and made full size once, then each bank's appended. The banks
         must be configured alike; a bad row raises before any bank changes."""
         _check_alike("add_many", banks, counts)
-        if banks[0].colour is not None:
+        if banks[0].colour is not None or banks[0].analysis is not None:
             raise InputError("add_many: banks with VD error states take their rows by add")
         rows = banks[0]._new_rows(x0, P0, t0, bias_var, q_scale)
         if rows[0].shape[0] != sum(counts):
@@ -462,18 +524,7 @@ class KalmanBank:
                              else np.asarray(colour_tau, float).reshape(m, -1), (m, mc))
         if n < self.dim:
             x0 = np.hstack([x0, np.zeros((m, self.dim - 6))])
-            full = np.zeros((m, self.dim, self.dim))
-            full[:, :6, :6] = P0
-            if self.bias is not None:
-                full[:, 6:9, 6:9] = bv[:, :, None] * np.eye(3)
-            if self.colour is not None:
-                k = np.arange(self.base, self.dim)
-                full[:, k, k] = cv
-                if colour_cross is not None:
-                    cc = np.asarray(colour_cross, float).reshape(m, 3, mc)
-                    full[:, :3, self.base:] = cc
-                    full[:, self.base:, :3] = np.swapaxes(cc, 1, 2)
-            P0 = full
+            P0 = self._embedded(P0, self.dim, bv, cv, colour_cross)
         return x0, P0, t0, bv, qs, cv, ct
 
     def _append(self, rows: tuple[np.ndarray, ...]) -> None:
@@ -494,14 +545,31 @@ class KalmanBank:
         idx = np.asarray(idx, np.intp)
         bv = np.asarray(bias_var, float).reshape(idx.size, 3)
         self.x[idx, 6:9] = 0.0
-        self.P[idx, 6:9, :] = 0.0
-        self.P[idx, :, 6:9] = 0.0
-        self.P[idx, 6:9, 6:9] = bv[:, :, None] * np.eye(3)
+        for P in self._covariances():
+            P[idx, 6:9, :] = 0.0
+            P[idx, :, 6:9] = 0.0
+            P[idx, 6:9, 6:9] = bv[:, :, None] * np.eye(3)
         self.bias_var[idx] = bv
+
+    def _covariances(self) -> list[np.ndarray]:
+        """The covariance arrays the rows carry: the filter's, and the analysis's if any."""
+        return [self.P] if self.analysis is None else [self.P, self.analysis.P]
 
     def estimate(self) -> tuple[np.ndarray, np.ndarray]:
         """``(x, P)`` of every row (the bank's own arrays)."""
         return self.x, self.P
+
+    def error_estimate(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(x, P)`` of every row with P the error covariance the tracks report: the
+        analysis's (``x`` zero-padded to its states) if there is one, else the filter's."""
+        if self.analysis is None:
+            return self.estimate()
+        return pad_state(self.x, self.analysis.dim), self.analysis.P
+
+    def set_analysis_var(self, idx, var, tau=None) -> None:
+        """The analysis's error-state variances (M, size) and, with ``tau``, correlation times
+        of rows ``idx`` (M,)."""
+        self.analysis.set_var(idx, var, tau)
 
     def set_colour_var(self, idx, var, tau=None) -> None:
         """The VD error states' stationary variances of rows ``idx`` (M,): ``var`` (M,) for
@@ -516,21 +584,46 @@ class KalmanBank:
         self.x, self.P, self.t = self.x[keep], self.P[keep], self.t[keep]
         self.bias_var, self.q_scale = self.bias_var[keep], self.q_scale[keep]
         self.colour_var, self.colour_tau = self.colour_var[keep], self.colour_tau[keep]
+        if self.analysis is not None:
+            self.analysis.remove(keep)
 
     def add_frame_noise(self, D: np.ndarray) -> None:
         """A random shift of variance ``D`` (3, 3) [m²] of the frame every row is kept in: it
         adds to every position and, with a bias model, subtracts from every bias state
         (covariance ``[[D, −D], [−D, D]]`` on (p, b); :meth:`TrackStore.drift_own_bias`)."""
-        P = self.P
-        P[:, :3, :3] += D
-        if self.bias is not None:
-            P[:, 6:9, 6:9] += D
-            P[:, :3, 6:9] -= D
-            P[:, 6:9, :3] -= D
+        for P in self._covariances():
+            P[:, :3, :3] += D
+            if self.bias is not None:
+                P[:, 6:9, 6:9] += D
+                P[:, :3, 6:9] -= D
+                P[:, 6:9, :3] -= D
 
     def _predict(self, i: np.ndarray, dt: np.ndarray):
         return predict(self.x[i], self.P[i], dt, self.model, self.bias, self.bias_var[i],
                        self.q_scale[i], self.colour, self.colour_var[i], self.colour_tau[i])
+
+    def predict_analysis(self, i: np.ndarray, dt: np.ndarray, Pa: np.ndarray | None = None):
+        """The analysis covariance of rows ``i`` (from ``Pa``, default the rows' own) predicted
+        by ``dt`` (M,) [s] under the full error model."""
+        a = self.analysis
+        Pa = a.P[i] if Pa is None else Pa
+        return predict(np.zeros(Pa.shape[:2]), Pa, dt, self.model, self.bias,
+                       self.bias_var[i], self.q_scale[i], a.layout, a.var[i], a.tau[i])[1]
+
+    def updated_analysis(self, i: np.ndarray, t: np.ndarray, K: np.ndarray, H: np.ndarray,
+                         R: np.ndarray, late: np.ndarray, model=None, Pa=None) -> np.ndarray:
+        """The analysis covariance of rows ``i`` (from ``Pa``, default their own) after the
+        update with gain ``K`` (M, n, m) of a measurement the filter takes as ``H``, ``R``
+        (``model``: its ``(Ha, Ra)`` under the full error model, :meth:`ErrorAnalysis
+        .measurement`), the ``late`` ones retrodicted."""
+        a = self.analysis
+        Ha, Ra = a.measurement(H, R, model)
+        if late.any():
+            Ha, Ra = Ha.copy(), Ra.copy()
+            Ha[late], Ra[late] = self._retrodicted(i[late], self.t[i[late]] - t[late], Ra[late],
+                                                   Ha[late], analysis=True)
+        Pp = self.predict_analysis(i, np.maximum(t - self.t[i], 0.0), Pa)
+        return joseph(Pp, pad_gain(K, a.dim), Ha, Ra)
 
     def _in_order(self, idx: np.ndarray, t: np.ndarray, lag: float = 0.0):
         """Masks ``(ok, late)``: measurements usable (in order, or late by at most ``lag``) and
@@ -564,13 +657,26 @@ class KalmanBank:
         i, ti = idx[ok], t[ok]
         dt = np.maximum(ti - self.t[i], 0.0)
         self.x[i], self.P[i] = self._predict(i, dt)
+        if self.analysis is not None:
+            self.analysis.P[i] = self.predict_analysis(i, dt)
         self.t[i] = np.maximum(ti, self.t[i])
         return ok
 
-    def _retrodicted(self, i: np.ndarray, lag: np.ndarray, R: np.ndarray, H: np.ndarray):
+    def predicted_error(self, idx: np.ndarray, t: float | np.ndarray):
+        """Predicted ``(x, Pa)`` of rows ``idx`` at ``t`` [s]: the state zero-padded to the
+        analysis's states and the analysis covariance (bank unchanged)."""
+        t = np.broadcast_to(np.asarray(t, float), idx.shape)
+        dt = np.maximum(t - self.t[idx], 0.0)
+        x, _ = self._predict(idx, dt)
+        return pad_state(x, self.analysis.dim), self.predict_analysis(idx, dt)
+
+    def _retrodicted(self, i: np.ndarray, lag: np.ndarray, R: np.ndarray, H: np.ndarray,
+                     analysis: bool = False):
         """Per-row ``H F(−Δ)`` (M, m, n) and ``R + H F(−Δ) Q(Δ) F(−Δ)ᵀ Hᵀ`` for rows ``i``
-        whose measurement is ``lag`` (M,) [s] older than the state (module docstring)."""
-        n = self.dim
+        whose measurement is ``lag`` (M,) [s] older than the state (module docstring); with
+        ``analysis`` on the analysis's states and error processes."""
+        an = self.analysis if analysis else None
+        n = self.dim if an is None else an.dim
         F = np.broadcast_to(np.eye(n), (i.size, n, n)).copy()
         for k in range(3):
             F[:, k, k + 3] = -lag
@@ -581,11 +687,12 @@ class KalmanBank:
             for k in range(3):
                 F[:, 6 + k, 6 + k] = 1.0 / a
                 Q[:, 6 + k, 6 + k] = -np.expm1(-2.0 * lag / self.bias.tau) * self.bias_var[i, k]
-        if self.colour is not None:
-            k = np.arange(self.base, self.dim)
-            taus = self.colour_tau[i]
+        if self.colour is not None or an is not None:
+            k = np.arange(self.base, n)
+            taus, var = ((self.colour_tau[i], self.colour_var[i]) if an is None
+                         else (an.tau[i], an.var[i]))
             F[:, k, k] = np.exp(lag[:, None] / taus)
-            Q[:, k, k] = -np.expm1(-2.0 * lag[:, None] / taus) * self.colour_var[i]
+            Q[:, k, k] = -np.expm1(-2.0 * lag[:, None] / taus) * var
         HF = H @ F
         return HF, R + HF @ Q @ np.swapaxes(HF, 1, 2)
 
@@ -610,33 +717,43 @@ class KalmanBank:
         return idx.astype(np.intp), t, z, R
 
     def updated(self, i: np.ndarray, t: np.ndarray, z: np.ndarray, R: np.ndarray,
-                H: np.ndarray, late: np.ndarray):
-        """``(x, P, ν, S)`` of rows ``i`` (distinct, M,) predicted to ``t`` (M,) [s] and updated
-        with ``z``, ``R``, ``H``, the ``late`` ones (M,) by retrodiction; the bank is unchanged."""
+                H: np.ndarray, late: np.ndarray, model=None, Pa=None):
+        """``(x, P, ν, S, Pa)`` of rows ``i`` (distinct, M,) predicted to ``t`` (M,) [s] and
+        updated with ``z``, ``R``, ``H``, the ``late`` ones (M,) by retrodiction; ``Pa`` the
+        analysis covariance after the same update (``model``: the measurement's ``(Ha, Ra)``;
+        started from ``Pa``, default the rows' own; None without an analysis). The bank is
+        unchanged."""
         dt = np.maximum(t - self.t[i], 0.0)
         xp, Pp = self._predict(i, dt)
-        Hi = H
+        Hi, Ri = H, R
         if late.any():
             Hi = (H if H.ndim == 3 else np.broadcast_to(H, (i.size, *H.shape))).copy()
-            R = R.copy()
-            Hi[late], R[late] = self._retrodicted(i[late], self.t[i[late]] - t[late], R[late],
-                                                  Hi[late])
-        return update(xp, Pp, z, R, Hi, self.consider, self.folded)
+            Ri = R.copy()
+            Hi[late], Ri[late] = self._retrodicted(i[late], self.t[i[late]] - t[late], Ri[late],
+                                                   Hi[late])
+        if self.analysis is None:
+            return (*update(xp, Pp, z, Ri, Hi, self.consider, self.folded), None)
+        x, P, nu, S, K = update(xp, Pp, z, Ri, Hi, self.consider, self.folded, with_gain=True)
+        return x, P, nu, S, self.updated_analysis(i, t, K, H, R, late, model, Pa)
 
-    def commit(self, i: np.ndarray, t: np.ndarray, x: np.ndarray, P: np.ndarray) -> None:
-        """Store states ``x``, ``P`` of rows ``i`` as of times ``t`` (a late one keeps its
-        newer time)."""
+    def commit(self, i: np.ndarray, t: np.ndarray, x: np.ndarray, P: np.ndarray,
+               Pa: np.ndarray | None = None) -> None:
+        """Store states ``x``, ``P`` (and the analysis covariance ``Pa``) of rows ``i`` as of
+        times ``t`` (a late one keeps its newer time)."""
         self.x[i], self.P[i] = x, P
+        if Pa is not None:
+            self.analysis.P[i] = Pa
         self.t[i] = np.maximum(t, self.t[i])
 
-    def _fuse(self, idx, t, z, R, H, gate=None, gate_dims=3):
+    def _fuse(self, idx, t, z, R, H, gate=None, gate_dims=3, model=None):
         """One round (distinct rows): predict, retrodict late rows, update, gate."""
         ok, late = self._in_order(idx, t, self.max_lag)
         i, ti = idx[ok], t[ok]
-        xu, Pu, nu, S = self.updated(i, ti, z[ok], R[ok], H if H.ndim == 2 else H[ok],
-                                     late[ok])
+        mo = None if model is None else (model[0][ok], model[1][ok])
+        xu, Pu, nu, S, Pa = self.updated(i, ti, z[ok], R[ok], H if H.ndim == 2 else H[ok],
+                                         late[ok], mo)
         keep = np.ones(i.size, bool) if gate is None else nis(nu, S, gate_dims) <= gate
-        self.commit(i[keep], ti[keep], xu[keep], Pu[keep])
+        self.commit(i[keep], ti[keep], xu[keep], Pu[keep], None if Pa is None else Pa[keep])
         accepted = np.zeros(idx.shape, bool)
         gated = np.zeros(idx.shape, bool)
         accepted[np.flatnonzero(ok)[keep]] = True
@@ -644,28 +761,32 @@ class KalmanBank:
         return accepted, gated
 
     def update_gated(self, idx, t, z, R, H: np.ndarray, gate: float, gate_dims: int = 3,
-                     check: bool = True):
+                     check: bool = True, model=None):
         """Like :meth:`update`, but a row whose normalised innovation squared over its first
         ``gate_dims`` measurement components exceeds ``gate`` is left as it is. A row may
         appear several times: its measurements are fused one after the other in time order
         (rounds of distinct rows; a gated one leaves the state for the next). Returns the masks
         ``(accepted, gated)`` (M,); rejected out-of-order rows are in neither (counted in
-        ``rejected``). ``check=False`` skips the input validation."""
+        ``rejected``). ``check=False`` skips the input validation; ``model`` as in
+        :meth:`update`."""
         if check:
             idx, t, z, R = self._validate(idx, t, z, R, H, distinct=False)
             gate = check_positive("gate", gate)
         else:
             idx = np.asarray(idx, np.intp)
             t = np.broadcast_to(np.asarray(t, float), idx.shape)
-        return fuse_in_rounds(self._fuse, idx, t, z, R, H, gate, gate_dims)
+        return fuse_in_rounds(self._fuse, idx, t, z, R, H, gate, gate_dims, model)
 
-    def update(self, idx, t, z, R, H: np.ndarray = H_POSITION, check: bool = True) -> np.ndarray:
+    def update(self, idx, t, z, R, H: np.ndarray = H_POSITION, check: bool = True,
+               model=None) -> np.ndarray:
         """Predict rows ``idx`` (M,) to times ``t`` (M,) [s] and update them with ``z`` (M, m),
         ``R`` (M, m, m); ``H`` (m, n). Rows must be distinct. Returns the accepted mask (M,).
-        ``check=False`` skips the input validation (for callers whose inputs are built valid)."""
+        ``check=False`` skips the input validation (for callers whose inputs are built valid).
+        ``model``: with an analysis, the measurements' ``(Ha, Ra)`` under its error model
+        ((M, m, na), (M, m, m)); default ``H`` padded with zero columns and ``R``."""
         if check:
             idx, t, z, R = self._validate(idx, t, z, R, H, distinct=True)
         else:
             idx = np.asarray(idx, np.intp)
             t = np.broadcast_to(np.asarray(t, float), idx.shape)
-        return self._fuse(idx, t, z, R, H)[0]
+        return self._fuse(idx, t, z, R, H, model=model)[0]

@@ -49,7 +49,7 @@ from .mapper_config import MapperConfig
 from .pids import ADPID, VDPID, ObserverState
 from .range_scale import RangeScaleRegistration
 from .spoof_veto import SpoofVeto, check_spoof_detector
-from .step_input import convert_vd, validate_step, vd_batch
+from .step_input import convert_vd, declared_errors, validate_step, vd_batch
 from .tracks import Deleter, Initiator, Track, TrackStore
 
 __all__ = ["DPIMapper", "Deleter", "Initiator", "MapperConfig", "Predicate", "Track",
@@ -106,11 +106,15 @@ class DPIMapper:
                                             c.vd_angle_error_tau,
                                             c.vd_error_consider and c.vd_error_tau is not None,
                                             c.vd_angle_error_covariance_only))
+        analysis = None
+        if c.vd_angle_error_analysis:  # the filter without the bearing's states, analysed
+            analysis = colour
+            colour = None if c.vd_error_tau is None else CorrelatedRangeError(c.vd_error_tau)
         self.store = TrackStore(
             KalmanBank(ConstantVelocity(c.sigma_a), max_lag=c.beacon_max_lag, bias=bias,
-                       colour=colour)
+                       colour=colour, analysis=analysis)
             if c.imm is None else IMMBank(c.imm, max_lag=c.beacon_max_lag, bias=bias,
-                                          colour=colour))
+                                          colour=colour, analysis=analysis))
         self.ad_table = ADTable()
         self.vd_updater = VDUpdater(self.associator)
         self.bim = BIMMapper(c, self.features, self.matcher, self.counters)
@@ -141,13 +145,19 @@ class DPIMapper:
         carried = self.store.bank.colour if self.store.coloured else None
         vd, R, R_white, error_var, error_tau = convert_vd(
             vd_pids, t, c.mucm_variant, self.registration, carried, c.vd_error_tau is not None)
+        analysed = self.store.bank.analysis
+        if analysed is not None:  # the points under the analysis's error model
+            analysed = declared_errors(vd.pids, c.mucm_variant, analysed.layout,
+                                       c.vd_error_tau is not None)
         # every check is above: from here on the step changes state
         Rw = self._observe_self(t, observer, R)
         Rw_white = None if R_white is None else R_white + self._own_white
+        if analysed is not None:
+            analysed = (analysed[0] + self._own_white, *analysed[1:])
         y, o = vd.position, observer.position
         m, track_of = self.vd_updater.associate(self.store, t, y, R, o, self._own_white)
         self._initiate(t, observer, vd, Rw if Rw_white is None else Rw_white, track_of,
-                       error_var, error_tau)
+                       error_var, error_tau, analysed)
         fresh = self._receive_beacons(t, beacons)
         if self.bim.due(len(vd), len(self.ad_table), bool(fresh)):
             bim_vd = self.bim.vd_view(self.store, t, observer, vd, Rw, m, track_of,
@@ -159,7 +169,8 @@ class DPIMapper:
                                           y + o, R, track_of, fresh)
         self.beacon_fuser.fuse(self.store, fresh)
         self.vd_updater.update(self.store, t, m, track_of, y, o,
-                               Rw if Rw_white is None else Rw_white, error_var, error_tau)
+                               Rw if Rw_white is None else Rw_white, error_var, error_tau,
+                               analysed)
         if self.registration is not None and fresh:
             self._register(t, vd_pids, track_of, fresh)
         self.store.coast_to(t)
@@ -180,18 +191,22 @@ class DPIMapper:
 
     def _initiate(self, t: float, observer: ObserverState, vd: VDBatch, Rw: np.ndarray,
                   track_of: np.ndarray, error_var: np.ndarray | None = None,
-                  error_tau: np.ndarray | None = None) -> None:
+                  error_tau: np.ndarray | None = None, analysed=None) -> None:
         """Start a track for every VD point left over by association (``track_of`` −1). With
         VD error states (``Rw`` then white, ``error_var`` (M, m) the points' correlated
         variances Σ_c and ``error_tau`` their correlation times, G the point's
         :func:`~pipeline.kalman.error_jacobian`): the point
         ``z = p + G c`` gives ``P_pp = R + G Σ_c Gᵀ``, ``P_pc = −G Σ_c`` (p = z − G c) and
-        ``P_cc = Σ_c``."""
+        ``P_cc = Σ_c``. ``analysed``: the points' ``(R_white, error_var, error_tau)`` under the
+        error analysis's model, which starts the analysis covariance the same way."""
         born = self._birth_states(observer, vd, Rw, track_of, error_var, error_tau)
         if born is None:
             return
         new, x0, P0, cv, cross, ct = born
-        track_of[new] = self.store.birth(x0, P0, t, cv, cross, ct)
+        an = None
+        if analysed is not None:
+            an = self._birth_states(observer, vd, analysed[0], track_of, *analysed[1:])[2:]
+        track_of[new] = self.store.birth(x0, P0, t, cv, cross, ct, an)
         self.counters["births"] += int(new.size)
 
     def _birth_states(self, observer: ObserverState, vd: VDBatch, Rw: np.ndarray,

@@ -23,14 +23,15 @@ _INNER_ROWS = ("x", "P", "t", "bias_var", "q_scale", "colour_var", "colour_tau")
 def mergeable(banks: Sequence[object]) -> bool:
     """Whether ``banks`` can run merged: IMM banks of one mode set, motion model, bias and
     range-error models, tolerances and lag, none with an observer-following mode (whose input
-    is each bank's own observer's)."""
+    is each bank's own observer's) or an error analysis."""
     if not banks or not all(type(b) is IMMBank for b in banks):
         return False
     b0 = banks[0]
     i0 = b0.inner
     return not b0.modes.followers.any() and all(
         b.modes == b0.modes and b.inner.model == i0.model and b.inner.bias == i0.bias
-        and b.inner.colour == i0.colour and b.inner.tolerance == i0.tolerance
+        and b.inner.colour == i0.colour and b.inner.analysis is None
+        and b.inner.tolerance == i0.tolerance
         and b.inner.strict == i0.strict and b.inner.max_lag == i0.max_lag for b in banks)
 
 

@@ -60,21 +60,31 @@ def convert_vd(vd_pids: Sequence[VDPID], t: float, variant: str,
     if registration is not None:
         vd_pids = registration.correct(vd_pids, t)
     vd, R = vd_batch(vd_pids, variant)
-    R_white = error_var = error_tau = None
-    if carried is not None:
-        R_white = vd_batch(vd_pids, variant, carried, range_carried)[1]
-        m = carried.size
-        declared = [correlated_variances(p.polar, carried, range_carried) for p in vd_pids]
-        error_var = np.array([v for v, _ in declared]).reshape(len(vd_pids), m)
-        error_tau = np.array([tau for _, tau in declared]).reshape(len(vd_pids), m)
     if not (np.isfinite(vd.position).all() and np.isfinite(R).all()):
         raise InputError("vd_pids: a measurement converts to a non-finite point or "
                          "covariance (magnitudes beyond float range)")
     if len(vd):  # e.g. all σ = 0: round-off makes R indefinite, S could not be inverted
         check_covariance("vd_pids (converted position covariance)", R, 3)
-        if R_white is not None:
-            check_covariance("vd_pids (converted white covariance)", R_white, 3)
-    return vd, R, R_white, error_var, error_tau
+    if carried is None:
+        return vd, R, None, None, None
+    return vd, R, *declared_errors(vd.pids, variant, carried, range_carried)
+
+
+def declared_errors(vd_pids: Sequence[VDPID], variant: str, carried: CorrelatedRangeError,
+                    range_carried: bool = True):
+    """``(R_white, error_var, error_tau)`` of points ``vd_pids`` (already corrected by any
+    registration) for VD error states of layout ``carried``: each point's covariance without
+    the correlated errors the states carry, and per point and state (M, size) the variance
+    and correlation time it declares (:func:`correlated_variances`; ``range_carried`` as in
+    :func:`convert_vd`)."""
+    R_white = vd_batch(vd_pids, variant, carried, range_carried)[1]
+    m = carried.size
+    declared = [correlated_variances(p.polar, carried, range_carried) for p in vd_pids]
+    error_var = np.array([v for v, _ in declared]).reshape(len(vd_pids), m)
+    error_tau = np.array([tau for _, tau in declared]).reshape(len(vd_pids), m)
+    if len(vd_pids):
+        check_covariance("vd_pids (converted white covariance)", R_white, 3)
+    return R_white, error_var, error_tau
 
 
 def correlated_variances(pm: PolarMeasurement | None, carried: CorrelatedRangeError,

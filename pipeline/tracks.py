@@ -116,14 +116,29 @@ class TrackStore:
             H[:, :, -m:] = np.where(has_error[:, None, None], error_jacobian(q, m), 0.0)
         return H
 
+    def vd_analysis_models(self, q: np.ndarray, has_error: np.ndarray) -> np.ndarray:
+        """As :meth:`vd_models` on the error analysis's states (M, 3, na): the VD point's H
+        with every error state of the analysis's layout seen through the error Jacobian."""
+        a = self.bank.analysis
+        H = np.repeat(pad_columns(self.vd_model, a.dim)[None], q.shape[0], axis=0)
+        m = a.layout.size
+        H[:, :, -m:] = np.where(has_error[:, None, None], error_jacobian(q, m), 0.0)
+        return H
+
     def birth(self, x0: np.ndarray, P0: np.ndarray, t: float, colour_var=None,
-              colour_cross=None, colour_tau=None) -> np.ndarray:
+              colour_cross=None, colour_tau=None, analysis=None) -> np.ndarray:
         """Start one track per row of ``x0`` (M, 6), ``P0`` (M, 6, 6) at ``t`` [s], each with a
         new P-ID, no D-ID and one VD hit (with VD error states: their variances ``colour_var``
         (M, m), correlation times ``colour_tau`` (M, m) and covariance with the position
-        ``colour_cross`` (M, 3, m)); returns their rows."""
+        ``colour_cross`` (M, 3, m); with an error analysis, ``analysis`` its
+        ``(P0, variances, cross, times)`` alike); returns their rows."""
         k, n = x0.shape[0], len(self.bank)
-        if self.coloured:
+        if self.bank.analysis is not None:
+            Pa, va, ca, ta = analysis
+            self.bank.add(x0, P0, np.full(k, t), colour_var=colour_var,
+                          colour_cross=colour_cross, colour_tau=colour_tau, analysis_P0=Pa,
+                          analysis_var=va, analysis_cross=ca, analysis_tau=ta)
+        elif self.coloured:
             self.bank.add(x0, P0, np.full(k, t), colour_var=colour_var,
                           colour_cross=colour_cross, colour_tau=colour_tau)
         else:
@@ -195,7 +210,7 @@ class TrackStore:
         """One :class:`Track` per row; ``vd_index`` (len(self),) is the VD point that updated
         each row this step, −1 for none. Copies: records must not see later steps (the bias
         states are not part of a Track)."""
-        x, P = self.bank.estimate()
+        x, P = self.bank.error_estimate()  # P: the analysis's, with an error analysis
         xs, Ps = x[:, :6].copy(), P[:, :6, :6].copy()
         mu = getattr(self.bank, "mu", None)
         mu = [None] * len(self.bank) if mu is None else list(mu.copy())

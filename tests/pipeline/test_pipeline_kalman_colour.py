@@ -4,6 +4,7 @@ F P Fᵀ + Q, and a Monte Carlo of correlated range errors against the covarianc
 import numpy as np
 from scipy.stats import chi2
 
+from pipeline.imm import IMMModes
 from pipeline.kalman import (
     H_POSITION,
     ConstantVelocity,
@@ -522,22 +523,22 @@ def test_covariance_only_posterior_is_the_monte_carlo_error_covariance():
     assert np.abs(C - Pu[0]).max() < 0.03 * np.diag(Pu[0]).max()
 
 
-def _final_nees_with_bearing_states(covariance_only: bool, runs: int = 30, frames: int = 90):
-    """Per run (independent), the last epoch's position NEES of a mapper tracking a target in
+def _final_nees_with_bearing_states(runs: int = 30, frames: int = 90, **options):
+    """Per run (independent), the last epoch's position NEES and position of a mapper
+    (``options`` on the config below) tracking a target in
     constant velocity (drawn from N(0, 1 m²/s²) per axis, 30 m out) from an observer flying
     across the line of sight at 4 m/s, seen at 30 Hz for 3 s. Each run draws the camera's
     log-range scale (σ 0.116) and cross-angle offsets (σ 11.5 / 10.2 mrad) once, as a
     calibration does, and adds white noise (3 % range, 2 mrad angles); every VD point declares
-    exactly that (``range_bias_sigma``, ``angle_bias_sigma``), and the mapper carries both as
-    states of τ = 1000 s (a constant over the flight). Only ``covariance_only`` differs."""
+    exactly that (``range_bias_sigma``, ``angle_bias_sigma``), and the mapper carries the
+    range error as a state of τ = 1000 s (a constant over the flight)."""
     from pipeline.mapper import DPIMapper, MapperConfig
     from pipeline.pids import VDPID, ObserverState, PolarMeasurement
 
-    cfg = MapperConfig(imm=None, sigma_a=0.5, range_scale_tau=None, vd_error_tau=1000.0,
-                       vd_angle_error_tau=1000.0,
-                       vd_angle_error_covariance_only=covariance_only)
+    cfg = MapperConfig(**{"imm": None, "sigma_a": 0.5, "range_scale_tau": None,
+                          "vd_error_tau": 1000.0, **options})
     br_s, ba_s, be_s, sw, sa = 0.116, 0.0115, 0.0102, 0.03, 0.002
-    out = []
+    out, where = [], []
     for run in range(runs):
         rng = np.random.default_rng(run)
         br, ba, be = rng.normal(0, br_s), rng.normal(0, ba_s), rng.normal(0, be_s)
@@ -560,7 +561,8 @@ def _final_nees_with_bearing_states(covariance_only: bool, runs: int = 30, frame
         (track,) = tracks
         d = track.position - p
         out.append(d @ np.linalg.solve(track.P[:3, :3], d))
-    return np.array(out)
+        where.append(track.position)
+    return np.array(out), np.array(where)
 
 
 def test_bearing_states_in_the_covariance_only_keep_the_mapper_consistent_and_estimated_do_not():
@@ -571,6 +573,23 @@ def test_bearing_states_in_the_covariance_only_keep_the_mapper_consistent_and_es
     independent runs lies inside the 99 % interval of χ²₃ averaged over them; estimated, it is
     more than twice the interval's top."""
     lo, hi = chi2.ppf([0.005, 0.995], 3 * 30) / 30
-    nees = _final_nees_with_bearing_states(True)
+    bearing = {"vd_angle_error_tau": 1000.0}
+    nees, _ = _final_nees_with_bearing_states(vd_angle_error_covariance_only=True, **bearing)
     assert lo <= nees.mean() <= hi, nees.mean()
-    assert _final_nees_with_bearing_states(False).mean() > 2 * hi
+    assert _final_nees_with_bearing_states(**bearing)[0].mean() > 2 * hi
+
+
+def test_bearing_error_analysis_makes_the_white_filter_consistent_and_leaves_its_tracks():
+    """The same case, tracked by the IMM, with the bearing's error folded into R as white (the
+    default): the tracks' positions with the error analysis are the white filter's, bit for
+    bit, and their
+    reported covariance (the analysis's) gives a mean last-epoch NEES inside the 99 %
+    interval of χ²₃ over the runs; the white filter's own P is more than 5× its top."""
+    lo, hi = chi2.ppf([0.005, 0.995], 3 * 30) / 30
+    imm = IMMModes()
+    nees, where = _final_nees_with_bearing_states(
+        imm=imm, vd_angle_error_tau=1000.0, vd_angle_error_analysis=True)
+    white, where_white = _final_nees_with_bearing_states(imm=imm)
+    assert where.tobytes() == where_white.tobytes()
+    assert lo <= nees.mean() <= hi, nees.mean()
+    assert white.mean() > 5 * hi
