@@ -41,8 +41,9 @@ def one_trial(ctx: BenchContext) -> list[BenchRow]:
                      extra={"camera_hz": settings.camera_hz, "frames": frames})]
     rows.append(BenchRow("replay", "trial_wall_s", out.wall_s, "s", baseline=base.wall_s,
                          ratio=out.wall_s / base.wall_s,
-                         note="the replay's mapper (VD range-error state); baseline: the same "
-                              "trial with MapperConfig() (no error state)"))
+                         note="the replay's mapper (VD range-error state, bearing error "
+                              "analysis); baseline: the same trial with MapperConfig() (no "
+                              "error state)"))
     rows.append(BenchRow("replay", "stage_pipeline_s", out.stage_s["pipeline"], "s",
                          baseline=base.stage_s["pipeline"],
                          ratio=out.stage_s["pipeline"] / base.stage_s["pipeline"],

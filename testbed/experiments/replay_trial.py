@@ -104,8 +104,12 @@ def replay_mapper_config() -> MapperConfig:
     measured for the estimator (``RangeModel.correlation_time``), else 10 s (the range-scale
     registration's assumption: the box's shape factor changes as the line of sight turns by
     ≈ 30° in elevation over the flight). Chosen by measurement on replay flights of another
-    seed than the one the results are quoted on (docs: the track filter)."""
-    return MapperConfig(vd_error_tau=10.0)
+    seed than the one the results are quoted on (docs: the track filter). The bearing's
+    correlated error stays folded into R for the filter and is carried, with the same 10 s
+    assumption, by an error analysis that gives each track its true error covariance
+    (``vd_angle_error_analysis``): the estimates are those without it, bit for bit."""
+    return MapperConfig(vd_error_tau=10.0, vd_angle_error_tau=10.0,
+                        vd_angle_error_analysis=True)
 
 
 @dataclasses.dataclass(frozen=True)
