@@ -16,8 +16,9 @@ What the filter is told (:class:`detectors.vd_features.RangeModel`): the *correl
 ``ρ = s / C(0)`` (the share of σ_ln² that a track carries as a Gauss–Markov state) and its
 correlation time ``τ_s`` — None when the fitted τ_s exceeds the flights' length, which the data
 cannot resolve (the filter keeps its own assumption then). The fast part, a few frames long,
-stays in the white share (the frames it spans are not independent, an approximation the
-replay's NIS shows).
+stays in the filter's white share; the model also declares its share and time constant
+(``fast_fraction``, ``fast_time``), so that an error analysis beside the filter can count
+the frames it spans as the dependent draws they are.
 """
 
 from __future__ import annotations
@@ -62,6 +63,11 @@ class RangeErrorProcess:
     def correlation_time(self) -> float | None:
         """τ_s [s], or None when it exceeds the shortest flight (not resolved)."""
         return None if self.slow_tau > self.span_s else self.slow_tau
+
+    @property
+    def fast_fraction(self) -> float:
+        """The fast part's share of the variance (a filter folds it into its white R)."""
+        return self.fast / self.total if self.total > 0 else 0.0
 
     def autocovariance(self, lag_s: np.ndarray) -> np.ndarray:
         """The model's C at lags ``lag_s`` [s] (white only at 0)."""

@@ -177,6 +177,11 @@ class RangeModel:
     correlation_time: tuple[float | None, float | None] = (None, None)
     """(box-size, learned): the correlation time [s] of that part measured on rendered flights
     (:mod:`detectors.range_error_process`); None: not measured or longer than the flights."""
+    fast_fraction: tuple[float, float] = (0.0, 0.0)
+    """(box-size, learned): the share of σ_ln² in the error's fast part, a few frames long
+    (:mod:`detectors.range_error_process`); it stays in the white σ, declared for an analysis."""
+    fast_time: tuple[float | None, float | None] = (None, None)
+    """(box-size, learned): that fast part's time constant [s]; None: none measured."""
     centre_m: tuple[tuple[float, float], ...] = ()
     """Per class, the σ [m] of the box centre's offset from the body origin across the line of
     sight (image x, image y): correlated in time (module docstring, "Bearing"); () for none."""
@@ -219,6 +224,9 @@ class RangeModel:
                 correlated_fraction=tuple(d.get("correlated_fraction", CORRELATED_FRACTION)),
                 correlation_time=tuple(None if v is None else float(v)
                                        for v in d.get("correlation_time", (None, None))),
+                fast_fraction=tuple(float(v) for v in d.get("fast_fraction", (0.0, 0.0))),
+                fast_time=tuple(None if v is None else float(v)
+                                for v in d.get("fast_time", (None, None))),
                 centre_m=tuple(tuple(float(v) for v in c) for c in d.get("centre_m", ())),
             )
         except (OSError, KeyError, json.JSONDecodeError, TypeError) as exc:
@@ -381,6 +389,8 @@ class VDFeatures:
     # the bearing's correlated part (azimuth, elevation) [rad]: gimbal calibration, box offset
     angle_bias_sigma: tuple[float, float] = (0.0, 0.0)
     range_bias_tau: float | None = None  # the correlation time [s] of range_bias_sigma's part
+    range_fast_sigma: float = 0.0  # log-scale σ of the white part's fast component
+    range_fast_tau: float | None = None  # its time constant [s]
 
     @property
     def sigma_range_white(self) -> float:
@@ -483,4 +493,6 @@ def vd_features(
         p_multi,
         (s_yaw / max(math.cos(el), 1e-3), s_pitch),
         model.correlation_time[which],
+        math.sqrt(model.fast_fraction[which]) * s_ln if model.fast_time[which] else 0.0,
+        model.fast_time[which],
     )

@@ -102,6 +102,7 @@ class CorrelatedRangeError:
     angle_tau: float | None = None
     consider_range: bool = False
     angles_covariance_only: bool = False
+    fast_tau: float | None = None
 
     def __post_init__(self):
         check_positive("tau", self.tau)
@@ -109,23 +110,31 @@ class CorrelatedRangeError:
             check_positive("angle_tau", self.angle_tau)
         elif self.angles_covariance_only:
             raise InputError("angles_covariance_only: needs angle_tau (the angle states)")
+        if self.fast_tau is not None:
+            check_positive("fast_tau", self.fast_tau)
+            if self.angle_tau is None:
+                raise InputError("fast_tau: needs angle_tau (the fast range state follows the "
+                                 "angles)")
 
     @property
     def size(self) -> int:
-        """The number of error states (1: range only, 3: range and the two cross angles)."""
-        return 1 if self.angle_tau is None else 3
+        """The number of error states (1: range only, 3: range and the two cross angles, 4:
+        and the range's fast part, ``fast_tau``)."""
+        return 1 if self.angle_tau is None else 3 if self.fast_tau is None else 4
 
     @property
     def taus(self) -> np.ndarray:
         """(size,) the states' default correlation times [s]."""
         return np.array([self.tau] if self.angle_tau is None
-                        else [self.tau, self.angle_tau, self.angle_tau])
+                        else [self.tau, self.angle_tau, self.angle_tau]
+                        + ([] if self.fast_tau is None else [self.fast_tau]))
 
 
 def error_jacobian(q: np.ndarray, size: int) -> np.ndarray:
     """(M, 3, size): how a VD point at relative ``q`` (M, 3) moves per unit of each
     :class:`CorrelatedRangeError` state: ``q`` for the log range, then ``r e_a`` and ``r e_e``
-    (linearised at ``q``). A vertical ``q`` takes east as ``e_a``."""
+    (linearised at ``q``), and ``q`` again for the range's fast part (size 4). A vertical ``q``
+    takes east as ``e_a``."""
     G = np.empty((q.shape[0], 3, size))
     G[:, :, 0] = q
     if size == 1:
@@ -138,6 +147,8 @@ def error_jacobian(q: np.ndarray, size: int) -> np.ndarray:
     u = q / np.where(r > 0, r, 1.0)[:, None]
     G[:, :, 1] = r[:, None] * ea
     G[:, :, 2] = r[:, None] * np.cross(u, ea)
+    if size == 4:
+        G[:, :, 3] = q
     return G
 
 

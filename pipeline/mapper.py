@@ -25,6 +25,7 @@ Outputs: :class:`Track` records; queries :meth:`DPIMapper.d_id_of`, :meth:`DPIMa
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Sequence
 
 import numpy as np
@@ -58,6 +59,11 @@ __all__ = ["DPIMapper", "Deleter", "Initiator", "MapperConfig", "Predicate", "Tr
 _COUNTERS = ("stale_beacons", "gated_beacons", "bim_runs", "births", "deaths", "spoof_unmapped",
              "spoof_vetoed", "spoof_beacons", "late_beacons", "late_beacons_dropped",
              "bim_gated_pairs")
+
+ANALYSIS_FAST_TAU = 0.3
+"""[s] the error analysis's default time constant of the range's fast part; every point that
+declares that part declares its own (``polar.range_fast_tau``), and one that does not has none
+(variance 0), so the default only fills the layout."""
 
 
 def _associator(spec):
@@ -107,8 +113,9 @@ class DPIMapper:
                                             c.vd_error_consider and c.vd_error_tau is not None,
                                             c.vd_angle_error_covariance_only))
         analysis = None
-        if c.vd_angle_error_analysis:  # the filter without the bearing's states, analysed
-            analysis = colour
+        if c.vd_error_analysis:  # the filter without the bearing's states, analysed with them
+            # and the range's fast part (its τ: each point's own; a point without one has none)
+            analysis = dataclasses.replace(colour, fast_tau=ANALYSIS_FAST_TAU)
             colour = None if c.vd_error_tau is None else CorrelatedRangeError(c.vd_error_tau)
         self.store = TrackStore(
             KalmanBank(ConstantVelocity(c.sigma_a), max_lag=c.beacon_max_lag, bias=bias,

@@ -67,12 +67,13 @@ class MapperConfig:
     ``vd_angle_error_tau``): the bearing's two states are carried in the covariance only —
     never estimated and folded into R as white for the gain of the other states
     (``angles_covariance_only``: a consider covariance analysis; P is that estimator's error
-    covariance with them). ``vd_angle_error_analysis`` (with ``vd_angle_error_tau``): the filter
+    covariance with them). ``vd_error_analysis`` (with ``vd_angle_error_tau``): the filter
     runs as without the bearing's states (their error white in R: its estimates, gains, gates
     and mode probabilities are bit for bit those without the option) and each track carries a
-    second covariance with them, the true error covariance of that filter's estimate under the
-    correlated bearing model (:mod:`pipeline.error_analysis`); the tracks' records and their
-    NIS report it. A point's declared ``polar.range_bias_tau`` overrides
+    second covariance with them and with the range's fast part (``polar.range_fast_sigma``,
+    which the filter keeps in its white R), the true error covariance of that filter's
+    estimate under the fuller error model (:mod:`pipeline.error_analysis`); the tracks'
+    records and their NIS report it. A point's declared ``polar.range_bias_tau`` overrides
     ``vd_error_tau`` for its track (``math.inf``: a constant).
     ``beacon_hz`` [Hz]: the beacon rate the range-scale registration counts on to decide whether
     RSSI can inform a VD source's scale (1 Hz, the lowest rate of the testbed's beacons).
@@ -116,7 +117,7 @@ class MapperConfig:
     vd_angle_error_tau: float | None = None
     vd_error_consider: bool = False
     vd_angle_error_covariance_only: bool = False
-    vd_angle_error_analysis: bool = False
+    vd_error_analysis: bool = False
     beacon_hz: float = 1.0
     bim_covariance: str = "mean"
 
@@ -144,12 +145,12 @@ class MapperConfig:
             raise InputError("vd_angle_error_covariance_only: needs vd_angle_error_tau (the "
                              "bearing's error states); set it false to fold the bearing's "
                              "error into R")
-        if self.vd_angle_error_analysis and (at is None or self.vd_angle_error_covariance_only
+        if self.vd_error_analysis and (at is None or self.vd_angle_error_covariance_only
                                              or self.vd_error_consider):
-            raise InputError("vd_angle_error_analysis: needs vd_angle_error_tau (the bearing's "
+            raise InputError("vd_error_analysis: needs vd_angle_error_tau (the bearing's "
                              "error process) and neither vd_angle_error_covariance_only nor "
                              "vd_error_consider (the analysed filter estimates its own states); "
-                             "set vd_angle_error_analysis=false for those")
+                             "set vd_error_analysis=false for those")
         st = self.range_scale_tau
         if st is not None and not (isinstance(st, (int, float)) and np.isfinite(st) and st > 0):
             raise InputError(f"range_scale_tau: None or a finite number > 0 [s], got {st!r}")

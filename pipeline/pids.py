@@ -139,7 +139,12 @@ class PolarMeasurement:
     ``range_bias_tau`` (optional) [s]: the correlation time the sensor measured for the
     ``range_bias_sigma`` part, for a filter that carries it as a first-order Gauss–Markov state
     (:class:`pipeline.kalman.CorrelatedRangeError`; ``math.inf``: constant over a track; None:
-    the filter's own assumption)."""
+    the filter's own assumption).
+
+    ``range_fast_sigma`` (optional, dimensionless) with ``range_fast_tau`` [s]: a part of the
+    white ``sigma_r`` that is in fact correlated over a few frames (a log scale of this std and
+    time constant); a filter may keep it in its white R, an error analysis carries it
+    (:attr:`white_sigma_r`)."""
 
     r: float
     theta: float
@@ -150,6 +155,8 @@ class PolarMeasurement:
     range_bias_sigma: float | None = None
     angle_bias_sigma: tuple[float, float] | None = None
     range_bias_tau: float | None = None
+    range_fast_sigma: float | None = None
+    range_fast_tau: float | None = None
 
     def __post_init__(self):
         v = np.array([self.r, self.theta, self.phi, self.sigma_r, self.sigma_theta,
@@ -167,6 +174,13 @@ class PolarMeasurement:
                                     and not np.isnan(tau)):
             raise InputError(f"polar measurement: range_bias_tau must be a time > 0 [s] (inf: "
                              f"constant) or None, got {tau!r}")
+        fs, ft = self.range_fast_sigma, self.range_fast_tau
+        if fs is not None and not (np.isfinite(fs) and fs >= 0 and fs * self.r <= self.sigma_r
+                                   * (1 + 1e-12) and ft is not None and np.isfinite(ft)
+                                   and ft > 0):
+            raise InputError(f"polar measurement: range_fast_sigma must be a finite std >= 0 "
+                             f"whose part r·σ fits in sigma_r, with range_fast_tau a finite "
+                             f"time > 0 [s]; got {fs!r}, {ft!r}")
         a = self.angle_bias_sigma
         if a is not None and not (np.shape(a) == (2,) and np.isfinite(a).all()
                                   and min(a) >= 0):
@@ -197,6 +211,16 @@ class PolarMeasurement:
         if not b:  # hypot(σ, 0) = |σ| exactly, without a numpy call per measurement
             return abs(float(self.sigma_r))
         return float(np.hypot(self.sigma_r, self.r * b))
+
+    def white_sigma_r(self, bias_removed: bool, fast_removed: bool) -> float:
+        """σ of the range [m] without the parts a filter carries as states: the correlated
+        part removed or folded in (``bias_removed``), the fast part removed (``fast_removed``,
+        when declared) or left in."""
+        s = self.sigma_r if bias_removed else self.total_sigma_r
+        f = self.range_fast_sigma
+        if not fast_removed or not f:
+            return s
+        return float(np.sqrt(max(s * s - (self.r * f) ** 2, 0.0)))
 
     @property
     def total_sigma_theta(self) -> float:

@@ -92,7 +92,9 @@ def correlated_variances(pm: PolarMeasurement | None, carried: CorrelatedRangeEr
     """``(variances, taus)`` of the VD error states of layout ``carried`` for one polar
     measurement: the ``range_bias_sigma`` part's (variance 0 when not declared or not
     ``range_carried``; τ its ``range_bias_tau`` if declared), then the two cross angles'
-    ``(σ_θ cos φ)²`` and ``σ_φ²`` of ``angle_bias_sigma``; the other τ the layout's."""
+    ``(σ_θ cos φ)²`` and ``σ_φ²`` of ``angle_bias_sigma``, then with the layout's ``fast_tau``
+    the range's fast part ``range_fast_sigma²`` (τ its ``range_fast_tau``); the other τ the
+    layout's."""
     taus = [float(x) for x in carried.taus]
     if pm is None:
         return [0.0] * carried.size, taus
@@ -103,6 +105,10 @@ def correlated_variances(pm: PolarMeasurement | None, carried: CorrelatedRangeEr
     if carried.angle_tau is not None:
         a = pm.angle_bias_sigma or (0.0, 0.0)
         out += [(a[0] * math.cos(pm.phi))**2, a[1]**2]
+    if carried.fast_tau is not None:
+        out.append(pm.range_fast_sigma**2 if pm.range_fast_sigma else 0.0)
+        if pm.range_fast_sigma:
+            taus[3] = float(pm.range_fast_tau)
     return out, taus
 
 
@@ -118,9 +124,10 @@ def vd_batch(pids: Sequence[VDPID], variant: str = "mucm",
     R = np.empty((k, 3, 3))
     polar = [i for i, p in enumerate(pids) if p.polar is not None]
     angles = carried is not None and carried.angle_tau is not None
+    fast = carried is not None and carried.fast_tau is not None
     if polar:
         pm = np.array([[q.r, q.theta, q.phi,
-                        q.sigma_r if carried is not None and range_carried else q.total_sigma_r,
+                        q.white_sigma_r(carried is not None and range_carried, fast),
                         q.sigma_theta if angles else q.total_sigma_theta,
                         q.sigma_phi if angles else q.total_sigma_phi]
                        for q in (pids[i].polar for i in polar)])

@@ -75,6 +75,7 @@ def fit_replay_error_process(run: Path, model: RangeModel
         raise DatasetError(f"replay run {run}: errors.csv has no camera range rows "
                            f"({', '.join(ESTIMATOR_METHODS.values())})")
     rho, tau = list(model.correlated_fraction), list(model.correlation_time)
+    fast, fast_tau = list(model.fast_fraction), list(model.fast_time)
     fits = {}
     for i, method in ESTIMATOR_METHODS.items():
         if method not in series:
@@ -83,9 +84,12 @@ def fit_replay_error_process(run: Path, model: RangeModel
         rho[i], tau[i] = round(p.correlated_fraction, 4), p.correlation_time
         if tau[i] is not None:
             tau[i] = round(tau[i], 3)
+        fast[i] = round(p.fast_fraction, 4)
+        fast_tau[i] = round(p.fast_tau, 4) if fast[i] > 0 else None
     note = (f"; correlation measured on replay flights (seed {summary.get('seed')}, "
             f"{summary.get('trials')} trials: {', '.join(series)})")
     new = dataclasses.replace(model, correlated_fraction=tuple(rho), correlation_time=tuple(tau),
+                              fast_fraction=tuple(fast), fast_time=tuple(fast_tau),
                               source=model.source.split("; correlation measured")[0] + note)
     return new, fits, {"series": series, "dt": dt}
 

@@ -103,7 +103,9 @@ def camera_vdpids(dets, frame, K, R_wc, model: RangeModel, cal: CalibrationError
                                         *f.sigma_angles_white,
                                         range_bias_sigma=f.range_bias_sigma,
                                         angle_bias_sigma=f.angle_bias_sigma,
-                                        range_bias_tau=f.range_bias_tau),
+                                        range_bias_tau=f.range_bias_tau,
+                                        range_fast_sigma=f.range_fast_sigma or None,
+                                        range_fast_tau=f.range_fast_tau),
             wing_type=f.class_name, wing_confidence=float(np.clip(det.score, 0.0, 1.0)),
             colour=name, colour_confidence=1.0 if colour is None else colour.confidence(name),
             source="camera"))

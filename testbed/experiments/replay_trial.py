@@ -107,9 +107,9 @@ def replay_mapper_config() -> MapperConfig:
     seed than the one the results are quoted on (docs: the track filter). The bearing's
     correlated error stays folded into R for the filter and is carried, with the same 10 s
     assumption, by an error analysis that gives each track its true error covariance
-    (``vd_angle_error_analysis``): the estimates are those without it, bit for bit."""
+    (``vd_error_analysis``): the estimates are those without it, bit for bit."""
     return MapperConfig(vd_error_tau=10.0, vd_angle_error_tau=10.0,
-                        vd_angle_error_analysis=True)
+                        vd_error_analysis=True)
 
 
 @dataclasses.dataclass(frozen=True)

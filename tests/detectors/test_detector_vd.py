@@ -149,6 +149,12 @@ def test_range_error_splits_into_correlated_and_white_parts_that_add_up():
     assert math.hypot(f.sigma_range_white, f.range_m * f.range_bias_sigma) == pytest.approx(
         f.sigma_range, rel=1e-12)
     assert f.sigma_range_white == pytest.approx(f.range_m * math.sqrt(1 - rho) * s_ln, rel=1e-9)
+    # the white part's fast component: √(fast fraction)·σ_ln with the model's time constant,
+    # inside the white σ
+    assert f.range_fast_sigma == pytest.approx(math.sqrt(MODEL.fast_fraction[0]) * s_ln,
+                                               rel=1e-12)
+    assert f.range_fast_tau == MODEL.fast_time[0]
+    assert f.range_m * f.range_fast_sigma <= f.sigma_range_white
 
 
 def test_bearing_error_splits_into_calibration_and_white_parts_that_add_up():

@@ -34,6 +34,7 @@ def test_a_per_flight_constant_is_the_slow_part_and_its_time_is_not_resolved():
     assert p.correlated_fraction == pytest.approx(rho, rel=0.25)
     assert p.correlation_time is None  # τ beyond the 10 s flights
     assert p.fast_tau == pytest.approx(0.3, rel=0.3)
+    assert p.fast_fraction == pytest.approx(0.0016 / (0.01 + 0.0016 + 0.0004), rel=0.3)
     assert p.white == pytest.approx(0.0004, abs=0.0003)
 
 
@@ -100,6 +101,10 @@ def test_cli_fit_error_process_writes_the_measured_model_from_a_replay_folder(tm
     assert m.correlated_fraction[0] == pytest.approx(0.01 / 0.0101, rel=0.4)
     assert m.correlation_time[0] is None
     assert m.correlation_time[1] == pytest.approx(1.5, rel=0.3)
+    # the fast part is written beside them (its time only where it has a share)
+    for k in (0, 1):
+        assert 0 <= m.fast_fraction[k] < 1
+        assert (m.fast_time[k] is None) == (m.fast_fraction[k] == 0)
     assert "seed 5" in m.source and (out / "range_error_process.png").stat().st_size > 0
     capsys.readouterr()
     (run / "errors.csv").unlink()

@@ -21,48 +21,52 @@ from pipeline.kalman import (
 from pipeline.mapper_config import MapperConfig
 
 LAYOUT = CorrelatedRangeError(0.4, 20.0)  # range error (variance 0 here), two cross angles
+FAST = CorrelatedRangeError(0.4, 20.0, fast_tau=0.3)  # and the range's fast part
 
 
 def _white_filter_runs(runs: int, seed: int, analysed: bool, steps: int = 150):
     """A target 12 m away drifting at a velocity drawn from the filter's prior, seen at 30 Hz
     for 5 s; its bearing carries a Gauss–Markov cross-angle error (τ = 20 s, 5 mrad per axis)
-    and 1 mrad white noise, its range 1 % white. The filter folds the angle error into R as
-    white; with ``analysed`` its bank carries the analysis with the true model (the geometry
-    linearised once: the drift turns the line of sight by < 0.1 mrad, so the model is linear
-    and the analysis exact). Returns ``(bank, final true positions)``."""
+    and 1 mrad white noise, its log range a fast Gauss–Markov part (τ = 0.3 s, 1 %) and 0.5 %
+    white. The filter folds both correlated errors into R as white; with ``analysed`` its bank
+    carries the analysis with the true model (the geometry linearised once: the drift turns
+    the line of sight by < 0.1 mrad, so the model is linear and the analysis exact). Returns
+    ``(bank, final true positions)``."""
     rng = np.random.default_rng(seed)
-    dt, tau, sa, sw = 1 / 30, 20.0, 5e-3, 1e-3
+    dt, tau, sa, sw, tf, sf = 1 / 30, 20.0, 5e-3, 1e-3, 0.3, 0.01
     p0 = np.array([9.0, 7.0, 3.0])
     v = rng.normal(0, 0.01, (runs, 3))
-    a = np.exp(-dt / tau)
-    G = error_jacobian(p0[None], 3)[0]
-    Rw = G @ np.diag([0.01**2, sw**2, sw**2]) @ G.T
-    Ra = G[:, 1:] @ (sa**2 * np.eye(2)) @ G[:, 1:].T
-    c = rng.normal(0, sa, (runs, 2))
-    bank = KalmanBank(ConstantVelocity(1e-3), analysis=LAYOUT if analysed else None)
+    a, af = np.exp(-dt / tau), np.exp(-dt / tf)
+    G = error_jacobian(p0[None], 4)[0]
+    Rw = G[:, :3] @ np.diag([0.005**2, sw**2, sw**2]) @ G[:, :3].T
+    cov = np.diag([0.0, sa**2, sa**2, sf**2])  # the correlated errors' stationary covariance
+    Rc = G @ cov @ G.T
+    c = rng.normal(0, 1, (runs, 4)) * np.sqrt(np.diag(cov))
+    bank = KalmanBank(ConstantVelocity(1e-3), analysis=FAST if analysed else None)
 
     def z_of(c, p):
-        return p + c @ G[:, 1:].T + rng.multivariate_normal(np.zeros(3), Rw, runs)
+        return p + c @ G.T + rng.multivariate_normal(np.zeros(3), Rw, runs)
 
     z = z_of(c, p0)
     P0 = np.zeros((runs, 6, 6))
-    P0[:, :3, :3] = Rw + Ra
+    P0[:, :3, :3] = Rw + Rc
     P0[:, 3:, 3:] = 1e-4 * np.eye(3)
     x0 = np.hstack([z, np.zeros((runs, 3))])
     if analysed:
-        var = np.tile([0.0, sa**2, sa**2], (runs, 1))
+        var = np.tile(np.diag(cov), (runs, 1))
         Pa0 = P0.copy()
-        Pa0[:, :3, :3] = Rw + G @ np.diag(var[0]) @ G.T
+        Pa0[:, :3, :3] = Rw + Rc
         bank.add(x0, P0, np.zeros(runs), analysis_P0=Pa0, analysis_var=var,
                  analysis_cross=np.tile(-G * var[0], (runs, 1, 1)),
-                 analysis_tau=np.full((runs, 3), tau))
+                 analysis_tau=np.tile([1.0, tau, tau, tf], (runs, 1)))
     else:
         bank.add(x0, P0, np.zeros(runs))
     Ha = np.repeat(np.hstack([H_POSITION, G])[None], runs, axis=0)
+    decay = np.array([0.0, a, a, af])
     for s in range(1, steps):
-        c = a * c + np.sqrt(1 - a * a) * sa * rng.normal(size=(runs, 2))
+        c = decay * c + np.sqrt(1 - decay**2) * np.sqrt(np.diag(cov)) * rng.normal(size=(runs, 4))
         p = p0 + v * (s * dt)
-        R = np.repeat((Rw + Ra)[None], runs, axis=0)
+        R = np.repeat((Rw + Rc)[None], runs, axis=0)
         model = (Ha, np.repeat(Rw[None], runs, axis=0)) if analysed else None
         bank.update(np.arange(runs), np.full(runs, s * dt), z_of(c, p), R, H_POSITION,
                     model=model)
@@ -204,8 +208,55 @@ def test_analysis_refuses_layouts_it_cannot_carry():
         KalmanBank(analysis=CorrelatedRangeError(1.0))  # no bearing states
     with pytest.raises(InputError, match="analysis"):
         KalmanBank(colour=CorrelatedRangeError(1.0, 2.0), analysis=LAYOUT)
-    with pytest.raises(InputError, match="vd_angle_error_analysis"):
-        MapperConfig(vd_angle_error_analysis=True)
-    with pytest.raises(InputError, match="vd_angle_error_analysis"):
-        MapperConfig(vd_angle_error_analysis=True, vd_angle_error_tau=5.0,
+    with pytest.raises(InputError, match="vd_error_analysis"):
+        MapperConfig(vd_error_analysis=True)
+    with pytest.raises(InputError, match="vd_error_analysis"):
+        MapperConfig(vd_error_analysis=True, vd_angle_error_tau=5.0,
                      vd_angle_error_covariance_only=True)
+
+
+def test_the_range_fast_part_leaves_the_white_r_for_the_analysis():
+    """A point's declared fast range part is removed from the white R the analysis uses
+    (σ² − (r σ_f)²) and declared as its fourth state (variance σ_f², the point's τ), seen
+    through ``q``; the filter's own R keeps it. Bad declarations are refused."""
+    from pipeline.pids import VDPID, PolarMeasurement
+    from pipeline.step_input import correlated_variances, vd_batch
+
+    pm = PolarMeasurement(20.0, 0.3, 0.1, 0.5, 1e-3, 1e-3, range_bias_sigma=0.02,
+                          angle_bias_sigma=(2e-3, 2e-3), range_fast_sigma=0.015,
+                          range_fast_tau=0.25)
+    assert pm.white_sigma_r(True, True) == pytest.approx(0.4, rel=1e-12)
+    assert pm.white_sigma_r(True, False) == pm.sigma_r
+    assert pm.white_sigma_r(False, False) == pm.total_sigma_r
+    var, tau = correlated_variances(pm, FAST)
+    assert var[3] == pytest.approx(0.015**2) and tau[3] == 0.25
+    assert correlated_variances(pm, LAYOUT)[0] == var[:3]
+    plain = PolarMeasurement(20.0, 0.3, 0.1, 0.4, 1e-3, 1e-3, range_bias_sigma=0.02,
+                             angle_bias_sigma=(2e-3, 2e-3))
+    R_fast = vd_batch([VDPID(t=0.0, polar=pm)], "mucm", FAST)[1]
+    R_plain = vd_batch([VDPID(t=0.0, polar=plain)], "mucm", LAYOUT)[1]
+    np.testing.assert_allclose(R_fast, R_plain, rtol=1e-12)
+    assert vd_batch([VDPID(t=0.0, polar=pm)], "mucm", LAYOUT)[1].tobytes() == \
+        vd_batch([VDPID(t=0.0, polar=PolarMeasurement(
+            20.0, 0.3, 0.1, 0.5, 1e-3, 1e-3, range_bias_sigma=0.02,
+            angle_bias_sigma=(2e-3, 2e-3)))], "mucm", LAYOUT)[1].tobytes()
+    q = np.array([[3.0, -4.0, 2.0]])
+    np.testing.assert_array_equal(error_jacobian(q, 4)[0, :, 3], q[0])
+    np.testing.assert_array_equal(error_jacobian(q, 4)[..., :3], error_jacobian(q, 3))
+    for fs, ft in ((0.015, None), (0.03, 0.25), (-0.01, 0.25), (0.01, 0.0)):
+        with pytest.raises(InputError, match="range_fast_sigma"):
+            PolarMeasurement(20.0, 0.3, 0.1, 0.5, 1e-3, 1e-3, range_fast_sigma=fs,
+                             range_fast_tau=ft)
+    with pytest.raises(InputError, match="fast_tau"):
+        CorrelatedRangeError(1.0, fast_tau=0.3)
+
+
+def test_mapper_analysis_carries_the_fast_part():
+    """With ``vd_error_analysis`` the analysis layout has the bearing and the fast part."""
+    from pipeline.mapper import ANALYSIS_FAST_TAU, DPIMapper
+
+    m = DPIMapper(MapperConfig(vd_error_tau=10.0, vd_angle_error_tau=10.0,
+                               vd_error_analysis=True))
+    layout = m.store.bank.analysis.layout
+    assert layout.size == 4 and layout.fast_tau == ANALYSIS_FAST_TAU
+    assert m.store.bank.colour == CorrelatedRangeError(10.0)

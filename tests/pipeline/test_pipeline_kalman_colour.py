@@ -588,7 +588,7 @@ def test_bearing_error_analysis_makes_the_white_filter_consistent_and_leaves_its
     lo, hi = chi2.ppf([0.005, 0.995], 3 * 30) / 30
     imm = IMMModes()
     nees, where = _final_nees_with_bearing_states(
-        imm=imm, vd_angle_error_tau=1000.0, vd_angle_error_analysis=True)
+        imm=imm, vd_angle_error_tau=1000.0, vd_error_analysis=True)
     white, where_white = _final_nees_with_bearing_states(imm=imm)
     assert where.tobytes() == where_white.tobytes()
     assert lo <= nees.mean() <= hi, nees.mean()
