@@ -493,6 +493,8 @@ def vd_features(
         p_multi,
         (s_yaw / max(math.cos(el), 1e-3), s_pitch),
         model.correlation_time[which],
-        math.sqrt(model.fast_fraction[which]) * s_ln if model.fast_time[which] else 0.0,
+        # the fast part lies inside the white share (the fractions are rounded: keep it there)
+        math.sqrt(min(model.fast_fraction[which], max(1.0 - rho, 0.0))) * s_ln
+        if model.fast_time[which] else 0.0,
         model.fast_time[which],
     )

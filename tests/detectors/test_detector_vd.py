@@ -155,6 +155,17 @@ def test_range_error_splits_into_correlated_and_white_parts_that_add_up():
                                                rel=1e-12)
     assert f.range_fast_tau == MODEL.fast_time[0]
     assert f.range_m * f.range_fast_sigma <= f.sigma_range_white
+    # rounded fractions that add up to more than 1 keep the fast part inside the white σ
+    import dataclasses
+
+    from pipeline.pids import PolarMeasurement
+
+    over = dataclasses.replace(MODEL, correlated_fraction=(0.95, 0.6), fast_fraction=(0.06, 0.3),
+                               fast_time=(0.05, 0.3))
+    g = vd_features(det, frame, K, gimbal_rotation(0.3, 0.0, 0.0), over)
+    assert g.range_fast_sigma == pytest.approx(math.sqrt(0.05) * s_ln, rel=1e-12)
+    PolarMeasurement(g.range_m, g.azimuth, g.elevation, g.sigma_range_white, 1e-3, 1e-3,
+                     range_fast_sigma=g.range_fast_sigma, range_fast_tau=g.range_fast_tau)
 
 
 def test_bearing_error_splits_into_calibration_and_white_parts_that_add_up():
