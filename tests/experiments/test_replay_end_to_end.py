@@ -85,3 +85,10 @@ def test_full_default_replay_matches_reference(tmp_path, reference):
     summary = json.loads((tmp_path / "summary.json").read_text())
     p90 = {m: summary["methods"][m]["p90"] for m in ("dpi", "vd_only", "ad_only")}
     assert p90["dpi"] < p90["vd_only"] < p90["ad_only"], p90
+    # the tracks' reported covariance (the error analysis's) does not claim more than it has
+    # across the line of sight: the pooled NEES at most the top of the 95 % interval of its
+    # mean with the effective sample size (2.2 and 1.6 against tops of 2.5 and 2.6 on this
+    # machine, both inside); with the filter's own covariance it reads ≈ 8 there
+    for mapper in ("dpi", "dpi_learned"):
+        across = summary["consistency"][mapper]["nees_across"]
+        assert across["mean"] <= across["interval95"][1], (mapper, across)
