@@ -473,26 +473,29 @@ class IMMBank:
 
     def predicted(self, idx, t):
         """The mixture's predicted ``(x, P)`` of rows ``idx`` at ``t`` [s]; bank unchanged."""
-        idx = np.asarray(idx, np.intp)
-        t = np.broadcast_to(np.asarray(t, float), idx.shape)
-        dt = np.maximum(t - self.t[idx], 0.0)
-        c, x0, P0 = self._mixed(idx, dt)
-        x0 = self._with_input(idx, t, dt, x0)
-        xp, Pp = self._predict_rows(self._rows(idx), np.repeat(dt, self._m), x0, P0)
+        c, xp, Pp = self._predicted_modes(idx, t)[:3]
         return _mixture(c, xp, Pp)
 
     def predicted_error(self, idx, t) -> tuple[np.ndarray, np.ndarray]:
         """The mixture's predicted ``(x, Pa)`` of rows ``idx`` at ``t`` [s] with the analysis
         covariance (bank unchanged; :meth:`KalmanBank.predicted_error`)."""
+        c, xp, _, rows, dt = self._predicted_modes(idx, t)
+        idx = np.asarray(idx, np.intp)
+        Pa = self.inner.predict_analysis(rows, np.repeat(dt, self._m),
+                                         self._mixed_analysis(idx, dt))
+        return _mixture(c, pad_state(xp, self.analysis.dim), Pa)
+
+    def _predicted_modes(self, idx, t):
+        """``(c̄, x, P, inner rows, Δ)``: every mode of rows ``idx`` mixed and predicted to
+        ``t`` [s] (bank unchanged)."""
         idx = np.asarray(idx, np.intp)
         t = np.broadcast_to(np.asarray(t, float), idx.shape)
         dt = np.maximum(t - self.t[idx], 0.0)
         c, x0, P0 = self._mixed(idx, dt)
         x0 = self._with_input(idx, t, dt, x0)
-        rows, dtr = self._rows(idx), np.repeat(dt, self._m)
-        xp, _ = self._predict_rows(rows, dtr, x0, P0)
-        Pa = self.inner.predict_analysis(rows, dtr, self._mixed_analysis(idx, dt))
-        return _mixture(c, pad_state(xp, self.analysis.dim), Pa)
+        rows = self._rows(idx)
+        xp, Pp = self._predict_rows(rows, np.repeat(dt, self._m), x0, P0)
+        return c, xp, Pp, rows, dt
 
     def predict_to(self, idx, t) -> np.ndarray:
         """Advance rows ``idx`` to ``t`` [s] (mix, predict each mode, μ ← c̄); returns the
