@@ -28,14 +28,6 @@ import numpy as np
 from .errors import InputError
 
 
-def pad_state(x: np.ndarray, n: int) -> np.ndarray:
-    """``x`` (N, k) with zero columns appended up to ``n`` (the left-out states' estimate: 0)."""
-    k = x.shape[-1]
-    if k == n:
-        return x
-    return np.concatenate([x, np.zeros((*x.shape[:-1], n - k))], axis=-1)
-
-
 def pad_gain(K: np.ndarray, n: int) -> np.ndarray:
     """The gain ``K`` (N, k, m) with zero rows appended up to ``n`` states."""
     k = K.shape[1]
@@ -44,13 +36,15 @@ def pad_gain(K: np.ndarray, n: int) -> np.ndarray:
     return np.concatenate([K, np.zeros((K.shape[0], n - k, K.shape[2]))], axis=1)
 
 
-def joseph(P: np.ndarray, K: np.ndarray, H: np.ndarray, R: np.ndarray) -> np.ndarray:
-    """``(I − K H) P (I − K H)ᵀ + K R Kᵀ`` (N, n, n), made exactly symmetric: the covariance
-    after an update with gain ``K`` (N, n, m) of measurements ``H`` (N, m, n) or (m, n) with
-    white noise ``R`` (N, m, m), whatever ``K`` is."""
+def joseph(P: np.ndarray, K: np.ndarray, H: np.ndarray, R: np.ndarray,
+           symmetric: bool = True) -> np.ndarray:
+    """``(I − K H) P (I − K H)ᵀ + K R Kᵀ`` (N, n, n): the covariance after an update with
+    gain ``K`` (N, n, m) of measurements ``H`` (N, m, n) or (m, n) with white noise ``R``
+    (N, m, m), whatever ``K`` is; ``symmetric``: made exactly symmetric (a gain that is not
+    P's own leaves round-off asymmetry)."""
     IKH = np.eye(P.shape[-1]) - K @ H
     P = IKH @ P @ np.swapaxes(IKH, 1, 2) + K @ R @ np.swapaxes(K, 1, 2)
-    return 0.5 * (P + np.swapaxes(P, 1, 2))
+    return 0.5 * (P + np.swapaxes(P, 1, 2)) if symmetric else P
 
 
 class ErrorAnalysis:
@@ -72,7 +66,6 @@ class ErrorAnalysis:
         if not base <= filter_dim < self.dim:
             raise InputError(f"analysis: a filter of {filter_dim} states does not lead a layout "
                              f"of {self.dim}")
-        self.filter_dim = filter_dim
         self.P = np.zeros((0, self.dim, self.dim))
         self.var = np.zeros((0, layout.size))
         self.tau = np.zeros((0, layout.size))
@@ -104,14 +97,3 @@ class ErrorAnalysis:
 
     def remove(self, keep: np.ndarray) -> None:
         self.P, self.var, self.tau = self.P[keep], self.var[keep], self.tau[keep]
-
-    def measurement(self, H: np.ndarray, R: np.ndarray, model=None):
-        """``(Ha, Ra)`` (M, m, n), (M, m, m) of a measurement the filter takes as ``H``, ``R``:
-        ``model`` (Ha, Ra) given, or the filter's ``H`` with zero columns for the left-out
-        states and its ``R`` (a measurement the left-out errors do not touch, e.g. a beacon)."""
-        if model is not None:
-            return model
-        Ha = np.concatenate([H, np.zeros((*H.shape[:-1], self.dim - H.shape[-1]))], axis=-1)
-        if Ha.ndim == 2:
-            Ha = np.broadcast_to(Ha, (R.shape[0], *Ha.shape))
-        return Ha, R

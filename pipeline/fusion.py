@@ -59,7 +59,7 @@ class VDUpdater:
             z = y[m.rows] + own_position
             h = self._h[m.cols]
             if store.coloured:  # ∂z/∂c at the predicted relative position (error_jacobian)
-                H = self._error_model(store.bank, old, store.vd_models, h, error_var[m.rows],
+                H = self._error_model(old, store.vd_models, h, error_var[m.rows],
                                       error_tau[m.rows], store.bank.set_colour_var)
                 if analysed is None:
                     store.vd_nis[old] = self._update_nis(store, old, t, z, Rw[m.rows], H)
@@ -68,8 +68,8 @@ class VDUpdater:
             model = None
             if analysed is not None:
                 Ra, ea_var, ea_tau = (a[m.rows] for a in analysed)
-                Ha = self._error_model(store.bank, old, store.vd_analysis_models, h, ea_var,
-                                       ea_tau, store.bank.set_analysis_var)
+                Ha = self._error_model(old, store.vd_analysis_models, h, ea_var, ea_tau,
+                                       store.bank.set_analysis_var)
                 model = (Ha, Ra)
                 store.vd_nis[old] = self._update_nis(store, old, t, z, Ra, Ha, analysis=True)
             store.bank.update(old, np.full(old.size, t), z, Rw[m.rows], H, check=False,
@@ -78,7 +78,7 @@ class VDUpdater:
         store.last_vd_t[track_of] = t
 
     @staticmethod
-    def _error_model(bank, rows, models, h, var, tau, set_var) -> np.ndarray:
+    def _error_model(rows, models, h, var, tau, set_var) -> np.ndarray:
         """H (M, 3, n) of points whose correlated errors have variances ``var`` (M, m) and
         times ``tau`` (M, m) on the tracks ``rows`` predicted at relative ``h`` (``models``:
         the store's H builder); the tracks' error processes follow the points that declare

@@ -43,7 +43,6 @@ import numpy as np
 from scipy.linalg import expm
 
 from ._checks import check_positive
-from .error_analysis import pad_state
 from .errors import InputError
 from .kalman import (
     ConstantVelocity,
@@ -53,6 +52,7 @@ from .kalman import (
     _check_alike,
     fuse_in_rounds,
     nis,
+    pad_columns,
     predict,
     update,
 )
@@ -417,7 +417,7 @@ class IMMBank:
         a = self.analysis
         if a is None:
             return self.estimate()
-        return _mixture(self.mu, pad_state(self.inner.x, a.dim), a.P)
+        return _mixture(self.mu, pad_columns(self.inner.x, a.dim), a.P)
 
     def __len__(self) -> int:
         return self.mu.shape[0]
@@ -483,7 +483,7 @@ class IMMBank:
         idx = np.asarray(idx, np.intp)
         Pa = self.inner.predict_analysis(rows, np.repeat(dt, self._m),
                                          self._mixed_analysis(idx, dt))
-        return _mixture(c, pad_state(xp, self.analysis.dim), Pa)
+        return _mixture(c, pad_columns(xp, self.analysis.dim), Pa)
 
     def _predicted_modes(self, idx, t):
         """``(c̄, x, P, inner rows, Δ)``: every mode of rows ``idx`` mixed and predicted to
@@ -576,7 +576,7 @@ class IMMBank:
         d, V, Vi = self._eig
         a = self.analysis
         e = np.exp(np.outer(dt, d))
-        return _mix_kernel(self.mu, e, V, Vi, pad_state(self.inner.x, a.dim), a.P, i)[2]
+        return _mix_kernel(self.mu, e, V, Vi, pad_columns(self.inner.x, a.dim), a.P, i)[2]
 
     def _predict_rows(self, rows, dt, x0, P0):
         """The CV prediction of the mixed states ``x0``, ``P0`` of inner rows ``rows``."""

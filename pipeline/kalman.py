@@ -41,7 +41,7 @@ import dataclasses
 import numpy as np
 
 from ._checks import as_float_array, check_covariance, check_positive
-from .error_analysis import ErrorAnalysis, joseph, pad_gain, pad_state
+from .error_analysis import ErrorAnalysis, joseph, pad_gain
 from .errors import InputError, OutOfOrderError
 
 H_POSITION = np.hstack([np.eye(3), np.zeros((3, 3))])
@@ -304,10 +304,7 @@ def update(x: np.ndarray, P: np.ndarray, z: np.ndarray, R: np.ndarray, H: np.nda
     if consider is not None:
         K[:, consider, :] = 0.0
     x = x + np.einsum("nij,nj->ni", K, nu)
-    IKH = np.eye(P.shape[-1]) - K @ H
-    P = IKH @ P @ np.swapaxes(IKH, 1, 2) + K @ R @ np.swapaxes(K, 1, 2)
-    if folded is not None:  # the gain is not P's own: keep P exactly symmetric
-        P = 0.5 * (P + np.swapaxes(P, 1, 2))
+    P = joseph(P, K, H, R, symmetric=folded is not None)  # a folded gain is not P's own
     return (x, P, nu, S, K) if with_gain else (x, P, nu, S)
 
 
@@ -575,7 +572,7 @@ class KalmanBank:
         analysis's (``x`` zero-padded to its states) if there is one, else the filter's."""
         if self.analysis is None:
             return self.estimate()
-        return pad_state(self.x, self.analysis.dim), self.analysis.P
+        return pad_columns(self.x, self.analysis.dim), self.analysis.P
 
     def set_analysis_var(self, idx, var, tau=None) -> None:
         """The analysis's error-state variances (M, size) and, with ``tau``, correlation times
@@ -625,10 +622,15 @@ class KalmanBank:
                          R: np.ndarray, late: np.ndarray, model=None, Pa=None) -> np.ndarray:
         """The analysis covariance of rows ``i`` (from ``Pa``, default their own) after the
         update with gain ``K`` (M, n, m) of a measurement the filter takes as ``H``, ``R``
-        (``model``: its ``(Ha, Ra)`` under the full error model, :meth:`ErrorAnalysis
-        .measurement`), the ``late`` ones retrodicted."""
+        (``model``: its ``(Ha, Ra)`` under the full error model; default ``H`` with zero
+        columns for the left-out states and ``R``, a measurement those errors do not touch,
+        e.g. a beacon), the ``late`` ones retrodicted."""
         a = self.analysis
-        Ha, Ra = a.measurement(H, R, model)
+        if model is None:
+            Ha = pad_columns(H, a.dim)
+            Ha, Ra = (np.broadcast_to(Ha, (R.shape[0], *Ha.shape)) if Ha.ndim == 2 else Ha), R
+        else:
+            Ha, Ra = model
         if late.any():
             Ha, Ra = Ha.copy(), Ra.copy()
             Ha[late], Ra[late] = self._retrodicted(i[late], self.t[i[late]] - t[late], Ra[late],
@@ -679,7 +681,7 @@ class KalmanBank:
         t = np.broadcast_to(np.asarray(t, float), idx.shape)
         dt = np.maximum(t - self.t[idx], 0.0)
         x, _ = self._predict(idx, dt)
-        return pad_state(x, self.analysis.dim), self.predict_analysis(idx, dt)
+        return pad_columns(x, self.analysis.dim), self.predict_analysis(idx, dt)
 
     def _retrodicted(self, i: np.ndarray, lag: np.ndarray, R: np.ndarray, H: np.ndarray,
                      analysis: bool = False):

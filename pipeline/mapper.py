@@ -152,9 +152,10 @@ class DPIMapper:
         carried = self.store.bank.colour if self.store.coloured else None
         vd, R, R_white, error_var, error_tau = convert_vd(
             vd_pids, t, c.mucm_variant, self.registration, carried, c.vd_error_tau is not None)
-        analysed = self.store.bank.analysis
-        if analysed is not None:  # the points under the analysis's error model
-            analysed = declared_errors(vd.pids, c.mucm_variant, analysed.layout,
+        analysis = self.store.bank.analysis
+        analysed = None  # the points under the analysis's error model
+        if analysis is not None:
+            analysed = declared_errors(vd.pids, c.mucm_variant, analysis.layout,
                                        c.vd_error_tau is not None)
         # every check is above: from here on the step changes state
         Rw = self._observe_self(t, observer, R)

@@ -110,19 +110,20 @@ class TrackStore:
         [m]; a point with correlated errors (``has_error`` (M,)) sees the VD error states
         through :func:`~pipeline.kalman.error_jacobian` at ``q`` (``q·e^c ≈ q + q·c`` for the
         range, ``r e`` for each cross angle), linearised at the prediction."""
-        H = np.repeat(self.vd_model[None], q.shape[0], axis=0)
-        if self.coloured:
-            m = self.bank.colour.size
-            H[:, :, -m:] = np.where(has_error[:, None, None], error_jacobian(q, m), 0.0)
-        return H
+        return self._vd_models(q, has_error, self.bank.dim,
+                               self.bank.colour.size if self.coloured else 0)
 
     def vd_analysis_models(self, q: np.ndarray, has_error: np.ndarray) -> np.ndarray:
         """As :meth:`vd_models` on the error analysis's states (M, 3, na): the VD point's H
         with every error state of the analysis's layout seen through the error Jacobian."""
         a = self.bank.analysis
-        H = np.repeat(pad_columns(self.vd_model, a.dim)[None], q.shape[0], axis=0)
-        m = a.layout.size
-        H[:, :, -m:] = np.where(has_error[:, None, None], error_jacobian(q, m), 0.0)
+        return self._vd_models(q, has_error, a.dim, a.layout.size)
+
+    def _vd_models(self, q, has_error, dim: int, m: int) -> np.ndarray:
+        """The VD point's H on ``dim`` states whose last ``m`` are the error states."""
+        H = np.repeat(pad_columns(self.vd_model, dim)[None], q.shape[0], axis=0)
+        if m:
+            H[:, :, -m:] = np.where(has_error[:, None, None], error_jacobian(q, m), 0.0)
         return H
 
     def birth(self, x0: np.ndarray, P0: np.ndarray, t: float, colour_var=None,
@@ -133,16 +134,11 @@ class TrackStore:
         ``colour_cross`` (M, 3, m); with an error analysis, ``analysis`` its
         ``(P0, variances, cross, times)`` alike); returns their rows."""
         k, n = x0.shape[0], len(self.bank)
-        if self.bank.analysis is not None:
-            Pa, va, ca, ta = analysis
-            self.bank.add(x0, P0, np.full(k, t), colour_var=colour_var,
-                          colour_cross=colour_cross, colour_tau=colour_tau, analysis_P0=Pa,
-                          analysis_var=va, analysis_cross=ca, analysis_tau=ta)
-        elif self.coloured:
-            self.bank.add(x0, P0, np.full(k, t), colour_var=colour_var,
-                          colour_cross=colour_cross, colour_tau=colour_tau)
-        else:
-            self.bank.add(x0, P0, np.full(k, t))
+        an = {} if analysis is None else dict(zip(
+            ("analysis_P0", "analysis_var", "analysis_cross", "analysis_tau"), analysis,
+            strict=True))
+        self.bank.add(x0, P0, np.full(k, t), colour_var=colour_var, colour_cross=colour_cross,
+                      colour_tau=colour_tau, **an)
         self._book_births(k, t)
         return np.arange(n, n + k)
 
