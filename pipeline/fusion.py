@@ -12,16 +12,20 @@ from .assignment import Matching
 from .kalman import H_BEACON_POSITION, H_BEACON_STATE, H_POSITION, H_STATE, nis, pad_columns
 from .mapper_config import MapperConfig
 from .pids import ADPID
+from .robust import student_t_weight
 from .tracks import TrackStore
 
 
 class VDUpdater:
     """Associates this epoch's VD points with the tracks predicted to the step time, in the
     observer-relative frame (``h = x̂ − o``, ``S = H P Hᵀ + R + Σ_own``), and later updates the
-    matched tracks with their points (world frame, the own fix's white error in R)."""
+    matched tracks with their points (world frame, the own fix's white error in R).
+    ``outlier_dof``: None, or the ν of the Student-t noise of the points marked robust in
+    :meth:`update` (:mod:`pipeline.robust`)."""
 
-    def __init__(self, associator: Callable[..., Matching]):
+    def __init__(self, associator: Callable[..., Matching], outlier_dof: float | None = None):
         self.associator = associator
+        self.outlier_dof = outlier_dof
         self._h = np.zeros((0, 3))  # the tracks' predicted relative positions at the step time
 
     def associate(self, store: TrackStore, t: float, y: np.ndarray, R: np.ndarray,
@@ -46,14 +50,17 @@ class VDUpdater:
     def update(self, store: TrackStore, t: float, m: Matching, track_of: np.ndarray,
                y: np.ndarray, own_position: np.ndarray, Rw: np.ndarray,
                error_var: np.ndarray | None = None, error_tau: np.ndarray | None = None,
-               analysed=None) -> None:
+               analysed=None, robust: np.ndarray | None = None) -> None:
         """Fuse the matched points (relative ``y`` plus ``own_position``, covariance ``Rw``)
         into their tracks at ``t`` and mark every track with a point (born ones too) as seen.
         With the tracks' VD error states, ``Rw`` is the white part and ``error_var`` (M, m)
         each point's correlated variances (0: none; the track's Σ_c follows them) and
         ``error_tau`` their correlation times (the track's follow them too). With an error
         analysis, ``analysed`` is the points' ``(R_white, error_var, error_tau)`` under its
-        model: the analysis takes the points through them, the NIS is its own."""
+        model: the analysis takes the points through them, the NIS is its own. ``robust``
+        (M,) bool: the points whose noise is Student-t (with ``outlier_dof``): each is fused
+        with ``Rw`` divided by its weight, from its NIS against the filter's own prior; the
+        analysis keeps the declared R (the down-weighting changes only the filter's gain)."""
         old = track_of[m.rows] if m.rows.size else np.zeros(0, np.int64)
         if old.size:
             z = y[m.rows] + own_position
@@ -65,6 +72,12 @@ class VDUpdater:
                     store.vd_nis[old] = self._update_nis(store, old, t, z, Rw[m.rows], H)
             else:
                 H = store.vd_model
+            Rm = Rw[m.rows]
+            if self.outlier_dof is not None and robust is not None and robust[m.rows].any():
+                Hb = H if H.ndim == 3 else np.broadcast_to(H, (old.size, *H.shape))
+                d2 = self._update_nis(store, old, t, z, Rm, Hb)
+                w = np.where(robust[m.rows], student_t_weight(d2, self.outlier_dof, 3), 1.0)
+                Rm = Rm / w[:, None, None]
             model = None
             if analysed is not None:
                 Ra, ea_var, ea_tau = (a[m.rows] for a in analysed)
@@ -72,7 +85,7 @@ class VDUpdater:
                                        store.bank.set_analysis_var)
                 model = (Ha, Ra)
                 store.vd_nis[old] = self._update_nis(store, old, t, z, Ra, Ha, analysis=True)
-            store.bank.update(old, np.full(old.size, t), z, Rw[m.rows], H, check=False,
+            store.bank.update(old, np.full(old.size, t), z, Rm, H, check=False,
                               **({} if model is None else {"model": model}))
             store.hits[old] += 1
         store.last_vd_t[track_of] = t

@@ -123,7 +123,7 @@ class DPIMapper:
             if c.imm is None else IMMBank(c.imm, max_lag=c.beacon_max_lag, bias=bias,
                                           colour=colour, analysis=analysis))
         self.ad_table = ADTable()
-        self.vd_updater = VDUpdater(self.associator)
+        self.vd_updater = VDUpdater(self.associator, c.camera_outlier_dof)
         self.bim = BIMMapper(c, self.features, self.matcher, self.counters)
         self.beacon_fuser = BeaconFuser(c, self.counters)
         self.spoof_veto = None if spoof_detector is None else SpoofVeto(spoof_detector,
@@ -176,9 +176,11 @@ class DPIMapper:
             fresh = self.spoof_veto.apply(self.store, t, observer, self.ad, c.ad_max_age,
                                           y + o, R, track_of, fresh)
         self.beacon_fuser.fuse(self.store, fresh)
+        robust = (np.array([p.source == "camera" for p in vd.pids], bool)
+                  if c.camera_outlier_dof is not None else None)
         self.vd_updater.update(self.store, t, m, track_of, y, o,
                                Rw if Rw_white is None else Rw_white, error_var, error_tau,
-                               analysed)
+                               analysed, robust)
         if self.registration is not None and fresh:
             self._register(t, vd_pids, track_of, fresh)
         self.store.coast_to(t)

@@ -8,6 +8,7 @@ import numpy as np
 
 from .errors import InputError
 from .imm import IMMModes
+from .robust import check_dof
 
 
 @dataclasses.dataclass
@@ -77,6 +78,12 @@ class MapperConfig:
     ``vd_error_tau`` for its track (``math.inf``: a constant).
     ``beacon_hz`` [Hz]: the beacon rate the range-scale registration counts on to decide whether
     RSSI can inform a VD source's scale (1 Hz, the lowest rate of the testbed's beacons).
+    ``camera_outlier_dof``: None (default: Gaussian) or the degrees of freedom ν of a
+    Student-t noise for the camera's VD points (``source == "camera"``): each such point is
+    fused with its covariance divided by ``min(1, (ν + 3) / (ν + d²))``, d² its NIS against
+    the filter's own prediction (:mod:`pipeline.robust`), so a box that holds only part of its
+    target pulls the track as far as a plausible point would. Other sources (radar) and the
+    beacons stay Gaussian.
 
     ``bim_position_gate``: None (default: no gate, the paper's BIM) or a probability ``p``: a
     VD/AD pair whose position difference ``Δ`` is implausible, ``|Δ|² / (σ²_vd + σ²_ad) >
@@ -120,6 +127,7 @@ class MapperConfig:
     vd_error_analysis: bool = False
     beacon_hz: float = 1.0
     bim_covariance: str = "mean"
+    camera_outlier_dof: float | None = None
 
     def __post_init__(self):
         if self.bim_covariance not in ("mean", "full"):
@@ -151,6 +159,7 @@ class MapperConfig:
                              "error process) and neither vd_angle_error_covariance_only nor "
                              "vd_error_consider (the analysed filter estimates its own states); "
                              "set vd_error_analysis=false for those")
+        check_dof(self.camera_outlier_dof, "camera_outlier_dof")
         st = self.range_scale_tau
         if st is not None and not (isinstance(st, (int, float)) and np.isfinite(st) and st > 0):
             raise InputError(f"range_scale_tau: None or a finite number > 0 [s], got {st!r}")

@@ -80,7 +80,8 @@ def _batchable(mappers: Sequence[DPIMapper]) -> bool:
     c0 = mappers[0].config
     return mergeable([m.store.bank for m in mappers]) and all(
         m.config == c0 and m.spoof_detector is None and not m.store.coloured
-        and m.store.bank.analysis is None for m in mappers)
+        and m.store.bank.analysis is None and m.config.camera_outlier_dof is None
+        for m in mappers)
 
 
 def _merged_predicted(mappers, queries, merged: MergedBanks | None = None):

@@ -107,9 +107,13 @@ def replay_mapper_config() -> MapperConfig:
     seed than the one the results are quoted on (docs: the track filter). The bearing's
     correlated error stays folded into R for the filter and is carried, with the same 10 s
     assumption, by an error analysis that gives each track its true error covariance
-    (``vd_error_analysis``): the estimates are those without it, bit for bit."""
+    (``vd_error_analysis``): the estimates are those without it, bit for bit. The camera's
+    points are fused as Student-t with ν = 4 (``camera_outlier_dof``; the robust-statistics
+    default of Lange, Little & Taylor 1989): a box of only part of a close target reads its
+    range long by half for a few frames, and its NIS against the filter's prediction is then
+    in the hundreds. Chosen on seed 1's flights like the options above."""
     return MapperConfig(vd_error_tau=10.0, vd_angle_error_tau=10.0,
-                        vd_error_analysis=True)
+                        vd_error_analysis=True, camera_outlier_dof=4.0)
 
 
 @dataclasses.dataclass(frozen=True)
