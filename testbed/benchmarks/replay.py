@@ -34,6 +34,9 @@ def one_trial(ctx: BenchContext) -> list[BenchRow]:
     # the replay's mapper before it carried one), then the replay's default
     base = run_trial(trial, dataclasses.replace(settings, mapper=MapperConfig()), fit,
                      detector, range_model)
+    gaussian = run_trial(trial, dataclasses.replace(
+        settings, mapper=dataclasses.replace(settings.mapper, camera_outlier_dof=None)),
+        fit, detector, range_model)
     out = run_trial(trial, settings, fit, detector, range_model)
     frames = round(out.sim_s * settings.camera_hz) + 1
     rows = [BenchRow("replay", "trial_realtime_factor_1_core", out.sim_s / out.wall_s, "x",
@@ -42,12 +45,17 @@ def one_trial(ctx: BenchContext) -> list[BenchRow]:
     rows.append(BenchRow("replay", "trial_wall_s", out.wall_s, "s", baseline=base.wall_s,
                          ratio=out.wall_s / base.wall_s,
                          note="the replay's mapper (VD range-error state, bearing error "
-                              "analysis); baseline: the same trial with MapperConfig() (no "
-                              "error state)"))
+                              "analysis, Student-t camera points); baseline: the same trial "
+                              "with MapperConfig() (no error state)"))
     rows.append(BenchRow("replay", "stage_pipeline_s", out.stage_s["pipeline"], "s",
                          baseline=base.stage_s["pipeline"],
                          ratio=out.stage_s["pipeline"] / base.stage_s["pipeline"],
                          note="VD features + the mappers; baseline: MapperConfig()"))
+    rows.append(BenchRow("replay", "stage_pipeline_s_student_t", out.stage_s["pipeline"], "s",
+                         baseline=gaussian.stage_s["pipeline"],
+                         ratio=out.stage_s["pipeline"] / gaussian.stage_s["pipeline"],
+                         note="the replay's mapper; baseline: the same with Gaussian camera "
+                              "points (camera_outlier_dof=None)"))
     for stage in STAGES:
         rows.append(BenchRow("replay", f"stage_{stage}_ms_per_frame",
                              1000 * out.stage_s[stage] / frames, "ms/frame"))
