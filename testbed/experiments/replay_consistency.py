@@ -12,7 +12,8 @@ target's D-ID gives
 - the position NEES split by the line of sight from the observer to the target: its marginal
   along the line (1 dof: range) and across it (2 dof: bearing). A missed range error shows in the
   first, a missed bearing error in the second (the two need not add up to the whole: the
-  marginals leave out their cross-covariance).
+  marginals leave out their cross-covariance). The along-line error is also kept signed, in
+  units of its σ (``along_z``).
 
 For a consistent filter ε ~ χ²_n. Pooled over N samples the mean ``ε̄`` has ``N ε̄ ~ χ²_{Nn}``
 *if the samples were independent*; successive 30 Hz epochs are not, so the summary gives beside
@@ -20,6 +21,14 @@ that interval one for ``N_eff = N (1 − ρ₁)/(1 + ρ₁)`` (ρ₁ the lag-one
 within a trial, the AR(1) effective sample size), and the Monte Carlo view of the textbook: per
 epoch the average over the trials (independent runs) against its χ²_{Rn}/R interval, with the
 share of epochs inside it (≈ 95 % when consistent).
+
+Every interval above takes the trials as independent draws of the error. An error common to
+every trial (the trials fly the same geometry, so an estimator's bias in that view is the same
+in all of them) is one draw, however many trials there are. ``along_shared`` splits the
+along-line NEES: per epoch, the square of the signed error's mean over the trials (``shared``)
+and the trials' spread about that mean (``within``, unbiased). For independent consistent
+trials ``within`` ≈ 1 and ``shared`` ≈ ``within``/R (``shared_if_independent``); a larger
+``shared`` is a bias common to the trials, of ≈ √(shared − within/R) σ.
 """
 
 from __future__ import annotations
@@ -36,10 +45,11 @@ from testbed.experiments.replay_epoch import Epoch
 from testbed.experiments.replay_estimators import best_track
 from testbed.io import atomic
 
-#: (trial, t, mapper, nees_position, nees_state, nis, nees_along, nees_across)
-ConsistencyRow = tuple[int, float, str, float, float, float, float, float]
+#: (trial, t, mapper, nees_position, nees_state, nis, nees_along, nees_across, along_z)
+ConsistencyRow = tuple[int, float, str, float, float, float, float, float, float]
 COLUMNS = ["trial", "t", "mapper", "nees_position", "nees_state", "nis", "nees_along",
-           "nees_across"]
+           "nees_across", "along_z"]
+ALONG_Z = COLUMNS.index("along_z")
 #: column → degrees of freedom
 MEASURES = {"nees_position": 3, "nees_state": 6, "nis": 3, "nees_along": 1, "nees_across": 2}
 
@@ -70,11 +80,13 @@ class ConsistencyStage:
             if tr is None:
                 continue
             d = np.r_[tr.position - truth.position, tr.velocity - truth.velocity]
-            split = ((math.nan, math.nan) if los is None
-                     else line_of_sight_nees(d[:3], tr.P[:3, :3], los))
+            split, z = (math.nan, math.nan), math.nan
+            if los is not None:
+                split = line_of_sight_nees(d[:3], tr.P[:3, :3], los)
+                z = math.copysign(math.sqrt(split[0]), float(d[:3] @ los))
             self.rows.append((self.trial, round(epoch.t, 6), name,
                               float(d[:3] @ np.linalg.solve(tr.P[:3, :3], d[:3])),
-                              float(d @ np.linalg.solve(tr.P, d)), float(tr.nis), *split))
+                              float(d @ np.linalg.solve(tr.P, d)), float(tr.nis), *split, z))
 
 
 def _interval(n_samples: float, dof: int) -> list[float]:
@@ -119,14 +131,19 @@ def _measure(rows: Sequence[ConsistencyRow], col: int, dof: int) -> dict:
     }
 
 
-def _monte_carlo(rows, col: int, dof: int, runs: int) -> dict:
-    """Per epoch time, the average over the trials that have a value, against its χ² 95 %
-    interval; the share of epochs (with every trial present) inside."""
+def _by_epoch(rows, col: int, runs: int) -> list[list[float]]:
+    """Per epoch time with a finite value from every one of the ``runs`` trials, the values."""
     by_t: dict[float, list[float]] = {}
     for r in rows:
         if math.isfinite(r[col]):
             by_t.setdefault(r[1], []).append(r[col])
-    full = [np.mean(v) for v in by_t.values() if len(v) == runs]
+    return [v for v in by_t.values() if len(v) == runs]
+
+
+def _monte_carlo(rows, col: int, dof: int, runs: int) -> dict:
+    """Per epoch time, the average over the trials that have a value, against its χ² 95 %
+    interval; the share of epochs (with every trial present) inside."""
+    full = [np.mean(v) for v in _by_epoch(rows, col, runs)]
     if not full or runs < 2:
         return {"epochs": 0, "share_inside": None}
     lo, hi = _interval(runs, dof)
@@ -135,13 +152,27 @@ def _monte_carlo(rows, col: int, dof: int, runs: int) -> dict:
             "share_inside": float(np.mean((a >= lo) & (a <= hi)))}
 
 
+def shared_part(rows: Sequence[ConsistencyRow], runs: int) -> dict:
+    """The along-line NEES split into the part common to the ``runs`` trials and their spread
+    about it (module docstring), over the epochs every trial has."""
+    full = _by_epoch(rows, ALONG_Z, runs)
+    if not full or runs < 2:
+        return {"epochs": 0, "shared": None, "within": None}
+    a = np.array(full)
+    m = a.mean(axis=1)
+    within = float(np.mean(((a - m[:, None]) ** 2).sum(axis=1) / (runs - 1)))
+    return {"runs": runs, "epochs": len(full), "shared": float(np.mean(m ** 2)),
+            "within": within, "shared_if_independent": within / runs}
+
+
 def consistency_summary(rows: Sequence[ConsistencyRow]) -> dict:
-    """Per mapper and measure (:data:`MEASURES`): pooled statistics with their χ² intervals
-    (module docstring)."""
+    """Per mapper and measure (:data:`MEASURES`): pooled statistics with their χ² intervals,
+    and the along-line NEES's part common to the trials (module docstring)."""
     out = {}
     for name in sorted({r[2] for r in rows}):
         mine = [r for r in rows if r[2] == name]
         out[name] = {m: _measure(mine, 3 + k, dof) for k, (m, dof) in enumerate(MEASURES.items())}
+        out[name]["along_shared"] = shared_part(mine, len({r[0] for r in mine}))
     return out
 
 

@@ -12,11 +12,11 @@ from testbed.sim.state import VehicleState
 
 
 def _rows(values: np.ndarray, runs: int) -> list:
-    """(trial, t, mapper, nees_p, nees_s, nis, along, across) rows: ``values`` (runs, epochs) as
-    position NEES, state NEES = twice it (a 6-dof stand-in), NIS = it, along/across a third and
-    two thirds of it."""
-    return [(k, round(0.1 * j, 6), "dpi", float(v), float(2 * v), float(v), v / 3, 2 * v / 3)
-            for k in range(runs) for j, v in enumerate(values[k])]
+    """(trial, t, mapper, nees_p, nees_s, nis, along, across, along_z) rows: ``values`` (runs,
+    epochs) as position NEES, state NEES = twice it (a 6-dof stand-in), NIS = it, along/across
+    a third and two thirds of it, the signed along error √(along)."""
+    return [(k, round(0.1 * j, 6), "dpi", float(v), float(2 * v), float(v), v / 3, 2 * v / 3,
+             float(np.sqrt(v / 3))) for k in range(runs) for j, v in enumerate(values[k])]
 
 
 def test_white_chi2_samples_are_consistent_and_the_monte_carlo_band_holds_95_percent():
@@ -70,7 +70,8 @@ def test_stage_nees_is_the_hand_computed_quadratic_form():
     # the line of sight is +east: along it the east error 0.2 m of σ 0.2, across it the
     # north 0.3 (σ 0.3) and up 0.5 (σ 0.5)
     assert rows == [(3, 1.0, "dpi", pytest.approx(0.04 / 0.04 + 0.09 / 0.09 + 0.25 / 0.25),
-                     pytest.approx(3 + 0.25 / 1.0), 2.5, pytest.approx(1.0), pytest.approx(2.0))]
+                     pytest.approx(3 + 0.25 / 1.0), 2.5, pytest.approx(1.0), pytest.approx(2.0),
+                     pytest.approx(1.0))]
     assert rows[0][4] == pytest.approx(float(d @ np.linalg.solve(P, d)))
 
 
@@ -91,3 +92,25 @@ def test_line_of_sight_split_against_a_rotated_frame():
     along, across = line_of_sight_nees(d, P, los)
     assert along == pytest.approx(dr[0] ** 2 / Pr[0, 0])
     assert across == pytest.approx(float(dr[1:] @ np.linalg.solve(Pr[1:, 1:], dr[1:])))
+
+
+@pytest.mark.parametrize("bias", [0.0, 1.2])
+def test_an_error_common_to_the_trials_shows_as_the_shared_part(bias):
+    """Signed along errors z = b + N(0, 1), b the same in every trial (an estimator's bias in a
+    geometry all trials fly). The shared part is b² + 1/R, the within part 1, both by the
+    Monte Carlo of R = 10 trials × 400 epochs: the mean of m² (m ~ N(b, 1/R)) has a standard
+    error of √(2/R² + 4b²/R)/√400, the within variance √(2/3600); 4 of each are allowed."""
+    from testbed.experiments.replay_consistency import shared_part
+
+    rng = np.random.default_rng(7)
+    runs, epochs = 10, 400
+    z = bias + rng.normal(size=(runs, epochs))
+    rows = [(k, round(0.1 * j, 6), "dpi", 0.0, 0.0, 0.0, float(v * v), 0.0, float(v))
+            for k in range(runs) for j, v in enumerate(z[k])]
+    s = shared_part(rows, runs)
+    se_shared = np.sqrt(2 / runs ** 2 + 4 * bias ** 2 / runs) / np.sqrt(epochs)
+    assert s["epochs"] == epochs
+    assert abs(s["shared"] - (bias ** 2 + 1 / runs)) < 4 * se_shared
+    assert abs(s["within"] - 1.0) < 4 * np.sqrt(2 / (runs * epochs - epochs))
+    assert s["shared_if_independent"] == pytest.approx(s["within"] / runs)
+    assert consistency_summary(rows)["dpi"]["along_shared"] == s
