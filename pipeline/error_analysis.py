@@ -47,6 +47,26 @@ def joseph(P: np.ndarray, K: np.ndarray, H: np.ndarray, R: np.ndarray,
     return 0.5 * (P + np.swapaxes(P, 1, 2)) if symmetric else P
 
 
+def error_rows(m: int, size: int, var, tau, default_tau) -> tuple[np.ndarray, np.ndarray]:
+    """``(var, tau)``, each (m, size) and writable, of the error states of ``m`` new rows:
+    ``var`` None gives 0, ``tau`` None ``default_tau`` (size,); given ones ((m,) or (m, k)) are
+    broadcast to ``size``."""
+    v = np.zeros((m, size)) if var is None else np.broadcast_to(
+        np.asarray(var, float).reshape(m, -1), (m, size)).copy()
+    ta = np.broadcast_to(default_tau if tau is None
+                         else np.asarray(tau, float).reshape(m, -1), (m, size)).copy()
+    return v, ta
+
+
+def set_error_rows(var_out: np.ndarray, tau_out: np.ndarray, idx, var, tau=None) -> None:
+    """Rows ``idx`` (M,) of the error states' variances ``var_out`` from ``var`` ((M,) or
+    (M, k)) and, with ``tau``, of their correlation times ``tau_out``."""
+    idx = np.asarray(idx, np.intp)
+    var_out[idx] = np.asarray(var, float).reshape(idx.size, -1)
+    if tau is not None:
+        tau_out[idx] = np.asarray(tau, float).reshape(idx.size, -1)
+
+
 class ErrorAnalysis:
     """The analysis covariance of every row of a :class:`~pipeline.kalman.KalmanBank`.
 
@@ -78,11 +98,7 @@ class ErrorAnalysis:
     def rows(self, m: int, var, tau) -> tuple[np.ndarray, np.ndarray]:
         """Checked ``(var (m, size), tau (m, size))`` of ``m`` new rows (``var`` None: 0,
         ``tau`` None: the layout's)."""
-        size = self.layout.size
-        v = np.zeros((m, size)) if var is None else np.broadcast_to(
-            np.asarray(var, float).reshape(m, -1), (m, size)).copy()
-        ta = np.broadcast_to(self.layout.taus if tau is None
-                             else np.asarray(tau, float).reshape(m, -1), (m, size)).copy()
+        v, ta = error_rows(m, self.layout.size, var, tau, self.layout.taus)
         if not (np.isfinite(v).all() and (v >= 0).all() and (ta > 0).all()):
             raise InputError("add: the analysis variances must be finite and >= 0, its "
                              "correlation times > 0")
@@ -90,10 +106,7 @@ class ErrorAnalysis:
 
     def set_var(self, idx, var, tau=None) -> None:
         """The error states' variances (and with ``tau`` correlation times) of rows ``idx``."""
-        idx = np.asarray(idx, np.intp)
-        self.var[idx] = np.asarray(var, float).reshape(idx.size, -1)
-        if tau is not None:
-            self.tau[idx] = np.asarray(tau, float).reshape(idx.size, -1)
+        set_error_rows(self.var, self.tau, idx, var, tau)
 
     def remove(self, keep: np.ndarray) -> None:
         self.P, self.var, self.tau = self.P[keep], self.var[keep], self.tau[keep]

@@ -65,17 +65,20 @@ class VDUpdater:
         if old.size:
             z = y[m.rows] + own_position
             h = self._h[m.cols]
+            own_nis = None  # the update's NIS against the filter's own prior, where needed
             if store.coloured:  # ∂z/∂c at the predicted relative position (error_jacobian)
                 H = self._error_model(old, store.vd_models, h, error_var[m.rows],
                                       error_tau[m.rows], store.bank.set_colour_var)
                 if analysed is None:
-                    store.vd_nis[old] = self._update_nis(store, old, t, z, Rw[m.rows], H)
+                    own_nis = store.vd_nis[old] = self._update_nis(store, old, t, z,
+                                                                   Rw[m.rows], H)
             else:
                 H = store.vd_model
             Rm = Rw[m.rows]
             if self.outlier_dof is not None and robust is not None and robust[m.rows].any():
                 Hb = H if H.ndim == 3 else np.broadcast_to(H, (old.size, *H.shape))
-                d2 = self._update_nis(store, old, t, z, Rm, Hb)
+                d2 = own_nis if own_nis is not None else self._update_nis(store, old, t, z, Rm,
+                                                                          Hb)
                 w = np.where(robust[m.rows], student_t_weight(d2, self.outlier_dof, 3), 1.0)
                 Rm = Rm / w[:, None, None]
             model = None

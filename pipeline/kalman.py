@@ -41,7 +41,7 @@ import dataclasses
 import numpy as np
 
 from ._checks import as_float_array, check_covariance, check_positive
-from .error_analysis import ErrorAnalysis, joseph, pad_gain
+from .error_analysis import ErrorAnalysis, error_rows, joseph, pad_gain, set_error_rows
 from .errors import InputError, OutOfOrderError
 
 H_POSITION = np.hstack([np.eye(3), np.zeros((3, 3))])
@@ -525,11 +525,9 @@ class KalmanBank:
         if not (np.isfinite(qs).all() and (qs > 0).all()):
             raise InputError("add: q_scale must be finite and > 0")
         mc = self.colour_var.shape[1]
-        cv = np.zeros((m, mc)) if colour_var is None else np.broadcast_to(
-            as_float_array("colour_var", colour_var).reshape(m, -1), (m, mc))
-        default = self.colour.taus if self.colour is not None else np.zeros(0)
-        ct = np.broadcast_to(default if colour_tau is None
-                             else np.asarray(colour_tau, float).reshape(m, -1), (m, mc))
+        cv, ct = error_rows(m, mc, None if colour_var is None
+                            else as_float_array("colour_var", colour_var), colour_tau,
+                            self.colour.taus if self.colour is not None else np.zeros(0))
         if n < self.dim:
             x0 = np.hstack([x0, np.zeros((m, self.dim - 6))])
             P0 = self._embedded(P0, self.dim, bv, cv, colour_cross)
@@ -582,10 +580,7 @@ class KalmanBank:
     def set_colour_var(self, idx, var, tau=None) -> None:
         """The VD error states' stationary variances of rows ``idx`` (M,): ``var`` (M,) for
         one state or (M, m); with ``tau`` (M, m) [s] their correlation times too."""
-        idx = np.asarray(idx, np.intp)
-        self.colour_var[idx] = np.asarray(var, float).reshape(idx.size, -1)
-        if tau is not None:
-            self.colour_tau[idx] = np.asarray(tau, float).reshape(idx.size, -1)
+        set_error_rows(self.colour_var, self.colour_tau, idx, var, tau)
 
     def remove(self, keep: np.ndarray) -> None:
         """Keep only rows where the boolean mask ``keep`` (N,) is true."""
